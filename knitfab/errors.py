@@ -1,0 +1,41 @@
+"""The error types of knitfab.
+
+Every error raised on purpose derives from :class:`KnitfabError`; the command
+line turns one into a single line on stderr and exit code 1.
+"""
+
+from __future__ import annotations
+
+
+class KnitfabError(Exception):
+    """Root of every error knitfab raises on purpose."""
+
+
+class InvalidInputError(KnitfabError, ValueError):
+    """The input (a file, a mesh, an option) cannot be processed.
+
+    The message names the file or element at fault and, where it helps, a count
+    and one location, so that a user can act on it.
+    """
+
+
+class StageError(KnitfabError):
+    """A pipeline stage failed on input it accepted.
+
+    Parameters
+    ----------
+    stage : str
+        Name of the stage (``"remesh"``, ...).
+    message : str
+        What went wrong.
+    source : str, optional
+        The input file the stage was working on; when given, the message
+        starts with it (``"<source>: <stage>: <message>"``).
+    """
+
+    def __init__(self, stage: str, message: str, *, source: str | None = None):
+        text = f"{stage}: {message}"
+        super().__init__(f"{source}: {text}" if source else text)
+        self.stage = stage
+        self.detail = message
+        self.source = source

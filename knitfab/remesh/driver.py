@@ -1,0 +1,173 @@
+"""The remesh stage: orientation field -> position field -> extraction."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from knitfab.errors import InvalidInputError
+from knitfab.geometry import normalize, rowdot, vertex_normals_and_areas
+from knitfab.mesh import PolyMesh, TriMesh
+from knitfab.remesh.extract import (cluster_vertices, collapse_edges, merge_diagonal_pairs, output_triangles,
+                                    pair_leftover_triangles, project_clusters)
+from knitfab.remesh.hierarchy import build_hierarchy, make_level
+from knitfab.remesh.options import RemeshOptions, RemeshResult
+from knitfab.remesh.orientation import smooth_orientation
+from knitfab.remesh.position import matched_pair, smooth_positions
+from knitfab.remesh.subdivide import split_long_edges
+from knitfab.topology import edge_topology
+
+#: input edges longer than this fraction of the target edge are split first
+SUBDIVISION_RATIO = 0.5
+
+
+def boundary_directions(mesh: TriMesh, topo) -> tuple[np.ndarray, np.ndarray]:
+    """Unit tangents of the open boundary at its vertices and the boundary edges.
+
+    Returns
+    -------
+    directions : (n, 3) float64
+        Zero at interior vertices.
+    boundary_edges : (b, 2) int64
+        Boundary edges, oriented as their face traverses them.
+    """
+    poly = mesh.as_poly()
+    he = poly.halfedges().astype(np.int64)
+    bmask = topo.edge_count[topo.halfedge_edge] == 1
+    be = he[bmask]
+    d = normalize(mesh.vertices[be[:, 1]] - mesh.vertices[be[:, 0]])
+    out = np.zeros((mesh.n_vertices, 3))
+    for k in range(3):
+        out[:, k] = np.bincount(be[:, 0], weights=d[:, k], minlength=mesh.n_vertices) \
+            + np.bincount(be[:, 1], weights=d[:, k], minlength=mesh.n_vertices)
+    return normalize(out), be
+
+
+def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0, progress=None) -> RemeshResult:
+    """Remesh one connected component into an isotropic quad-dominant mesh.
+
+    Parameters
+    ----------
+    mesh : TriMesh
+        A connected, manifold, consistently oriented triangle mesh, mm.
+    options : RemeshOptions
+        ``target_edge`` is required.
+    seed : int
+        Seeds the random initial fields; the same seed gives the same mesh.
+    progress : callable, optional
+        ``progress(fraction, message)``.
+
+    Returns
+    -------
+    RemeshResult
+        Triangles and quads only, vertices on the input surface.
+
+    Raises
+    ------
+    InvalidInputError
+        When ``target_edge`` is not a positive number.
+
+    Notes
+    -----
+    Paper, Section 4: a 2-RoSy orientation field and a 4-PoSy position field
+    as in Instant Meshes, extracted in the manner of Robust Instant Meshes.
+    """
+    options = options or RemeshOptions()
+    h = float(options.target_edge)
+    if not np.isfinite(h) or h <= 0:
+        raise InvalidInputError(f"remesh: target edge must be a positive length in mm, got {h}")
+    report = progress or (lambda fraction, message: None)
+    stats: dict = {"target_edge": h}
+    clock = time.perf_counter()
+
+    def lap(name):
+        nonlocal clock
+        now = time.perf_counter()
+        stats[f"seconds_{name}"] = round(now - clock, 4)
+        clock = now
+
+    report(0.0, "refining input")
+    fine = split_long_edges(mesh, SUBDIVISION_RATIO * h)
+    topo = edge_topology(fine)
+    normals, areas = vertex_normals_and_areas(fine)
+    bdir, boundary_edges = boundary_directions(fine, topo)
+    stats["refined_vertices"] = fine.n_vertices
+    level0 = make_level(fine.vertices, normals, areas, topo.edges, bdir)
+    levels = build_hierarchy(level0)
+    stats["hierarchy_levels"] = len(levels)
+    lap("hierarchy")
+
+    rng = np.random.default_rng(seed)
+    report(0.15, "orientation field")
+    orient = smooth_orientation(levels, iterations=options.orientation_iterations,
+                                extrinsic=options.extrinsic, align_boundaries=options.align_boundaries,
+                                rng=rng)
+    lap("orientation")
+    report(0.35, "position field")
+    origins = smooth_positions(levels, orient, h, iterations=options.position_iterations,
+                               align_boundaries=options.align_boundaries, rng=rng)
+    lap("position")
+
+    report(0.6, "extracting mesh")
+    q, o = orient[0], origins[0]
+    edges = topo.edges.astype(np.int64)
+    i, j = edges[:, 0], edges[:, 1]
+    r0, r1 = matched_pair(level0, q, o, h, i, j)
+    t = np.cross(normals, q)
+    d = (r0 - o[i]) - (r1 - o[j])
+    step = np.stack([np.rint(rowdot(q[i], d) / h), np.rint(rowdot(t[i], d) / h)], axis=1).astype(np.int64)
+    l1 = np.abs(step).sum(axis=1)
+    collapse = l1 == 0
+    diagonal = (np.abs(step[:, 0]) == 1) & (np.abs(step[:, 1]) == 1)
+    label, n_split = cluster_vertices(fine, edges, collapse)
+    stats["split_clusters"] = n_split
+    faces = fine.faces.astype(np.int64)
+    tri, _ = output_triangles(faces, label)
+    n_c = int(label.max()) + 1
+    el = label[edges]
+    if n_split:
+        # re-merge what the guards split, where the link condition allows
+        redo = collapse & (el[:, 0] != el[:, 1])
+        mismatch = np.linalg.norm(r0 - r1, axis=1)[redo]
+        cand = el[redo][np.argsort(mismatch, kind="stable")]
+        on_boundary = np.zeros(n_c, dtype=bool)
+        on_boundary[label[boundary_edges.ravel()]] = True
+        tri, merged = collapse_edges(tri, n_c, cand, on_boundary)
+        stats["remerged_clusters"] = int(n_c - len(np.unique(merged)))
+        keep_ids = np.unique(merged[label])
+        label = np.searchsorted(keep_ids, merged[label])
+        tri = np.searchsorted(keep_ids, merged[tri])
+        n_c = int(label.max()) + 1
+        el = label[edges]
+    c = np.int64(n_c)
+    # output edge classes by vote of the input edges mapping onto them
+    cross = el[:, 0] != el[:, 1]
+    ekey = np.minimum(el[cross, 0], el[cross, 1]) * c + np.maximum(el[cross, 0], el[cross, 1])
+    ukey, inv = np.unique(ekey, return_inverse=True)
+    votes = np.bincount(inv, weights=np.where(diagonal[cross], 1.0, -1.0))
+    quads, rest = merge_diagonal_pairs(tri, ukey, votes > 0, n_c)
+    lap("extract")
+
+    report(0.85, "projecting onto the surface")
+    count = np.bincount(label, minlength=n_c).astype(np.float64)
+    centre = np.stack([np.bincount(label, weights=o[:, k], minlength=n_c) for k in range(3)], axis=1)
+    centre /= count[:, None]
+    positions = project_clusters(centre, label, fine, boundary_edges)
+    more_quads, rest = pair_leftover_triangles(positions, rest)
+    quads = np.vstack([quads, more_quads])
+    # compact: drop clusters that ended up in no face
+    faces_out = [quads, rest]
+    used = np.zeros(n_c, dtype=bool)
+    for f in faces_out:
+        used[f.ravel()] = True
+    remap = np.cumsum(used) - 1
+    sizes = np.r_[np.full(len(quads), 4), np.full(len(rest), 3)]
+    flat = np.r_[remap[quads].ravel(), remap[rest].ravel()]
+    offsets = np.r_[0, np.cumsum(sizes)]
+    out = PolyMesh(positions[used], offsets, flat)
+    lap("project")
+    stats.update(n_faces=out.n_faces, n_quads=int(len(quads)), n_triangles=int(len(rest)),
+                 n_vertices=out.n_vertices)
+    report(1.0, "remeshed")
+    return RemeshResult(out, stats)

@@ -1,0 +1,442 @@
+"""Mesh extraction from the position field (Robust Instant Meshes style).
+
+Every input edge is classified from the integer lattice step between the
+lattice points of its two ends: no step (collapse), one unit step (an output
+edge), a diagonal step (a quad diagonal) or longer. Collapsing the collapse
+edges clusters input vertices into output vertices; the input triangles then
+map to output triangles. Topology guards: a cluster, and the union of the
+clusters of every output edge and triangle, must be contractible in the input
+(Euler characteristic 1, Quillen's fibre lemma then makes the collapse a
+homotopy equivalence) and the result must be a manifold; clusters that break
+this are split again. Finally triangle pairs across diagonals become quads.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from knitfab.mesh import TriMesh
+
+
+def _group_count(keys: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """How often each ``query`` key occurs in ``keys``."""
+    if len(keys) == 0:
+        return np.zeros(len(query), dtype=np.int64)
+    uniq, counts = np.unique(keys, return_counts=True)
+    pos = np.searchsorted(uniq, query)
+    pos = np.minimum(pos, len(uniq) - 1)
+    return np.where(uniq[pos] == query, counts[pos], 0)
+
+
+class ClusterComplex:
+    """The image of the input triangle mesh under a vertex clustering."""
+
+    def __init__(self, faces: np.ndarray, edges: np.ndarray, label: np.ndarray):
+        self.label = label
+        n_c = int(label.max()) + 1
+        self.n_clusters = n_c
+        self.n_c = np.int64(n_c)
+        fl = label[faces]
+        el = label[edges]
+        self.edge_labels = el
+        self.face_labels = fl
+        c = self.n_c
+        # vertex fibres
+        vcount = np.bincount(label, minlength=n_c)
+        e_in = el[:, 0] == el[:, 1]
+        ecount = np.bincount(el[e_in, 0], minlength=n_c)
+        f_in = (fl[:, 0] == fl[:, 1]) & (fl[:, 1] == fl[:, 2])
+        fcount = np.bincount(fl[f_in, 0], minlength=n_c)
+        self.vertex_chi = vcount - ecount + fcount
+        self.vcount, self.ecount, self.fcount = vcount, ecount, fcount
+        # edges between two clusters
+        lo = np.minimum(el[:, 0], el[:, 1])
+        hi = np.maximum(el[:, 0], el[:, 1])
+        cross = lo != hi
+        ekey_all = lo[cross] * c + hi[cross]
+        self.out_edges_key, self.edge_between = np.unique(ekey_all, return_counts=True)
+        # faces spanning exactly two clusters
+        s = np.sort(fl, axis=1)
+        two = ((s[:, 0] == s[:, 1]) ^ (s[:, 1] == s[:, 2])) & ~f_in
+        pair_lo = s[two, 0]
+        pair_hi = np.where(s[two, 0] == s[two, 1], s[two, 2], s[two, 1])
+        self.face_two_key = pair_lo * c + pair_hi
+        three = (s[:, 0] != s[:, 1]) & (s[:, 1] != s[:, 2])
+        self.tri_sorted = s[three]
+        self.tri_faces = np.flatnonzero(three)
+
+    def edge_chi(self, a, b):
+        c = self.n_c
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        key = lo * c + hi
+        e_ab = _group_count(self.out_edges_key.repeat(self.edge_between), key)
+        f_ab = _group_count(self.face_two_key, key)
+        v = self.vcount[a] + self.vcount[b]
+        e = self.ecount[a] + self.ecount[b] + e_ab
+        f = self.fcount[a] + self.fcount[b] + f_ab
+        return v - e + f
+
+    def bad_clusters(self) -> np.ndarray:
+        """Clusters whose collapse would change the topology or break manifoldness."""
+        c = self.n_c
+        bad = np.zeros(self.n_clusters, dtype=bool)
+        bad |= self.vertex_chi != 1
+        # output edges
+        ek = self.out_edges_key
+        ea, eb = ek // c, ek % c
+        chi_e = self.edge_chi(ea, eb)
+        bad_e = chi_e != 1
+        # output triangles (unique)
+        s = self.tri_sorted
+        tkey = (s[:, 0] * c + s[:, 1]) * c + s[:, 2]
+        utri, first = np.unique(tkey, return_index=True)
+        ts = s[first]
+        a, b, d = ts[:, 0], ts[:, 1], ts[:, 2]
+        v = self.vcount[a] + self.vcount[b] + self.vcount[d]
+        e_pairs = [(a, b), (b, d), (a, d)]
+        e = self.ecount[a] + self.ecount[b] + self.ecount[d]
+        f = self.fcount[a] + self.fcount[b] + self.fcount[d]
+        for x, y in e_pairs:
+            key = np.minimum(x, y) * c + np.maximum(x, y)
+            pos = np.searchsorted(ek, key)
+            pos = np.minimum(pos, len(ek) - 1)
+            e = e + np.where(ek[pos] == key, self.edge_between[pos], 0)
+            f = f + _group_count(self.face_two_key, key)
+        f = f + _group_count(tkey, utri)
+        chi_t = v - e + f
+        bad_t = chi_t != 1
+        # manifold: an output edge in more than two output triangles
+        tri_edges = np.concatenate([np.minimum(x, y) * c + np.maximum(x, y) for x, y in e_pairs])
+        ecount_t = _group_count(tri_edges, ek)
+        bad_e |= ecount_t > 2
+        bad[ea[bad_e]] = True
+        bad[eb[bad_e]] = True
+        bad[a[bad_t]] = True
+        bad[b[bad_t]] = True
+        bad[d[bad_t]] = True
+        return bad
+
+
+def cluster_vertices(mesh: TriMesh, edges: np.ndarray, collapse: np.ndarray, max_rounds: int = 16):
+    """Cluster vertices along collapse edges under the topology guards.
+
+    Returns
+    -------
+    label : (n,) int64
+        Output vertex of each input vertex.
+    n_split : int
+        Clusters that had to be split.
+    """
+    n = mesh.n_vertices
+    faces = mesh.faces.astype(np.int64)
+    edges = edges.astype(np.int64)
+    active = collapse.copy()
+    n_split = 0
+    for _ in range(max_rounds):
+        ce = edges[active]
+        graph = sp.coo_matrix((np.ones(len(ce)), (ce[:, 0], ce[:, 1])), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        label = label.astype(np.int64)
+        cx = ClusterComplex(faces, edges, label)
+        bad = cx.bad_clusters()
+        if not bad.any():
+            return label, n_split
+        n_split += int(bad.sum())
+        # dissolve the bad clusters: their collapse edges no longer count
+        active &= ~bad[label[edges[:, 0]]]
+    raise RuntimeError("extraction did not converge")
+
+
+def output_triangles(faces: np.ndarray, label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique output triangles with the majority orientation of their input triangles.
+
+    Returns
+    -------
+    triangles : (t, 3) int64
+    source_face : (t,) int64
+        One input triangle of each output triangle.
+    """
+    fl = label[faces]
+    keep = (fl[:, 0] != fl[:, 1]) & (fl[:, 1] != fl[:, 2]) & (fl[:, 0] != fl[:, 2])
+    fl = fl[keep]
+    src = np.flatnonzero(keep)
+    # canonical rotation: smallest label first; parity tells the orientation
+    r = np.argmin(fl, axis=1)
+    idx = (np.arange(3)[None, :] + r[:, None]) % 3
+    rot = np.take_along_axis(fl, idx, axis=1)
+    forward = rot[:, 1] < rot[:, 2]
+    s = np.sort(rot, axis=1)
+    c = np.int64(label.max() + 1)
+    key = (s[:, 0] * c + s[:, 1]) * c + s[:, 2]
+    uniq, first, inv = np.unique(key, return_index=True, return_inverse=True)
+    votes = np.bincount(inv, weights=np.where(forward, 1.0, -1.0))
+    tri = s[first]
+    flip = votes < 0
+    tri[flip] = tri[flip][:, [0, 2, 1]]
+    return tri, src[first]
+
+
+def merge_diagonal_pairs(tri: np.ndarray, edge_key: np.ndarray, edge_is_diagonal: np.ndarray, n_c: int):
+    """Join triangle pairs across output edges that are lattice diagonals into quads.
+
+    Parameters
+    ----------
+    tri : (t, 3) int64
+        Output triangles.
+    edge_key : (e,) int64
+        Sorted keys ``lo * n_c + hi`` of the output edges.
+    edge_is_diagonal : (e,) bool
+    n_c : int
+        Number of output vertices.
+
+    Returns
+    -------
+    quads : (q, 4) int64
+    rest : (r, 3) int64
+        Triangles left unpaired.
+    """
+    c = np.int64(n_c)
+    a = tri
+    b = np.roll(tri, -1, axis=1)
+    key = np.minimum(a, b) * c + np.maximum(a, b)  # (t, 3): edge k from corner k to k+1
+    pos = np.clip(np.searchsorted(edge_key, key), 0, len(edge_key) - 1)
+    diag = np.where(edge_key[pos] == key, edge_is_diagonal[pos], False)
+    half_quad = diag.sum(axis=1) == 1
+    k_diag = np.argmax(diag, axis=1)
+    cand = np.flatnonzero(half_quad)
+    ckey = key[cand, k_diag[cand]]
+    order = np.argsort(ckey, kind="stable")
+    sk = ckey[order]
+    same = np.flatnonzero(sk[1:] == sk[:-1])
+    # exactly two half-quads on the edge
+    ok = np.ones(len(same), dtype=bool)
+    if len(same) > 1:
+        ok &= np.r_[True, same[1:] != same[:-1] + 1] & np.r_[same[:-1] + 1 != same[1:], True]
+    same = same[ok]
+    t1 = cand[order[same]]
+    t2 = cand[order[same + 1]]
+    # rotate t1 so its diagonal is x -> y, then z; t2's apex w is the corner not on the diagonal
+    r1 = k_diag[t1]
+    idx1 = (np.arange(3)[None, :] + r1[:, None]) % 3
+    x, y, z = np.take_along_axis(tri[t1], idx1, axis=1).T
+    r2 = (k_diag[t2] + 2) % 3
+    w = tri[t2, r2]
+    quads = np.stack([x, w, y, z], axis=1)
+    used = np.zeros(len(tri), dtype=bool)
+    used[t1] = True
+    used[t2] = True
+    return quads, tri[~used]
+
+
+def project_clusters(points: np.ndarray, label: np.ndarray, mesh: TriMesh, boundary_edges: np.ndarray) -> np.ndarray:
+    """Closest points on the input surface near each cluster's members.
+
+    Clusters holding boundary vertices are projected onto the boundary edges
+    at those vertices, so that the output boundary lies on the input boundary.
+
+    Parameters
+    ----------
+    points : (c, 3) float64
+        One point per cluster.
+    label : (n,) int64
+        Cluster of each input vertex.
+    mesh : TriMesh
+    boundary_edges : (b, 2) int64
+        Boundary edges of ``mesh``.
+    """
+    from knitfab.geometry import closest_point_on_segments, closest_point_on_triangles
+
+    faces = mesh.faces.astype(np.int64)
+    v = mesh.vertices
+    nc = len(points)
+    # (cluster, face) candidates: faces touching the cluster
+    cl = label[faces]
+    pc = np.unique(np.stack([cl.ravel(), np.repeat(np.arange(len(faces)), 3)], axis=1), axis=0)
+    q = closest_point_on_triangles(points[pc[:, 0]], v[faces[pc[:, 1], 0]], v[faces[pc[:, 1], 1]],
+                                   v[faces[pc[:, 1], 2]])
+    d = np.einsum("ij,ij->i", q - points[pc[:, 0]], q - points[pc[:, 0]])
+    out = _argmin_per_group(pc[:, 0], d, q, nc, points)
+    if len(boundary_edges):
+        bl = label[boundary_edges]
+        pb = np.unique(np.stack([bl.ravel(), np.repeat(np.arange(len(boundary_edges)), 2)], axis=1), axis=0)
+        qb = closest_point_on_segments(points[pb[:, 0]], v[boundary_edges[pb[:, 1], 0]],
+                                       v[boundary_edges[pb[:, 1], 1]])
+        db = np.einsum("ij,ij->i", qb - points[pb[:, 0]], qb - points[pb[:, 0]])
+        has = np.zeros(nc, dtype=bool)
+        has[pb[:, 0]] = True
+        ob = _argmin_per_group(pb[:, 0], db, qb, nc, points)
+        out[has] = ob[has]
+    return out
+
+
+def _argmin_per_group(group, value, payload, n, default):
+    order = np.lexsort((value, group))
+    g = group[order]
+    first = np.r_[True, g[1:] != g[:-1]]
+    out = default.copy()
+    out[g[first]] = payload[order[first]]
+    return out
+
+
+def pair_leftover_triangles(vertices: np.ndarray, tri: np.ndarray, max_angle_deviation: float = 40.0,
+                            rounds: int = 4):
+    """Join neighbouring leftover triangles into quads where the quad is well shaped.
+
+    A quad is accepted when it is convex in its own plane and each corner angle
+    lies within ``max_angle_deviation`` degrees of 90. Pairs are chosen by a few
+    rounds of mutual best matching on that angle deviation.
+
+    Returns
+    -------
+    quads : (q, 4) int64
+    rest : (r, 3) int64
+    """
+    t = len(tri)
+    if t < 2:
+        return np.zeros((0, 4), dtype=np.int64), tri
+    c = np.int64(vertices.shape[0])
+    a = tri
+    b = np.roll(tri, -1, axis=1)
+    key = (np.minimum(a, b) * c + np.maximum(a, b)).ravel()
+    owner = np.repeat(np.arange(t), 3)
+    corner = np.tile(np.arange(3), t)
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    same = np.flatnonzero(sk[1:] == sk[:-1])
+    t1, k1 = owner[order[same]], corner[order[same]]
+    t2, k2 = owner[order[same + 1]], corner[order[same + 1]]
+    ok = t1 != t2
+    t1, k1, t2, k2 = t1[ok], k1[ok], t2[ok], k2[ok]
+    # quad (x, w, y, z) with x -> y the shared edge in t1 and w the apex of t2
+    idx1 = (np.arange(3)[None, :] + k1[:, None]) % 3
+    x, y, z = np.take_along_axis(tri[t1], idx1, axis=1).T
+    w = tri[t2, (k2 + 2) % 3]
+    quad = np.stack([x, w, y, z], axis=1)
+    p = vertices[quad]
+    prev = np.roll(p, 1, axis=1) - p
+    nxt = np.roll(p, -1, axis=1) - p
+    cosang = np.einsum("qkj,qkj->qk", prev, nxt) / np.maximum(
+        np.linalg.norm(prev, axis=2) * np.linalg.norm(nxt, axis=2), 1e-300)
+    angle = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+    # convexity: the corner normals agree with the quad's average normal
+    corner_n = np.cross(nxt, prev)
+    avg_n = corner_n.sum(axis=1)
+    convex = (np.einsum("qkj,qj->qk", corner_n, avg_n) > 0).all(axis=1)
+    score = np.abs(angle - 90.0).max(axis=1)
+    good = convex & (score <= max_angle_deviation) & (w != z)
+    t1, t2, quad, score = t1[good], t2[good], quad[good], score[good]
+    taken = np.zeros(t, dtype=bool)
+    chosen = []
+    for _ in range(rounds):
+        free = ~taken[t1] & ~taken[t2]
+        if not free.any():
+            break
+        ft1, ft2, fs = t1[free], t2[free], score[free]
+        cand = np.flatnonzero(free)
+        # best candidate per triangle, on either side
+        tri_ids = np.r_[ft1, ft2]
+        cand2 = np.r_[cand, cand]
+        s2 = np.r_[fs, fs]
+        order = np.lexsort((s2, tri_ids))
+        first = np.r_[True, tri_ids[order][1:] != tri_ids[order][:-1]]
+        best = np.full(t, -1, dtype=np.int64)
+        best[tri_ids[order][first]] = cand2[order][first]
+        mutual = cand[(best[t1[cand]] == cand) & (best[t2[cand]] == cand)]
+        if len(mutual) == 0:
+            break
+        taken[t1[mutual]] = True
+        taken[t2[mutual]] = True
+        chosen.append(quad[mutual])
+    quads = np.vstack(chosen) if chosen else np.zeros((0, 4), dtype=np.int64)
+    return quads, tri[~taken]
+
+
+def collapse_edges(tri: np.ndarray, n_vertices: int, candidates: np.ndarray, boundary: np.ndarray):
+    """Collapse the given edges of a manifold triangle mesh, one by one, where safe.
+
+    An edge ``(a, b)`` collapses (``b`` into ``a``) only when the link condition
+    holds (the common neighbours of a and b are the apexes of the triangles on
+    ab), so the topology is kept, and when it does not join two boundary
+    points through the interior. Used to re-merge the few vertices whose
+    clusters the topology guards split.
+
+    Parameters
+    ----------
+    tri : (t, 3) int64
+        Oriented triangles.
+    n_vertices : int
+    candidates : (k, 2) int64
+        Edges to try, in order.
+    boundary : (n_vertices,) bool
+        Vertices on the open boundary.
+
+    Returns
+    -------
+    tri : (t', 3) int64
+        The remaining triangles (same vertex ids; merged vertices unused).
+    merged_into : (n_vertices,) int64
+        Representative of each vertex after the collapses.
+    """
+    if len(candidates) == 0:
+        return tri, np.arange(n_vertices)
+    tri = tri.copy()
+    alive = np.ones(len(tri), dtype=bool)
+    vt: dict[int, set[int]] = {}
+    involved = set(candidates.ravel().tolist())
+    # incident triangles only for the vertices that matter (and their neighbours, filled lazily)
+    for f, (a, b, c) in enumerate(tri.tolist()):
+        for v in (a, b, c):
+            vt.setdefault(v, set()).add(f)
+    del involved
+    parent = np.arange(n_vertices)
+    boundary = boundary.copy()
+
+    def find(v):
+        while parent[v] != v:
+            parent[v] = parent[parent[v]]
+            v = parent[v]
+        return v
+
+    def neighbours(v):
+        out = set()
+        for f in vt.get(v, ()):
+            out.update(tri[f].tolist())
+        out.discard(v)
+        return out
+
+    for a, b in candidates.tolist():
+        a, b = find(a), find(b)
+        if a == b:
+            continue
+        fa, fb = vt.get(a, set()), vt.get(b, set())
+        shared = fa & fb
+        if not shared or len(shared) > 2:
+            continue
+        apex = set()
+        for f in shared:
+            apex.update(tri[f].tolist())
+        apex -= {a, b}
+        common = neighbours(a) & neighbours(b)
+        if common != apex:
+            continue
+        edge_on_boundary = len(shared) == 1
+        if boundary[a] and boundary[b] and not edge_on_boundary:
+            continue
+        if len(fa) + len(fb) - 2 * len(shared) < 1:
+            continue
+        # collapse b into a
+        for f in shared:
+            alive[f] = False
+            for v in tri[f].tolist():
+                vt[v].discard(f)
+        for f in list(vb for vb in vt.get(b, ())):
+            row = tri[f]
+            row[row == b] = a
+            vt[a].add(f)
+        vt[b] = set()
+        parent[b] = a
+        boundary[a] = boundary[a] or boundary[b]
+    merged = np.array([find(v) for v in range(n_vertices)])
+    return tri[alive], merged

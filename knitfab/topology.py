@@ -1,0 +1,256 @@
+"""Combinatorial topology of polygon meshes: edges, boundaries, components,
+manifoldness, orientation, genus.
+
+All functions take a :class:`~knitfab.mesh.PolyMesh` (a :class:`TriMesh` is
+converted) and are vectorised over the mesh.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components, breadth_first_order
+
+from knitfab.mesh import PolyMesh, TriMesh
+
+
+def _poly(mesh) -> PolyMesh:
+    return mesh.as_poly() if isinstance(mesh, TriMesh) else mesh
+
+
+@dataclass(frozen=True, eq=False)
+class EdgeTopology:
+    """Undirected edges of a polygon mesh and how half-edges map onto them.
+
+    Attributes
+    ----------
+    edges : (e, 2) int32
+        Unique undirected edges, smaller vertex first.
+    halfedge_edge : (c,) int32
+        The edge of each half-edge (corner k goes from its vertex to the next corner's).
+    halfedge_forward : (c,) bool
+        True where the half-edge runs from ``edges[:, 0]`` to ``edges[:, 1]``.
+    edge_count : (e,) int32
+        Number of half-edges on each edge (1 boundary, 2 interior, more non-manifold).
+    """
+
+    edges: np.ndarray
+    halfedge_edge: np.ndarray
+    halfedge_forward: np.ndarray
+    edge_count: np.ndarray
+
+
+def edge_topology(mesh) -> EdgeTopology:
+    mesh = _poly(mesh)
+    he = mesh.halfedges()
+    forward = he[:, 0] < he[:, 1]
+    lo = np.where(forward, he[:, 0], he[:, 1]).astype(np.int64)
+    hi = np.where(forward, he[:, 1], he[:, 0]).astype(np.int64)
+    key = lo * max(mesh.n_vertices, 1) + hi
+    uniq, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    n = max(mesh.n_vertices, 1)
+    edges = np.stack([uniq // n, uniq % n], axis=1).astype(np.int32)
+    return EdgeTopology(edges, inverse.astype(np.int32), forward, counts.astype(np.int32))
+
+
+def non_manifold_edges(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
+    """Indices into ``topo.edges`` of edges shared by more than two faces."""
+    topo = topo or edge_topology(mesh)
+    return np.flatnonzero(topo.edge_count > 2)
+
+
+def non_manifold_vertices(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
+    """(k,) int32: vertices whose incident faces do not form one fan.
+
+    Corners at a vertex are joined when their faces share an edge at that
+    vertex; a manifold vertex has all its corners in one group. Vertices on a
+    non-manifold edge are not repeated here.
+    """
+    mesh = _poly(mesh)
+    topo = topo or edge_topology(mesh)
+    c = len(mesh.face_vertices)
+    if c == 0:
+        return np.zeros(0, dtype=np.int32)
+    nxt = mesh.corner_next()
+    # half-edge k goes from corner k to corner nxt[k]; for an interior edge with
+    # half-edges a, b (opposite faces) the corners at each end are joined.
+    order = np.argsort(topo.halfedge_edge, kind="stable")
+    he_sorted = topo.halfedge_edge[order]
+    starts = np.flatnonzero(np.r_[True, he_sorted[1:] != he_sorted[:-1]])
+    counts = np.diff(np.r_[starts, len(order)])
+    pair = starts[counts == 2]
+    a, b = order[pair], order[pair + 1]
+    va = mesh.face_vertices[a]
+    vb = mesh.face_vertices[b]
+    # corner of b at the vertex where a starts
+    b_at_va = np.where(vb == va, b, nxt[b])
+    b_at_vna = np.where(vb == va, nxt[b], b)
+    rows = np.r_[a, nxt[a]]
+    cols = np.r_[b_at_va, b_at_vna]
+    graph = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(c, c))
+    _, labels = connected_components(graph, directed=False)
+    vertex = mesh.face_vertices
+    # one key per (vertex, fan) pair; a 1-D unique is much faster than unique(axis=0)
+    fan_keys = np.unique(vertex.astype(np.int64) * (int(labels.max()) + 1) + labels)
+    fan_count = np.bincount(fan_keys // (int(labels.max()) + 1), minlength=mesh.n_vertices)
+    bad = np.flatnonzero(fan_count > 1)
+    on_bad_edge = np.zeros(mesh.n_vertices, dtype=bool)
+    on_bad_edge[topo.edges[topo.edge_count > 2].ravel()] = True
+    return bad[~on_bad_edge[bad]].astype(np.int32)
+
+
+def face_components(mesh, topo: EdgeTopology | None = None) -> tuple[int, np.ndarray]:
+    """Connected components of faces joined through shared vertices.
+
+    Returns
+    -------
+    n : int
+        Number of components.
+    face_label : (m,) int32
+        Component of each face.
+    """
+    mesh = _poly(mesh)
+    if mesh.n_faces == 0:
+        return 0, np.zeros(0, dtype=np.int32)
+    cf = mesh.corner_face()
+    m, n = mesh.n_faces, mesh.n_vertices
+    graph = sp.coo_matrix((np.ones(len(cf)), (cf, mesh.face_vertices + m)), shape=(m + n, m + n))
+    _, labels = connected_components(graph, directed=False)
+    face_labels = labels[:m]
+    uniq, face_label = np.unique(face_labels, return_inverse=True)
+    return len(uniq), face_label.astype(np.int32)
+
+
+def boundary_loops(mesh, topo: EdgeTopology | None = None) -> list[np.ndarray]:
+    """Boundary loops as ordered vertex arrays, following the faces' orientation.
+
+    Assumes a manifold mesh (each boundary vertex on exactly two boundary edges);
+    otherwise loops are traced as far as they go.
+    """
+    mesh = _poly(mesh)
+    topo = topo or edge_topology(mesh)
+    he = mesh.halfedges()
+    bmask = topo.edge_count[topo.halfedge_edge] == 1
+    bhe = he[bmask]
+    if len(bhe) == 0:
+        return []
+    nxt_of = {int(a): int(b) for a, b in bhe}
+    loops = []
+    seen: set[int] = set()
+    for start in nxt_of:
+        if start in seen:
+            continue
+        loop = [start]
+        seen.add(start)
+        v = nxt_of[start]
+        while v != start and v not in seen and v in nxt_of:
+            loop.append(v)
+            seen.add(v)
+            v = nxt_of[v]
+        loops.append(np.asarray(loop, dtype=np.int32))
+    return loops
+
+
+def count_boundary_loops(mesh, topo: EdgeTopology | None = None) -> int:
+    """Number of boundary loops (components of the boundary-edge graph)."""
+    mesh = _poly(mesh)
+    topo = topo or edge_topology(mesh)
+    be = topo.edges[topo.edge_count == 1]
+    if len(be) == 0:
+        return 0
+    verts, inv = np.unique(be.ravel(), return_inverse=True)
+    inv = inv.reshape(-1, 2)
+    k = len(verts)
+    graph = sp.coo_matrix((np.ones(len(inv)), (inv[:, 0], inv[:, 1])), shape=(k, k))
+    n, _ = connected_components(graph, directed=False)
+    return int(n)
+
+
+def orientation_conflicts(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
+    """Indices of manifold edges whose two half-edges run the same way."""
+    topo = topo or edge_topology(mesh)
+    fwd = np.bincount(topo.halfedge_edge, weights=topo.halfedge_forward, minlength=len(topo.edges))
+    return np.flatnonzero((topo.edge_count == 2) & (fwd != 1))
+
+
+def orient_faces(mesh) -> tuple[np.ndarray, bool]:
+    """Find per-face flips that make a manifold mesh consistently oriented.
+
+    Returns
+    -------
+    flip : (m,) bool
+        Faces to reverse.
+    orientable : bool
+        False when no consistent orientation exists (a Moebius strip); ``flip``
+        is then a best effort.
+    """
+    mesh = _poly(mesh)
+    topo = edge_topology(mesh)
+    m = mesh.n_faces
+    cf = mesh.corner_face()
+    order = np.argsort(topo.halfedge_edge, kind="stable")
+    he_sorted = topo.halfedge_edge[order]
+    starts = np.flatnonzero(np.r_[True, he_sorted[1:] != he_sorted[:-1]])
+    counts = np.diff(np.r_[starts, len(order)])
+    pair = starts[counts == 2]
+    a, b = order[pair], order[pair + 1]
+    fa, fb = cf[a], cf[b]
+    same = (topo.halfedge_forward[a] == topo.halfedge_forward[b]).astype(np.int8)
+    # parity graph: flip[fa] xor flip[fb] == same. A spanning forest fixes the
+    # flips; pointer jumping accumulates the parity from each face to its root.
+    graph = sp.coo_matrix((same.astype(np.float64) + 1.0, (fa, fb)), shape=(m, m)).tocsr()
+    graph = (graph + graph.T).tocsr()
+    graph.sum_duplicates()
+    parent = np.arange(m)
+    visited = np.zeros(m, dtype=bool)
+    for root in range(m):
+        if visited[root]:
+            continue
+        order_bfs, pred = breadth_first_order(graph, root, directed=False, return_predecessors=True)
+        visited[order_bfs] = True
+        child = order_bfs[1:]
+        parent[child] = pred[child]
+    child = np.flatnonzero(parent != np.arange(m))
+    acc = np.zeros(m, dtype=bool)
+    if len(child):
+        # an edge weight of 1 means consistent, 2 means flipped (duplicates may add up: take parity of the first)
+        w = np.asarray(graph[parent[child], child]).ravel()
+        acc[child] = (w.astype(np.int64) % 2) == 0
+    anc = parent.copy()
+    while not np.array_equal(anc[anc], anc):
+        acc = acc ^ acc[anc]
+        anc = anc[anc]
+    flip = acc
+    # verify
+    ok = bool(np.all((flip[fa] ^ flip[fb]) == same.astype(bool)))
+    return flip, ok
+
+
+def euler_characteristic(mesh) -> int:
+    mesh = _poly(mesh)
+    topo = edge_topology(mesh)
+    used = np.unique(mesh.face_vertices)
+    return int(len(used) - len(topo.edges) + mesh.n_faces)
+
+
+@dataclass(frozen=True)
+class TopologySummary:
+    """Counts that identify a surface up to homeomorphism (for orientable manifolds)."""
+
+    n_components: int
+    n_boundary_loops: int
+    genus: float
+    euler_characteristic: int
+
+
+def summarize(mesh) -> TopologySummary:
+    """Components, boundary loops and total genus (sum over components)."""
+    mesh = _poly(mesh)
+    topo = edge_topology(mesh)
+    n_comp, _ = face_components(mesh, topo)
+    loops = count_boundary_loops(mesh, topo)
+    chi = euler_characteristic(mesh)
+    genus = (2 * n_comp - chi - loops) / 2.0
+    return TopologySummary(n_comp, loops, genus, chi)
