@@ -20,6 +20,14 @@ from knitfab.topology import edge_topology
 
 #: input edges longer than this fraction of the target edge are split first
 SUBDIVISION_RATIO = 0.5
+#: output edges shorter than this fraction of the target edge are collapsed where safe
+SHORT_EDGE_RATIO = 0.4
+
+
+def _cluster_means(points, label, n_clusters):
+    count = np.maximum(np.bincount(label, minlength=n_clusters), 1).astype(np.float64)
+    return np.stack([np.bincount(label, weights=points[:, k], minlength=n_clusters) for k in range(3)],
+                    axis=1) / count[:, None]
 
 
 def boundary_directions(mesh: TriMesh, topo) -> tuple[np.ndarray, np.ndarray]:
@@ -126,11 +134,17 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     tri, _ = output_triangles(faces, label)
     n_c = int(label.max()) + 1
     el = label[edges]
-    if n_split:
-        # re-merge what the guards split, where the link condition allows
-        redo = collapse & (el[:, 0] != el[:, 1])
-        mismatch = np.linalg.norm(r0 - r1, axis=1)[redo]
-        cand = el[redo][np.argsort(mismatch, kind="stable")]
+    # re-merge what the guards split, then any output edge much shorter than the
+    # target, where the link condition allows
+    redo = collapse & (el[:, 0] != el[:, 1])
+    mismatch = np.linalg.norm(r0 - r1, axis=1)[redo]
+    cand = el[redo][np.argsort(mismatch, kind="stable")]
+    centre = _cluster_means(o, label, n_c)
+    te = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+    te_len = np.linalg.norm(centre[te[:, 0]] - centre[te[:, 1]], axis=1)
+    short = te_len < SHORT_EDGE_RATIO * h
+    cand = np.vstack([cand, te[short][np.argsort(te_len[short], kind="stable")]])
+    if len(cand):
         on_boundary = np.zeros(n_c, dtype=bool)
         on_boundary[label[boundary_edges.ravel()]] = True
         tri, merged = collapse_edges(tri, n_c, cand, on_boundary)
@@ -150,9 +164,7 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     lap("extract")
 
     report(0.85, "projecting onto the surface")
-    count = np.bincount(label, minlength=n_c).astype(np.float64)
-    centre = np.stack([np.bincount(label, weights=o[:, k], minlength=n_c) for k in range(3)], axis=1)
-    centre /= count[:, None]
+    centre = _cluster_means(o, label, n_c)
     positions = project_clusters(centre, label, fine, boundary_edges)
     more_quads, rest = pair_leftover_triangles(positions, rest)
     quads = np.vstack([quads, more_quads])

@@ -142,6 +142,14 @@ def cluster_vertices(mesh: TriMesh, edges: np.ndarray, collapse: np.ndarray, max
         cx = ClusterComplex(faces, edges, label)
         bad = cx.bad_clusters()
         if not bad.any():
+            # output vertices whose faces do not form a single fan
+            tri, _ = output_triangles(faces, label)
+            from knitfab.mesh import PolyMesh
+            from knitfab.topology import non_manifold_vertices
+            pinched = non_manifold_vertices(PolyMesh(np.zeros((int(label.max()) + 1, 3)),
+                                                     np.arange(0, 3 * len(tri) + 1, 3), tri.ravel()))
+            bad[pinched] = True
+        if not bad.any():
             return label, n_split
         n_split += int(bad.sum())
         # dissolve the bad clusters: their collapse edges no longer count
