@@ -124,3 +124,87 @@ def closest_point_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np
     ab = b - a
     t = rowdot(p - a, ab) / np.maximum(rowdot(ab, ab), 1e-300)
     return a + ab * np.clip(t, 0.0, 1.0)[:, None]
+
+
+class SurfaceProjector:
+    """Moves points onto a triangle surface (and its open boundary).
+
+    The candidates for a point are the triangles around its nearest surface
+    vertex (and that vertex's neighbours), so a projected point always lies
+    on the surface; it is the exact closest point whenever the closest point
+    lies in that neighbourhood, which holds for points near the surface
+    relative to its edge length.
+
+    Parameters
+    ----------
+    mesh : TriMesh
+    rings : int
+        Neighbourhood of the nearest vertex searched (1: its triangles; 2: also
+        the triangles of its neighbours).
+    """
+
+    def __init__(self, mesh: TriMesh, rings: int = 2):
+        from scipy.spatial import cKDTree
+        import scipy.sparse as sp
+
+        self.mesh = mesh
+        v, f = mesh.vertices, mesh.faces.astype(np.int64)
+        n, m = len(v), len(f)
+        self._tree = cKDTree(v)
+        vf = sp.csr_matrix((np.ones(3 * m, dtype=np.int8), (f.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
+        if rings >= 2:
+            vv = (vf @ vf.T).astype(bool).astype(np.int8)
+            vf = (vv @ vf).astype(bool).tocsr()
+        self._vf = vf.tocsr()
+        self._vf.sort_indices()
+        # open boundary
+        a = f.ravel()
+        b = np.roll(f, -1, axis=1).ravel()
+        key = np.minimum(a, b) * n + np.maximum(a, b)
+        uniq, counts = np.unique(key, return_counts=True)
+        bkey = uniq[counts == 1]
+        self.boundary_edges = np.stack([bkey // n, bkey % n], axis=1)
+        if len(self.boundary_edges):
+            bv = np.unique(self.boundary_edges)
+            self._btree = cKDTree(v[bv])
+            self._bverts = bv
+            nb = len(self.boundary_edges)
+            ve = sp.csr_matrix((np.ones(2 * nb, dtype=np.int8),
+                                (self.boundary_edges.ravel(), np.repeat(np.arange(nb), 2))), shape=(n, nb))
+            vv = (ve @ ve.T).astype(bool).astype(np.int8)
+            self._ve = (vv @ ve).astype(bool).tocsr()
+            self._ve.sort_indices()
+
+    def _candidates(self, near, incidence):
+        start = incidence.indptr[near]
+        count = incidence.indptr[near + 1] - start
+        owner = np.repeat(np.arange(len(near)), count)
+        offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+        return owner, incidence.indices[np.repeat(start, count) + offset]
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """(k, 3) points -> (k, 3) closest points on the surface."""
+        _, near = self._tree.query(points)
+        owner, face = self._candidates(near, self._vf)
+        v, f = self.mesh.vertices, self.mesh.faces
+        q = closest_point_on_triangles(points[owner], v[f[face, 0]], v[f[face, 1]], v[f[face, 2]])
+        return _closest_per_owner(points, owner, q)
+
+    def project_boundary(self, points: np.ndarray) -> np.ndarray:
+        """(k, 3) points -> (k, 3) closest points on the open boundary (points unchanged if none)."""
+        if len(self.boundary_edges) == 0:
+            return points.copy()
+        _, near = self._btree.query(points)
+        owner, edge = self._candidates(self._bverts[near], self._ve)
+        v, e = self.mesh.vertices, self.boundary_edges
+        q = closest_point_on_segments(points[owner], v[e[edge, 0]], v[e[edge, 1]])
+        return _closest_per_owner(points, owner, q)
+
+
+def _closest_per_owner(points, owner, q):
+    d = np.einsum("ij,ij->i", q - points[owner], q - points[owner])
+    order = np.lexsort((d, owner))
+    first = np.r_[True, owner[order][1:] != owner[order][:-1]]
+    out = points.copy()
+    out[owner[order][first]] = q[order][first]
+    return out

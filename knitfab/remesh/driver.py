@@ -7,10 +7,11 @@ import time
 import numpy as np
 
 from knitfab.errors import InvalidInputError
-from knitfab.geometry import normalize, rowdot, vertex_normals_and_areas
+from knitfab.geometry import SurfaceProjector, normalize, rowdot, vertex_normals_and_areas
 from knitfab.mesh import PolyMesh, TriMesh
-from knitfab.remesh.extract import (cluster_vertices, collapse_edges, merge_diagonal_pairs, output_triangles,
-                                    pair_leftover_triangles, project_clusters)
+from knitfab.remesh.extract import (cluster_vertices, collapse_edges, merge_diagonal_pairs,
+                                    merge_triangles_through_quads, output_triangles,
+                                    pair_leftover_triangles, project_clusters, smooth_on_surface)
 from knitfab.remesh.hierarchy import build_hierarchy, make_level
 from knitfab.remesh.options import RemeshOptions, RemeshResult
 from knitfab.remesh.orientation import smooth_orientation
@@ -19,9 +20,12 @@ from knitfab.remesh.subdivide import split_long_edges
 from knitfab.topology import edge_topology
 
 #: input edges longer than this fraction of the target edge are split first
-SUBDIVISION_RATIO = 0.5
+SUBDIVISION_RATIO = 0.7
 #: output edges shorter than this fraction of the target edge are collapsed where safe
 SHORT_EDGE_RATIO = 0.4
+#: leftover triangles are paired into quads whose corners deviate from 90 degrees
+#: by at most these angles, best shapes first
+PAIRING_ANGLE_STEPS = (30.0, 45.0, 60.0)
 
 
 def _cluster_means(points, label, n_clusters):
@@ -166,18 +170,25 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     report(0.85, "projecting onto the surface")
     centre = _cluster_means(o, label, n_c)
     positions = project_clusters(centre, label, fine, boundary_edges)
-    more_quads, rest = pair_leftover_triangles(positions, rest)
-    quads = np.vstack([quads, more_quads])
+    for deviation in PAIRING_ANGLE_STEPS:
+        more_quads, rest = pair_leftover_triangles(positions, rest, max_angle_deviation=deviation)
+        quads = np.vstack([quads, more_quads])
+        quads, rest = merge_triangles_through_quads(positions, quads, rest, max_angle_deviation=deviation)
     # compact: drop clusters that ended up in no face
-    faces_out = [quads, rest]
     used = np.zeros(n_c, dtype=bool)
-    for f in faces_out:
-        used[f.ravel()] = True
+    used[quads.ravel()] = True
+    used[rest.ravel()] = True
     remap = np.cumsum(used) - 1
     sizes = np.r_[np.full(len(quads), 4), np.full(len(rest), 3)]
     flat = np.r_[remap[quads].ravel(), remap[rest].ravel()]
     offsets = np.r_[0, np.cumsum(sizes)]
     out = PolyMesh(positions[used], offsets, flat)
+    if options.smoothing_iterations > 0:
+        on_boundary = np.zeros(n_c, dtype=bool)
+        on_boundary[label[boundary_edges.ravel()]] = True
+        projector = SurfaceProjector(fine)
+        out = PolyMesh(smooth_on_surface(out, projector, on_boundary[used], options.smoothing_iterations),
+                       offsets, flat)
     lap("project")
     stats.update(n_faces=out.n_faces, n_quads=int(len(quads)), n_triangles=int(len(rest)),
                  n_vertices=out.n_vertices)

@@ -110,7 +110,8 @@ class ClusterComplex:
         # manifold: an output edge in more than two output triangles
         tri_edges = np.concatenate([np.minimum(x, y) * c + np.maximum(x, y) for x, y in e_pairs])
         ecount_t = _group_count(tri_edges, ek)
-        bad_e |= ecount_t > 2
+        # ... and every output edge must lie in a triangle (a bare edge would bridge a hole)
+        bad_e |= (ecount_t > 2) | (ecount_t == 0)
         bad[ea[bad_e]] = True
         bad[eb[bad_e]] = True
         bad[a[bad_t]] = True
@@ -119,7 +120,7 @@ class ClusterComplex:
         return bad
 
 
-def cluster_vertices(mesh: TriMesh, edges: np.ndarray, collapse: np.ndarray, max_rounds: int = 16):
+def cluster_vertices(mesh: TriMesh, edges: np.ndarray, collapse: np.ndarray, max_rounds: int = 64):
     """Cluster vertices along collapse edges under the topology guards.
 
     Returns
@@ -154,7 +155,9 @@ def cluster_vertices(mesh: TriMesh, edges: np.ndarray, collapse: np.ndarray, max
         n_split += int(bad.sum())
         # dissolve the bad clusters: their collapse edges no longer count
         active &= ~bad[label[edges[:, 0]]]
-    raise RuntimeError("extraction did not converge")
+    from knitfab.errors import StageError
+    raise StageError("remesh", f"mesh extraction did not converge after {max_rounds} rounds of topology repair "
+                               "(is the input a manifold surface?)")
 
 
 def output_triangles(faces: np.ndarray, label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -260,15 +263,17 @@ def project_clusters(points: np.ndarray, label: np.ndarray, mesh: TriMesh, bound
     v = mesh.vertices
     nc = len(points)
     # (cluster, face) candidates: faces touching the cluster
-    cl = label[faces]
-    pc = np.unique(np.stack([cl.ravel(), np.repeat(np.arange(len(faces)), 3)], axis=1), axis=0)
+    m = np.int64(len(faces))
+    pair_key = np.unique(label[faces].ravel() * m + np.repeat(np.arange(m), 3))
+    pc = np.stack([pair_key // m, pair_key % m], axis=1)
     q = closest_point_on_triangles(points[pc[:, 0]], v[faces[pc[:, 1], 0]], v[faces[pc[:, 1], 1]],
                                    v[faces[pc[:, 1], 2]])
     d = np.einsum("ij,ij->i", q - points[pc[:, 0]], q - points[pc[:, 0]])
     out = _argmin_per_group(pc[:, 0], d, q, nc, points)
     if len(boundary_edges):
-        bl = label[boundary_edges]
-        pb = np.unique(np.stack([bl.ravel(), np.repeat(np.arange(len(boundary_edges)), 2)], axis=1), axis=0)
+        nb = np.int64(len(boundary_edges))
+        pair_key = np.unique(label[boundary_edges].ravel() * nb + np.repeat(np.arange(nb), 2))
+        pb = np.stack([pair_key // nb, pair_key % nb], axis=1)
         qb = closest_point_on_segments(points[pb[:, 0]], v[boundary_edges[pb[:, 1], 0]],
                                        v[boundary_edges[pb[:, 1], 1]])
         db = np.einsum("ij,ij->i", qb - points[pb[:, 0]], qb - points[pb[:, 0]])
@@ -448,3 +453,164 @@ def collapse_edges(tri: np.ndarray, n_vertices: int, candidates: np.ndarray, bou
         boundary[a] = boundary[a] or boundary[b]
     merged = np.array([find(v) for v in range(n_vertices)])
     return tri[alive], merged
+
+
+def _corner_angle_deviation(p: np.ndarray) -> np.ndarray:
+    """(..., k, 3) polygons -> (...,) largest |corner angle - 90| in degrees, inf where not convex."""
+    prev = np.roll(p, 1, axis=-2) - p
+    nxt = np.roll(p, -1, axis=-2) - p
+    cosang = np.einsum("...kj,...kj->...k", prev, nxt) / np.maximum(
+        np.linalg.norm(prev, axis=-1) * np.linalg.norm(nxt, axis=-1), 1e-300)
+    angle = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
+    corner_n = np.cross(nxt, prev)
+    avg_n = corner_n.sum(axis=-2)
+    convex = (np.einsum("...kj,...j->...k", corner_n, avg_n) > 0).all(axis=-1)
+    return np.where(convex, np.abs(angle - 90.0).max(axis=-1), np.inf)
+
+
+def merge_triangles_through_quads(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray,
+                                  max_angle_deviation: float = 45.0):
+    """Turn two triangles that touch the same quad into two quads.
+
+    The two triangles and the quad bound a hexagon; of its three splits into
+    two quads the best shaped one is taken when every corner stays within
+    ``max_angle_deviation`` of 90 degrees (the "merge triangles" move of
+    Stitch Meshing, Section 5.2, applied to the remesh).
+
+    Returns
+    -------
+    quads : (q', 4) int64
+    tri : (t', 3) int64
+    """
+    if len(tri) < 2 or len(quads) == 0:
+        return quads, tri
+    c = np.int64(len(vertices))
+    qa, qb = quads, np.roll(quads, -1, axis=1)
+    qkey = np.minimum(qa, qb) * c + np.maximum(qa, qb)
+    ta, tb = tri, np.roll(tri, -1, axis=1)
+    tkey = np.minimum(ta, tb) * c + np.maximum(ta, tb)
+    order = np.argsort(qkey.ravel())
+    sk = qkey.ravel()[order]
+    pos = np.clip(np.searchsorted(sk, tkey.ravel()), 0, len(sk) - 1)
+    hit = sk[pos] == tkey.ravel()
+    tri_id = np.repeat(np.arange(len(tri)), 3)[hit]
+    tri_corner = np.tile(np.arange(3), len(tri))[hit]
+    quad_id = order[pos[hit]] // 4
+    quad_corner = order[pos[hit]] % 4
+    if len(quad_id) < 2:
+        return quads, tri
+    by_quad = np.argsort(quad_id, kind="stable")
+    used_q = np.zeros(len(quads), dtype=bool)
+    used_t = np.zeros(len(tri), dtype=bool)
+    new_quads = []
+    existing = set()
+    for face in (quads, tri):
+        nxt = np.roll(face, -1, axis=1)
+        existing.update(zip(np.minimum(face, nxt).ravel().tolist(), np.maximum(face, nxt).ravel().tolist()))
+    qid_sorted = quad_id[by_quad]
+    starts = np.flatnonzero(np.r_[True, qid_sorted[1:] != qid_sorted[:-1]])
+    ends = np.r_[starts[1:], len(by_quad)]
+    for s, e in zip(starts.tolist(), ends.tolist()):
+        if e - s < 2:
+            continue
+        qi = int(qid_sorted[s])
+        members = by_quad[s:e]
+        best = None
+        for x in range(len(members)):
+            for y in range(x + 1, len(members)):
+                m1, m2 = members[x], members[y]
+                t1, t2 = int(tri_id[m1]), int(tri_id[m2])
+                if t1 == t2 or used_t[t1] or used_t[t2]:
+                    continue
+                ring = _hexagon(quads[qi], int(quad_corner[m1]), tri[t1], int(tri_corner[m1]),
+                                int(quad_corner[m2]), tri[t2], int(tri_corner[m2]))
+                if ring is None:
+                    continue
+                splits = np.array([[ring[(k + i) % 6] for i in range(4)] + [ring[(k + i) % 6] for i in (3, 4, 5, 0)]
+                                   for k in range(3)]).reshape(3, 2, 4)
+                score = _corner_angle_deviation(vertices[splits]).max(axis=1)
+                for k in range(3):  # the new diagonal must not duplicate an edge
+                    a, b = ring[k], ring[k + 3]
+                    if (min(a, b), max(a, b)) in existing:
+                        score[k] = np.inf
+                k = int(np.argmin(score))
+                if score[k] <= max_angle_deviation and (best is None or score[k] < best[0]):
+                    best = (score[k], t1, t2, splits[k])
+        if best is not None and not used_q[qi]:
+            _, t1, t2, pair = best
+            used_q[qi] = True
+            used_t[t1] = used_t[t2] = True
+            new_quads.append(pair)
+            existing.add((int(min(pair[0][0], pair[0][3])), int(max(pair[0][0], pair[0][3]))))
+    if not new_quads:
+        return quads, tri
+    return np.vstack([quads[~used_q], np.vstack(new_quads)]), tri[~used_t]
+
+
+def _hexagon(quad, qc1, t1, tc1, qc2, t2, tc2):
+    """Boundary of quad + two triangles glued on quad edges qc1 and qc2, or None."""
+    if qc1 == qc2:
+        return None
+    apex1 = int(t1[(tc1 + 2) % 3])
+    apex2 = int(t2[(tc2 + 2) % 3])
+    if apex1 == apex2 or apex1 in quad or apex2 in quad:
+        return None
+    ring = []
+    for k in range(4):
+        ring.append(int(quad[k]))
+        if k == qc1:
+            ring.append(apex1)
+        elif k == qc2:
+            ring.append(apex2)
+    return ring
+
+
+def smooth_on_surface(mesh, projector, boundary: np.ndarray, iterations: int = 3, step: float = 0.5):
+    """Tangential Laplacian smoothing of a polygon mesh, kept on the input surface.
+
+    Each sweep moves every vertex part of the way towards the mean of its edge
+    neighbours within its tangent plane (along the boundary for boundary
+    vertices), then projects it back onto the input surface (or boundary).
+
+    Parameters
+    ----------
+    mesh : PolyMesh
+    projector : knitfab.geometry.SurfaceProjector
+    boundary : (n,) bool
+        Vertices on the open boundary.
+
+    Returns
+    -------
+    (n, 3) float64
+        New vertex positions.
+    """
+    from knitfab.geometry import normalize, rowdot
+
+    he = mesh.halfedges().astype(np.int64)
+    n = mesh.n_vertices
+    p = mesh.vertices.copy()
+    deg = np.bincount(he[:, 0], minlength=n) + np.bincount(he[:, 1], minlength=n)
+    deg = np.maximum(deg, 1).astype(np.float64)
+    tri = mesh.triangulate().faces.astype(np.int64)
+    # boundary neighbours only, for boundary vertices
+    bh = he[boundary[he[:, 0]] & boundary[he[:, 1]]]
+    bdeg = np.maximum(np.bincount(bh[:, 0], minlength=n) + np.bincount(bh[:, 1], minlength=n), 1).astype(np.float64)
+    for _ in range(iterations):
+        acc = np.stack([np.bincount(he[:, 0], weights=p[he[:, 1], k], minlength=n)
+                        + np.bincount(he[:, 1], weights=p[he[:, 0], k], minlength=n) for k in range(3)], axis=1)
+        target = acc / deg[:, None]
+        if boundary.any():
+            bacc = np.stack([np.bincount(bh[:, 0], weights=p[bh[:, 1], k], minlength=n)
+                             + np.bincount(bh[:, 1], weights=p[bh[:, 0], k], minlength=n) for k in range(3)], axis=1)
+            target[boundary] = (bacc / bdeg[:, None])[boundary]
+        fn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+        vn = np.stack([np.bincount(tri.ravel(), weights=np.repeat(fn[:, k], 3), minlength=n) for k in range(3)], axis=1)
+        vn = normalize(vn)
+        d = target - p
+        d -= vn * rowdot(vn, d)[:, None]
+        moved = p + step * d
+        out = projector.project(moved)
+        if boundary.any():
+            out[boundary] = projector.project_boundary(moved[boundary])
+        p = out
+    return p

@@ -26,6 +26,8 @@ class RemeshOptions:
         Smoothing sweeps of the orientation field per hierarchy level.
     position_iterations : int
         Smoothing sweeps of the position field per hierarchy level.
+    smoothing_iterations : int
+        Tangential smoothing sweeps of the extracted vertices (kept on the surface).
     """
 
     target_edge: float = 0.0
@@ -33,6 +35,7 @@ class RemeshOptions:
     align_boundaries: bool = True
     orientation_iterations: int = 12
     position_iterations: int = 12
+    smoothing_iterations: int = 3
 
 
 @dataclass(frozen=True, eq=False)
