@@ -143,7 +143,7 @@ class SurfaceProjector:
         the triangles of its neighbours).
     """
 
-    def __init__(self, mesh: TriMesh, rings: int = 2):
+    def __init__(self, mesh: TriMesh, rings: int = 1):
         from scipy.spatial import cKDTree
         import scipy.sparse as sp
 
@@ -202,9 +202,14 @@ class SurfaceProjector:
 
 
 def _closest_per_owner(points, owner, q):
+    """For ``owner`` grouped in ascending runs, the candidate ``q`` nearest each point."""
     d = np.einsum("ij,ij->i", q - points[owner], q - points[owner])
-    order = np.lexsort((d, owner))
-    first = np.r_[True, owner[order][1:] != owner[order][:-1]]
     out = points.copy()
-    out[owner[order][first]] = q[order][first]
+    if len(owner) == 0:
+        return out
+    starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+    best = np.minimum.reduceat(d, starts)
+    hit = np.flatnonzero(d <= best[np.searchsorted(starts, np.arange(len(d)), side="right") - 1])
+    first = hit[np.r_[True, owner[hit][1:] != owner[hit][:-1]]]
+    out[owner[first]] = q[first]
     return out

@@ -21,6 +21,8 @@ from knitfab.topology import edge_topology
 
 #: input edges longer than this fraction of the target edge are split first
 SUBDIVISION_RATIO = 0.7
+#: smoothing sweeps on the finest level (the coarse levels settle the fields)
+FINEST_ITERATIONS = 4
 #: output edges shorter than this fraction of the target edge are collapsed where safe
 SHORT_EDGE_RATIO = 0.4
 #: leftover triangles are paired into quads whose corners deviate from 90 degrees
@@ -114,11 +116,12 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     report(0.15, "orientation field")
     orient = smooth_orientation(levels, iterations=options.orientation_iterations,
                                 extrinsic=options.extrinsic, align_boundaries=options.align_boundaries,
-                                rng=rng)
+                                rng=rng, finest_iterations=FINEST_ITERATIONS)
     lap("orientation")
     report(0.35, "position field")
     origins = smooth_positions(levels, orient, h, iterations=options.position_iterations,
-                               align_boundaries=options.align_boundaries, rng=rng)
+                               align_boundaries=options.align_boundaries, rng=rng,
+                               finest_iterations=FINEST_ITERATIONS)
     lap("position")
 
     report(0.6, "extracting mesh")

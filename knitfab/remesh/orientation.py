@@ -42,7 +42,8 @@ def _connection(frames_src, normals_src, frames_dst, normals_dst, src, dst, extr
 
 
 def smooth_orientation(levels: list[Level], *, iterations: int, extrinsic: bool,
-                       align_boundaries: bool, rng: np.random.Generator) -> list[np.ndarray]:
+                       align_boundaries: bool, rng: np.random.Generator,
+                       finest_iterations: int | None = None) -> list[np.ndarray]:
     """Smooth a line field over every level of ``levels``.
 
     Parameters
@@ -51,6 +52,9 @@ def smooth_orientation(levels: list[Level], *, iterations: int, extrinsic: bool,
         Finest first.
     iterations : int
         Sweeps per level.
+    finest_iterations : int, optional
+        Sweeps on the finest level (default ``iterations``): the coarse levels
+        have already settled the field, so a few sweeps there suffice.
     extrinsic : bool
         Compare lines by projection instead of parallel transport.
     align_boundaries : bool
@@ -63,6 +67,8 @@ def smooth_orientation(levels: list[Level], *, iterations: int, extrinsic: bool,
     list of (n, 3) float64
         Per level, one unit tangent vector of each point's line.
     """
+    if finest_iterations is None:
+        finest_iterations = iterations
     frames = [tangent_frames(lv.normals) for lv in levels]
     ops = []
     constraints = []
@@ -86,7 +92,7 @@ def smooth_orientation(levels: list[Level], *, iterations: int, extrinsic: bool,
             rot = _connection(frames[li + 1], parent.normals, frames[li], child.normals,
                               child.parent, idx, extrinsic)
             u = fields[li + 1][child.parent] * rot
-        u = _smooth_level(ops[li], u, constraints[li], iterations)
+        u = _smooth_level(ops[li], u, constraints[li], iterations if li else finest_iterations)
         fields[li] = u
     # restrict the finest solution back up, so that coarse levels agree with it
     for li in range(1, len(levels)):

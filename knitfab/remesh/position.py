@@ -109,7 +109,7 @@ class _EdgeFrames:
 
 def smooth_positions(levels: list[Level], orientations: list[np.ndarray], h: float, *,
                      iterations: int, align_boundaries: bool, rng: np.random.Generator,
-                     damping: float = 0.5) -> list[np.ndarray]:
+                     damping: float = 0.5, finest_iterations: int | None = None) -> list[np.ndarray]:
     """Smooth the lattice origins on every level, coarsest first.
 
     Returns
@@ -128,7 +128,8 @@ def smooth_positions(levels: list[Level], orientations: list[np.ndarray], h: flo
         if li < coarsest:
             rel = out[li + 1][lv.parent] - lv.positions
             x, y = rowdot(rel, q), rowdot(rel, t)
-        x, y = _smooth_level(lv, q, x, y, h, iterations, align_boundaries, damping)
+        sweeps = iterations if li or finest_iterations is None else finest_iterations
+        x, y = _smooth_level(lv, q, x, y, h, sweeps, align_boundaries, damping)
         out[li] = lv.positions + q * x[:, None] + t * y[:, None]
     return out
 

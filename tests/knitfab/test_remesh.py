@@ -1,0 +1,98 @@
+"""The remesh stage on procedural surfaces: invariants, not bit patterns."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import genus2, open_cylinder, plane_patch, sphere, torus
+from knitfab import InvalidInputError, topology
+from knitfab.geometry import SurfaceProjector
+from knitfab.mesh import TriMesh
+from knitfab.metrics import edge_length_stats, face_size_counts
+from knitfab.remesh import RemeshOptions, remesh
+from knitfab.remesh.subdivide import split_long_edges
+
+
+def _remesh(builder, n_faces, seed=0, **kw):
+    mesh = TriMesh(*builder)
+    h = np.sqrt(mesh.area() / n_faces)
+    return mesh, h, remesh(mesh, RemeshOptions(target_edge=h, **kw), seed=seed)
+
+
+def _check(mesh, h, result, n_faces):
+    out = result.mesh
+    sizes = out.face_sizes()
+    assert set(np.unique(sizes)) <= {3, 4}
+    counts = face_size_counts(out)
+    assert counts["quad_fraction"] >= 0.8
+    assert abs(out.n_faces - n_faces) <= 0.25 * n_faces
+    topo = topology.edge_topology(out)
+    assert len(topology.non_manifold_edges(out, topo)) == 0
+    assert len(topology.non_manifold_vertices(out, topo)) == 0
+    assert len(topology.orientation_conflicts(out, topo)) == 0
+    assert topology.summarize(out) == topology.summarize(mesh.as_poly())
+    stats = edge_length_stats(out)
+    assert 0.8 * h < stats["mean"] < 1.25 * h
+    assert stats["cv"] < 0.3
+    # every output vertex lies on the input surface
+    projected = SurfaceProjector(mesh, rings=2).project(out.vertices)
+    assert np.abs(projected - out.vertices).max() < 1e-6 * h
+
+
+@pytest.mark.parametrize("name,builder,n_faces", [
+    ("sphere", sphere(4, radius=20.0), 600),
+    ("torus", torus(64, 32, major=20.0, minor=7.0), 600),
+    ("genus2", genus2(), 400),
+    ("cylinder", open_cylinder(64, 24, radius=10.0, height=30.0), 400),
+    ("plane", plane_patch(30, size=40.0), 300),
+])
+def test_remesh_keeps_topology_and_builds_quads(name, builder, n_faces):
+    mesh, h, result = _remesh(builder, n_faces)
+    _check(mesh, h, result, n_faces)
+
+
+def test_orientation_follows_open_boundary():
+    # on a cylinder the boundary circles are lattice lines: boundary edges have the target length
+    mesh, h, result = _remesh(open_cylinder(64, 24, radius=10.0, height=30.0), 400)
+    out = result.mesh
+    topo = topology.edge_topology(out)
+    be = topo.edges[topo.edge_count == 1]
+    length = np.linalg.norm(out.vertices[be[:, 0]] - out.vertices[be[:, 1]], axis=1)
+    assert abs(length.mean() / h - 1.0) < 0.2
+    # boundary vertices sit on the input boundary circles (z = 0 or 30)
+    z = out.vertices[np.unique(be), 2]
+    assert np.all(np.minimum(np.abs(z), np.abs(z - 30.0)) < 1e-6)
+
+
+def test_extrinsic_option_runs():
+    mesh, h, result = _remesh(sphere(4, radius=20.0), 600, extrinsic=True)
+    _check(mesh, h, result, 600)
+
+
+def test_same_seed_same_mesh_other_seed_other_mesh():
+    builder = torus(64, 32, major=20.0, minor=7.0)
+    _, _, a = _remesh(builder, 500, seed=3)
+    _, _, b = _remesh(builder, 500, seed=3)
+    _, _, c = _remesh(builder, 500, seed=4)
+    assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
+    assert np.array_equal(a.mesh.face_vertices, b.mesh.face_vertices)
+    assert not (a.mesh.n_vertices == c.mesh.n_vertices and np.allclose(a.mesh.vertices, c.mesh.vertices))
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
+def test_bad_target_edge(bad):
+    mesh = TriMesh(*sphere(2))
+    with pytest.raises(InvalidInputError, match="target edge"):
+        remesh(mesh, RemeshOptions(target_edge=bad))
+
+
+def test_split_long_edges_refines_without_changing_the_surface():
+    mesh = TriMesh(*sphere(1, radius=10.0))
+    fine = split_long_edges(mesh, 1.0)
+    topo = topology.edge_topology(fine)
+    length = np.linalg.norm(fine.vertices[topo.edges[:, 0]] - fine.vertices[topo.edges[:, 1]], axis=1)
+    assert length.max() <= 1.0
+    assert topology.summarize(fine.as_poly()) == topology.summarize(mesh.as_poly())
+    assert abs(fine.area() - mesh.area()) < 1e-9 * mesh.area()
+    assert len(topology.orientation_conflicts(fine)) == 0
