@@ -127,89 +127,149 @@ def closest_point_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np
 
 
 class SurfaceProjector:
-    """Moves points onto a triangle surface (and its open boundary).
+    """Moves points onto a triangle surface (and onto its open boundary).
 
-    The candidates for a point are the triangles around its nearest surface
-    vertex (and that vertex's neighbours), so a projected point always lies
-    on the surface; it is the exact closest point whenever the closest point
-    lies in that neighbourhood, which holds for points near the surface
-    relative to its edge length.
+    For each point the nearest surface vertex is found (by walking the vertex
+    graph from a hint, or with a k-d tree when no hint is given), and the point
+    goes to the closest point of the triangles around that vertex (its
+    ``rings``-ring). A projected point therefore always lies on the surface;
+    it is the exact closest point whenever that lies in the searched
+    neighbourhood, as it does for points near the surface relative to its
+    edge length.
 
     Parameters
     ----------
     mesh : TriMesh
     rings : int
-        Neighbourhood of the nearest vertex searched (1: its triangles; 2: also
-        the triangles of its neighbours).
+        1: the triangles at the nearest vertex; 2: also those at its neighbours.
     """
 
     def __init__(self, mesh: TriMesh, rings: int = 1):
-        from scipy.spatial import cKDTree
-        import scipy.sparse as sp
+        from knitfab.graph import csr
 
         self.mesh = mesh
+        self.rings = rings
         v, f = mesh.vertices, mesh.faces.astype(np.int64)
         n, m = len(v), len(f)
-        self._tree = cKDTree(v)
-        vf = sp.csr_matrix((np.ones(3 * m, dtype=np.int8), (f.ravel(), np.repeat(np.arange(m), 3))), shape=(n, m))
-        if rings >= 2:
-            vv = (vf @ vf.T).astype(bool).astype(np.int8)
-            vf = (vv @ vf).astype(bool).tocsr()
-        self._vf = vf.tocsr()
-        self._vf.sort_indices()
-        # open boundary
+        self._vf = csr(n, f.ravel(), np.repeat(np.arange(m), 3))[:2]
         a = f.ravel()
         b = np.roll(f, -1, axis=1).ravel()
+        self._vv = csr(n, np.r_[a, b], np.r_[b, a])[:2]
         key = np.minimum(a, b) * n + np.maximum(a, b)
         uniq, counts = np.unique(key, return_counts=True)
         bkey = uniq[counts == 1]
         self.boundary_edges = np.stack([bkey // n, bkey % n], axis=1)
-        if len(self.boundary_edges):
-            bv = np.unique(self.boundary_edges)
-            self._btree = cKDTree(v[bv])
-            self._bverts = bv
-            nb = len(self.boundary_edges)
-            ve = sp.csr_matrix((np.ones(2 * nb, dtype=np.int8),
-                                (self.boundary_edges.ravel(), np.repeat(np.arange(nb), 2))), shape=(n, nb))
-            vv = (ve @ ve.T).astype(bool).astype(np.int8)
-            self._ve = (vv @ ve).astype(bool).tocsr()
-            self._ve.sort_indices()
+        self.boundary_vertex = np.zeros(n, dtype=bool)
+        self.boundary_vertex[self.boundary_edges.ravel()] = True
+        nb = len(self.boundary_edges)
+        be = self.boundary_edges
+        self._ve = csr(n, be.ravel(), np.repeat(np.arange(nb), 2))[:2]
+        self._bvv = csr(n, np.r_[be[:, 0], be[:, 1]], np.r_[be[:, 1], be[:, 0]])[:2]
+        self._tree = None
 
-    def _candidates(self, near, incidence):
-        start = incidence.indptr[near]
-        count = incidence.indptr[near + 1] - start
-        owner = np.repeat(np.arange(len(near)), count)
-        offset = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
-        return owner, incidence.indices[np.repeat(start, count) + offset]
+    def nearest_vertex(self, points: np.ndarray, hint: np.ndarray | None = None, *, boundary: bool = False):
+        """(k,) index of the surface (or boundary) vertex nearest each point.
 
-    def project(self, points: np.ndarray) -> np.ndarray:
-        """(k, 3) points -> (k, 3) closest points on the surface."""
-        _, near = self._tree.query(points)
-        owner, face = self._candidates(near, self._vf)
+        With ``hint`` (a vertex near each point; a boundary vertex when
+        ``boundary``) the vertex graph is walked downhill from it, which finds
+        the nearest vertex of the connected neighbourhood; without it a k-d
+        tree is used.
+        """
+        v = self.mesh.vertices
+        if hint is None:
+            if boundary:
+                from scipy.spatial import cKDTree
+
+                bv = np.flatnonzero(self.boundary_vertex)
+                return bv[cKDTree(v[bv]).query(points)[1]]
+            if self._tree is None:
+                from scipy.spatial import cKDTree
+
+                self._tree = cKDTree(v)
+            return self._tree.query(points)[1]
+        from knitfab.graph import gather_rows
+
+        indptr, indices = self._bvv if boundary else self._vv
+        current = np.asarray(hint, dtype=np.int64).copy()
+        for _ in range(64):
+            owner, nb, _ = gather_rows(indptr, indices, current)
+            d_nb = np.einsum("ij,ij->i", v[nb] - points[owner], v[nb] - points[owner])
+            d_cur = np.einsum("ij,ij->i", v[current] - points, v[current] - points)
+            best = _argmin_groups(owner, d_nb, len(points))
+            better = (best >= 0)
+            better[better] = d_nb[best[better]] < d_cur[better] - 1e-300
+            if not better.any():
+                break
+            current[better] = nb[best[better]]
+        return current
+
+    def _around(self, near, incidence):
+        from knitfab.graph import gather_rows
+
+        if self.rings >= 2:
+            owner, nb, _ = gather_rows(*self._vv, near)
+            owners = np.r_[np.arange(len(near)), owner]
+            verts = np.r_[near, nb]
+            o2, item, _ = gather_rows(*incidence, verts)
+            order = np.argsort(owners[o2], kind="stable")
+            return owners[o2][order], item[order]
+        owner, item, _ = gather_rows(*incidence, near)
+        return owner, item
+
+    def project(self, points: np.ndarray, hint: np.ndarray | None = None):
+        """Closest points on the surface.
+
+        Returns
+        -------
+        projected : (k, 3) float64
+        nearest : (k,) int64
+            The nearest vertex of each point (a good hint for the next call).
+        """
+        near = self.nearest_vertex(points, hint)
+        owner, face = self._around(near, self._vf)
         v, f = self.mesh.vertices, self.mesh.faces
         q = closest_point_on_triangles(points[owner], v[f[face, 0]], v[f[face, 1]], v[f[face, 2]])
-        return _closest_per_owner(points, owner, q)
+        return _closest_per_owner(points, owner, q), near
 
-    def project_boundary(self, points: np.ndarray) -> np.ndarray:
-        """(k, 3) points -> (k, 3) closest points on the open boundary (points unchanged if none)."""
+    def project_boundary(self, points: np.ndarray, hint: np.ndarray | None = None):
+        """Closest points on the open boundary (points unchanged if there is none).
+
+        Returns
+        -------
+        projected : (k, 3) float64
+        nearest : (k,) int64
+            The nearest boundary vertex of each point.
+        """
         if len(self.boundary_edges) == 0:
-            return points.copy()
-        _, near = self._btree.query(points)
-        owner, edge = self._candidates(self._bverts[near], self._ve)
+            return points.copy(), np.zeros(len(points), dtype=np.int64)
+        near = self.nearest_vertex(points, hint, boundary=True)
+        from knitfab.graph import gather_rows
+
+        owner, edge, _ = gather_rows(*self._ve, near)
         v, e = self.mesh.vertices, self.boundary_edges
         q = closest_point_on_segments(points[owner], v[e[edge, 0]], v[e[edge, 1]])
-        return _closest_per_owner(points, owner, q)
+        return _closest_per_owner(points, owner, q), near
+
+
+def _argmin_groups(owner, value, n):
+    """Per group of ascending ``owner`` runs, the index of the smallest value (-1 for empty groups)."""
+    out = np.full(n, -1, dtype=np.int64)
+    if len(owner) == 0:
+        return out
+    starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
+    run = np.cumsum(np.r_[False, owner[1:] != owner[:-1]])
+    best = np.minimum.reduceat(value, starts)
+    hit = np.flatnonzero(value <= best[run])
+    first = hit[np.r_[True, run[hit][1:] != run[hit][:-1]]]
+    out[owner[first]] = first
+    return out
 
 
 def _closest_per_owner(points, owner, q):
     """For ``owner`` grouped in ascending runs, the candidate ``q`` nearest each point."""
     d = np.einsum("ij,ij->i", q - points[owner], q - points[owner])
     out = points.copy()
-    if len(owner) == 0:
-        return out
-    starts = np.flatnonzero(np.r_[True, owner[1:] != owner[:-1]])
-    best = np.minimum.reduceat(d, starts)
-    hit = np.flatnonzero(d <= best[np.searchsorted(starts, np.arange(len(d)), side="right") - 1])
-    first = hit[np.r_[True, owner[hit][1:] != owner[hit][:-1]]]
-    out[owner[first]] = q[first]
+    best = _argmin_groups(owner, d, len(points))
+    has = best >= 0
+    out[has] = q[best[has]]
     return out

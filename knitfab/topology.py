@@ -10,9 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components, breadth_first_order
 
+from knitfab.graph import bfs_forest, connected_components, csr
 from knitfab.mesh import PolyMesh, TriMesh
 
 
@@ -89,8 +88,7 @@ def non_manifold_vertices(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
     b_at_vna = np.where(vb == va, nxt[b], b)
     rows = np.r_[a, nxt[a]]
     cols = np.r_[b_at_va, b_at_vna]
-    graph = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(c, c))
-    _, labels = connected_components(graph, directed=False)
+    _, labels = connected_components(c, rows, cols)
     vertex = mesh.face_vertices
     # one key per (vertex, fan) pair; a 1-D unique is much faster than unique(axis=0)
     fan_keys = np.unique(vertex.astype(np.int64) * (int(labels.max()) + 1) + labels)
@@ -116,8 +114,7 @@ def face_components(mesh, topo: EdgeTopology | None = None) -> tuple[int, np.nda
         return 0, np.zeros(0, dtype=np.int32)
     cf = mesh.corner_face()
     m, n = mesh.n_faces, mesh.n_vertices
-    graph = sp.coo_matrix((np.ones(len(cf)), (cf, mesh.face_vertices + m)), shape=(m + n, m + n))
-    _, labels = connected_components(graph, directed=False)
+    _, labels = connected_components(m + n, cf, mesh.face_vertices.astype(np.int64) + m)
     face_labels = labels[:m]
     uniq, face_label = np.unique(face_labels, return_inverse=True)
     return len(uniq), face_label.astype(np.int32)
@@ -162,9 +159,7 @@ def count_boundary_loops(mesh, topo: EdgeTopology | None = None) -> int:
         return 0
     verts, inv = np.unique(be.ravel(), return_inverse=True)
     inv = inv.reshape(-1, 2)
-    k = len(verts)
-    graph = sp.coo_matrix((np.ones(len(inv)), (inv[:, 0], inv[:, 1])), shape=(k, k))
-    n, _ = connected_components(graph, directed=False)
+    n, _ = connected_components(len(verts), inv[:, 0], inv[:, 1])
     return int(n)
 
 
@@ -198,26 +193,11 @@ def orient_faces(mesh) -> tuple[np.ndarray, bool]:
     a, b = order[pair], order[pair + 1]
     fa, fb = cf[a], cf[b]
     same = (topo.halfedge_forward[a] == topo.halfedge_forward[b]).astype(np.int8)
-    # parity graph: flip[fa] xor flip[fb] == same. A spanning forest fixes the
-    # flips; pointer jumping accumulates the parity from each face to its root.
-    graph = sp.coo_matrix((same.astype(np.float64) + 1.0, (fa, fb)), shape=(m, m)).tocsr()
-    graph = (graph + graph.T).tocsr()
-    graph.sum_duplicates()
-    parent = np.arange(m)
-    visited = np.zeros(m, dtype=bool)
-    for root in range(m):
-        if visited[root]:
-            continue
-        order_bfs, pred = breadth_first_order(graph, root, directed=False, return_predecessors=True)
-        visited[order_bfs] = True
-        child = order_bfs[1:]
-        parent[child] = pred[child]
-    child = np.flatnonzero(parent != np.arange(m))
-    acc = np.zeros(m, dtype=bool)
-    if len(child):
-        # an edge weight of 1 means consistent, 2 means flipped (duplicates may add up: take parity of the first)
-        w = np.asarray(graph[parent[child], child]).ravel()
-        acc[child] = (w.astype(np.int64) % 2) == 0
+    # parity graph: flip[fa] xor flip[fb] == same. A breadth-first forest fixes
+    # the flips; pointer jumping accumulates the parity from each face to its root.
+    indptr, indices, (parity,) = csr(m, np.r_[fa, fb], np.r_[fb, fa], np.r_[same, same].astype(bool))
+    parent, entry = bfs_forest(m, indptr, indices)
+    acc = np.where(entry >= 0, parity[np.maximum(entry, 0)], False)
     anc = parent.copy()
     while not np.array_equal(anc[anc], anc):
         acc = acc ^ acc[anc]

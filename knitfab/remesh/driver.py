@@ -187,11 +187,18 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     offsets = np.r_[0, np.cumsum(sizes)]
     out = PolyMesh(positions[used], offsets, flat)
     if options.smoothing_iterations > 0:
+        # a member of each cluster (a boundary member for boundary clusters) starts the projection walks
+        member = np.zeros(n_c, dtype=np.int64)
+        member[label] = np.arange(len(label))
+        bverts = boundary_edges.ravel()
         on_boundary = np.zeros(n_c, dtype=bool)
-        on_boundary[label[boundary_edges.ravel()]] = True
+        on_boundary[label[bverts]] = True
+        bmember = np.zeros(n_c, dtype=np.int64)
+        bmember[label[bverts]] = bverts
         projector = SurfaceProjector(fine)
-        out = PolyMesh(smooth_on_surface(out, projector, on_boundary[used], options.smoothing_iterations),
-                       offsets, flat)
+        smoothed = smooth_on_surface(out, projector, on_boundary[used], member[used], bmember[used],
+                                     options.smoothing_iterations)
+        out = PolyMesh(smoothed, offsets, flat)
     lap("project")
     stats.update(n_faces=out.n_faces, n_quads=int(len(quads)), n_triangles=int(len(rest)),
                  n_vertices=out.n_vertices)

@@ -14,10 +14,10 @@ this are split again. Finally triangle pairs across diagonals become quads.
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
-from knitfab.mesh import TriMesh
+from knitfab.graph import connected_components
+from knitfab.mesh import PolyMesh, TriMesh
+from knitfab.topology import non_manifold_vertices
 
 
 def _group_count(keys: np.ndarray, query: np.ndarray) -> np.ndarray:
@@ -137,16 +137,12 @@ def cluster_vertices(mesh: TriMesh, edges: np.ndarray, collapse: np.ndarray, max
     n_split = 0
     for _ in range(max_rounds):
         ce = edges[active]
-        graph = sp.coo_matrix((np.ones(len(ce)), (ce[:, 0], ce[:, 1])), shape=(n, n))
-        _, label = connected_components(graph, directed=False)
-        label = label.astype(np.int64)
+        _, label = connected_components(n, ce[:, 0], ce[:, 1])
         cx = ClusterComplex(faces, edges, label)
         bad = cx.bad_clusters()
         if not bad.any():
             # output vertices whose faces do not form a single fan
             tri, _ = output_triangles(faces, label)
-            from knitfab.mesh import PolyMesh
-            from knitfab.topology import non_manifold_vertices
             pinched = non_manifold_vertices(PolyMesh(np.zeros((int(label.max()) + 1, 3)),
                                                      np.arange(0, 3 * len(tri) + 1, 3), tri.ravel()))
             bad[pinched] = True
@@ -565,7 +561,8 @@ def _hexagon(quad, qc1, t1, tc1, qc2, t2, tc2):
     return ring
 
 
-def smooth_on_surface(mesh, projector, boundary: np.ndarray, iterations: int = 3, step: float = 0.5):
+def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, boundary_hint: np.ndarray,
+                      iterations: int = 3, step: float = 0.5):
     """Tangential Laplacian smoothing of a polygon mesh, kept on the input surface.
 
     Each sweep moves every vertex part of the way towards the mean of its edge
@@ -578,6 +575,10 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, iterations: int = 3
     projector : knitfab.geometry.SurfaceProjector
     boundary : (n,) bool
         Vertices on the open boundary.
+    hint : (n,) int
+        An input vertex near each vertex (for the nearest-vertex walk).
+    boundary_hint : (n,) int
+        An input boundary vertex near each boundary vertex (others ignored).
 
     Returns
     -------
@@ -595,22 +596,25 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, iterations: int = 3
     # boundary neighbours only, for boundary vertices
     bh = he[boundary[he[:, 0]] & boundary[he[:, 1]]]
     bdeg = np.maximum(np.bincount(bh[:, 0], minlength=n) + np.bincount(bh[:, 1], minlength=n), 1).astype(np.float64)
+    hint = np.asarray(hint, dtype=np.int64).copy()
+    bidx = np.flatnonzero(boundary)
+    bhint = np.asarray(boundary_hint, dtype=np.int64)[bidx]
     for _ in range(iterations):
         acc = np.stack([np.bincount(he[:, 0], weights=p[he[:, 1], k], minlength=n)
                         + np.bincount(he[:, 1], weights=p[he[:, 0], k], minlength=n) for k in range(3)], axis=1)
         target = acc / deg[:, None]
-        if boundary.any():
+        if len(bidx):
             bacc = np.stack([np.bincount(bh[:, 0], weights=p[bh[:, 1], k], minlength=n)
                              + np.bincount(bh[:, 1], weights=p[bh[:, 0], k], minlength=n) for k in range(3)], axis=1)
-            target[boundary] = (bacc / bdeg[:, None])[boundary]
+            target[bidx] = (bacc / bdeg[:, None])[bidx]
         fn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
         vn = np.stack([np.bincount(tri.ravel(), weights=np.repeat(fn[:, k], 3), minlength=n) for k in range(3)], axis=1)
         vn = normalize(vn)
         d = target - p
         d -= vn * rowdot(vn, d)[:, None]
         moved = p + step * d
-        out = projector.project(moved)
-        if boundary.any():
-            out[boundary] = projector.project_boundary(moved[boundary])
+        out, hint = projector.project(moved, hint)
+        if len(bidx):
+            out[bidx], bhint = projector.project_boundary(moved[bidx], bhint)
         p = out
     return p

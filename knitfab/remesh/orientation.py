@@ -13,7 +13,6 @@ Meshing, Section 4).
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from knitfab.geometry import normalize, rotate_between, rowdot, tangent_frames
 from knitfab.remesh.hierarchy import Level
@@ -74,7 +73,7 @@ def smooth_orientation(levels: list[Level], *, iterations: int, extrinsic: bool,
     constraints = []
     for lv, fr in zip(levels, frames):
         coeff = lv.edge_w * _connection(fr, lv.normals, fr, lv.normals, lv.edge_j, lv.edge_i, extrinsic)
-        ops.append(sp.csr_matrix((coeff, (lv.edge_i, lv.edge_j)), shape=(lv.n, lv.n)))
+        ops.append(_Transport(lv.edge_i, lv.edge_j, coeff, lv.n))
         if align_boundaries:
             mask = lv.boundary_mask
             theta = _angle_in_frame(lv.boundary_dir[mask], fr[0][mask], fr[1][mask])
@@ -117,13 +116,26 @@ def _unit(z: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return np.where(mag > 1e-12, z / np.maximum(mag, 1e-300), fallback)
 
 
+class _Transport:
+    """The sparse operator u -> sum_j w_ij r_ij u_j, applied with bincount."""
+
+    def __init__(self, i, j, coeff, n):
+        self.i, self.j, self.coeff, self.n = i, j, coeff, n
+        self.weight_sum = np.bincount(i, weights=np.abs(coeff), minlength=n)
+
+    def __matmul__(self, u):
+        z = self.coeff * u[self.j]
+        return np.bincount(self.i, weights=z.real, minlength=self.n) \
+            + 1j * np.bincount(self.i, weights=z.imag, minlength=self.n)
+
+
 def _smooth_level(op, u, constraint, iterations):
     if constraint is not None:
         mask, target = constraint
         u = u.copy()
         u[mask] = target
     # the point's own value keeps the sweep from oscillating between two states
-    self_weight = 0.5 * np.asarray(abs(op).sum(axis=1)).ravel()
+    self_weight = 0.5 * op.weight_sum
     for _ in range(iterations):
         u = _unit(op @ u + self_weight * u, u)
         if constraint is not None:

@@ -36,7 +36,7 @@ def _check(mesh, h, result, n_faces):
     assert 0.8 * h < stats["mean"] < 1.25 * h
     assert stats["cv"] < 0.3
     # every output vertex lies on the input surface
-    projected = SurfaceProjector(mesh, rings=2).project(out.vertices)
+    projected, _ = SurfaceProjector(mesh, rings=2).project(out.vertices)
     assert np.abs(projected - out.vertices).max() < 1e-6 * h
 
 
