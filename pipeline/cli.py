@@ -1,0 +1,229 @@
+"""The ``knitfab`` command line (../shared/SPEC.md).
+
+Subcommands: ``knit`` (the chain, up to ``--until``), one per existing stage
+(``remesh``), and ``demo`` (``knit`` on the built-in model). Exit codes: 0
+done, 1 error (one line on stderr naming the file and the problem; the
+traceback with ``--debug``), 2 usage.
+
+Only light modules are imported here; heavy ones (trimesh for PLY/STL/GLB,
+the remesher's own) load when a run needs them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import traceback
+from pathlib import Path
+
+import knitfab
+from knitfab.errors import KnitfabError
+from pipeline.config import RunConfig, add_option_flags, options_from_args
+from pipeline.stages import STAGE_NAMES, STAGES
+from printprep.printers import DEFAULT_PRINTER, PRINTERS, get_printer
+
+UNITS = ("mm", "cm", "m", "in")
+DEMO_OUTPUT = "knitfab-demo"
+DEMO_SCALE_TO = 150.0
+
+EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help (0) or a usage error (2)
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
+    if args.command is None:
+        parser.print_usage(sys.stderr)
+        print("knitfab: error: choose a command (knitfab --help lists them)", file=sys.stderr)
+        return EXIT_USAGE
+    _setup_logging(args.verbose, args.quiet)
+    progress = _progress_display(args.quiet)
+    try:
+        config = config_from_args(args)
+        from pipeline.runner import run
+        summary = run(config, progress=progress, command=["knitfab", *argv])
+    except KnitfabError as exc:
+        _close(progress)
+        if args.debug:
+            traceback.print_exc()
+        print(f"knitfab: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        _close(progress)
+        print("knitfab: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a bug: still one line unless --debug
+        _close(progress)
+        if args.debug:
+            traceback.print_exc()
+        where = getattr(args, "input", None) or "demo"
+        print(f"knitfab: error: {where}: internal error: {type(exc).__name__}: {exc} "
+              f"(run with --debug for the traceback, and please report it)", file=sys.stderr)
+        return EXIT_ERROR
+    _close(progress)
+    if not args.quiet:
+        for path in summary.outputs:
+            print(f"wrote {path}")
+        counts = summary.info["counts"]
+        if "remesh" in counts:
+            c = counts["remesh"]
+            print(f"remesh: {c['faces']} faces ({c['quads']} quads, {c['triangles']} triangles), "
+                  f"stitch size {summary.info['parameters']['stitch_size']:.3g} mm, "
+                  f"{summary.info['seconds']['total']:.1f} s")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``knitfab`` (one subparser per command)."""
+    parser = argparse.ArgumentParser(
+        prog="knitfab",
+        description="Turn a 3D surface into a knitted yarn model (Stitch Meshing, Wu et al. 2018). "
+                    f"Stages so far: {', '.join(STAGE_NAMES)}.",
+        epilog="exit codes: 0 done, 1 error (one line on stderr), 2 usage")
+    parser.add_argument("--version", action="version", version=f"knitfab {knitfab.__version__}")
+    common = _common_options()
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    knit = commands.add_parser("knit", parents=[common], help="run the chain of stages on a mesh file",
+                               description="Run the stages in order, up to --until (default: the last).")
+    knit.add_argument("input", metavar="INPUT", help="mesh file: .obj, .off, .ply, .stl or .glb")
+    knit.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
+    knit.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
+                      help="last stage to run (default: %(default)s)")
+
+    for stage in STAGES:
+        sub = commands.add_parser(stage.name, parents=[common], help=stage.summary,
+                                  description=f"{stage.summary}; the same as knit --until {stage.name}.")
+        sub.add_argument("input", metavar="INPUT", help="mesh file: .obj, .off, .ply, .stl or .glb")
+        sub.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
+        sub.set_defaults(until=stage.name)
+
+    demo = commands.add_parser("demo", parents=[common], help="knit the built-in model (Spot the cow)",
+                               description=f"Run knit on the model that ships with knitfab, scaled to "
+                                           f"--scale-to {DEMO_SCALE_TO:g} unless --scale-to or --units is given.")
+    demo.add_argument("-o", "--output", metavar="DIR", default=DEMO_OUTPUT,
+                      help="output folder (default: ./%(default)s)")
+    demo.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
+                      help="last stage to run (default: %(default)s)")
+    return parser
+
+
+def _common_options() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    size = common.add_argument_group("size")
+    stitch = size.add_mutually_exclusive_group()
+    stitch.add_argument("--stitch-size", metavar="MM", type=_positive(float),
+                        help="stitch width in mm (default: 4 x (yarn diameter + gap) of the printer)")
+    stitch.add_argument("--stitches", metavar="N", type=_positive(int),
+                        help="target number of stitches over the model, instead of --stitch-size")
+    size.add_argument("--units", choices=UNITS, default=None,
+                      help="units of the input's coordinates (default: mm); a pure scale, the frame is kept")
+    size.add_argument("--scale-to", metavar="MM", type=_positive(float),
+                      help="scale about the origin so that the longest bounding-box side is MM")
+
+    printer = common.add_argument_group("printer")
+    printer.add_argument("--printer", choices=list(PRINTERS), default=DEFAULT_PRINTER,
+                         help="printer profile (default: %(default)s)")
+    printer.add_argument("--yarn-diameter", metavar="MM", type=_positive(float),
+                         help="yarn diameter in mm (default: the printer's; not under its minimum)")
+    printer.add_argument("--gap", metavar="MM", type=_positive(float),
+                         help="clear gap between yarns in mm (default: the printer's; not under its minimum)")
+
+    for stage in STAGES:
+        group = common.add_argument_group(f"{stage.name} stage")
+        add_option_flags(group, stage.options_type, dest_prefix=f"{stage.name}_", exclude=stage.derived)
+
+    run = common.add_argument_group("run")
+    run.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
+                     help="seed of every random choice; the same seed gives the same output (default: 0)")
+    talk = run.add_mutually_exclusive_group()
+    talk.add_argument("-q", "--quiet", action="store_true", help="print errors only")
+    talk.add_argument("-v", "--verbose", action="count", default=0, help="say more (-vv: debug detail)")
+    run.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    return common
+
+
+def config_from_args(args: argparse.Namespace) -> RunConfig:
+    """The RunConfig of parsed arguments (the demo's input is the built-in model)."""
+    if args.command == "demo":
+        input_path = _demo_model()
+        scale_to = args.scale_to if (args.scale_to is not None or args.units is not None) else DEMO_SCALE_TO
+    else:
+        input_path = Path(args.input)
+        scale_to = args.scale_to
+    printer = get_printer(args.printer, yarn_diameter=args.yarn_diameter, gap=args.gap)
+    stage_options = {
+        stage.name: options_from_args(stage.options_type, args, dest_prefix=f"{stage.name}_")
+        for stage in STAGES
+    }
+    return RunConfig(input_path=input_path, output_dir=Path(args.output), until=args.until,
+                     units=args.units or "mm", scale_to=scale_to, printer=printer,
+                     stitch_size=args.stitch_size, stitches=args.stitches, seed=args.seed,
+                     stage_options=stage_options)
+
+
+def _demo_model() -> Path:
+    from importlib.resources import files
+    return Path(str(files("knitfab") / "data" / "spot.obj"))
+
+
+def _positive(kind):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not value > 0 or value == float("inf"):
+            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        return value
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _non_negative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
+    return value
+
+
+class _Formatter(logging.Formatter):
+    def format(self, record: logging.LogRecord) -> str:
+        level = "" if record.levelno == logging.INFO else record.levelname.lower() + ": "
+        return f"knitfab: {level}{record.getMessage()}"
+
+
+def _setup_logging(verbose: int, quiet: bool) -> None:
+    level = logging.ERROR if quiet else (logging.WARNING, logging.INFO, logging.DEBUG)[min(verbose, 2)]
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_Formatter())
+    for name in ("knitfab", "pipeline", "printprep"):
+        logger = logging.getLogger(name)
+        logger.handlers[:] = [handler]
+        logger.setLevel(level)
+        logger.propagate = False
+
+
+def _progress_display(quiet: bool):
+    if quiet or not sys.stderr.isatty():
+        return None
+    from pipeline.progress import TerminalProgress
+    return TerminalProgress(sys.stderr)
+
+
+def _close(progress) -> None:
+    if progress is not None:
+        progress.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

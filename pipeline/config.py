@@ -1,0 +1,236 @@
+"""What a run is asked to do, and how the stitch size follows from it.
+
+:class:`RunConfig` holds every parameter of a run; :func:`plan_stitches`
+turns the stitch size options and the loaded model into the stitch size and
+checks that every component is large enough to knit. :func:`add_option_flags`
+and :func:`options_from_args` generate command-line flags from a stage's
+options dataclass, so that flags and fields never drift apart.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import inspect
+import math
+import re
+import typing
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+
+from knitfab.errors import InvalidInputError
+from printprep.printers import PrinterProfile, get_printer
+
+#: A component must hold at least this many stitches to be knitted.
+MIN_STITCHES_PER_COMPONENT = 20
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every parameter of one run.
+
+    Attributes
+    ----------
+    input_path : Path
+        The mesh file.
+    output_dir : Path
+        Folder for the outputs (created when needed).
+    until : str
+        Last stage to run.
+    units : str
+        Units of the input's coordinates (``mm``, ``cm``, ``m``, ``in``).
+    scale_to : float or None
+        Longest bounding-box side after scaling, in mm.
+    printer : PrinterProfile
+        Printer profile, overrides applied.
+    stitch_size : float or None
+        Stitch width in mm; None: from ``stitches`` or the printer profile.
+    stitches : int or None
+        Target number of stitches over the whole model, instead of ``stitch_size``.
+    seed : int
+        Seed of every random choice; the same seed gives the same output.
+    stage_options : dict
+        Options dataclass of each stage by stage name; fields the run
+        derives (the remesh ``target_edge``) are filled in by the runner.
+    """
+
+    input_path: Path
+    output_dir: Path
+    until: str
+    units: str = "mm"
+    scale_to: float | None = None
+    printer: PrinterProfile = field(default_factory=get_printer)
+    stitch_size: float | None = None
+    stitches: int | None = None
+    seed: int = 0
+    stage_options: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class StitchPlan:
+    """The stitch size of a run and where it came from.
+
+    Attributes
+    ----------
+    stitch_size : float
+        Stitch width in mm.
+    source : str
+        ``"--stitch-size"``, ``"--stitches"`` or ``"printer <name>"``.
+    """
+
+    stitch_size: float
+    source: str
+
+
+def plan_stitches(config: RunConfig, components, *, source: str, extent: float) -> StitchPlan:
+    """Choose the stitch size and check that every component can be knitted.
+
+    Parameters
+    ----------
+    config : RunConfig
+        The run's options (``stitch_size``, ``stitches``, ``printer``).
+    components : sequence of TriMesh
+        The model's connected components, in mm.
+    source : str
+        Name of the input file, for messages.
+    extent : float
+        Longest bounding-box side of the whole model in mm.
+
+    Returns
+    -------
+    StitchPlan
+        ``--stitch-size`` if given; else ``sqrt(total area / stitches)`` when
+        ``--stitches`` is given; else the printer profile's default.
+
+    Raises
+    ------
+    InvalidInputError
+        A component would hold fewer than ``MIN_STITCHES_PER_COMPONENT``
+        stitches; the message names the smallest one and the ``--scale-to``,
+        ``--stitch-size`` (or ``--stitches``) that would work.
+    """
+    areas = [c.area() for c in components]
+    if config.stitch_size is not None:
+        plan = StitchPlan(float(config.stitch_size), "--stitch-size")
+    elif config.stitches is not None:
+        plan = StitchPlan(math.sqrt(sum(areas) / config.stitches), "--stitches")
+    else:
+        plan = StitchPlan(config.printer.default_stitch_size, f"printer {config.printer.name}")
+    s = plan.stitch_size
+    capacity = [a / s**2 for a in areas]
+    small = [i for i, k in enumerate(capacity) if k < MIN_STITCHES_PER_COMPONENT]
+    if not small:
+        return plan
+    worst = min(small, key=lambda i: capacity[i])
+    n = len(components)
+    vertices = components[worst].vertices
+    centre = 0.5 * (vertices.min(axis=0) + vertices.max(axis=0))
+    what = ("the model" if n == 1 else
+            f"{len(small)} of {n} components are too small to knit; the smallest, component {worst + 1}")
+    grow = math.sqrt(MIN_STITCHES_PER_COMPONENT / capacity[worst])
+    if plan.source == "--stitches":
+        fix = f"use --stitches {math.ceil(_round_up(config.stitches * grow**2))} or more"
+    else:
+        fix = (f"use --scale-to {_round_up(extent * grow):g} or more, or --stitch-size "
+               f"{_round_down(s / grow):g} or less")
+    if n > 1:
+        fix += " (or remove that part)"
+    centre_text = ", ".join(f"{x:.4g}" for x in centre)
+    raise InvalidInputError(
+        f"{source}: {what} (area {areas[worst]:.4g} mm^2, centred at ({centre_text})) would hold only "
+        f"{capacity[worst]:.1f} stitches of {s:.3g} mm (at least {MIN_STITCHES_PER_COMPONENT} needed): {fix}")
+
+
+def _round_up(x: float) -> float:
+    """Round up to two significant digits."""
+    step = 10.0 ** (math.floor(math.log10(x)) - 1)
+    return float(f"{math.ceil(x / step * (1 - 1e-12)) * step:.2g}")
+
+
+def _round_down(x: float) -> float:
+    """Round down to two significant digits."""
+    step = 10.0 ** (math.floor(math.log10(x)) - 1)
+    return float(f"{math.floor(x / step * (1 + 1e-12)) * step:.2g}")
+
+
+# --------------------------------------------------------------------------- options dataclass <-> flags
+
+def add_option_flags(parser, options_type, *, dest_prefix: str, exclude=()) -> None:
+    """Add one flag per field of an options dataclass.
+
+    ``--field-name`` for each field (booleans get ``--name/--no-name``; Enums
+    get their values as choices); help text from the class's numpydoc
+    ``Attributes`` section, default from the field's default.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser or argument group
+    options_type : dataclass type
+    dest_prefix : str
+        Prefix of the argparse destinations (``"remesh_"``), so that stages
+        can share field names.
+    exclude : iterable of str
+        Fields the run sets itself.
+    """
+    docs = _field_docs(options_type)
+    hints = typing.get_type_hints(options_type)
+    for f in dataclasses.fields(options_type):
+        if f.name in exclude:
+            continue
+        kind = hints[f.name]
+        flag = "--" + f.name.replace("_", "-")
+        kwargs = dict(dest=dest_prefix + f.name, default=f.default, help=docs.get(f.name, ""))
+        if kind is bool:
+            kwargs["help"] += f" (default: {flag if f.default else '--no-' + flag[2:]})"
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, **kwargs)
+            continue
+        kwargs["help"] += " (default: %(default)s)"
+        if isinstance(kind, type) and issubclass(kind, Enum):
+            metavar = "{" + ",".join(e.value for e in kind) + "}"
+            parser.add_argument(flag, type=kind, choices=list(kind), metavar=metavar, **kwargs)
+        elif kind in (int, float, str):
+            parser.add_argument(flag, type=_finite if kind is float else kind, metavar=kind.__name__.upper(),
+                                **kwargs)
+        else:
+            raise TypeError(f"{options_type.__name__}.{f.name}: no command-line flag for type {kind}")
+
+
+def options_from_args(options_type, args: argparse.Namespace, *, dest_prefix: str, **fixed):
+    """Build an options dataclass from parsed flags (see :func:`add_option_flags`).
+
+    Fields absent from ``args`` (excluded from the flags) take ``fixed`` values
+    or their defaults.
+    """
+    values = {}
+    for f in dataclasses.fields(options_type):
+        if f.name in fixed:
+            values[f.name] = fixed[f.name]
+        elif hasattr(args, dest_prefix + f.name):
+            values[f.name] = getattr(args, dest_prefix + f.name)
+    return options_type(**values)
+
+
+def _finite(text: str) -> float:
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(text)
+    return value
+
+
+def _field_docs(options_type) -> dict[str, str]:
+    """Field descriptions from a numpydoc ``Attributes`` section, one line each."""
+    doc = inspect.cleandoc(options_type.__doc__ or "")
+    match = re.search(r"^Attributes\n-+\n(.*?)(?:\n\S[^\n]*\n-+\n|\Z)", doc, re.S | re.M)
+    if not match:
+        return {}
+    docs: dict[str, str] = {}
+    name = None
+    for line in match.group(1).splitlines():
+        head = re.match(r"^(\w+)\s*:", line)
+        if head:
+            name = head.group(1)
+            docs[name] = ""
+        elif name and line.strip():
+            docs[name] = (docs[name] + " " + line.strip()).strip()
+    return docs

@@ -1,0 +1,191 @@
+"""Run the stages of a :class:`~pipeline.config.RunConfig` and keep the books.
+
+Load and validate the input, choose the stitch size, run each stage up to
+``config.until`` (the remesh stage remeshes each component on its own), write
+each stage's files atomically into the output folder and finish with
+``run.json`` (docs/formats.md). A run that fails before writing anything
+leaves the output folder as it was; one that fails after a stage wrote its
+files records the failure in ``run.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import platform
+import time
+from dataclasses import dataclass
+from enum import Enum
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+import knitfab
+from knitfab.errors import InvalidInputError, KnitfabError
+from pipeline.artifacts import atomic_write, format_json
+from pipeline.config import RunConfig, plan_stitches
+from pipeline.loading import load_mesh
+from pipeline.stages import StageContext, stages_until
+
+log = logging.getLogger(__name__)
+
+RUN_FILE = "run.json"
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What a finished run produced.
+
+    Attributes
+    ----------
+    output_dir : Path
+        The output folder.
+    outputs : tuple of Path
+        Files written, run.json last.
+    info : dict
+        The contents of run.json.
+    """
+
+    output_dir: Path
+    outputs: tuple[Path, ...]
+    info: dict
+
+
+def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -> RunSummary:
+    """Run the pipeline up to ``config.until``.
+
+    Parameters
+    ----------
+    config : RunConfig
+        What to run.
+    progress : callable, optional
+        ``progress(fraction, message)``, fraction in [0, 1] within each stage;
+        messages start with the stage name.
+    command : list of str, optional
+        The command line, recorded in run.json.
+
+    Returns
+    -------
+    RunSummary
+
+    Raises
+    ------
+    InvalidInputError
+        Bad input file or options (nothing is written).
+    StageError
+        A stage failed.
+    """
+    started = time.perf_counter()
+    stages = stages_until(config.until)
+    seconds: dict[str, float] = {}
+
+    t = time.perf_counter()
+    loaded = load_mesh(config.input_path, units=config.units, scale_to=config.scale_to)
+    seconds["load"] = time.perf_counter() - t
+    source = str(loaded.path)
+    for warning in loaded.warnings:
+        log.warning("%s: %s", source, warning)
+    lo, hi = loaded.mesh.vertices.min(axis=0), loaded.mesh.vertices.max(axis=0)
+    plan = plan_stitches(config, loaded.components, source=source, extent=float(np.max(hi - lo)))
+    log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
+             plan.stitch_size, plan.source)
+    _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
+
+    info = {
+        "format": "knitfab-run",
+        "version": 1,
+        "status": "running",
+        "command": command,
+        "versions": _versions(),
+        "input": {
+            "path": str(loaded.path.resolve()), "format": loaded.format.value, "file_size": loaded.file_size,
+            "sha256": loaded.sha256, "units": loaded.units.value, "scale_to": loaded.scale_to,
+            "scale": loaded.scale, "file_vertices": loaded.file_vertices, "file_faces": loaded.file_faces,
+        },
+        "parameters": {
+            "until": config.until, "stages": [s.name for s in stages],
+            "printer": _plain(config.printer), "stitch_size": plan.stitch_size,
+            "stitch_size_source": plan.source, "stitches": config.stitches, "seed": config.seed,
+        },
+        "seconds": seconds,
+        "counts": {"input": {
+            "vertices": loaded.mesh.n_vertices, "faces": loaded.mesh.n_faces,
+            "components": len(loaded.components), "area_mm2": loaded.mesh.area(),
+            "bounding_box_mm": (hi - lo).tolist(),
+        }},
+        "warnings": list(loaded.warnings),
+        "stats": {},
+        "outputs": [],
+    }
+    written: list[Path] = []
+    results: dict = {}
+    try:
+        for stage in stages:
+            options = stage.derive(config.stage_options.get(stage.name) or stage.options_type(), plan)
+            info["parameters"][stage.name] = _plain(options)
+            stage_progress = None
+            if progress is not None:
+                def stage_progress(fraction, message, _name=stage.name):
+                    progress(fraction, f"{_name}: {message}")
+            t = time.perf_counter()
+            output = stage.run(StageContext(loaded, options, config.seed, stage_progress, results,
+                                            knitfab.__version__))
+            seconds[stage.name] = time.perf_counter() - t
+            results[stage.name] = output.value
+            info["counts"][stage.name] = output.counts
+            info["stats"][stage.name] = output.stats
+            for name, data in output.files.items():
+                written.append(_write(config.output_dir, name, data))
+                info["outputs"].append(name)
+            log.info("%s: %s done in %.2f s", source, stage.name, seconds[stage.name])
+    except BaseException as exc:
+        if written:  # what was written must not pass for a complete run
+            info["status"] = "failed"
+            info["error"] = str(exc) or type(exc).__name__
+            seconds["total"] = time.perf_counter() - started
+            _write(config.output_dir, RUN_FILE, format_json(info))
+        raise
+    info["status"] = "ok"
+    info["outputs"].append(RUN_FILE)
+    seconds["total"] = time.perf_counter() - started
+    written.append(_write(config.output_dir, RUN_FILE, format_json(info)))
+    return RunSummary(config.output_dir, tuple(written), info)
+
+
+def _write(output_dir: Path, name: str, data) -> Path:
+    try:
+        output_dir.mkdir(parents=True, exist_ok=True)
+        return atomic_write(output_dir / name, data)
+    except OSError as exc:
+        raise KnitfabError(f"{output_dir / name}: cannot write the file ({exc.strerror or exc})") from None
+
+
+def _check_output_dir(output_dir: Path, input_path: Path, names: list[str]) -> None:
+    if output_dir.exists() and not output_dir.is_dir():
+        raise InvalidInputError(f"{output_dir}: the output folder is a file; choose another -o")
+    for name in names + [RUN_FILE]:
+        target = output_dir / name
+        if target.exists() and target.resolve() == input_path.resolve():
+            raise InvalidInputError(f"{input_path}: the output {name} would overwrite the input; "
+                                    f"choose another -o folder")
+    probe = output_dir
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InvalidInputError(f"{output_dir}: cannot create the output folder ({probe} is a file)")
+
+
+def _versions() -> dict[str, str]:
+    versions = {"python": platform.python_version(), "knitfab": knitfab.__version__}
+    for package in ("numpy", "scipy"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = None
+    return versions
+
+
+def _plain(options) -> dict:
+    """A dataclass as a JSON-ready dict (Enums by value)."""
+    return {k: (v.value if isinstance(v, Enum) else v) for k, v in dataclasses.asdict(options).items()}

@@ -1,0 +1,184 @@
+"""The stage registry: the stages that exist, in pipeline order.
+
+Each :class:`Stage` names its options dataclass (the command-line flags are
+generated from it), the fields the run derives itself, its output files and
+the function that computes them. Stage functions compute; the runner writes
+the files they return (atomically) and keeps the books in run.json. Only
+stages listed here can be asked for (``--until``) or get a subcommand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from knitfab.errors import KnitfabError, StageError
+from knitfab.mesh import PolyMesh
+from knitfab.remesh.options import RemeshOptions
+from pipeline.artifacts import format_obj
+from pipeline.config import StitchPlan
+
+
+@dataclass
+class StageContext:
+    """What a stage function gets.
+
+    Attributes
+    ----------
+    loaded : LoadedInput
+        The input model (mm) and its components.
+    options : dataclass
+        The stage's options, derived fields filled in.
+    seed : int
+        The run's seed.
+    progress : callable or None
+        ``progress(fraction, message)`` for this stage, fraction in [0, 1].
+    results : dict
+        Values of the stages that ran before, by stage name.
+    version : str
+        knitfab's version, for file headers.
+    """
+
+    loaded: object
+    options: object
+    seed: int
+    progress: Callable[[float, str], None] | None
+    results: dict
+    version: str
+
+
+@dataclass
+class StageOutput:
+    """What a stage function returns.
+
+    Attributes
+    ----------
+    value : object
+        The in-memory result, for the stages after it.
+    files : dict
+        Output file name -> contents (str or bytes).
+    counts : dict
+        Counts for run.json (``vertices``, ``faces``, ...).
+    stats : object
+        JSON-serialisable details for run.json (per component).
+    """
+
+    value: object
+    files: dict
+    counts: dict
+    stats: object
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One pipeline stage.
+
+    Attributes
+    ----------
+    name : str
+        Stage name (subcommand, ``--until`` value, run.json key).
+    summary : str
+        One line for ``--help``.
+    options_type : type
+        Its options dataclass.
+    derived : tuple of str
+        Option fields the run sets (no flag is generated for them).
+    outputs : tuple of str
+        Names of the files it writes into the output folder.
+    derive : callable
+        ``derive(options, plan) -> options`` fills in the derived fields.
+    run : callable
+        ``run(context) -> StageOutput``.
+    """
+
+    name: str
+    summary: str
+    options_type: type
+    derived: tuple[str, ...]
+    outputs: tuple[str, ...]
+    derive: Callable[[object, StitchPlan], object]
+    run: Callable[[StageContext], StageOutput]
+
+
+def _remesh_target(options: RemeshOptions, plan: StitchPlan) -> RemeshOptions:
+    # every remesh face becomes 2 x 2 stitches
+    return replace(options, target_edge=2.0 * plan.stitch_size)
+
+
+def _run_remesh(context: StageContext) -> StageOutput:
+    """Remesh each component on its own and concatenate the results."""
+    import knitfab.remesh  # looked up at call time, so tests can substitute it
+
+    components = context.loaded.components
+    weights = np.array([c.n_faces for c in components], dtype=np.float64)
+    starts = np.r_[0.0, np.cumsum(weights)[:-1]] / weights.sum()
+    meshes, stats = [], []
+    for i, component in enumerate(components):
+        label = f"component {i + 1} of {len(components)}"
+        progress = None
+        if context.progress is not None:
+            def progress(fraction, message, _start=starts[i], _span=weights[i] / weights.sum(), _label=label):
+                context.progress(_start + _span * min(max(float(fraction), 0.0), 1.0), f"{_label}: {message}")
+        try:
+            result = knitfab.remesh.remesh(component, context.options, seed=context.seed, progress=progress)
+        except StageError as exc:
+            raise StageError(exc.stage, f"{label}: {exc.detail}", source=str(context.loaded.path)) from exc
+        except KnitfabError:
+            raise
+        except Exception as exc:  # a bug in the remesher: still one line, the traceback with --debug
+            raise StageError("remesh", f"{label}: unexpected {type(exc).__name__}: {exc} (this is a bug; "
+                                       f"please report it with the output of --debug)",
+                             source=str(context.loaded.path)) from exc
+        _check_remesh_result(result.mesh, label, str(context.loaded.path))
+        meshes.append(result.mesh)
+        stats.append(dict(result.stats))
+    mesh = concatenate(meshes)
+    sizes = mesh.face_sizes()
+    counts = {"vertices": mesh.n_vertices, "faces": mesh.n_faces,
+              "triangles": int(np.sum(sizes == 3)), "quads": int(np.sum(sizes == 4))}
+    header = [f"knitfab {context.version} remesh.obj: quad-dominant remesh (triangles and quads), units mm",
+              f"{counts['vertices']} vertices, {counts['faces']} faces ({counts['quads']} quads, "
+              f"{counts['triangles']} triangles), {len(components)} component{'s' if len(components) != 1 else ''}, "
+              f"target edge {context.options.target_edge:.6g} mm"]
+    return StageOutput(mesh, {"remesh.obj": format_obj(mesh, header)}, counts, stats)
+
+
+def _check_remesh_result(mesh: PolyMesh, label: str, source: str) -> None:
+    """Hold the remesher to its contract: a non-empty mesh of triangles and quads."""
+    if mesh.n_faces == 0:
+        raise StageError("remesh", f"{label}: the remesher returned no faces", source=source)
+    sizes = mesh.face_sizes()
+    other = (sizes != 3) & (sizes != 4)
+    if other.any():
+        raise StageError("remesh", f"{label}: the remesher returned {int(other.sum())} faces that are neither "
+                                   f"triangles nor quads (e.g. one with {int(sizes[other][0])} corners)",
+                         source=source)
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise StageError("remesh", f"{label}: the remesher returned NaN or infinite positions", source=source)
+
+
+def concatenate(meshes: list[PolyMesh]) -> PolyMesh:
+    """One PolyMesh holding ``meshes`` one after another (indices shifted)."""
+    vertex_start = np.cumsum([0] + [m.n_vertices for m in meshes])
+    corner_start = np.cumsum([0] + [len(m.face_vertices) for m in meshes])
+    vertices = np.concatenate([m.vertices for m in meshes])
+    corners = np.concatenate([m.face_vertices + vertex_start[i] for i, m in enumerate(meshes)])
+    offsets = np.concatenate([[0]] + [m.face_offsets[1:] + corner_start[i] for i, m in enumerate(meshes)])
+    return PolyMesh(vertices, offsets, corners)
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage(name="remesh",
+          summary="field-aligned quad-dominant remesh of the input (remesh.obj)",
+          options_type=RemeshOptions, derived=("target_edge",), outputs=("remesh.obj",),
+          derive=_remesh_target, run=_run_remesh),
+)
+
+STAGE_NAMES: tuple[str, ...] = tuple(s.name for s in STAGES)
+
+
+def stages_until(name: str) -> tuple[Stage, ...]:
+    """The stages from the first up to and including ``name``."""
+    return STAGES[:STAGE_NAMES.index(name) + 1]

@@ -1,0 +1,534 @@
+import dataclasses
+import hashlib
+import json
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import knitfab.remesh
+from knitfab.errors import StageError
+from knitfab.mesh import PolyMesh
+from knitfab.remesh.options import RemeshOptions, RemeshResult
+from pipeline.cli import build_parser, main
+from pipeline.loading import parse_obj
+
+REPO = Path(__file__).resolve().parents[2]
+HEAVY = ("trimesh", "open3d", "warp", "manifold3d", "build123d")
+
+
+def cli(capsys, *args):
+    code = main([str(a) for a in args])
+    captured = capsys.readouterr()
+    return SimpleNamespace(code=code, out=captured.out, err=captured.err)
+
+
+@pytest.fixture
+def fake_remesh(monkeypatch):
+    """Replace the remesher by one that returns its input triangles; records the calls."""
+    calls = []
+
+    def remesh(mesh, options, *, seed=0, progress=None):
+        calls.append(SimpleNamespace(mesh=mesh, options=options, seed=seed))
+        if progress is not None:
+            progress(0.5, "halfway")
+        return RemeshResult(mesh.as_poly(), {"fake": True, "input_faces": mesh.n_faces})
+
+    monkeypatch.setattr(knitfab.remesh, "remesh", remesh)
+    return calls
+
+
+def one_error_line(result, pattern):
+    assert result.code == 1
+    lines = result.err.strip().splitlines()
+    assert len(lines) == 1, result.err
+    assert re.match(pattern, lines[0]), lines[0]
+
+
+# --------------------------------------------------------------------------- commands and flags
+
+def test_help_lists_exactly_the_existing_commands(capsys):
+    result = cli(capsys, "--help")
+    assert result.code == 0
+    commands = re.findall(r"^    (\w+) ", result.out, re.M)
+    assert commands == ["knit", "remesh", "demo"]
+    assert list(build_parser()._subparsers._group_actions[0].choices) == commands
+    for absent in ("check", "print", "glove", "batch", "stitchmesh", "yarn", "relax"):
+        assert cli(capsys, absent, "x.obj", "-o", "out").code == 2
+
+
+def test_until_accepts_only_existing_stages(capsys, tmp_path):
+    result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "stitchmesh")
+    assert result.code == 2
+    assert re.search(r"invalid choice: 'stitchmesh' \(choose from '?remesh'?\)", result.err)
+
+
+def test_no_command_is_a_usage_error(capsys):
+    assert cli(capsys).code == 2
+
+
+@pytest.mark.parametrize("args", [
+    ["--stitch-size", "-1"], ["--stitch-size", "nan"], ["--stitches", "0"], ["--scale-to", "inf"],
+    ["--seed", "-2"], ["--stitch-size", "3", "--stitches", "100"], ["-q", "-v"], ["--units", "ft"],
+    ["--printer", "sla"], ["--orientation-iterations", "many"],
+])
+def test_bad_option_values_are_usage_errors(capsys, tmp_path, args):
+    assert cli(capsys, "knit", "x.obj", "-o", tmp_path, *args).code == 2
+
+
+def test_remesh_flags_are_generated_from_the_options_dataclass():
+    parser = build_parser()
+    knit = parser._subparsers._group_actions[0].choices["knit"]
+    flags = {o for a in knit._actions for o in a.option_strings}
+    for field in dataclasses.fields(RemeshOptions):
+        flag = "--" + field.name.replace("_", "-")
+        assert (flag in flags) == (field.name != "target_edge"), flag
+    defaults = parser.parse_args(["knit", "x.obj", "-o", "out"])
+    for field in dataclasses.fields(RemeshOptions):
+        if field.name != "target_edge":
+            assert getattr(defaults, "remesh_" + field.name) == field.default
+
+
+def test_remesh_flags_reach_the_remesher(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    path = obj_file(shapes.sphere(2, radius=40))
+    result = cli(capsys, "remesh", path, "-o", tmp_path / "out", "--extrinsic", "--no-align-boundaries",
+                     "--orientation-iterations", "3", "--position-iterations", "5", "--seed", "7")
+    assert result.code == 0, result.err
+    (call,) = fake_remesh
+    assert call.options == RemeshOptions(target_edge=2 * 9.6, extrinsic=True, align_boundaries=False,
+                                         orientation_iterations=3, position_iterations=5)
+    assert call.seed == 7
+
+
+# --------------------------------------------------------------------------- stitch size
+
+@pytest.mark.parametrize("args, stitch_size", [
+    ([], 4 * (2.0 + 0.4)),
+    (["--printer", "sls-pa12"], 4 * (1.5 + 0.6)),
+    (["--printer", "fdm-tpu", "--gap", "0.8"], 4 * (2.4 + 0.8)),
+    (["--yarn-diameter", "3"], 4 * (3 + 0.4)),
+    (["--stitch-size", "5"], 5.0),
+])
+def test_stitch_size_and_target_edge(capsys, tmp_path, shapes, obj_file, fake_remesh, args, stitch_size):
+    path = obj_file(shapes.sphere(2, radius=40))
+    result = cli(capsys, "knit", path, "-o", tmp_path / "out", *args)
+    assert result.code == 0, result.err
+    assert fake_remesh[0].options.target_edge == pytest.approx(2 * stitch_size)
+    run = json.loads((tmp_path / "out" / "run.json").read_text())
+    assert run["parameters"]["stitch_size"] == pytest.approx(stitch_size)
+    assert run["parameters"]["remesh"]["target_edge"] == pytest.approx(2 * stitch_size)
+
+
+def test_stitches_sets_the_stitch_size_from_the_area(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    path = obj_file(shapes.torus())
+    result = cli(capsys, "knit", path, "-o", tmp_path, "--stitches", "400")
+    assert result.code == 0, result.err
+    run = json.loads((tmp_path / "run.json").read_text())
+    area = run["counts"]["input"]["area_mm2"]
+    assert run["parameters"]["stitch_size"] == pytest.approx(math.sqrt(area / 400))
+    assert run["parameters"]["stitch_size_source"] == "--stitches"
+
+
+def test_yarn_diameter_under_the_minimum(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    path = obj_file(shapes.sphere(2, radius=40))
+    result = cli(capsys, "knit", path, "-o", tmp_path / "out", "--yarn-diameter", "1.2")
+    one_error_line(result, r"^knitfab: error: --yarn-diameter 1\.2 mm is under the fdm-pla minimum of 1\.6 mm")
+    assert not (tmp_path / "out").exists()
+
+
+def test_model_too_small_for_the_stitch_size_says_which_scale_works(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    path = obj_file(shapes.sphere(2, radius=10))
+    result = cli(capsys, "knit", path, "-o", tmp_path / "out")
+    one_error_line(result, rf"^knitfab: error: {re.escape(str(path))}: the model \(area [\d.]+ mm\^2, centred at "
+                           r"\(.*\)\) would hold only [\d.]+ stitches of 9\.6 mm \(at least 20 needed\): "
+                           r"use --scale-to [\d.]+ or more, or --stitch-size [\d.]+ or less$")
+    scale_to, stitch_size = re.search(r"--scale-to ([\d.]+) .* --stitch-size ([\d.]+)", result.err).groups()
+    assert cli(capsys, "knit", path, "-o", tmp_path / "a", "--scale-to", scale_to).code == 0
+    assert cli(capsys, "knit", path, "-o", tmp_path / "b", "--stitch-size", stitch_size).code == 0
+    assert not (tmp_path / "out").exists()
+
+
+def test_small_component_is_named(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    big = shapes.sphere(2, radius=60)
+    small = shapes.sphere(1, radius=2, center=(200, 0, 0))
+    path = obj_file(shapes.merge(big, small))
+    result = cli(capsys, "knit", path, "-o", tmp_path)
+    one_error_line(result, r".*: 1 of 2 components are too small to knit; the smallest, component 2 \(area "
+                           r".*centred at \(200, .*\(or remove that part\)$")
+
+
+def test_too_few_stitches_suggests_more_stitches(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    path = obj_file(shapes.merge(shapes.sphere(2, radius=60), shapes.sphere(1, radius=6, center=(200, 0, 0))))
+    result = cli(capsys, "knit", path, "-o", tmp_path, "--stitches", "300")
+    one_error_line(result, r".*use --stitches \d+ or more \(or remove that part\)$")
+    needed = re.search(r"--stitches (\d+)", result.err).group(1)
+    assert cli(capsys, "knit", path, "-o", tmp_path, "--stitches", needed).code == 0
+
+
+# --------------------------------------------------------------------------- bad inputs: one line, exit 1
+
+def test_missing_file(capsys, tmp_path):
+    result = cli(capsys, "knit", tmp_path / "gone.obj", "-o", tmp_path / "out")
+    one_error_line(result, r"^knitfab: error: .*gone\.obj: no such file$")
+
+
+def test_folder_as_input(capsys, tmp_path):
+    (tmp_path / "dir.obj").mkdir()
+    one_error_line(cli(capsys, "knit", tmp_path / "dir.obj", "-o", tmp_path / "out"),
+                   r"^knitfab: error: .*dir\.obj: is a folder, not a mesh file$")
+
+
+def test_unreadable_file(capsys, tmp_path, shapes, obj_file, monkeypatch):
+    path = obj_file(shapes.sphere(1))
+    monkeypatch.setattr(Path, "read_bytes", lambda self: (_ for _ in ()).throw(PermissionError(13, "denied")))
+    one_error_line(cli(capsys, "knit", path, "-o", tmp_path / "out"),
+                   r"^knitfab: error: .*mesh\.obj: cannot read the file \(permission denied\)$")
+
+
+def test_unknown_format(capsys, tmp_path):
+    (tmp_path / "m.3ds").write_bytes(b"\x4d\x4d")
+    one_error_line(cli(capsys, "knit", tmp_path / "m.3ds", "-o", tmp_path / "out"),
+                   r"^knitfab: error: .*m\.3ds: unknown mesh format '\.3ds'; knitfab reads \.obj, \.off")
+
+
+@pytest.mark.parametrize("name, text, message", [
+    ("points.obj", "v 0 0 0\nv 1 0 0\n", r"no faces \(read 2 vertices and no face\)$"),
+    ("nan.obj", "v 0 0 0\nv 1 nan 0\nv 0 1 0\nf 1 2 3\n",
+     r"1 vertex has NaN or infinite coordinates, e\.g\. vertex 2 "),
+    ("flat.obj", "v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\n", r"the surface has zero area"),
+])
+def test_bad_file_contents(capsys, tmp_path, name, text, message):
+    (tmp_path / name).write_text(text)
+    one_error_line(cli(capsys, "knit", tmp_path / name, "-o", tmp_path / "out"),
+                   rf"^knitfab: error: {re.escape(str(tmp_path / name))}: {message}")
+
+
+@pytest.mark.parametrize("name, message", [
+    ("fins", r"1 non-manifold edge \(shared by 3 or more faces\), e\.g\. the edge from \(0, 0, 0\) to \(0, 0, 10\)"),
+    ("hourglass", r"1 non-manifold vertex \(parts of the surface touch only at a point\), e\.g\. at \(10, 10, 10\)"),
+    ("moebius", r"the surface is not orientable \(like a Moebius strip\)"),
+])
+def test_invalid_surfaces(capsys, tmp_path, shapes, obj_file, name, message):
+    path = obj_file(getattr(shapes, name)(), f"{name}.obj")
+    result = cli(capsys, "knit", path, "-o", tmp_path / "out")
+    one_error_line(result, rf"^knitfab: error: {re.escape(str(path))}: {message}")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.models
+@pytest.mark.parametrize("name, message", [
+    ("triple_vierbein.obj", r"20 non-manifold edges \(shared by 3 or more faces\)"),
+    ("hourglass_ico.obj", r"1 non-manifold vertex \(parts of the surface touch only at a point\)"),
+    ("moebius.obj", r"the surface is not orientable \(like a Moebius strip\)"),
+])
+def test_invalid_models(capsys, tmp_path, models_dir, name, message):
+    result = cli(capsys, "knit", models_dir / name, "-o", tmp_path / "out")
+    one_error_line(result, rf"^knitfab: error: {re.escape(str(models_dir / name))}: {message}")
+
+
+def test_debug_shows_the_traceback(capsys, tmp_path):
+    result = cli(capsys, "knit", tmp_path / "gone.obj", "-o", tmp_path / "out", "--debug")
+    assert result.code == 1
+    assert "Traceback (most recent call last)" in result.err
+    assert result.err.strip().splitlines()[-1].endswith("gone.obj: no such file")
+
+
+def test_output_folder_is_a_file(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    path = obj_file(shapes.sphere(2, radius=40))
+    (tmp_path / "taken").write_text("x")
+    one_error_line(cli(capsys, "knit", path, "-o", tmp_path / "taken"),
+                   r"^knitfab: error: .*taken: the output folder is a file; choose another -o$")
+
+
+def test_output_never_overwrites_the_input(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    path = obj_file(shapes.sphere(2, radius=40), "remesh.obj")
+    before = path.read_bytes()
+    one_error_line(cli(capsys, "remesh", path, "-o", tmp_path),
+                   r"^knitfab: error: .*remesh\.obj: the output remesh\.obj would overwrite the input")
+    assert path.read_bytes() == before
+
+
+# --------------------------------------------------------------------------- outputs
+
+def test_knit_writes_remesh_obj_and_run_json(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    vertices, faces = shapes.sphere(2, radius=4)
+    path = obj_file((vertices, faces))
+    out = tmp_path / "out"
+    result = cli(capsys, "knit", path, "-o", out, "--units", "cm")
+    assert result.code == 0, result.err
+    assert result.out.splitlines()[:2] == [f"wrote {out / 'remesh.obj'}", f"wrote {out / 'run.json'}"]
+    assert sorted(p.name for p in out.iterdir()) == ["remesh.obj", "run.json"]
+
+    text = (out / "remesh.obj").read_text()
+    assert text.startswith("# knitfab 0.1.0 remesh.obj")
+    poly = parse_obj(text.encode(), source="remesh.obj")
+    np.testing.assert_allclose(poly.vertices, vertices * 10, rtol=1e-8)
+    assert poly.faces() == faces.tolist()
+
+    run = json.loads((out / "run.json").read_text())
+    assert run["format"] == "knitfab-run" and run["status"] == "ok"
+    assert run["input"]["path"] == str(path.resolve())
+    assert run["input"]["file_size"] == path.stat().st_size
+    assert run["input"]["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert (run["input"]["units"], run["input"]["scale"], run["input"]["scale_to"]) == ("cm", 10.0, None)
+    assert set(run["versions"]) == {"python", "knitfab", "numpy", "scipy"}
+    assert run["versions"]["numpy"] == np.__version__
+    assert run["parameters"]["seed"] == 0 and run["parameters"]["printer"]["name"] == "fdm-pla"
+    assert set(run["seconds"]) == {"load", "remesh", "total"}
+    assert run["counts"]["input"] == {"vertices": 162, "faces": 320, "components": 1,
+                                      "area_mm2": pytest.approx(run["counts"]["input"]["area_mm2"]),
+                                      "bounding_box_mm": pytest.approx(list(np.ptp(vertices * 10, axis=0)))}
+    assert run["counts"]["remesh"] == {"vertices": 162, "faces": 320, "triangles": 320, "quads": 0}
+    assert run["stats"]["remesh"] == [{"fake": True, "input_faces": 320}]
+    assert run["warnings"] == [] and run["outputs"] == ["remesh.obj", "run.json"]
+
+
+def test_components_are_remeshed_separately_and_concatenated(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    a, b = shapes.sphere(2, radius=40), shapes.torus(major=60, minor=20)
+    path = obj_file(shapes.merge(a, b))
+    assert cli(capsys, "knit", path, "-o", tmp_path).code == 0
+    assert [c.mesh.n_faces for c in fake_remesh] == [len(a[1]), len(b[1])]
+    poly = parse_obj((tmp_path / "remesh.obj").read_bytes(), source="remesh.obj")
+    assert (poly.n_vertices, poly.n_faces) == (len(a[0]) + len(b[0]), len(a[1]) + len(b[1]))
+    assert poly.faces()[len(a[1])] == (b[1][0] + len(a[0])).tolist()
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["counts"]["input"]["components"] == 2 and len(run["stats"]["remesh"]) == 2
+
+
+def test_quads_and_triangles_are_counted_and_written(capsys, tmp_path, shapes, obj_file, monkeypatch):
+    def remesh(mesh, options, *, seed=0, progress=None):
+        v = mesh.vertices[:5]
+        return RemeshResult(PolyMesh.from_faces(v, [[0, 1, 2, 3], [0, 3, 4], [1, 0, 4, 2]]), {})
+    monkeypatch.setattr(knitfab.remesh, "remesh", remesh)
+    assert cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", tmp_path).code == 0
+    lines = [l for l in (tmp_path / "remesh.obj").read_text().splitlines() if l.startswith("f ")]
+    assert lines == ["f 1 2 3 4", "f 1 4 5", "f 2 1 5 3"]
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert run["counts"]["remesh"] == {"vertices": 5, "faces": 3, "triangles": 1, "quads": 2}
+
+
+def test_warnings_go_to_stderr_and_run_json(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    vertices, faces = shapes.sphere(2, radius=40)
+    path = obj_file((vertices, faces[:, ::-1]))
+    result = cli(capsys, "knit", path, "-o", tmp_path)
+    assert result.code == 0
+    assert result.err == f"knitfab: warning: {path}: turned the surface outside-out (closed, normals pointed inward)\n"
+    assert json.loads((tmp_path / "run.json").read_text())["warnings"] == [
+        "turned the surface outside-out (closed, normals pointed inward)"]
+    assert cli(capsys, "knit", path, "-o", tmp_path, "-q").err == ""
+
+
+def test_quiet_prints_nothing(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    result = cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", tmp_path, "-q")
+    assert (result.code, result.out, result.err) == (0, "", "")
+
+
+def test_remesh_command_is_knit_until_remesh(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    path = obj_file(shapes.torus(major=60, minor=20))
+    assert cli(capsys, "remesh", path, "-o", tmp_path / "a").code == 0
+    assert cli(capsys, "knit", path, "-o", tmp_path / "b", "--until", "remesh").code == 0
+    assert (tmp_path / "a" / "remesh.obj").read_bytes() == (tmp_path / "b" / "remesh.obj").read_bytes()
+
+
+def test_input_file_is_not_modified(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    vertices, faces = shapes.sphere(2, radius=40)
+    path = obj_file((vertices, faces[:, ::-1]))
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert cli(capsys, "knit", path, "-o", path.parent).code == 0
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+
+
+def test_progress_reaches_the_display(capsys, tmp_path, shapes, obj_file, fake_remesh, monkeypatch):
+    seen = []
+
+    class Display:
+        def __call__(self, fraction, message):
+            seen.append((fraction, message))
+
+        def close(self):
+            seen.append("closed")
+    monkeypatch.setattr("pipeline.cli._progress_display", lambda quiet: Display())
+    path = obj_file(shapes.merge(shapes.sphere(2, radius=40), shapes.sphere(2, radius=40, center=(200, 0, 0))))
+    assert cli(capsys, "knit", path, "-o", tmp_path).code == 0
+    assert seen == [(0.25, "remesh: component 1 of 2: halfway"), (0.75, "remesh: component 2 of 2: halfway"),
+                    "closed"]
+
+
+def test_terminal_progress_draws_and_clears_one_line():
+    import io
+
+    from pipeline.progress import TerminalProgress
+    stream = io.StringIO()
+    display = TerminalProgress(stream, min_interval=0)
+    display(0.5, "remesh: orientation field")
+    display(1.0, "remesh: done")
+    display.close()
+    text = stream.getvalue()
+    assert text.startswith("\r[##########..........]  50% remesh: orientation field")
+    assert "\r[####################] 100% remesh: done" in text and text.endswith("\r\x1b[K")
+
+
+def test_no_progress_when_stderr_is_not_a_terminal(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    result = cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", tmp_path)
+    assert result.err == ""
+
+
+# --------------------------------------------------------------------------- failures leave no half-written files
+
+def test_failed_remesh_leaves_no_output(capsys, tmp_path, shapes, obj_file, monkeypatch):
+    def remesh(mesh, options, *, seed=0, progress=None):
+        raise StageError("remesh", "the orientation field did not converge")
+    monkeypatch.setattr(knitfab.remesh, "remesh", remesh)
+    path = obj_file(shapes.sphere(2, radius=40))
+    result = cli(capsys, "knit", path, "-o", tmp_path / "out")
+    one_error_line(result, rf"^knitfab: error: {re.escape(str(path))}: remesh: component 1 of 1: the orientation "
+                           r"field did not converge$")
+    assert not (tmp_path / "out").exists() or list((tmp_path / "out").iterdir()) == []
+
+
+def test_remesher_bug_is_one_line_with_the_component(capsys, tmp_path, shapes, obj_file, monkeypatch):
+    monkeypatch.setattr(knitfab.remesh, "remesh", lambda *a, **k: [][1])
+    result = cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", tmp_path / "out")
+    one_error_line(result, r"^knitfab: error: .*: remesh: component 1 of 1: unexpected IndexError: list index out "
+                           r"of range \(this is a bug")
+
+
+def test_remesher_breaking_its_contract_is_refused(capsys, tmp_path, shapes, obj_file, monkeypatch):
+    def remesh(mesh, options, *, seed=0, progress=None):
+        return RemeshResult(PolyMesh.from_faces(mesh.vertices[:5], [[0, 1, 2, 3, 4]]), {})
+    monkeypatch.setattr(knitfab.remesh, "remesh", remesh)
+    result = cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", tmp_path / "out")
+    one_error_line(result, r".*: remesh: component 1 of 1: the remesher returned 1 faces that are neither "
+                           r"triangles nor quads \(e\.g\. one with 5 corners\)$")
+    assert not (tmp_path / "out" / "remesh.obj").exists()
+
+
+def test_interrupted_write_leaves_no_file_under_an_output_name(capsys, tmp_path, shapes, obj_file, fake_remesh,
+                                                                monkeypatch):
+    import os
+    real_replace = os.replace
+
+    def failing_replace(src, dst):
+        if str(dst).endswith("remesh.obj"):
+            raise OSError(28, "No space left on device")
+        return real_replace(src, dst)
+    monkeypatch.setattr(os, "replace", failing_replace)
+    out = tmp_path / "out"
+    result = cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", out)
+    one_error_line(result, r"^knitfab: error: .*remesh\.obj: cannot write the file \(No space left on device\)$")
+    assert list(out.iterdir()) == []
+
+
+def test_earlier_outputs_survive_a_failed_run(capsys, tmp_path, shapes, obj_file, fake_remesh, monkeypatch):
+    path = obj_file(shapes.sphere(2, radius=40))
+    assert cli(capsys, "knit", path, "-o", tmp_path / "out").code == 0
+    before = {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()}
+    monkeypatch.setattr(knitfab.remesh, "remesh", lambda *a, **k: (_ for _ in ()).throw(StageError("remesh", "x")))
+    assert cli(capsys, "knit", path, "-o", tmp_path / "out", "--seed", "3").code == 1
+    assert {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()} == before
+
+
+# --------------------------------------------------------------------------- demo
+
+def test_demo_scales_the_built_in_model(capsys, tmp_path, fake_remesh, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = cli(capsys, "demo", "--until", "remesh")
+    assert result.code == 0, result.err
+    run = json.loads((tmp_path / "knitfab-demo" / "run.json").read_text())
+    assert run["input"]["path"].endswith("knitfab/data/spot.obj")
+    assert run["input"]["scale_to"] == 150.0
+    assert max(run["counts"]["input"]["bounding_box_mm"]) == pytest.approx(150.0)
+
+
+@pytest.mark.parametrize("args, longest", [(["--scale-to", "300"], 300.0), (["--units", "m"], None)])
+def test_demo_keeps_the_users_scale(capsys, tmp_path, fake_remesh, args, longest):
+    result = cli(capsys, "demo", "-o", tmp_path, *args)
+    assert result.code == 0, result.err
+    run = json.loads((tmp_path / "run.json").read_text())
+    if longest:
+        assert max(run["counts"]["input"]["bounding_box_mm"]) == pytest.approx(longest)
+    else:
+        assert run["input"]["scale"] == 1000.0 and run["input"]["scale_to"] is None
+
+
+# --------------------------------------------------------------------------- the real remesher, end to end
+
+@pytest.mark.parametrize("name, kwargs", [("sphere", {"subdivisions": 3, "radius": 40.0}),
+                                          ("open_cylinder", {"radius": 20.0, "height": 60.0})])
+def test_real_remesh_end_to_end_is_reproducible(capsys, tmp_path, shapes, obj_file, name, kwargs):
+    path = obj_file(getattr(shapes, name)(**kwargs))
+    outputs = []
+    for run_dir in ("a", "b"):
+        result = cli(capsys, "remesh", path, "-o", tmp_path / run_dir, "--stitch-size", "4", "--seed", "5")
+        assert result.code == 0, result.err
+        outputs.append((tmp_path / run_dir / "remesh.obj").read_bytes())
+    assert outputs[0] == outputs[1]
+    poly = parse_obj(outputs[0], source="remesh.obj")
+    assert set(np.unique(poly.face_sizes()).tolist()) <= {3, 4}
+    run = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert run["counts"]["remesh"]["faces"] == poly.n_faces
+    assert run["counts"]["remesh"]["quads"] > run["counts"]["remesh"]["triangles"]
+
+
+def test_remesh_path_imports_no_heavy_module(tmp_path, shapes, obj_file):
+    path = obj_file(shapes.sphere(2, radius=40))
+    code = ("import sys; from pipeline.cli import main; "
+            f"code = main(['remesh', {str(path)!r}, '-o', {str(tmp_path / 'out')!r}, '-q']); "
+            f"print(code, [m for m in {HEAVY!r} if m in sys.modules])")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
+    assert result.stdout.strip() == "0 []", result.stderr
+
+
+def test_cli_import_does_not_import_trimesh():
+    code = "import pipeline.cli, sys; print('trimesh' in sys.modules)"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
+    assert result.stdout.strip() == "False"
+
+
+def test_console_script_exit_codes(tmp_path):
+    exe = Path(sys.executable).with_name("knitfab")
+    command = [str(exe)] if exe.exists() else [sys.executable, "-m", "pipeline.cli"]
+    missing = subprocess.run([*command, "knit", str(tmp_path / "x.obj"), "-o", str(tmp_path)],
+                             capture_output=True, text=True, cwd=REPO)
+    assert missing.returncode == 1 and missing.stderr.startswith("knitfab: error: ")
+    assert "Traceback" not in missing.stderr
+    usage = subprocess.run([*command, "knit"], capture_output=True, text=True, cwd=REPO)
+    assert usage.returncode == 2
+
+
+@pytest.mark.models
+def test_every_good_model_remeshes_end_to_end(capsys, tmp_path, models_dir):
+    from knitfab import topology
+    from pipeline.loading import load_mesh
+
+    manifest = json.loads((models_dir / "manifest.json").read_text())
+    for entry in manifest:
+        name = entry["file"]
+        if name in ("moebius.obj", "hourglass_ico.obj", "triple_vierbein.obj"):
+            continue
+        out = tmp_path / name
+        result = cli(capsys, "remesh", models_dir / name, "-o", out, "--stitches", "2000", "-q")
+        assert result.code == 0, (name, result.err)
+        poly = parse_obj((out / "remesh.obj").read_bytes(), source=name)
+        assert set(np.unique(poly.face_sizes()).tolist()) <= {3, 4}, name
+        run = json.loads((out / "run.json").read_text())
+        assert run["counts"]["remesh"]["faces"] == poly.n_faces, name
+        # the remesh is a valid input again, with the topology of the model
+        summary = topology.summarize(load_mesh(out / "remesh.obj").mesh)
+        assert (summary.n_components, summary.n_boundary_loops, summary.genus) == \
+            (entry["components"], entry["boundary_loops"], entry["genus"]), name
+
+
+def test_internal_error_is_one_line_naming_the_file(capsys, tmp_path, shapes, obj_file, monkeypatch):
+    def broken(*args, **kwargs):
+        raise RuntimeError("unexpected state")
+    monkeypatch.setattr("pipeline.runner.plan_stitches", broken)
+    path = obj_file(shapes.sphere(2, radius=40))
+    one_error_line(cli(capsys, "knit", path, "-o", tmp_path / "out"),
+                   rf"^knitfab: error: {re.escape(str(path))}: internal error: RuntimeError: unexpected state "
+                   r"\(run with --debug for the traceback, and please report it\)$")
