@@ -26,9 +26,10 @@ class Level:
         Unit normals.
     areas : (n,) float64
         Dual areas (sums of the finer areas).
-    edge_i, edge_j : (k,) int64
-        Directed edges, both directions of every undirected edge, sorted by ``edge_i``.
-    edge_w : (k,) float64
+    edge_i, edge_j : (2e,) int64
+        Directed edges: the e undirected edges with ``edge_i < edge_j`` first,
+        then the same edges reversed (entry ``k + e`` is the reverse of ``k``).
+    edge_w : (2e,) float64
         Edge weights.
     boundary_dir : (n, 3) float64
         Unit tangent of the open boundary at boundary points, zero elsewhere.
@@ -55,11 +56,8 @@ class Level:
 
 
 def _directed(i: np.ndarray, j: np.ndarray, w: np.ndarray):
-    ei = np.r_[i, j]
-    ej = np.r_[j, i]
-    ew = np.r_[w, w]
-    order = np.lexsort((ej, ei))
-    return ei[order], ej[order], ew[order]
+    lo, hi = np.minimum(i, j), np.maximum(i, j)
+    return np.r_[lo, hi], np.r_[hi, lo], np.r_[w, w]
 
 
 def make_level(positions, normals, areas, edges, boundary_dir) -> Level:
@@ -72,8 +70,8 @@ def make_level(positions, normals, areas, edges, boundary_dir) -> Level:
 def coarsen(level: Level, rounds: int = 8) -> Level:
     """Merge matched pairs of neighbouring points into one coarser point."""
     n = level.n
-    fwd = level.edge_i < level.edge_j
-    ui, uj = level.edge_i[fwd], level.edge_j[fwd]
+    half = len(level.edge_i) // 2
+    ui, uj = level.edge_i[:half], level.edge_j[:half]
     dot = rowdot(level.normals[ui], level.normals[uj])
     score = dot / (level.areas[ui] + level.areas[uj] + 1e-300)
     # boundary points only merge along the boundary, interior with interior
@@ -125,13 +123,13 @@ def coarsen(level: Level, rounds: int = 8) -> Level:
         boundary[:, k] = np.bincount(parent, weights=bd[:, k] * sign, minlength=m)
     boundary = normalize(boundary)
     # coarse edges
-    pi, pj = parent[level.edge_i], parent[level.edge_j]
+    pi, pj = parent[ui], parent[uj]
     keep = pi != pj
-    key = pi[keep] * m + pj[keep]
+    key = np.minimum(pi, pj)[keep] * m + np.maximum(pi, pj)[keep]
     ukey, inv = np.unique(key, return_inverse=True)
-    w = np.bincount(inv, weights=level.edge_w[keep])
+    w = np.bincount(inv, weights=level.edge_w[:half][keep])
     level.parent = parent
-    return Level(positions, normals, areas, ukey // m, ukey % m, w, boundary)
+    return Level(positions, normals, areas, *_directed(ukey // m, ukey % m, w), boundary)
 
 
 def build_hierarchy(finest: Level, min_points: int = 8, max_levels: int = 24) -> list[Level]:

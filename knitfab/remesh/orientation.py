@@ -72,7 +72,10 @@ def smooth_orientation(levels: list[Level], *, iterations: int, extrinsic: bool,
     ops = []
     constraints = []
     for lv, fr in zip(levels, frames):
-        coeff = lv.edge_w * _connection(fr, lv.normals, fr, lv.normals, lv.edge_j, lv.edge_i, extrinsic)
+        # the reverse half of the edges carries the inverse rotation
+        half = len(lv.edge_i) // 2
+        rot = _connection(fr, lv.normals, fr, lv.normals, lv.edge_j[:half], lv.edge_i[:half], extrinsic)
+        coeff = lv.edge_w * np.r_[rot, np.conj(rot)]
         ops.append(_Transport(lv.edge_i, lv.edge_j, coeff, lv.n))
         if align_boundaries:
             mask = lv.boundary_mask

@@ -73,24 +73,26 @@ class _EdgeFrames:
     """
 
     def __init__(self, lv: Level, q: np.ndarray, h: float):
-        i, j = lv.edge_i, lv.edge_j
+        # forward edges i < j first; the reverse half follows by symmetry
+        half = len(lv.edge_i) // 2
+        i, j = lv.edge_i[:half], lv.edge_j[:half]
         p, n = lv.positions, lv.normals
         t = np.cross(n, q)
         self.q, self.t = q, t
         qi, ti, qj, tj = q[i], t[i], q[j], t[j]
         mid = middle_point(p[i], n[i], p[j], n[j])
-        self.mq = rowdot(qi, mid - p[i])
-        self.mt = rowdot(ti, mid - p[i])
+        mi, mj = mid - p[i], mid - p[j]
+        self.mq = np.r_[rowdot(qi, mi), rowdot(qj, mj)]
+        self.mt = np.r_[rowdot(ti, mi), rowdot(tj, mj)]
         dij = p[i] - p[j]
         # i-coordinates -> j-coordinates: offset + M @ (alpha, beta); the inverse uses M^T
-        self.ox = rowdot(dij, qj)
-        self.oy = rowdot(dij, tj)
-        self.bx = -rowdot(dij, qi)
-        self.by = -rowdot(dij, ti)
-        self.m00 = rowdot(qi, qj)
-        self.m01 = rowdot(ti, qj)
-        self.m10 = rowdot(qi, tj)
-        self.m11 = rowdot(ti, tj)
+        ox, oy = rowdot(dij, qj), rowdot(dij, tj)
+        bx, by = -rowdot(dij, qi), -rowdot(dij, ti)
+        self.ox, self.oy = np.r_[ox, bx], np.r_[oy, by]
+        self.bx, self.by = np.r_[bx, ox], np.r_[by, oy]
+        m00, m01, m10, m11 = rowdot(qi, qj), rowdot(ti, qj), rowdot(qi, tj), rowdot(ti, tj)
+        self.m00, self.m11 = np.r_[m00, m00], np.r_[m11, m11]
+        self.m01, self.m10 = np.r_[m01, m10], np.r_[m10, m01]
 
     def deltas(self, x, y, i, j, h):
         """Move of i's lattice point towards j's matched lattice point, in i-coordinates."""

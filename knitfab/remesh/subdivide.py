@@ -19,8 +19,13 @@ def _edge_ids(faces: np.ndarray, n_vertices: int):
     return edges, inverse.reshape(-1, 3)
 
 
-def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 12) -> TriMesh:
-    """Split every edge longer than ``max_length`` at its midpoint (red-green refinement).
+def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> TriMesh:
+    """Split every edge longer than ``max_length`` at its midpoint.
+
+    Each pass bisects, in parallel, the edges that are longer than
+    ``max_length`` and the longest edge of a triangle next to them (longest-edge
+    bisection with red-green completion of the triangles that get several
+    split edges).
 
     Parameters
     ----------
@@ -29,7 +34,7 @@ def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 12) -> 
     max_length : float
         Longest edge allowed in the result, mm.
     max_passes : int
-        Each pass halves the long edges; this caps the refinement.
+        Caps the number of passes (each bisects the current longest edges).
 
     Returns
     -------
@@ -42,7 +47,11 @@ def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 12) -> 
         n = len(vertices)
         edges, face_edge = _edge_ids(faces, n)
         length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
-        long_mask = length > max_length
+        # split only edges that are the longest of a triangle they bound: a
+        # sliver then gets bisected along its length instead of quartered
+        longest = np.zeros(len(edges), dtype=bool)
+        longest[face_edge[np.arange(len(faces)), np.argmax(length[face_edge], axis=1)]] = True
+        long_mask = (length > max_length) & longest
         if not long_mask.any():
             break
         mid_index = np.full(len(edges), -1, dtype=np.int64)
