@@ -74,6 +74,7 @@ TARGETS = {
     "vertex_distance_max": 0.02,  # target edges
     "hausdorff_max": 1.0,  # target edges
     "time_ratio_max": 2.0,  # knitfab seconds / Instant Meshes seconds
+    "time_ratio_faces": 4000,  # the issue's time target applies at this density only
 }
 
 INSTANT_MESHES = """
@@ -184,7 +185,8 @@ def check(row: dict) -> dict:
         "edge_cv": row["edge_cv"] <= t["edge_cv_max"],
         "vertex_distance": row["vertex_distance_max"] <= t["vertex_distance_max"],
         "hausdorff": row["hausdorff"] <= t["hausdorff_max"],
-        "time_ratio": None if ratio is None else ratio <= t["time_ratio_max"],
+        "time_ratio": (None if ratio is None or row["target_faces"] != t["time_ratio_faces"]
+                       else ratio <= t["time_ratio_max"]),
     }
 
 

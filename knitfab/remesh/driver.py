@@ -9,7 +9,7 @@ import numpy as np
 from knitfab.errors import InvalidInputError
 from knitfab.geometry import SurfaceProjector, normalize, rowdot, vertex_normals_and_areas
 from knitfab.mesh import PolyMesh, TriMesh
-from knitfab.remesh.extract import (cluster_vertices, collapse_edges, merge_diagonal_pairs,
+from knitfab.remesh.extract import (cluster_vertices, collapse_edges, improve_valence, merge_diagonal_pairs,
                                     merge_triangles_through_quads, output_triangles,
                                     pair_leftover_triangles, project_clusters, smooth_on_surface)
 from knitfab.remesh.hierarchy import build_hierarchy, make_level
@@ -177,6 +177,10 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         more_quads, rest = pair_leftover_triangles(positions, rest, max_angle_deviation=deviation)
         quads = np.vstack([quads, more_quads])
         quads, rest = merge_triangles_through_quads(positions, quads, rest, max_angle_deviation=deviation)
+    bverts = boundary_edges.ravel()
+    on_boundary = np.zeros(n_c, dtype=bool)
+    on_boundary[label[bverts]] = True
+    quads, rest, stats["edge_rotations"] = improve_valence(positions, quads, rest, on_boundary)
     # compact: drop clusters that ended up in no face
     used = np.zeros(n_c, dtype=bool)
     used[quads.ravel()] = True
@@ -190,9 +194,6 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         # a member of each cluster (a boundary member for boundary clusters) starts the projection walks
         member = np.zeros(n_c, dtype=np.int64)
         member[label] = np.arange(len(label))
-        bverts = boundary_edges.ravel()
-        on_boundary = np.zeros(n_c, dtype=bool)
-        on_boundary[label[bverts]] = True
         bmember = np.zeros(n_c, dtype=np.int64)
         bmember[label[bverts]] = bverts
         projector = SurfaceProjector(fine)

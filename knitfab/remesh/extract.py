@@ -562,12 +562,15 @@ def _hexagon(quad, qc1, t1, tc1, qc2, t2, tc2):
 
 
 def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, boundary_hint: np.ndarray,
-                      iterations: int = 3, step: float = 0.5):
+                      iterations: int = 3, step: float = 0.5, feature_angle: float = 30.0):
     """Tangential Laplacian smoothing of a polygon mesh, kept on the input surface.
 
     Each sweep moves every vertex part of the way towards the mean of its edge
     neighbours within its tangent plane (along the boundary for boundary
     vertices), then projects it back onto the input surface (or boundary).
+    The step fades out where a face around the vertex turns more than
+    ``feature_angle`` degrees from the vertex normal, so tips and ridges are
+    not smoothed away.
 
     Parameters
     ----------
@@ -596,6 +599,7 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
     # boundary neighbours only, for boundary vertices
     bh = he[boundary[he[:, 0]] & boundary[he[:, 1]]]
     bdeg = np.maximum(np.bincount(bh[:, 0], minlength=n) + np.bincount(bh[:, 1], minlength=n), 1).astype(np.float64)
+    feature_cos = np.cos(np.radians(feature_angle))
     hint = np.asarray(hint, dtype=np.int64).copy()
     bidx = np.flatnonzero(boundary)
     bhint = np.asarray(boundary_hint, dtype=np.int64)[bidx]
@@ -610,11 +614,157 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
         fn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
         vn = np.stack([np.bincount(tri.ravel(), weights=np.repeat(fn[:, k], 3), minlength=n) for k in range(3)], axis=1)
         vn = normalize(vn)
+        # keep vertices where the surface bends sharply (tips, ridges): moving them cuts the feature off
+        fn = normalize(fn)
+        bend = np.full(n, 1.0)
+        np.minimum.at(bend, tri.ravel(), np.einsum("ij,ij->i", np.repeat(fn, 3, axis=0), vn[tri.ravel()]))
+        weight = np.clip((bend - feature_cos) / (1.0 - feature_cos), 0.0, 1.0)
         d = target - p
         d -= vn * rowdot(vn, d)[:, None]
-        moved = p + step * d
+        moved = p + (step * weight)[:, None] * d
         out, hint = projector.project(moved, hint)
         if len(bidx):
             out[bidx], bhint = projector.project_boundary(moved[bidx], bhint)
         p = out
     return p
+
+
+def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
+                    max_angle_deviation: float = 60.0, rounds: int = 6):
+    """Rotate edges to make interior valences closer to 4 (quads) without new triangles.
+
+    For an interior edge between two faces, the two faces form a pentagon
+    (quad + triangle) or a hexagon (two quads); every other diagonal of that
+    polygon splits it into faces of the same sizes. A rotation is applied when
+    it lowers the sum of ``|valence - 4|`` over the interior vertices involved
+    and the new faces are convex with corners within ``max_angle_deviation``
+    of 90 degrees (the edge-rotation move of quad-mesh clean-up, Tarini et al.
+    2010; also Stitch Meshing, Section 5.2, "rotate edges").
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    quads : (q, 4) int64
+    tri : (t, 3) int64
+    boundary : (n,) bool
+        Vertices on the open boundary (their valence is not scored).
+
+    Returns
+    -------
+    quads : (q, 4) int64
+    tri : (t, 3) int64
+    n_rotations : int
+    """
+    faces = [list(f) for f in quads.tolist()] + [list(f) for f in tri.tolist()]
+    alive = [True] * len(faces)
+    edge_faces: dict[tuple[int, int], list[int]] = {}
+    for fi, f in enumerate(faces):
+        for k in range(len(f)):
+            a, b = f[k], f[(k + 1) % len(f)]
+            edge_faces.setdefault((min(a, b), max(a, b)), []).append(fi)
+    valence = np.zeros(len(vertices), dtype=np.int64)
+    for a, b in edge_faces:
+        valence[a] += 1
+        valence[b] += 1
+    interior = ~boundary
+    n_rot = 0
+
+    def cost(v, val):
+        return abs(val - 4) if interior[v] else 0
+
+    def ring_of(f1, f2, a, b):
+        """Boundary of f1 + f2 glued along a-b, starting after the glued edge in f1."""
+        p = faces[f1]
+        q = faces[f2]
+        i = p.index(a)
+        if p[(i + 1) % len(p)] != b:  # orient: f1 traverses a -> b
+            a, b = b, a
+            i = p.index(a)
+        # f1 from b around to a, then f2 from a around to b (f2 traverses b -> a)
+        ring = [p[(i + 1 + k) % len(p)] for k in range(len(p))]  # b ... a
+        j = q.index(a)
+        ring += [q[(j + 1 + k) % len(q)] for k in range(len(q) - 2)]
+        return ring, a, b
+
+    for _ in range(rounds):
+        changed = 0
+        irregular = np.flatnonzero(interior & (valence != 4))
+        cand = set()
+        irr = set(irregular.tolist())
+        for e, fl in edge_faces.items():
+            if len(fl) == 2 and (e[0] in irr or e[1] in irr):
+                cand.add(e)
+        for e in sorted(cand):
+            fl = edge_faces.get(e)
+            if fl is None or len(fl) != 2:
+                continue
+            f1, f2 = fl
+            if not (alive[f1] and alive[f2]):
+                continue
+            s1, s2 = len(faces[f1]), len(faces[f2])
+            if s1 + s2 not in (7, 8):
+                continue
+            ring, a, b = ring_of(f1, f2, e[0], e[1])
+            m = len(ring)
+            if len(set(ring)) != m:
+                continue
+            before = sum(cost(v, valence[v]) for v in set(ring))
+            best = None
+            # ring[0] = b, ring[s1 - 1] = a; the current split is the diagonal (a, b)
+            for i in range(m):
+                for size in ((4,) if m == 6 else (3, 4)):
+                    j = (i + size - 1) % m
+                    u, w = ring[i], ring[j]
+                    if {u, w} == {a, b}:
+                        continue
+                    if (min(u, w), max(u, w)) in edge_faces:
+                        continue
+                    face_a = [ring[(i + k) % m] for k in range(size)]
+                    face_b = [ring[(j + k) % m] for k in range(m - size + 2)]
+                    if len(face_b) not in (3, 4):
+                        continue
+                    val = {v: valence[v] for v in set(ring)}
+                    val[a] -= 1
+                    val[b] -= 1
+                    val[u] += 1
+                    val[w] += 1
+                    after = sum(cost(v, val[v]) for v in val)
+                    if after >= before:
+                        continue
+                    dev = max(float(_corner_angle_deviation(vertices[np.array(face_a)][None])[0]),
+                              float(_corner_angle_deviation(vertices[np.array(face_b)][None])[0]))
+                    if dev > max_angle_deviation:
+                        continue
+                    if best is None or (after, dev) < best[0]:
+                        best = ((after, dev), face_a, face_b, u, w)
+            if best is None:
+                continue
+            _, face_a, face_b, u, w = best
+            for fi in (f1, f2):
+                f = faces[fi]
+                for k in range(len(f)):
+                    x, y = f[k], f[(k + 1) % len(f)]
+                    lst = edge_faces[(min(x, y), max(x, y))]
+                    lst.remove(fi)
+                    if not lst:
+                        del edge_faces[(min(x, y), max(x, y))]
+                alive[fi] = False
+            for f in (face_a, face_b):
+                fi = len(faces)
+                faces.append(f)
+                alive.append(True)
+                for k in range(len(f)):
+                    x, y = f[k], f[(k + 1) % len(f)]
+                    edge_faces.setdefault((min(x, y), max(x, y)), []).append(fi)
+            valence[a] -= 1
+            valence[b] -= 1
+            valence[u] += 1
+            valence[w] += 1
+            changed += 1
+        n_rot += changed
+        if not changed:
+            break
+    live = [f for f, ok in zip(faces, alive) if ok]
+    q = np.array([f for f in live if len(f) == 4], dtype=np.int64).reshape(-1, 4)
+    t = np.array([f for f in live if len(f) == 3], dtype=np.int64).reshape(-1, 3)
+    return q, t, n_rot
