@@ -10,7 +10,7 @@ from knitfab.errors import InvalidInputError
 from knitfab.geometry import SurfaceProjector, normalize, rowdot, vertex_normals_and_areas
 from knitfab.mesh import PolyMesh, TriMesh
 from knitfab.remesh.extract import (cluster_vertices, collapse_edges, improve_valence, merge_diagonal_pairs,
-                                    merge_triangles_through_quads, output_triangles,
+                                    merge_triangles_through_quads, output_triangles, pair_triangles_along_rows,
                                     pair_leftover_triangles, project_clusters, smooth_on_surface)
 from knitfab.remesh.hierarchy import build_hierarchy, make_level
 from knitfab.remesh.options import RemeshOptions, RemeshResult
@@ -177,6 +177,7 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         more_quads, rest = pair_leftover_triangles(positions, rest, max_angle_deviation=deviation)
         quads = np.vstack([quads, more_quads])
         quads, rest = merge_triangles_through_quads(positions, quads, rest, max_angle_deviation=deviation)
+    quads, rest, stats["row_pairings"] = pair_triangles_along_rows(positions, quads, rest)
     bverts = boundary_edges.ravel()
     on_boundary = np.zeros(n_c, dtype=bool)
     on_boundary[label[bverts]] = True

@@ -768,3 +768,122 @@ def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
     q = np.array([f for f in live if len(f) == 4], dtype=np.int64).reshape(-1, 4)
     t = np.array([f for f in live if len(f) == 3], dtype=np.int64).reshape(-1, 3)
     return q, t, n_rot
+
+
+class _FaceSet:
+    """A small mutable polygon mesh for sequential local edits (lists and dicts)."""
+
+    def __init__(self, quads: np.ndarray, tri: np.ndarray):
+        self.faces = [list(f) for f in quads.tolist()] + [list(f) for f in tri.tolist()]
+        self.alive = [True] * len(self.faces)
+        self.half = {}  # directed edge (a, b) -> face
+        for fi, f in enumerate(self.faces):
+            self._link(fi, f)
+
+    def _link(self, fi, f):
+        for k in range(len(f)):
+            self.half[(f[k], f[(k + 1) % len(f)])] = fi
+
+    def remove(self, fi):
+        f = self.faces[fi]
+        for k in range(len(f)):
+            del self.half[(f[k], f[(k + 1) % len(f)])]
+        self.alive[fi] = False
+
+    def add(self, f):
+        fi = len(self.faces)
+        self.faces.append(list(f))
+        self.alive.append(True)
+        self._link(fi, f)
+        return fi
+
+    def has_edge(self, a, b):
+        return (a, b) in self.half or (b, a) in self.half
+
+    def arrays(self):
+        live = [f for f, ok in zip(self.faces, self.alive) if ok]
+        q = np.array([f for f in live if len(f) == 4], dtype=np.int64).reshape(-1, 4)
+        t = np.array([f for f in live if len(f) == 3], dtype=np.int64).reshape(-1, 3)
+        return q, t
+
+
+def pair_triangles_along_rows(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray,
+                              max_quads: int = 4, max_angle_deviation: float = 60.0):
+    """Join two triangles that face each other across a row of quads.
+
+    From each triangle the walk crosses quads through opposite edges (along a
+    row of the quad mesh); when it meets another triangle after ``k`` quads,
+    the strip of ``k`` quads and two triangles is re-cut into ``k + 1`` quads
+    by shifting its rungs by one, if every new quad is convex with corners
+    within ``max_angle_deviation`` of 90 degrees. Each success removes two
+    triangles, and with them the irregular vertices they cause.
+
+    Returns
+    -------
+    quads : (q', 4) int64
+    tri : (t', 3) int64
+    n_pairs : int
+    """
+    fs = _FaceSet(quads, tri)
+    n_tri0 = len(quads)
+    n_pairs = 0
+    for t1 in range(n_tri0, len(fs.faces)):
+        if not fs.alive[t1] or len(fs.faces[t1]) != 3:
+            continue
+        best = None
+        for k in range(3):
+            f = fs.faces[t1]
+            u, v, a = f[k], f[(k + 1) % 3], f[(k + 2) % 3]
+            left, right, strip = [u], [v], []
+            cur = fs.half.get((v, u))
+            end = None
+            for _ in range(max_quads + 1):
+                if cur is None or cur == t1:
+                    break
+                g = fs.faces[cur]
+                if len(g) == 3:
+                    if strip:
+                        i = g.index(right[-1])
+                        if g[(i + 1) % 3] == left[-1]:
+                            end = (cur, g[(i + 2) % 3])
+                    break
+                # quad entered through right[-1] -> left[-1]; leave through the opposite edge
+                i = g.index(right[-1])
+                if g[(i + 1) % 4] != left[-1]:
+                    break
+                p, q = g[(i + 2) % 4], g[(i + 3) % 4]
+                strip.append(cur)
+                left.append(p)
+                right.append(q)
+                cur = fs.half.get((q, p))
+            if end is None:
+                continue
+            t2, b = end
+            kq = len(strip)
+            ring = [a] + left + [b] + right[::-1]
+            if len(set(ring)) != len(ring):
+                continue
+            L, R = left, right
+            options = [
+                [[a, L[0], L[1], R[0]]] + [[R[i - 2], L[i - 1], L[i], R[i - 1]] for i in range(2, kq + 1)]
+                + [[R[kq - 1], L[kq], b, R[kq]]],
+                [[a, L[0], R[1], R[0]]] + [[L[i - 2], L[i - 1], R[i], R[i - 1]] for i in range(2, kq + 1)]
+                + [[L[kq - 1], L[kq], b, R[kq]]],
+            ]
+            chords = [[(L[i], R[i - 1]) for i in range(1, kq + 1)], [(L[i - 1], R[i]) for i in range(1, kq + 1)]]
+            for new, cut in zip(options, chords):
+                if any(fs.has_edge(x, y) for x, y in cut):
+                    continue
+                dev = float(_corner_angle_deviation(vertices[np.array(new)]).max())
+                if dev <= max_angle_deviation and (best is None or (kq, dev) < best[0]):
+                    best = ((kq, dev), strip, t2, new)
+        if best is None:
+            continue
+        _, strip, t2, new = best
+        for fi in strip + [t1, t2]:
+            fs.remove(fi)
+        for f in new:
+            fs.add(f)
+        n_pairs += 1
+    q, t = fs.arrays()
+    return q, t, n_pairs
