@@ -9,7 +9,8 @@ import numpy as np
 from knitfab.errors import InvalidInputError
 from knitfab.geometry import SurfaceProjector, normalize, rowdot, vertex_normals_and_areas
 from knitfab.mesh import PolyMesh, TriMesh
-from knitfab.remesh.extract import (cluster_vertices, collapse_edges, improve_valence, merge_diagonal_pairs,
+from knitfab.remesh.extract import (cluster_vertices, collapse_edges, collapse_quad_diagonals, improve_valence,
+                                    merge_diagonal_pairs,
                                     merge_triangles_through_quads, output_triangles, pair_triangles_along_rows,
                                     pair_leftover_triangles, project_clusters, smooth_on_surface)
 from knitfab.remesh.hierarchy import build_hierarchy, make_level
@@ -28,6 +29,10 @@ SHORT_EDGE_RATIO = 0.4
 #: leftover triangles are paired into quads whose corners deviate from 90 degrees
 #: by at most these angles, best shapes first
 PAIRING_ANGLE_STEPS = (30.0, 45.0, 60.0)
+#: longest strip of quads between two triangles that are joined across it
+ROW_PAIRING_QUADS = 8
+#: alternations of row pairing and edge rotation (rotations move triangles into new rows)
+CLEANUP_ROUNDS = 3
 
 
 def _cluster_means(points, label, n_clusters):
@@ -177,11 +182,22 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         more_quads, rest = pair_leftover_triangles(positions, rest, max_angle_deviation=deviation)
         quads = np.vstack([quads, more_quads])
         quads, rest = merge_triangles_through_quads(positions, quads, rest, max_angle_deviation=deviation)
-    quads, rest, stats["row_pairings"] = pair_triangles_along_rows(positions, quads, rest)
     bverts = boundary_edges.ravel()
     on_boundary = np.zeros(n_c, dtype=bool)
     on_boundary[label[bverts]] = True
-    quads, rest, stats["edge_rotations"] = improve_valence(positions, quads, rest, on_boundary)
+    stats["row_pairings"] = stats["edge_rotations"] = 0
+    merged_vertices = []
+    for _ in range(CLEANUP_ROUNDS):
+        quads, rest, n_pairs = pair_triangles_along_rows(positions, quads, rest, max_quads=ROW_PAIRING_QUADS)
+        quads, rest, n_rot = improve_valence(positions, quads, rest, on_boundary)
+        positions, quads, rest, merged = collapse_quad_diagonals(positions, quads, rest, on_boundary)
+        merged_vertices.append(merged)
+        stats["row_pairings"] += n_pairs
+        stats["edge_rotations"] += n_rot
+        if not (n_pairs or len(merged)):
+            break
+    merged = np.vstack(merged_vertices)
+    stats["diagonal_collapses"] = len(merged)
     # compact: drop clusters that ended up in no face
     used = np.zeros(n_c, dtype=bool)
     used[quads.ravel()] = True
@@ -191,16 +207,22 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     flat = np.r_[remap[quads].ravel(), remap[rest].ravel()]
     offsets = np.r_[0, np.cumsum(sizes)]
     out = PolyMesh(positions[used], offsets, flat)
+    # a member of each cluster (a boundary member for boundary clusters) starts the projection walks
+    member = np.zeros(n_c, dtype=np.int64)
+    member[label] = np.arange(len(label))
+    bmember = np.zeros(n_c, dtype=np.int64)
+    bmember[label[bverts]] = bverts
+    projector = SurfaceProjector(fine)
     if options.smoothing_iterations > 0:
-        # a member of each cluster (a boundary member for boundary clusters) starts the projection walks
-        member = np.zeros(n_c, dtype=np.int64)
-        member[label] = np.arange(len(label))
-        bmember = np.zeros(n_c, dtype=np.int64)
-        bmember[label[bverts]] = bverts
-        projector = SurfaceProjector(fine)
         smoothed = smooth_on_surface(out, projector, on_boundary[used], member[used], bmember[used],
                                      options.smoothing_iterations)
         out = PolyMesh(smoothed, offsets, flat)
+    elif len(merged):
+        # diagonal collapses left their vertices at midpoints: back onto the surface (all interior)
+        moved = remap[merged[:, 0]]
+        pos = out.vertices.copy()
+        pos[moved], _ = projector.project(pos[moved], member[merged[:, 0]])
+        out = PolyMesh(pos, offsets, flat)
     lap("project")
     stats.update(n_faces=out.n_faces, n_quads=int(len(quads)), n_triangles=int(len(rest)),
                  n_vertices=out.n_vertices)

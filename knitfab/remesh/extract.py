@@ -887,3 +887,99 @@ def pair_triangles_along_rows(vertices: np.ndarray, quads: np.ndarray, tri: np.n
         n_pairs += 1
     q, t = fs.arrays()
     return q, t, n_pairs
+
+
+def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
+                            max_angle_deviation: float = 60.0):
+    """Collapse quads across a diagonal where that makes valences closer to 4.
+
+    A quad ``(a, b, c, d)`` whose opposite corners a and c are both
+    irregular (typically valence 3) is removed by merging c into a at their
+    midpoint: a gets valence ``val(a) + val(c) - 2``, b and d lose one edge
+    each (the diagonal collapse of quad-mesh clean-up, Tarini et al. 2010).
+    Applied when it lowers the sum of ``|valence - 4|`` over the interior
+    vertices involved, the link condition holds (a and c share no neighbour
+    but b and d) and the faces around the merged vertex stay convex with
+    corners within ``max_angle_deviation`` of 90 degrees.
+
+    Returns
+    -------
+    vertices : (n, 3) float64
+        Positions (merged vertices at their midpoints; the removed ones unused).
+    quads : (q', 4) int64
+    tri : (t', 3) int64
+    merged : (k, 2) int64
+        ``(kept, removed)`` vertex pairs.
+    """
+    fs = _FaceSet(quads, tri)
+    vertices = vertices.copy()
+    vf: dict[int, set[int]] = {}
+    for fi, f in enumerate(fs.faces):
+        for v in f:
+            vf.setdefault(v, set()).add(fi)
+    valence = np.zeros(len(vertices), dtype=np.int64)
+    for a, b in fs.half:
+        if (b, a) not in fs.half or a < b:
+            valence[a] += 1
+            valence[b] += 1
+    interior = ~boundary
+
+    def cost(v, val):
+        return abs(val - 4) if interior[v] else 0
+
+    def neighbours(v):
+        out = set()
+        for fi in vf.get(v, ()):
+            f = fs.faces[fi]
+            i = f.index(v)
+            out.add(f[(i + 1) % len(f)])
+            out.add(f[i - 1])
+        return out
+
+    merged = []
+    for qi in range(len(quads)):
+        if not fs.alive[qi]:
+            continue
+        f = fs.faces[qi]
+        for k in range(2):
+            a, b, c, d = f[k], f[k + 1], f[(k + 2) % 4], f[(k + 3) % 4]
+            if not (interior[a] and interior[c]) or valence[a] == 4 or valence[c] == 4:
+                continue
+            before = cost(a, valence[a]) + cost(c, valence[c]) + cost(b, valence[b]) + cost(d, valence[d])
+            after = cost(a, valence[a] + valence[c] - 2) + cost(b, valence[b] - 1) + cost(d, valence[d] - 1)
+            if after >= before or valence[b] <= 2 or valence[d] <= 2:
+                continue
+            if neighbours(a) & neighbours(c) != {b, d}:
+                continue
+            mid = 0.5 * (vertices[a] + vertices[c])
+            around = (vf[a] | vf[c]) - {qi}
+            new_faces = [[a if v == c else v for v in fs.faces[fi]] for fi in around]
+            saved = vertices[a].copy()
+            vertices[a] = mid
+            ok = all(len(set(g)) == len(g) for g in new_faces) and all(
+                float(_corner_angle_deviation(vertices[np.array(g)][None])[0]) <= max_angle_deviation
+                for g in new_faces)
+            if not ok:
+                vertices[a] = saved
+                continue
+            fs.remove(qi)
+            for fi in around:
+                fs.remove(fi)
+            vf[a] = set()
+            vf[c] = set()
+            for v in (b, d):
+                vf[v].discard(qi)
+            for fi, g in zip(around, new_faces):
+                for v in fs.faces[fi]:
+                    vf[v].discard(fi)
+                nf = fs.add(g)
+                for v in g:
+                    vf.setdefault(v, set()).add(nf)
+            valence[a] = valence[a] + valence[c] - 2
+            valence[c] = 0
+            valence[b] -= 1
+            valence[d] -= 1
+            merged.append((a, c))
+            break
+    q, t = fs.arrays()
+    return vertices, q, t, np.array(merged, dtype=np.int64).reshape(-1, 2)
