@@ -32,7 +32,7 @@ PAIRING_ANGLE_STEPS = (30.0, 45.0, 60.0)
 #: longest strip of quads between two triangles that are joined across it
 ROW_PAIRING_QUADS = 8
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
-CLEANUP_ROUNDS = 3
+CLEANUP_ROUNDS = 2
 
 
 def _cluster_means(points, label, n_clusters):
@@ -198,6 +198,7 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
             break
     merged = np.vstack(merged_vertices)
     stats["diagonal_collapses"] = len(merged)
+    lap("cleanup")
     # compact: drop clusters that ended up in no face
     used = np.zeros(n_c, dtype=bool)
     used[quads.ravel()] = True

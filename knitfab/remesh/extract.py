@@ -13,6 +13,8 @@ this are split again. Finally triangle pairs across diagonals become quads.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from knitfab.graph import connected_components
@@ -464,6 +466,35 @@ def _corner_angle_deviation(p: np.ndarray) -> np.ndarray:
     return np.where(convex, np.abs(angle - 90.0).max(axis=-1), np.inf)
 
 
+def _polygon_deviation(points) -> float:
+    """Largest |corner angle - 90| in degrees of one small polygon, inf when not convex.
+
+    Pure Python: for the sequential clean-up, where numpy's per-call cost dominates.
+    """
+    k = len(points)
+    pts = [tuple(p) for p in points]
+    normals = []
+    worst = 0.0
+    for i in range(k):
+        px, py, pz = pts[i]
+        ax, ay, az = (pts[i - 1][0] - px, pts[i - 1][1] - py, pts[i - 1][2] - pz)
+        bx, by, bz = (pts[(i + 1) % k][0] - px, pts[(i + 1) % k][1] - py, pts[(i + 1) % k][2] - pz)
+        la = math.sqrt(ax * ax + ay * ay + az * az)
+        lb = math.sqrt(bx * bx + by * by + bz * bz)
+        if la == 0.0 or lb == 0.0:
+            return math.inf
+        c = (ax * bx + ay * by + az * bz) / (la * lb)
+        angle = math.degrees(math.acos(max(-1.0, min(1.0, c))))
+        worst = max(worst, abs(angle - 90.0))
+        normals.append((by * az - bz * ay, bz * ax - bx * az, bx * ay - by * ax))
+    sx = sum(n[0] for n in normals)
+    sy = sum(n[1] for n in normals)
+    sz = sum(n[2] for n in normals)
+    if any(n[0] * sx + n[1] * sy + n[2] * sz <= 0.0 for n in normals):
+        return math.inf
+    return worst
+
+
 def merge_triangles_through_quads(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray,
                                   max_angle_deviation: float = 45.0):
     """Turn two triangles that touch the same quad into two quads.
@@ -630,7 +661,7 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
 
 
 def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
-                    max_angle_deviation: float = 60.0, rounds: int = 6):
+                    max_angle_deviation: float = 60.0, max_steps: int = 100000):
     """Rotate edges to make interior valences closer to 4 (quads) without new triangles.
 
     For an interior edge between two faces, the two faces form a pentagon
@@ -639,7 +670,8 @@ def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
     it lowers the sum of ``|valence - 4|`` over the interior vertices involved
     and the new faces are convex with corners within ``max_angle_deviation``
     of 90 degrees (the edge-rotation move of quad-mesh clean-up, Tarini et al.
-    2010; also Stitch Meshing, Section 5.2, "rotate edges").
+    2010; also Stitch Meshing, Section 5.2, "rotate edges"). A work list
+    revisits only the edges around vertices whose valence changed.
 
     Parameters
     ----------
@@ -655,22 +687,36 @@ def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
     tri : (t, 3) int64
     n_rotations : int
     """
+    from collections import deque
+
     faces = [list(f) for f in quads.tolist()] + [list(f) for f in tri.tolist()]
     alive = [True] * len(faces)
     edge_faces: dict[tuple[int, int], list[int]] = {}
+    vf: dict[int, set[int]] = {}
     for fi, f in enumerate(faces):
         for k in range(len(f)):
             a, b = f[k], f[(k + 1) % len(f)]
             edge_faces.setdefault((min(a, b), max(a, b)), []).append(fi)
-    valence = np.zeros(len(vertices), dtype=np.int64)
+            vf.setdefault(a, set()).add(fi)
+    valence = [0] * len(vertices)
     for a, b in edge_faces:
         valence[a] += 1
         valence[b] += 1
-    interior = ~boundary
-    n_rot = 0
+    interior = (~boundary).tolist()
 
     def cost(v, val):
         return abs(val - 4) if interior[v] else 0
+
+    def promising(e):
+        # removing the edge costs its ends a valence each, which only pays off
+        # when one of them is above 4 (or on the boundary, where valence is free)
+        x, y = e
+        fl = edge_faces.get(e)
+        if fl is None or len(fl) != 2:
+            return False
+        if interior[x] and interior[y] and valence[x] <= 4 and valence[y] <= 4:
+            return False
+        return (interior[x] and valence[x] != 4) or (interior[y] and valence[y] != 4)
 
     def ring_of(f1, f2, a, b):
         """Boundary of f1 + f2 glued along a-b, starting after the glued edge in f1."""
@@ -680,90 +726,91 @@ def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
         if p[(i + 1) % len(p)] != b:  # orient: f1 traverses a -> b
             a, b = b, a
             i = p.index(a)
-        # f1 from b around to a, then f2 from a around to b (f2 traverses b -> a)
         ring = [p[(i + 1 + k) % len(p)] for k in range(len(p))]  # b ... a
         j = q.index(a)
         ring += [q[(j + 1 + k) % len(q)] for k in range(len(q) - 2)]
         return ring, a, b
 
-    for _ in range(rounds):
-        changed = 0
-        irregular = np.flatnonzero(interior & (valence != 4))
-        cand = set()
-        irr = set(irregular.tolist())
-        for e, fl in edge_faces.items():
-            if len(fl) == 2 and (e[0] in irr or e[1] in irr):
-                cand.add(e)
-        for e in sorted(cand):
-            fl = edge_faces.get(e)
-            if fl is None or len(fl) != 2:
-                continue
-            f1, f2 = fl
-            if not (alive[f1] and alive[f2]):
-                continue
-            s1, s2 = len(faces[f1]), len(faces[f2])
-            if s1 + s2 not in (7, 8):
-                continue
-            ring, a, b = ring_of(f1, f2, e[0], e[1])
-            m = len(ring)
-            if len(set(ring)) != m:
-                continue
-            before = sum(cost(v, valence[v]) for v in set(ring))
-            best = None
-            # ring[0] = b, ring[s1 - 1] = a; the current split is the diagonal (a, b)
-            for i in range(m):
-                for size in ((4,) if m == 6 else (3, 4)):
-                    j = (i + size - 1) % m
-                    u, w = ring[i], ring[j]
-                    if {u, w} == {a, b}:
-                        continue
-                    if (min(u, w), max(u, w)) in edge_faces:
-                        continue
-                    face_a = [ring[(i + k) % m] for k in range(size)]
-                    face_b = [ring[(j + k) % m] for k in range(m - size + 2)]
-                    if len(face_b) not in (3, 4):
-                        continue
-                    val = {v: valence[v] for v in set(ring)}
-                    val[a] -= 1
-                    val[b] -= 1
-                    val[u] += 1
-                    val[w] += 1
-                    after = sum(cost(v, val[v]) for v in val)
-                    if after >= before:
-                        continue
-                    dev = max(float(_corner_angle_deviation(vertices[np.array(face_a)][None])[0]),
-                              float(_corner_angle_deviation(vertices[np.array(face_b)][None])[0]))
-                    if dev > max_angle_deviation:
-                        continue
-                    if best is None or (after, dev) < best[0]:
-                        best = ((after, dev), face_a, face_b, u, w)
-            if best is None:
-                continue
-            _, face_a, face_b, u, w = best
-            for fi in (f1, f2):
+    queue = deque(sorted(e for e in edge_faces if promising(e)))
+    queued = set(queue)
+    n_rot = 0
+    steps = 0
+    while queue and steps < max_steps:
+        steps += 1
+        e = queue.popleft()
+        queued.discard(e)
+        if not promising(e):
+            continue
+        f1, f2 = edge_faces[e]
+        s1, s2 = len(faces[f1]), len(faces[f2])
+        if s1 + s2 not in (7, 8):
+            continue
+        ring, a, b = ring_of(f1, f2, e[0], e[1])
+        m = len(ring)
+        if len(set(ring)) != m:
+            continue
+        best = None
+        for i in range(m):
+            for size in ((4,) if m == 6 else (3, 4)):
+                j = (i + size - 1) % m
+                u, w = ring[i], ring[j]
+                if {u, w} == {a, b}:
+                    continue
+                change = {a: -1, b: -1}
+                change[u] = change.get(u, 0) + 1
+                change[w] = change.get(w, 0) + 1
+                delta = 0
+                for v, dv in change.items():
+                    if dv:
+                        delta += cost(v, valence[v] + dv) - cost(v, valence[v])
+                if delta >= 0 or (best is not None and delta > best[0][0]):
+                    continue
+                if (min(u, w), max(u, w)) in edge_faces:
+                    continue
+                face_a = [ring[(i + k) % m] for k in range(size)]
+                face_b = [ring[(j + k) % m] for k in range(m - size + 2)]
+                if len(face_b) not in (3, 4):
+                    continue
+                dev = max(_polygon_deviation(vertices[face_a]), _polygon_deviation(vertices[face_b]))
+                if dev > max_angle_deviation:
+                    continue
+                if best is None or (delta, dev) < best[0]:
+                    best = ((delta, dev), face_a, face_b, u, w)
+        if best is None:
+            continue
+        _, face_a, face_b, u, w = best
+        for fi in (f1, f2):
+            f = faces[fi]
+            for k in range(len(f)):
+                x, y = f[k], f[(k + 1) % len(f)]
+                lst = edge_faces[(min(x, y), max(x, y))]
+                lst.remove(fi)
+                if not lst:
+                    del edge_faces[(min(x, y), max(x, y))]
+                vf[x].discard(fi)
+            alive[fi] = False
+        for f in (face_a, face_b):
+            fi = len(faces)
+            faces.append(f)
+            alive.append(True)
+            for k in range(len(f)):
+                x, y = f[k], f[(k + 1) % len(f)]
+                edge_faces.setdefault((min(x, y), max(x, y)), []).append(fi)
+                vf.setdefault(x, set()).add(fi)
+        valence[a] -= 1
+        valence[b] -= 1
+        valence[u] += 1
+        valence[w] += 1
+        n_rot += 1
+        for v in {a, b, u, w}:
+            for fi in vf[v]:
                 f = faces[fi]
-                for k in range(len(f)):
-                    x, y = f[k], f[(k + 1) % len(f)]
-                    lst = edge_faces[(min(x, y), max(x, y))]
-                    lst.remove(fi)
-                    if not lst:
-                        del edge_faces[(min(x, y), max(x, y))]
-                alive[fi] = False
-            for f in (face_a, face_b):
-                fi = len(faces)
-                faces.append(f)
-                alive.append(True)
-                for k in range(len(f)):
-                    x, y = f[k], f[(k + 1) % len(f)]
-                    edge_faces.setdefault((min(x, y), max(x, y)), []).append(fi)
-            valence[a] -= 1
-            valence[b] -= 1
-            valence[u] += 1
-            valence[w] += 1
-            changed += 1
-        n_rot += changed
-        if not changed:
-            break
+                k = f.index(v)
+                for x, y in ((f[k - 1], v), (v, f[(k + 1) % len(f)])):
+                    key = (min(x, y), max(x, y))
+                    if key not in queued:
+                        queue.append(key)
+                        queued.add(key)
     live = [f for f, ok in zip(faces, alive) if ok]
     q = np.array([f for f in live if len(f) == 4], dtype=np.int64).reshape(-1, 4)
     t = np.array([f for f in live if len(f) == 3], dtype=np.int64).reshape(-1, 3)
@@ -874,7 +921,11 @@ def pair_triangles_along_rows(vertices: np.ndarray, quads: np.ndarray, tri: np.n
             for new, cut in zip(options, chords):
                 if any(fs.has_edge(x, y) for x, y in cut):
                     continue
-                dev = float(_corner_angle_deviation(vertices[np.array(new)]).max())
+                dev = 0.0
+                for g in new:  # stop at the first quad that is out of shape
+                    dev = max(dev, _polygon_deviation(vertices[g]))
+                    if dev > max_angle_deviation:
+                        break
                 if dev <= max_angle_deviation and (best is None or (kq, dev) < best[0]):
                     best = ((kq, dev), strip, t2, new)
         if best is None:
@@ -957,8 +1008,7 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
             saved = vertices[a].copy()
             vertices[a] = mid
             ok = all(len(set(g)) == len(g) for g in new_faces) and all(
-                float(_corner_angle_deviation(vertices[np.array(g)][None])[0]) <= max_angle_deviation
-                for g in new_faces)
+                _polygon_deviation(vertices[g]) <= max_angle_deviation for g in new_faces)
             if not ok:
                 vertices[a] = saved
                 continue
