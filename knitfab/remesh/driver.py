@@ -29,6 +29,8 @@ SHORT_EDGE_RATIO = 0.4
 #: leftover triangles are paired into quads whose corners deviate from 90 degrees
 #: by at most these angles, best shapes first
 PAIRING_ANGLE_STEPS = (30.0, 45.0, 60.0)
+#: rest length of the smoothing springs, in target edges (None: plain Laplacian)
+SPRING_LENGTH = 1.0
 #: longest strip of quads between two triangles that are joined across it
 ROW_PAIRING_QUADS = 8
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
@@ -216,7 +218,8 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     projector = SurfaceProjector(fine)
     if options.smoothing_iterations > 0:
         smoothed = smooth_on_surface(out, projector, on_boundary[used], member[used], bmember[used],
-                                     options.smoothing_iterations)
+                                     options.smoothing_iterations,
+                                     target_length=None if SPRING_LENGTH is None else SPRING_LENGTH * h)
         out = PolyMesh(smoothed, offsets, flat)
     elif len(merged):
         # diagonal collapses left their vertices at midpoints: back onto the surface (all interior)

@@ -593,12 +593,15 @@ def _hexagon(quad, qc1, t1, tc1, qc2, t2, tc2):
 
 
 def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, boundary_hint: np.ndarray,
-                      iterations: int = 3, step: float = 0.5, feature_angle: float = 30.0):
-    """Tangential Laplacian smoothing of a polygon mesh, kept on the input surface.
+                      iterations: int = 3, step: float = 0.5, feature_angle: float = 30.0,
+                      target_length: float | None = None):
+    """Tangential smoothing of a polygon mesh, kept on the input surface.
 
     Each sweep moves every vertex part of the way towards the mean of its edge
-    neighbours within its tangent plane (along the boundary for boundary
-    vertices), then projects it back onto the input surface (or boundary).
+    neighbours, or with ``target_length`` towards where springs of that rest
+    length along its edges would put it, within its tangent plane (along the
+    boundary for boundary vertices), then projects it back onto the input
+    surface (or boundary).
     The step fades out where a face around the vertex turns more than
     ``feature_angle`` degrees from the vertex normal, so tips and ridges are
     not smoothed away.
@@ -635,9 +638,18 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
     bidx = np.flatnonzero(boundary)
     bhint = np.asarray(boundary_hint, dtype=np.int64)[bidx]
     for _ in range(iterations):
-        acc = np.stack([np.bincount(he[:, 0], weights=p[he[:, 1], k], minlength=n)
-                        + np.bincount(he[:, 1], weights=p[he[:, 0], k], minlength=n) for k in range(3)], axis=1)
-        target = acc / deg[:, None]
+        if target_length is None:
+            acc = np.stack([np.bincount(he[:, 0], weights=p[he[:, 1], k], minlength=n)
+                            + np.bincount(he[:, 1], weights=p[he[:, 0], k], minlength=n) for k in range(3)], axis=1)
+            target = acc / deg[:, None]
+        else:
+            # springs of rest length target_length along the edges
+            e = p[he[:, 1]] - p[he[:, 0]]
+            length = np.sqrt(np.einsum("ij,ij->i", e, e))
+            f = e * (1.0 - target_length / np.maximum(length, 1e-300))[:, None]
+            acc = np.stack([np.bincount(he[:, 0], weights=f[:, k], minlength=n)
+                            - np.bincount(he[:, 1], weights=f[:, k], minlength=n) for k in range(3)], axis=1)
+            target = p + acc / deg[:, None]
         if len(bidx):
             bacc = np.stack([np.bincount(bh[:, 0], weights=p[bh[:, 1], k], minlength=n)
                              + np.bincount(bh[:, 1], weights=p[bh[:, 0], k], minlength=n) for k in range(3)], axis=1)

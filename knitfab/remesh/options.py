@@ -27,7 +27,8 @@ class RemeshOptions:
     position_iterations : int
         Smoothing sweeps of the position field per hierarchy level.
     smoothing_iterations : int
-        Tangential smoothing sweeps of the extracted vertices (kept on the surface).
+        Sweeps of tangential spring relaxation (rest length: the target edge)
+        of the extracted vertices, kept on the surface.
     """
 
     target_edge: float = 0.0
@@ -35,7 +36,7 @@ class RemeshOptions:
     align_boundaries: bool = True
     orientation_iterations: int = 12
     position_iterations: int = 12
-    smoothing_iterations: int = 3
+    smoothing_iterations: int = 6
 
 
 @dataclass(frozen=True, eq=False)
