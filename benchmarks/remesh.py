@@ -64,6 +64,11 @@ DEFAULT_MODELS = REPO.parent / "shared" / "models"
 RESULTS = REPO / "benchmarks" / "results" / "remesh.json"
 EDGE_CASES = {"moebius", "hourglass_ico", "triple_vierbein"}
 METHODS = ("knitfab", "instant_meshes")
+#: Instant Meshes' output with its pentagons split into three triangles at the
+#: T-junction, as Stitch Meshing (Section 4) does to reach triangles and quads
+#: only; derived from the instant_meshes run, not run on its own.
+SPLIT = "instant_meshes_split"
+REPORTED = METHODS + (SPLIT,)
 STITCHES_PER_FACE = 4
 
 # What a knitfab row must reach to pass.
@@ -167,7 +172,39 @@ def run_method(method: str, model: dict, target_faces: int, timeout: float, samp
                 start = time.perf_counter()
                 row.update(remesh_quality(mesh, model["mesh"], row["target_edge"], n_samples=samples))
                 row["metric_seconds"] = time.perf_counter() - start
+                if method == "instant_meshes":
+                    split = dict(row, method=SPLIT)
+                    start = time.perf_counter()
+                    split.update(remesh_quality(split_pentagons(mesh), model["mesh"], row["target_edge"],
+                                                n_samples=samples))
+                    split["metric_seconds"] = time.perf_counter() - start
+                    row["_split"] = split
     return row
+
+
+def split_pentagons(mesh: PolyMesh) -> PolyMesh:
+    """Faces of more than four corners cut into triangles fanning from their flattest corner.
+
+    For a pentagon with a T-junction (the corner of about 180 degrees) this
+    is the split of Stitch Meshing, Section 4: the T-junction joined to the
+    two vertices on the opposite side.
+    """
+    out = []
+    v = mesh.vertices
+    for face in mesh.faces():
+        k = len(face)
+        if k <= 4:
+            out.append(face)
+            continue
+        p = v[face]
+        prev = np.roll(p, 1, axis=0) - p
+        nxt = np.roll(p, -1, axis=0) - p
+        cos = np.einsum("ij,ij->i", prev, nxt) / np.maximum(
+            np.linalg.norm(prev, axis=1) * np.linalg.norm(nxt, axis=1), 1e-300)
+        t = int(np.argmin(cos))  # the largest corner angle
+        ring = face[t:] + face[:t]
+        out += [[ring[0], ring[i], ring[i + 1]] for i in range(1, k - 1)]
+    return PolyMesh.from_faces(mesh.vertices, out)
 
 
 def check(row: dict) -> dict:
@@ -240,7 +277,7 @@ def _cell(row: dict, key: str, fmt: str) -> str:
     if key == "loops" and "boundary_loops_out" in row:
         return f"{row['boundary_loops_in']}>{row['boundary_loops_out']}"
     if key == "method":
-        return {"knitfab": "knitfab", "instant_meshes": "instant"}[row[key]]
+        return {"knitfab": "knitfab", "instant_meshes": "instant", SPLIT: "im-split"}[row[key]]
     if key == "check":
         if row["method"] != "knitfab":
             return ""
@@ -287,21 +324,23 @@ def summarize_method(rows: list[dict]) -> dict:
 def summarize(rows: list[dict]) -> dict:
     """Totals per method, over all runs and over the runs both methods finished."""
     key = lambda r: (r["model"], r["target_faces"])  # noqa: E731
-    ok = {m: {key(r) for r in rows if r["method"] == m and not r.get("error")} for m in METHODS}
+    ok = {m: {key(r) for r in rows if r["method"] == m and not r.get("error")} for m in REPORTED}
     common = ok["knitfab"] & ok["instant_meshes"]
     summary = {
-        "all": {m: summarize_method([r for r in rows if r["method"] == m]) for m in METHODS},
+        "all": {m: summarize_method([r for r in rows if r["method"] == m]) for m in REPORTED},
         "common": {m: summarize_method([r for r in rows if r["method"] == m and key(r) in common])
-                   for m in METHODS},
+                   for m in REPORTED},
         "common_runs": len(common),
     }
-    ours, theirs = summary["common"]["knitfab"], summary["common"]["instant_meshes"]
-    if common:
-        summary["no_worse"] = {
-            "quad_fraction": ours["quad_fraction"] >= theirs["quad_fraction"],
-            "mean_edge_cv": ours["mean_edge_cv"] <= theirs["mean_edge_cv"],
-            "irregular_vertices": ours["irregular_vertices"] <= theirs["irregular_vertices"],
-        }
+    ours = summary["common"]["knitfab"]
+    for name, peer in (("no_worse", "instant_meshes"), ("no_worse_than_split", SPLIT)):
+        theirs = summary["common"][peer]
+        if common and theirs["succeeded"]:
+            summary[name] = {
+                "quad_fraction": ours["quad_fraction"] >= theirs["quad_fraction"],
+                "mean_edge_cv": ours["mean_edge_cv"] <= theirs["mean_edge_cv"],
+                "irregular_vertices": ours["irregular_vertices"] <= theirs["irregular_vertices"],
+            }
     knit = [r for r in rows if r["method"] == "knitfab"]
     summary["knitfab_passed"] = sum(bool(r.get("passed")) for r in knit)
     summary["knitfab_rows"] = len(knit)
@@ -310,17 +349,18 @@ def summarize(rows: list[dict]) -> dict:
 
 
 def format_summary(summary: dict) -> str:
-    lines = [f"{'summary':<40} {'runs':>5} {'ok':>4} {'%quad':>6} {'mean cv':>8} {'irreg':>7} {'sec':>8}"]
+    lines = [f"{'summary':<46} {'runs':>5} {'ok':>4} {'%quad':>6} {'mean cv':>8} {'irreg':>7} {'sec':>8}"]
     for scope, label in (("all", "all runs"), ("common", f"runs both finished ({summary['common_runs']})")):
-        for method in METHODS:
+        for method in REPORTED:
             s = summary[scope][method]
             quad = "-" if s["quad_fraction"] is None else f"{100 * s['quad_fraction']:.1f}"
             cv = "-" if s["mean_edge_cv"] is None else f"{s['mean_edge_cv']:.3f}"
-            lines.append(f"{label + ' ' + method:<40} {s['runs']:>5} {s['succeeded']:>4} {quad:>6} {cv:>8} "
+            lines.append(f"{label + ' ' + method:<46} {s['runs']:>5} {s['succeeded']:>4} {quad:>6} {cv:>8} "
                          f"{s['irregular_vertices']:>7} {s['seconds']:>8.1f}")
-    if "no_worse" in summary:
-        verdict = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in summary["no_worse"].items())
-        lines.append(f"knitfab no worse than Instant Meshes: {verdict}")
+    for name, label in (("no_worse", "Instant Meshes"), ("no_worse_than_split", "Instant Meshes, pentagons split")):
+        if name in summary:
+            verdict = ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in summary[name].items())
+            lines.append(f"knitfab no worse than {label}: {verdict}")
     lines.append(f"knitfab rows passing every target: {summary['knitfab_passed']} / {summary['knitfab_rows']}")
     lines.append(f"time in metrics: {summary['metric_seconds']:.1f} s")
     return "\n".join(lines)
@@ -368,6 +408,9 @@ def main(argv=None) -> int:
 
         with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
             rows = list(pool.map(task, tasks))
+        rows += [row.pop("_split") for row in list(rows) if "_split" in row]
+        order = {m["name"]: i for i, m in enumerate(models)}
+        rows.sort(key=lambda r: (order[r["model"]], r["target_faces"], REPORTED.index(r["method"])))
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
