@@ -96,3 +96,23 @@ def test_split_long_edges_refines_without_changing_the_surface():
     assert topology.summarize(fine.as_poly()) == topology.summarize(mesh.as_poly())
     assert abs(fine.area() - mesh.area()) < 1e-9 * mesh.area()
     assert len(topology.orientation_conflicts(fine)) == 0
+
+
+@pytest.mark.models
+@pytest.mark.parametrize("name", ["bunny.obj", "fertility.off", "hand_smpl_lowres.obj", "plane_holes.obj"])
+def test_real_models_meet_the_quality_targets(models_dir, name):
+    from knitfab.metrics import remesh_quality
+    from pipeline.loading import load_mesh
+
+    mesh = load_mesh(models_dir / name).mesh
+    h = np.sqrt(mesh.area() / 2000)
+    result = remesh(mesh, RemeshOptions(target_edge=h))
+    q = remesh_quality(result.mesh, mesh, h, n_samples=20000)
+    assert q["tri_quad_only"]
+    assert q["quad_fraction"] >= 0.9
+    assert q["edge_cv"] <= 0.2
+    assert q["vertex_distance_max"] <= 0.02
+    assert q["hausdorff"] <= 1.0
+    assert (q["genus_out"], q["boundary_loops_out"], q["components_out"]) == \
+        (q["genus_in"], q["boundary_loops_in"], q["components_in"])
+    assert abs(q["faces"] - 2000) <= 0.15 * 2000
