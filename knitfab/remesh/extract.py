@@ -952,8 +952,24 @@ def pair_triangles_along_rows(vertices: np.ndarray, quads: np.ndarray, tri: np.n
     return q, t, n_pairs
 
 
+def _flat_around(vertices, faces, cos_limit) -> bool:
+    """True when the (Newell) normals of ``faces`` all lie within the angle of their mean."""
+    normals = []
+    for f in faces:
+        p = vertices[f]
+        n = np.cross(p, np.roll(p, -1, axis=0)).sum(axis=0)
+        length = float(np.linalg.norm(n))
+        if length == 0.0:
+            return False
+        normals.append(n / length)
+    normals = np.array(normals)
+    mean = normals.sum(axis=0)
+    mean /= max(float(np.linalg.norm(mean)), 1e-300)
+    return bool((normals @ mean >= cos_limit).all())
+
+
 def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
-                            max_angle_deviation: float = 60.0):
+                            max_angle_deviation: float = 60.0, feature_angle: float = 30.0):
     """Collapse quads across a diagonal where that makes valences closer to 4.
 
     A quad ``(a, b, c, d)`` whose opposite corners a and c are both
@@ -963,7 +979,9 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
     Applied when it lowers the sum of ``|valence - 4|`` over the interior
     vertices involved, the link condition holds (a and c share no neighbour
     but b and d) and the faces around the merged vertex stay convex with
-    corners within ``max_angle_deviation`` of 90 degrees.
+    corners within ``max_angle_deviation`` of 90 degrees. Nothing is merged
+    where the faces around a and c turn more than ``feature_angle`` degrees
+    from each other (a tip or a ridge would be cut off).
 
     Returns
     -------
@@ -999,6 +1017,7 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
             out.add(f[i - 1])
         return out
 
+    feature_cos = math.cos(math.radians(feature_angle))
     merged = []
     for qi in range(len(quads)):
         if not fs.alive[qi]:
@@ -1016,6 +1035,9 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
                 continue
             mid = 0.5 * (vertices[a] + vertices[c])
             around = (vf[a] | vf[c]) - {qi}
+            # only on flat enough ground: merging across a tip or ridge would cut it off
+            if not _flat_around(vertices, [fs.faces[fi] for fi in around] + [f], feature_cos):
+                continue
             new_faces = [[a if v == c else v for v in fs.faces[fi]] for fi in around]
             saved = vertices[a].copy()
             vertices[a] = mid
