@@ -29,6 +29,8 @@ SHORT_EDGE_RATIO = 0.4
 #: leftover triangles are paired into quads whose corners deviate from 90 degrees
 #: by at most these angles, best shapes first
 PAIRING_ANGLE_STEPS = (30.0, 45.0, 60.0)
+#: output edges shorter than this fraction of the target edge count as collapsed onto one point
+COINCIDENT_RATIO = 1e-4
 #: rest length of the smoothing springs, in target edges (None: plain Laplacian)
 SPRING_LENGTH = 1.0
 #: longest strip of quads between two triangles that are joined across it
@@ -41,6 +43,45 @@ def _cluster_means(points, label, n_clusters):
     count = np.maximum(np.bincount(label, minlength=n_clusters), 1).astype(np.float64)
     return np.stack([np.bincount(label, weights=points[:, k], minlength=n_clusters) for k in range(3)],
                     axis=1) / count[:, None]
+
+
+def _separate_coincident(out: PolyMesh, label, used, remap, fine: TriMesh, on_boundary, boundary_vertices,
+                         h: float) -> PolyMesh:
+    """Give output vertices that landed on the same surface point an input vertex of their own.
+
+    Projection can send two output vertices to one point (the apex of a sharp
+    convex corner is the closest point of a whole cone of space). Such vertices
+    move to the input vertex of their cluster nearest to them (a boundary one
+    for boundary clusters); clusters are disjoint, so these are distinct.
+    """
+    pos = out.vertices.copy()
+    he = out.halfedges().astype(np.int64)
+    # output vertex of each input vertex (-1 where its cluster is not in the output)
+    owner = np.where(used[label], remap[label], -1)
+    candidate = owner >= 0
+    boundary_out = on_boundary[used]
+    input_boundary = np.zeros(fine.n_vertices, dtype=bool)
+    input_boundary[boundary_vertices] = True
+    candidate &= ~boundary_out[np.maximum(owner, 0)] | input_boundary
+    for _ in range(8):
+        length = np.linalg.norm(pos[he[:, 0]] - pos[he[:, 1]], axis=1)
+        short = length < COINCIDENT_RATIO * h
+        if not short.any():
+            break
+        bad = np.zeros(len(pos), dtype=bool)
+        bad[he[short].ravel()] = True
+        members = np.flatnonzero(candidate & bad[np.maximum(owner, 0)])
+        if len(members) == 0:
+            break
+        d = np.linalg.norm(fine.vertices[members] - pos[owner[members]], axis=1)
+        order = np.lexsort((d, owner[members]))
+        first = np.r_[True, owner[members][order][1:] != owner[members][order][:-1]]
+        chosen = members[order][first]
+        before = pos.copy()
+        pos[owner[chosen]] = fine.vertices[chosen]
+        if np.array_equal(before, pos):
+            break
+    return PolyMesh(pos, out.face_offsets, out.face_vertices)
 
 
 def boundary_directions(mesh: TriMesh, topo) -> tuple[np.ndarray, np.ndarray]:
@@ -227,6 +268,7 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         pos = out.vertices.copy()
         pos[moved], _ = projector.project(pos[moved], member[merged[:, 0]])
         out = PolyMesh(pos, offsets, flat)
+    out = _separate_coincident(out, label, used, remap, fine, on_boundary, bverts, h)
     lap("project")
     stats.update(n_faces=out.n_faces, n_quads=int(len(quads)), n_triangles=int(len(rest)),
                  n_vertices=out.n_vertices)

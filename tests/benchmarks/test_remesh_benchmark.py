@@ -27,8 +27,13 @@ def test_benchmark_runs_instant_meshes_on_a_small_model(models_dir, tmp_path, ca
     assert bench.main(["--models", str(models_dir), "--only", "cube_no_bottom", "--densities", "200",
                        "--methods", "instant_meshes", "--samples", "5000", "--json", str(out)]) == 0
     result = json.loads(out.read_text())
-    (row,) = result["rows"]
+    rows = {r["method"]: r for r in result["rows"]}
+    assert set(rows) == {"instant_meshes", "instant_meshes_split"}
+    row = rows["instant_meshes"]
     assert row["error"] is None and row["model"] == "cube_no_bottom"
+    # the paper's split leaves triangles and quads only, and more triangles than before
+    split = rows["instant_meshes_split"]
+    assert split["tri_quad_only"] and split["triangles"] >= row["triangles"] + 3 * row["other"]
     assert abs(row["faces"] - 200) < 60 and row["quad_fraction"] > 0.8
     assert row["boundary_loops_in"] == 1 and row["genus_in"] == 0
     assert "cube_no_bottom" in capsys.readouterr().out

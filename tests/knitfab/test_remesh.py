@@ -35,6 +35,7 @@ def _check(mesh, h, result, n_faces):
     stats = edge_length_stats(out)
     assert 0.8 * h < stats["mean"] < 1.25 * h
     assert stats["cv"] < 0.3
+    assert stats["min"] > 1e-3 * h  # no two vertices on one point
     # every output vertex lies on the input surface
     projected, _ = SurfaceProjector(mesh, rings=2).project(out.vertices)
     assert np.abs(projected - out.vertices).max() < 1e-6 * h
@@ -116,3 +117,18 @@ def test_real_models_meet_the_quality_targets(models_dir, name):
     assert (q["genus_out"], q["boundary_loops_out"], q["components_out"]) == \
         (q["genus_in"], q["boundary_loops_in"], q["components_in"])
     assert abs(q["faces"] - 2000) <= 0.15 * 2000
+    assert q["edge_min"] > 1e-3
+
+
+@pytest.mark.models
+def test_no_two_vertices_on_one_point_at_sharp_corners(models_dir):
+    # boot.obj at 500 faces: projections onto the apex of a sharp corner used to coincide
+    from knitfab.metrics import edge_length_stats
+    from pipeline.loading import load_mesh
+
+    mesh = load_mesh(models_dir / "boot.obj").mesh
+    h = np.sqrt(mesh.area() / 500)
+    out = remesh(mesh, RemeshOptions(target_edge=h)).mesh
+    assert edge_length_stats(out)["min"] > 1e-3 * h
+    assert out.triangulate().face_areas().min() > 0.0
+    assert topology.summarize(out) == topology.summarize(mesh.as_poly())
