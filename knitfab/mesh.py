@@ -151,3 +151,8 @@ class PolyMesh:
 
     def area(self) -> float:
         return self.triangulate().area()
+
+
+def as_poly(mesh) -> PolyMesh:
+    """A :class:`PolyMesh` view of a TriMesh or PolyMesh."""
+    return mesh.as_poly() if isinstance(mesh, TriMesh) else mesh

@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy.spatial import cKDTree
 
-from knitfab.mesh import PolyMesh, TriMesh
+from knitfab.mesh import PolyMesh, TriMesh, as_poly
 from knitfab.topology import edge_topology, summarize
 
 # Pairs (point, triangle) the exact distance kernel takes at once: its
@@ -43,10 +43,6 @@ _MIN_SAMPLES = 1 << 14
 _NEAREST = 12
 
 
-def _poly(mesh) -> PolyMesh:
-    return mesh.as_poly() if isinstance(mesh, TriMesh) else mesh
-
-
 def edge_length_stats(mesh: PolyMesh) -> dict:
     """Statistics of the lengths of the unique (undirected) edges.
 
@@ -62,7 +58,7 @@ def edge_length_stats(mesh: PolyMesh) -> dict:
         ``min``, ``max`` (float, mm; ``cv`` dimensionless). All lengths are 0
         for a mesh without edges.
     """
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     edges = edge_topology(mesh).edges
     if len(edges) == 0:
         return {"n_edges": 0, "mean": 0.0, "std": 0.0, "cv": 0.0, "min": 0.0, "max": 0.0}
@@ -93,7 +89,7 @@ def irregular_vertices(mesh: PolyMesh) -> int:
         Vertices used by a face, not on a boundary edge (an edge with one face),
         with a number of incident unique edges other than 4.
     """
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     topo = edge_topology(mesh)
     valence = np.bincount(topo.edges.ravel(), minlength=mesh.n_vertices)
     interior = np.zeros(mesh.n_vertices, dtype=bool)
@@ -117,7 +113,7 @@ def face_size_counts(mesh: PolyMesh) -> dict:
         than 3 or more than 4 corners) and ``quad_fraction`` (float,
         ``quads / faces``; 0 without faces).
     """
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     sizes = mesh.face_sizes()
     n = int(len(sizes))
     triangles = int(np.count_nonzero(sizes == 3))

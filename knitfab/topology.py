@@ -12,11 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from knitfab.graph import bfs_forest, connected_components, csr
-from knitfab.mesh import PolyMesh, TriMesh
-
-
-def _poly(mesh) -> PolyMesh:
-    return mesh.as_poly() if isinstance(mesh, TriMesh) else mesh
+from knitfab.mesh import as_poly
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,7 +38,7 @@ class EdgeTopology:
 
 
 def edge_topology(mesh) -> EdgeTopology:
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     he = mesh.halfedges()
     forward = he[:, 0] < he[:, 1]
     lo = np.where(forward, he[:, 0], he[:, 1]).astype(np.int64)
@@ -52,6 +48,22 @@ def edge_topology(mesh) -> EdgeTopology:
     n = max(mesh.n_vertices, 1)
     edges = np.stack([uniq // n, uniq % n], axis=1).astype(np.int32)
     return EdgeTopology(edges, inverse.astype(np.int32), forward, counts.astype(np.int32))
+
+
+def interior_halfedge_pairs(topo: EdgeTopology) -> tuple[np.ndarray, np.ndarray]:
+    """The two half-edges of every edge that has exactly two.
+
+    Returns
+    -------
+    a, b : (k,) int64
+        Half-edge (corner) indices; ``a[i]`` and ``b[i]`` lie on the same edge.
+    """
+    order = np.argsort(topo.halfedge_edge, kind="stable")
+    he_sorted = topo.halfedge_edge[order]
+    starts = np.flatnonzero(np.r_[True, he_sorted[1:] != he_sorted[:-1]])
+    counts = np.diff(np.r_[starts, len(order)])
+    pair = starts[counts == 2]
+    return order[pair], order[pair + 1]
 
 
 def non_manifold_edges(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
@@ -67,7 +79,7 @@ def non_manifold_vertices(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
     vertex; a manifold vertex has all its corners in one group. Vertices on a
     non-manifold edge are not repeated here.
     """
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     topo = topo or edge_topology(mesh)
     c = len(mesh.face_vertices)
     if c == 0:
@@ -75,12 +87,7 @@ def non_manifold_vertices(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
     nxt = mesh.corner_next()
     # half-edge k goes from corner k to corner nxt[k]; for an interior edge with
     # half-edges a, b (opposite faces) the corners at each end are joined.
-    order = np.argsort(topo.halfedge_edge, kind="stable")
-    he_sorted = topo.halfedge_edge[order]
-    starts = np.flatnonzero(np.r_[True, he_sorted[1:] != he_sorted[:-1]])
-    counts = np.diff(np.r_[starts, len(order)])
-    pair = starts[counts == 2]
-    a, b = order[pair], order[pair + 1]
+    a, b = interior_halfedge_pairs(topo)
     va = mesh.face_vertices[a]
     vb = mesh.face_vertices[b]
     # corner of b at the vertex where a starts
@@ -109,7 +116,7 @@ def face_components(mesh, topo: EdgeTopology | None = None) -> tuple[int, np.nda
     face_label : (m,) int32
         Component of each face.
     """
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     if mesh.n_faces == 0:
         return 0, np.zeros(0, dtype=np.int32)
     cf = mesh.corner_face()
@@ -126,7 +133,7 @@ def boundary_loops(mesh, topo: EdgeTopology | None = None) -> list[np.ndarray]:
     Assumes a manifold mesh (each boundary vertex on exactly two boundary edges);
     otherwise loops are traced as far as they go.
     """
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     topo = topo or edge_topology(mesh)
     he = mesh.halfedges()
     bmask = topo.edge_count[topo.halfedge_edge] == 1
@@ -152,7 +159,7 @@ def boundary_loops(mesh, topo: EdgeTopology | None = None) -> list[np.ndarray]:
 
 def count_boundary_loops(mesh, topo: EdgeTopology | None = None) -> int:
     """Number of boundary loops (components of the boundary-edge graph)."""
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     topo = topo or edge_topology(mesh)
     be = topo.edges[topo.edge_count == 1]
     if len(be) == 0:
@@ -181,16 +188,11 @@ def orient_faces(mesh) -> tuple[np.ndarray, bool]:
         False when no consistent orientation exists (a Moebius strip); ``flip``
         is then a best effort.
     """
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     topo = edge_topology(mesh)
     m = mesh.n_faces
     cf = mesh.corner_face()
-    order = np.argsort(topo.halfedge_edge, kind="stable")
-    he_sorted = topo.halfedge_edge[order]
-    starts = np.flatnonzero(np.r_[True, he_sorted[1:] != he_sorted[:-1]])
-    counts = np.diff(np.r_[starts, len(order)])
-    pair = starts[counts == 2]
-    a, b = order[pair], order[pair + 1]
+    a, b = interior_halfedge_pairs(topo)
     fa, fb = cf[a], cf[b]
     same = (topo.halfedge_forward[a] == topo.halfedge_forward[b]).astype(np.int8)
     # parity graph: flip[fa] xor flip[fb] == same. A breadth-first forest fixes
@@ -209,7 +211,7 @@ def orient_faces(mesh) -> tuple[np.ndarray, bool]:
 
 
 def euler_characteristic(mesh) -> int:
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     topo = edge_topology(mesh)
     used = np.unique(mesh.face_vertices)
     return int(len(used) - len(topo.edges) + mesh.n_faces)
@@ -227,7 +229,7 @@ class TopologySummary:
 
 def summarize(mesh) -> TopologySummary:
     """Components, boundary loops and total genus (sum over components)."""
-    mesh = _poly(mesh)
+    mesh = as_poly(mesh)
     topo = edge_topology(mesh)
     n_comp, _ = face_components(mesh, topo)
     loops = count_boundary_loops(mesh, topo)

@@ -144,14 +144,3 @@ def _smooth_level(op, u, constraint, iterations):
         if constraint is not None:
             u[mask] = target
     return u
-
-
-def orientation_energy(level: Level, directions: np.ndarray, extrinsic: bool = False) -> float:
-    """Mean squared sine of the angle between neighbouring lines (0 for a parallel field)."""
-    fr = tangent_frames(level.normals)
-    d = directions
-    th = _angle_in_frame(d, *fr)
-    u = np.exp(1j * SYMMETRY * th)
-    rot = _connection(fr, level.normals, fr, level.normals, level.edge_j, level.edge_i, extrinsic)
-    diff = u[level.edge_i] - u[level.edge_j] * rot
-    return float(np.mean(np.abs(diff) ** 2) / 4.0)

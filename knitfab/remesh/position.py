@@ -38,23 +38,6 @@ def round_to_lattice(origin, q, t, target, h):
     return origin + h * (q * a[:, None] + t * b[:, None])
 
 
-def lattice_offsets(level: Level, q, origins, h):
-    """Integer lattice step from point i's lattice point to point j's, per directed edge.
-
-    Returns
-    -------
-    steps : (k, 2) int64
-        ``(a, b)`` in units of ``h`` along ``q_i`` and ``t_i``.
-    """
-    i, j = level.edge_i, level.edge_j
-    r0, r1 = matched_pair(level, q, origins, h, i, j)
-    t = np.cross(level.normals, q)
-    d = (r0 - origins[i]) - (r1 - origins[j])
-    a = np.rint(rowdot(q[i], d) / h).astype(np.int64)
-    b = np.rint(rowdot(t[i], d) / h).astype(np.int64)
-    return np.stack([a, b], axis=1)
-
-
 def matched_pair(level: Level, q, origins, h, i, j):
     """Lattice points of i and of j closest to each other near the two points' middle."""
     p, n = level.positions, level.normals
