@@ -33,6 +33,8 @@ PAIRING_ANGLE_STEPS = (30.0, 45.0, 60.0)
 COINCIDENT_RATIO = 1e-4
 #: rest length of the smoothing springs, in target edges (None: plain Laplacian)
 SPRING_LENGTH = 1.0
+#: smoothing moves no vertex farther than this (target edges) from where extraction put it
+MAX_SMOOTHING_SHIFT = 0.25
 #: longest strip of quads between two triangles that are joined across it
 ROW_PAIRING_QUADS = 8
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
@@ -260,7 +262,8 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     if options.smoothing_iterations > 0:
         smoothed = smooth_on_surface(out, projector, on_boundary[used], member[used], bmember[used],
                                      options.smoothing_iterations,
-                                     target_length=None if SPRING_LENGTH is None else SPRING_LENGTH * h)
+                                     target_length=None if SPRING_LENGTH is None else SPRING_LENGTH * h,
+                                     max_shift=MAX_SMOOTHING_SHIFT * h)
         out = PolyMesh(smoothed, offsets, flat)
     elif len(merged):
         # diagonal collapses left their vertices at midpoints: back onto the surface (all interior)

@@ -594,7 +594,7 @@ def _hexagon(quad, qc1, t1, tc1, qc2, t2, tc2):
 
 def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, boundary_hint: np.ndarray,
                       iterations: int = 3, step: float = 0.5, feature_angle: float = 30.0,
-                      target_length: float | None = None):
+                      target_length: float | None = None, max_shift: float | None = None):
     """Tangential smoothing of a polygon mesh, kept on the input surface.
 
     Each sweep moves every vertex part of the way towards the mean of its edge
@@ -616,6 +616,8 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
         An input vertex near each vertex (for the nearest-vertex walk).
     boundary_hint : (n,) int
         An input boundary vertex near each boundary vertex (others ignored).
+    max_shift : float, optional
+        Largest distance a vertex may move from where it started, mm.
 
     Returns
     -------
@@ -634,6 +636,7 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
     bh = he[boundary[he[:, 0]] & boundary[he[:, 1]]]
     bdeg = np.maximum(np.bincount(bh[:, 0], minlength=n) + np.bincount(bh[:, 1], minlength=n), 1).astype(np.float64)
     feature_cos = np.cos(np.radians(feature_angle))
+    start = p.copy()
     hint = np.asarray(hint, dtype=np.int64).copy()
     bidx = np.flatnonzero(boundary)
     bhint = np.asarray(boundary_hint, dtype=np.int64)[bidx]
@@ -665,9 +668,19 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
         d = target - p
         d -= vn * rowdot(vn, d)[:, None]
         moved = p + (step * weight)[:, None] * d
+        if max_shift is not None:
+            # stay near the extracted position: a vertex that drifts far can uncover a thin feature
+            off = moved - start
+            norm = np.sqrt(np.einsum("ij,ij->i", off, off))
+            moved = start + off * np.minimum(1.0, max_shift / np.maximum(norm, 1e-300))[:, None]
         out, hint = projector.project(moved, hint)
         if len(bidx):
             out[bidx], bhint = projector.project_boundary(moved[bidx], bhint)
+        if max_shift is not None:
+            # a projection that jumps (onto the other side of a thin part) is not taken
+            off = out - start
+            jumped = np.einsum("ij,ij->i", off, off) > (2.0 * max_shift) ** 2
+            out[jumped] = p[jumped]
         p = out
     return p
 
