@@ -195,6 +195,8 @@ def orient_faces(mesh) -> tuple[np.ndarray, bool]:
     a, b = interior_halfedge_pairs(topo)
     fa, fb = cf[a], cf[b]
     same = (topo.halfedge_forward[a] == topo.halfedge_forward[b]).astype(np.int8)
+    if not same.any():  # already consistent (the usual case): nothing to propagate
+        return np.zeros(m, dtype=bool), True
     # parity graph: flip[fa] xor flip[fb] == same. A breadth-first forest fixes
     # the flips; pointer jumping accumulates the parity from each face to its root.
     indptr, indices, (parity,) = csr(m, np.r_[fa, fb], np.r_[fb, fa], np.r_[same, same].astype(bool))
