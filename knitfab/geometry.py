@@ -191,16 +191,19 @@ class SurfaceProjector:
 
         indptr, indices = self._bvv if boundary else self._vv
         current = np.asarray(hint, dtype=np.int64).copy()
+        active = np.arange(len(points))  # points whose walk may still go on
         for _ in range(64):
-            owner, nb, _ = gather_rows(indptr, indices, current)
-            d_nb = np.einsum("ij,ij->i", v[nb] - points[owner], v[nb] - points[owner])
-            d_cur = np.einsum("ij,ij->i", v[current] - points, v[current] - points)
-            best = _argmin_groups(owner, d_nb, len(points))
-            better = (best >= 0)
-            better[better] = d_nb[best[better]] < d_cur[better] - 1e-300
+            at, pts = current[active], points[active]
+            owner, nb, _ = gather_rows(indptr, indices, at)
+            d_nb = np.einsum("ij,ij->i", v[nb] - pts[owner], v[nb] - pts[owner])
+            d_cur = np.einsum("ij,ij->i", v[at] - pts, v[at] - pts)
+            best = _argmin_groups(owner, d_nb, len(active))
+            better = best >= 0
+            better[better] = d_nb[best[better]] < d_cur[better]
             if not better.any():
                 break
-            current[better] = nb[best[better]]
+            current[active[better]] = nb[best[better]]
+            active = active[better]
         return current
 
     def _around(self, near, incidence):

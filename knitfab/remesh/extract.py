@@ -774,6 +774,10 @@ def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
         m = len(ring)
         if len(set(ring)) != m:
             continue
+        # the new diagonal must end at a vertex that wants another edge (valence
+        # under 4, or on the boundary), else the rotation cannot pay off
+        if not any(not interior[v] or valence[v] < 4 for v in ring if v != a and v != b):
+            continue
         best = None
         for i in range(m):
             for size in ((4,) if m == 6 else (3, 4)):
