@@ -37,6 +37,8 @@ SPRING_LENGTH = 1.0
 MAX_SMOOTHING_SHIFT = 0.25
 #: longest strip of quads between two triangles that are joined across it
 ROW_PAIRING_QUADS = 8
+#: the quads of a re-cut strip keep their corners within this many degrees of 90
+ROW_PAIRING_ANGLE = 70.0
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
 CLEANUP_ROUNDS = 2
 
@@ -233,7 +235,9 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     stats["row_pairings"] = stats["edge_rotations"] = 0
     merged_vertices = []
     for _ in range(CLEANUP_ROUNDS):
-        quads, rest, n_pairs = pair_triangles_along_rows(positions, quads, rest, max_quads=ROW_PAIRING_QUADS)
+        quads, rest, n_pairs = pair_triangles_along_rows(positions, quads, rest, max_quads=ROW_PAIRING_QUADS,
+                                                         max_angle_deviation=ROW_PAIRING_ANGLE,
+                                                         boundary=on_boundary)
         quads, rest, n_rot = improve_valence(positions, quads, rest, on_boundary)
         positions, quads, rest, merged = collapse_quad_diagonals(positions, quads, rest, on_boundary)
         merged_vertices.append(merged)

@@ -884,15 +884,18 @@ class _FaceSet:
 
 
 def pair_triangles_along_rows(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray,
-                              max_quads: int = 4, max_angle_deviation: float = 60.0):
+                              max_quads: int = 4, max_angle_deviation: float = 60.0,
+                              boundary: np.ndarray | None = None):
     """Join two triangles that face each other across a row of quads.
 
     From each triangle the walk crosses quads through opposite edges (along a
     row of the quad mesh); when it meets another triangle after ``k`` quads,
     the strip of ``k`` quads and two triangles is re-cut into ``k + 1`` quads
     by shifting its rungs by one, if every new quad is convex with corners
-    within ``max_angle_deviation`` of 90 degrees. Each success removes two
-    triangles, and with them the irregular vertices they cause.
+    within ``max_angle_deviation`` of 90 degrees. The shift takes an edge from
+    two corners at the ends of the strip; it is made only when that does not
+    raise the sum of ``|valence - 4|`` over interior vertices (``boundary``
+    marks the vertices whose valence is free).
 
     Returns
     -------
@@ -903,6 +906,15 @@ def pair_triangles_along_rows(vertices: np.ndarray, quads: np.ndarray, tri: np.n
     fs = _FaceSet(quads, tri)
     n_tri0 = len(quads)
     n_pairs = 0
+    valence = [0] * len(vertices)
+    for x, y in fs.half:
+        if x < y or (y, x) not in fs.half:
+            valence[x] += 1
+            valence[y] += 1
+    interior = ([True] * len(vertices)) if boundary is None else (~boundary).tolist()
+
+    def cost(v, val):
+        return abs(val - 4) if interior[v] else 0
     for t1 in range(n_tri0, len(fs.faces)):
         if not fs.alive[t1] or len(fs.faces[t1]) != 3:
             continue
@@ -947,23 +959,30 @@ def pair_triangles_along_rows(vertices: np.ndarray, quads: np.ndarray, tri: np.n
                 + [[L[kq - 1], L[kq], b, R[kq]]],
             ]
             chords = [[(L[i], R[i - 1]) for i in range(1, kq + 1)], [(L[i - 1], R[i]) for i in range(1, kq + 1)]]
-            for new, cut in zip(options, chords):
+            # the rungs shift by one: the two end corners that lose their rung lose an edge
+            losers = [(L[0], R[kq]), (R[0], L[kq])]
+            for new, cut, lose in zip(options, chords, losers):
                 if any(fs.has_edge(x, y) for x, y in cut):
+                    continue
+                gain = sum(cost(v, valence[v] - 1) - cost(v, valence[v]) for v in lose)
+                if gain > 0:  # fewer triangles, but more irregular vertices: not worth it
                     continue
                 dev = 0.0
                 for g in new:  # stop at the first quad that is out of shape
                     dev = max(dev, _polygon_deviation(vertices[g]))
                     if dev > max_angle_deviation:
                         break
-                if dev <= max_angle_deviation and (best is None or (kq, dev) < best[0]):
-                    best = ((kq, dev), strip, t2, new)
+                if dev <= max_angle_deviation and (best is None or (gain, kq, dev) < best[0]):
+                    best = ((gain, kq, dev), strip, t2, new, lose)
         if best is None:
             continue
-        _, strip, t2, new = best
+        _, strip, t2, new, lose = best
         for fi in strip + [t1, t2]:
             fs.remove(fi)
         for f in new:
             fs.add(f)
+        for v in lose:
+            valence[v] -= 1
         n_pairs += 1
     q, t = fs.arrays()
     return q, t, n_pairs
