@@ -1,0 +1,127 @@
+"""The extraction pieces of the remesh stage on small hand-made meshes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from conftest import sphere, torus
+from knitfab import topology
+from knitfab.mesh import PolyMesh, TriMesh
+from knitfab.remesh import RemeshOptions, remesh
+from knitfab.remesh.extract import (cluster_vertices, collapse_quad_diagonals, improve_valence,
+                                    output_triangles, pair_triangles_along_rows)
+
+
+def _poly(vertices, quads, tri) -> PolyMesh:
+    faces = [list(f) for f in np.asarray(quads).tolist()] + [list(f) for f in np.asarray(tri).tolist()]
+    return PolyMesh.from_faces(vertices, faces)
+
+
+def _deviation_sum(mesh: PolyMesh) -> int:
+    topo = topology.edge_topology(mesh)
+    valence = np.bincount(topo.edges.ravel(), minlength=mesh.n_vertices)
+    interior = np.ones(mesh.n_vertices, dtype=bool)
+    interior[topo.edges[topo.edge_count == 1].ravel()] = False
+    used = np.zeros(mesh.n_vertices, dtype=bool)
+    used[mesh.face_vertices] = True
+    return int(np.abs(valence - 4)[interior & used].sum())
+
+
+def _valid(mesh: PolyMesh):
+    topo = topology.edge_topology(mesh)
+    assert len(topology.non_manifold_edges(mesh, topo)) == 0
+    assert len(topology.non_manifold_vertices(mesh, topo)) == 0
+    assert len(topology.orientation_conflicts(mesh, topo)) == 0
+
+
+def test_guards_keep_the_topology_even_when_everything_would_collapse():
+    # every edge marked "collapse": a naive union would crush the torus to a point
+    mesh = TriMesh(*torus(24, 12))
+    edges = topology.edge_topology(mesh).edges.astype(np.int64)
+    label, n_split = cluster_vertices(mesh, edges, np.ones(len(edges), dtype=bool))
+    assert n_split > 0
+    tri, _ = output_triangles(mesh.faces.astype(np.int64), label)
+    out = PolyMesh(np.zeros((label.max() + 1, 3)), np.arange(0, 3 * len(tri) + 1, 3), tri.ravel())
+    _valid(out)
+    assert topology.summarize(out) == topology.summarize(mesh.as_poly())
+
+
+def test_clusters_collapse_where_the_guards_allow():
+    # collapsing pairs of neighbours on a fine sphere keeps a sphere with fewer vertices
+    mesh = TriMesh(*sphere(3))
+    edges = topology.edge_topology(mesh).edges.astype(np.int64)
+    collapse = np.zeros(len(edges), dtype=bool)
+    taken = np.zeros(mesh.n_vertices, dtype=bool)
+    for k, (a, b) in enumerate(edges.tolist()):
+        if not taken[a] and not taken[b]:
+            collapse[k] = taken[a] = taken[b] = True
+    label, _ = cluster_vertices(mesh, edges, collapse)
+    assert label.max() + 1 < 0.7 * mesh.n_vertices
+    tri, _ = output_triangles(mesh.faces.astype(np.int64), label)
+    out = PolyMesh(np.zeros((label.max() + 1, 3)), np.arange(0, 3 * len(tri) + 1, 3), tri.ravel())
+    _valid(out)
+    assert topology.summarize(out).genus == 0
+
+
+def _strip(k: int):
+    """A row of k unit quads between two triangles, in the plane: rails L (y=0), R (y=1)."""
+    left = [(i, 0.0, 0.0) for i in range(k + 1)]
+    right = [(i, 1.0, 0.0) for i in range(k + 1)]
+    vertices = np.array(left + right + [(-0.8, 0.5, 0.0), (k + 0.8, 0.5, 0.0)])
+    L = list(range(k + 1))
+    R = [k + 1 + i for i in range(k + 1)]
+    a, b = 2 * k + 2, 2 * k + 3
+    quads = [[L[i], L[i + 1], R[i + 1], R[i]] for i in range(k)]
+    tri = [[L[0], R[0], a], [L[k], b, R[k]]]
+    return vertices, np.array(quads), np.array(tri)
+
+
+def test_row_pairing_recuts_a_strip_into_quads():
+    for k in (1, 3, 6):
+        vertices, quads, tri = _strip(k)
+        before = _poly(vertices, quads, tri)
+        q, t, n = pair_triangles_along_rows(vertices, quads, tri, max_quads=8, max_angle_deviation=70.0,
+                                            boundary=np.ones(len(vertices), dtype=bool))
+        assert n == 1 and len(t) == 0 and len(q) == k + 1
+        after = _poly(vertices, q, t)
+        _valid(after)
+        assert topology.summarize(after) == topology.summarize(before)
+        assert abs(after.area() - before.area()) < 1e-9
+
+
+def test_row_pairing_respects_the_strip_length_and_angles():
+    vertices, quads, tri = _strip(5)
+    q, t, n = pair_triangles_along_rows(vertices, quads, tri, max_quads=4,
+                                        boundary=np.ones(len(vertices), dtype=bool))
+    assert n == 0 and len(t) == 2
+    q, t, n = pair_triangles_along_rows(vertices, quads, tri, max_quads=8, max_angle_deviation=5.0,
+                                        boundary=np.ones(len(vertices), dtype=bool))
+    assert n == 0 and len(t) == 2
+
+
+def _remeshed_sphere():
+    mesh = TriMesh(*sphere(4, radius=20.0))
+    h = np.sqrt(mesh.area() / 500)
+    out = remesh(mesh, RemeshOptions(target_edge=h, smoothing_iterations=0)).mesh
+    sizes = out.face_sizes()
+    faces = out.faces()
+    quads = np.array([f for f, s in zip(faces, sizes) if s == 4])
+    tri = np.array([f for f, s in zip(faces, sizes) if s == 3])
+    return out, quads, tri
+
+
+def test_edge_rotation_and_diagonal_collapse_never_raise_the_valence_deviation():
+    out, quads, tri = _remeshed_sphere()
+    boundary = np.zeros(out.n_vertices, dtype=bool)
+    before = _poly(out.vertices, quads, tri)
+    q, t, _ = improve_valence(out.vertices, quads, tri, boundary)
+    rotated = _poly(out.vertices, q, t)
+    _valid(rotated)
+    assert rotated.n_faces == before.n_faces and len(t) == len(tri)
+    assert _deviation_sum(rotated) <= _deviation_sum(before)
+    v, q2, t2, merged = collapse_quad_diagonals(out.vertices, q, t, boundary)
+    collapsed = _poly(v, q2, t2)
+    _valid(collapsed)
+    assert collapsed.n_faces == rotated.n_faces - len(merged)
+    assert _deviation_sum(collapsed) <= _deviation_sum(rotated)
+    assert topology.summarize(collapsed).genus == 0
