@@ -33,92 +33,78 @@ def _group_count(keys: np.ndarray, query: np.ndarray) -> np.ndarray:
 
 
 class ClusterComplex:
-    """The image of the input triangle mesh under a vertex clustering."""
+    """The image of the input triangle mesh under a vertex clustering.
+
+    Holds, per output vertex, edge and triangle, the counts of input vertices,
+    edges and triangles whose image it is, so that the Euler characteristic of
+    the input part that collapses onto each output simplex follows.
+    """
 
     def __init__(self, faces: np.ndarray, edges: np.ndarray, label: np.ndarray):
-        self.label = label
         n_c = int(label.max()) + 1
         self.n_clusters = n_c
-        self.n_c = np.int64(n_c)
+        c = self.n_c = np.int64(n_c)
         fl = label[faces]
         el = label[edges]
-        self.edge_labels = el
-        self.face_labels = fl
-        c = self.n_c
-        # vertex fibres
-        vcount = np.bincount(label, minlength=n_c)
+        # inside each cluster
+        self.vcount = np.bincount(label, minlength=n_c)
         e_in = el[:, 0] == el[:, 1]
-        ecount = np.bincount(el[e_in, 0], minlength=n_c)
+        self.ecount = np.bincount(el[e_in, 0], minlength=n_c)
         f_in = (fl[:, 0] == fl[:, 1]) & (fl[:, 1] == fl[:, 2])
-        fcount = np.bincount(fl[f_in, 0], minlength=n_c)
-        self.vertex_chi = vcount - ecount + fcount
-        self.vcount, self.ecount, self.fcount = vcount, ecount, fcount
-        # edges between two clusters
+        self.fcount = np.bincount(fl[f_in, 0], minlength=n_c)
+        # input edges between two clusters, per output edge (sorted keys lo * c + hi)
         lo = np.minimum(el[:, 0], el[:, 1])
         hi = np.maximum(el[:, 0], el[:, 1])
         cross = lo != hi
-        ekey_all = lo[cross] * c + hi[cross]
-        self.out_edges_key, self.edge_between = np.unique(ekey_all, return_counts=True)
-        # faces spanning exactly two clusters
+        self.out_edges_key, self.edge_between = np.unique(lo[cross] * c + hi[cross], return_counts=True)
+        # input triangles spanning exactly two clusters, and exactly three
         s = np.sort(fl, axis=1)
         two = ((s[:, 0] == s[:, 1]) ^ (s[:, 1] == s[:, 2])) & ~f_in
-        pair_lo = s[two, 0]
         pair_hi = np.where(s[two, 0] == s[two, 1], s[two, 2], s[two, 1])
-        self.face_two_key = pair_lo * c + pair_hi
+        self.face_two_key = s[two, 0] * c + pair_hi
         three = (s[:, 0] != s[:, 1]) & (s[:, 1] != s[:, 2])
         self.tri_sorted = s[three]
-        self.tri_faces = np.flatnonzero(three)
 
-    def edge_chi(self, a, b):
-        c = self.n_c
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
-        key = lo * c + hi
-        e_ab = _group_count(self.out_edges_key.repeat(self.edge_between), key)
-        f_ab = _group_count(self.face_two_key, key)
-        v = self.vcount[a] + self.vcount[b]
-        e = self.ecount[a] + self.ecount[b] + e_ab
-        f = self.fcount[a] + self.fcount[b] + f_ab
-        return v - e + f
+    def _between(self, key):
+        """Input edges between the two clusters of each output edge key (0 if none)."""
+        ek = self.out_edges_key
+        pos = np.minimum(np.searchsorted(ek, key), len(ek) - 1)
+        return np.where(ek[pos] == key, self.edge_between[pos], 0)
 
     def bad_clusters(self) -> np.ndarray:
         """Clusters whose collapse would change the topology or break manifoldness."""
         c = self.n_c
-        bad = np.zeros(self.n_clusters, dtype=bool)
-        bad |= self.vertex_chi != 1
-        # output edges
+        vc, ec, fc = self.vcount, self.ecount, self.fcount
+        bad = (vc - ec + fc) != 1
+        # output edges: the two clusters and what lies between them
         ek = self.out_edges_key
         ea, eb = ek // c, ek % c
-        chi_e = self.edge_chi(ea, eb)
+        chi_e = (vc[ea] + vc[eb]) - (ec[ea] + ec[eb] + self.edge_between) \
+            + (fc[ea] + fc[eb] + _group_count(self.face_two_key, ek))
         bad_e = chi_e != 1
         # output triangles (unique)
         s = self.tri_sorted
         tkey = (s[:, 0] * c + s[:, 1]) * c + s[:, 2]
         utri, first = np.unique(tkey, return_index=True)
-        ts = s[first]
-        a, b, d = ts[:, 0], ts[:, 1], ts[:, 2]
-        v = self.vcount[a] + self.vcount[b] + self.vcount[d]
-        e_pairs = [(a, b), (b, d), (a, d)]
-        e = self.ecount[a] + self.ecount[b] + self.ecount[d]
-        f = self.fcount[a] + self.fcount[b] + self.fcount[d]
-        for x, y in e_pairs:
+        a, b, d = s[first].T
+        pairs = [(a, b), (b, d), (a, d)]
+        v = vc[a] + vc[b] + vc[d]
+        e = ec[a] + ec[b] + ec[d]
+        f = fc[a] + fc[b] + fc[d] + _group_count(tkey, utri)
+        for x, y in pairs:
             key = np.minimum(x, y) * c + np.maximum(x, y)
-            pos = np.searchsorted(ek, key)
-            pos = np.minimum(pos, len(ek) - 1)
-            e = e + np.where(ek[pos] == key, self.edge_between[pos], 0)
+            e = e + self._between(key)
             f = f + _group_count(self.face_two_key, key)
-        f = f + _group_count(tkey, utri)
-        chi_t = v - e + f
-        bad_t = chi_t != 1
-        # manifold: an output edge in more than two output triangles
-        tri_edges = np.concatenate([np.minimum(x, y) * c + np.maximum(x, y) for x, y in e_pairs])
+        bad_t = (v - e + f) != 1
+        # manifold: an output edge in more than two output triangles, and every
+        # output edge in one at least (a bare edge would bridge a hole)
+        tri_edges = np.concatenate([np.minimum(x, y) * c + np.maximum(x, y) for x, y in pairs])
         ecount_t = _group_count(tri_edges, ek)
-        # ... and every output edge must lie in a triangle (a bare edge would bridge a hole)
         bad_e |= (ecount_t > 2) | (ecount_t == 0)
         bad[ea[bad_e]] = True
         bad[eb[bad_e]] = True
-        bad[a[bad_t]] = True
-        bad[b[bad_t]] = True
-        bad[d[bad_t]] = True
+        for x in (a, b, d):
+            bad[x[bad_t]] = True
         return bad
 
 
@@ -325,18 +311,8 @@ def pair_leftover_triangles(vertices: np.ndarray, tri: np.ndarray, max_angle_dev
     x, y, z = np.take_along_axis(tri[t1], idx1, axis=1).T
     w = tri[t2, (k2 + 2) % 3]
     quad = np.stack([x, w, y, z], axis=1)
-    p = vertices[quad]
-    prev = np.roll(p, 1, axis=1) - p
-    nxt = np.roll(p, -1, axis=1) - p
-    cosang = np.einsum("qkj,qkj->qk", prev, nxt) / np.maximum(
-        np.linalg.norm(prev, axis=2) * np.linalg.norm(nxt, axis=2), 1e-300)
-    angle = np.degrees(np.arccos(np.clip(cosang, -1.0, 1.0)))
-    # convexity: the corner normals agree with the quad's average normal
-    corner_n = np.cross(nxt, prev)
-    avg_n = corner_n.sum(axis=1)
-    convex = (np.einsum("qkj,qj->qk", corner_n, avg_n) > 0).all(axis=1)
-    score = np.abs(angle - 90.0).max(axis=1)
-    good = convex & (score <= max_angle_deviation) & (w != z)
+    score = _corner_angle_deviation(vertices[quad])
+    good = (score <= max_angle_deviation) & (w != z)
     t1, t2, quad, score = t1[good], t2[good], quad[good], score[good]
     taken = np.zeros(t, dtype=bool)
     chosen = []
