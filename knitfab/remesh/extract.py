@@ -616,6 +616,15 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
     hint = np.asarray(hint, dtype=np.int64).copy()
     bidx = np.flatnonzero(boundary)
     bhint = np.asarray(boundary_hint, dtype=np.int64)[bidx]
+    # normals, and where the surface bends sharply (tips, ridges: moving those
+    # vertices would cut the feature off), from the extracted positions
+    fn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
+    vn = normalize(np.stack([np.bincount(tri.ravel(), weights=np.repeat(fn[:, k], 3), minlength=n)
+                             for k in range(3)], axis=1))
+    fn = normalize(fn)
+    bend = np.full(n, 1.0)
+    np.minimum.at(bend, tri.ravel(), np.einsum("ij,ij->i", np.repeat(fn, 3, axis=0), vn[tri.ravel()]))
+    weight = np.clip((bend - feature_cos) / (1.0 - feature_cos), 0.0, 1.0)
     for _ in range(iterations):
         if target_length is None:
             acc = np.stack([np.bincount(he[:, 0], weights=p[he[:, 1], k], minlength=n)
@@ -633,14 +642,6 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
             bacc = np.stack([np.bincount(bh[:, 0], weights=p[bh[:, 1], k], minlength=n)
                              + np.bincount(bh[:, 1], weights=p[bh[:, 0], k], minlength=n) for k in range(3)], axis=1)
             target[bidx] = (bacc / bdeg[:, None])[bidx]
-        fn = np.cross(p[tri[:, 1]] - p[tri[:, 0]], p[tri[:, 2]] - p[tri[:, 0]])
-        vn = np.stack([np.bincount(tri.ravel(), weights=np.repeat(fn[:, k], 3), minlength=n) for k in range(3)], axis=1)
-        vn = normalize(vn)
-        # keep vertices where the surface bends sharply (tips, ridges): moving them cuts the feature off
-        fn = normalize(fn)
-        bend = np.full(n, 1.0)
-        np.minimum.at(bend, tri.ravel(), np.einsum("ij,ij->i", np.repeat(fn, 3, axis=0), vn[tri.ravel()]))
-        weight = np.clip((bend - feature_cos) / (1.0 - feature_cos), 0.0, 1.0)
         d = target - p
         d -= vn * rowdot(vn, d)[:, None]
         moved = p + (step * weight)[:, None] * d
