@@ -232,7 +232,7 @@ class SurfaceProjector:
         owner, face = self._around(near, self._vf)
         v, f = self.mesh.vertices, self.mesh.faces
         q = closest_point_on_triangles(points[owner], v[f[face, 0]], v[f[face, 1]], v[f[face, 2]])
-        return _closest_per_owner(points, owner, q), near
+        return closest_per_owner(points, owner, q), near
 
     def project_boundary(self, points: np.ndarray, hint: np.ndarray | None = None):
         """Closest points on the open boundary (points unchanged if there is none).
@@ -251,7 +251,7 @@ class SurfaceProjector:
         owner, edge, _ = gather_rows(*self._ve, near)
         v, e = self.mesh.vertices, self.boundary_edges
         q = closest_point_on_segments(points[owner], v[e[edge, 0]], v[e[edge, 1]])
-        return _closest_per_owner(points, owner, q), near
+        return closest_per_owner(points, owner, q), near
 
 
 def _argmin_groups(owner, value, n):
@@ -268,8 +268,22 @@ def _argmin_groups(owner, value, n):
     return out
 
 
-def _closest_per_owner(points, owner, q):
-    """For ``owner`` grouped in ascending runs, the candidate ``q`` nearest each point."""
+def closest_per_owner(points: np.ndarray, owner: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Per point, the nearest of its candidate points.
+
+    Parameters
+    ----------
+    points : (k, 3) float64
+    owner : (c,) int
+        The point each candidate belongs to, in ascending runs.
+    q : (c, 3) float64
+        Candidates.
+
+    Returns
+    -------
+    (k, 3) float64
+        The nearest candidate of each point (the point itself if it has none).
+    """
     d = np.einsum("ij,ij->i", q - points[owner], q - points[owner])
     out = points.copy()
     best = _argmin_groups(owner, d, len(points))

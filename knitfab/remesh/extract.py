@@ -241,7 +241,7 @@ def project_clusters(points: np.ndarray, label: np.ndarray, mesh: TriMesh, bound
     boundary_edges : (b, 2) int64
         Boundary edges of ``mesh``.
     """
-    from knitfab.geometry import closest_point_on_segments, closest_point_on_triangles
+    from knitfab.geometry import closest_per_owner, closest_point_on_segments, closest_point_on_triangles
 
     faces = mesh.faces.astype(np.int64)
     v = mesh.vertices
@@ -252,28 +252,17 @@ def project_clusters(points: np.ndarray, label: np.ndarray, mesh: TriMesh, bound
     pc = np.stack([pair_key // m, pair_key % m], axis=1)
     q = closest_point_on_triangles(points[pc[:, 0]], v[faces[pc[:, 1], 0]], v[faces[pc[:, 1], 1]],
                                    v[faces[pc[:, 1], 2]])
-    d = np.einsum("ij,ij->i", q - points[pc[:, 0]], q - points[pc[:, 0]])
-    out = _argmin_per_group(pc[:, 0], d, q, nc, points)
+    out = closest_per_owner(points, pc[:, 0], q)  # pair keys are sorted, so clusters come in runs
     if len(boundary_edges):
         nb = np.int64(len(boundary_edges))
         pair_key = np.unique(label[boundary_edges].ravel() * nb + np.repeat(np.arange(nb), 2))
         pb = np.stack([pair_key // nb, pair_key % nb], axis=1)
         qb = closest_point_on_segments(points[pb[:, 0]], v[boundary_edges[pb[:, 1], 0]],
                                        v[boundary_edges[pb[:, 1], 1]])
-        db = np.einsum("ij,ij->i", qb - points[pb[:, 0]], qb - points[pb[:, 0]])
         has = np.zeros(nc, dtype=bool)
         has[pb[:, 0]] = True
-        ob = _argmin_per_group(pb[:, 0], db, qb, nc, points)
+        ob = closest_per_owner(points, pb[:, 0], qb)
         out[has] = ob[has]
-    return out
-
-
-def _argmin_per_group(group, value, payload, n, default):
-    order = np.lexsort((value, group))
-    g = group[order]
-    first = np.r_[True, g[1:] != g[:-1]]
-    out = default.copy()
-    out[g[first]] = payload[order[first]]
     return out
 
 
@@ -370,13 +359,10 @@ def collapse_edges(tri: np.ndarray, n_vertices: int, candidates: np.ndarray, bou
         return tri, np.arange(n_vertices)
     tri = tri.copy()
     alive = np.ones(len(tri), dtype=bool)
-    vt: dict[int, set[int]] = {}
-    involved = set(candidates.ravel().tolist())
-    # incident triangles only for the vertices that matter (and their neighbours, filled lazily)
+    vt: dict[int, set[int]] = {}  # incident triangles of each vertex
     for f, (a, b, c) in enumerate(tri.tolist()):
         for v in (a, b, c):
             vt.setdefault(v, set()).add(f)
-    del involved
     parent = np.arange(n_vertices)
     boundary = boundary.copy()
 
@@ -707,7 +693,7 @@ def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
     interior = (~boundary).tolist()
 
     def cost(v, val):
-        return abs(val - 4) if interior[v] else 0
+        return _valence_cost(interior, v, val)
 
     def promising(e):
         # removing the edge costs its ends a valence each, which only pays off
@@ -823,6 +809,11 @@ def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
     return q, t, n_rot
 
 
+def _valence_cost(interior, v: int, val: int) -> int:
+    """Deviation of an interior vertex's valence from 4 (boundary valences are free)."""
+    return abs(val - 4) if interior[v] else 0
+
+
 class _FaceSet:
     """A small mutable polygon mesh for sequential local edits (lists and dicts)."""
 
@@ -852,6 +843,15 @@ class _FaceSet:
 
     def has_edge(self, a, b):
         return (a, b) in self.half or (b, a) in self.half
+
+    def valences(self, n: int) -> list[int]:
+        """Edges at each of ``n`` vertices (every undirected edge counted once)."""
+        valence = [0] * n
+        for x, y in self.half:
+            if x < y or (y, x) not in self.half:
+                valence[x] += 1
+                valence[y] += 1
+        return valence
 
     def arrays(self):
         live = [f for f, ok in zip(self.faces, self.alive) if ok]
@@ -883,15 +883,12 @@ def pair_triangles_along_rows(vertices: np.ndarray, quads: np.ndarray, tri: np.n
     fs = _FaceSet(quads, tri)
     n_tri0 = len(quads)
     n_pairs = 0
-    valence = [0] * len(vertices)
-    for x, y in fs.half:
-        if x < y or (y, x) not in fs.half:
-            valence[x] += 1
-            valence[y] += 1
+    valence = fs.valences(len(vertices))
     interior = ([True] * len(vertices)) if boundary is None else (~boundary).tolist()
 
     def cost(v, val):
-        return abs(val - 4) if interior[v] else 0
+        return _valence_cost(interior, v, val)
+
     for t1 in range(n_tri0, len(fs.faces)):
         if not fs.alive[t1] or len(fs.faces[t1]) != 3:
             continue
@@ -1011,15 +1008,11 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
     for fi, f in enumerate(fs.faces):
         for v in f:
             vf.setdefault(v, set()).add(fi)
-    valence = np.zeros(len(vertices), dtype=np.int64)
-    for a, b in fs.half:
-        if (b, a) not in fs.half or a < b:
-            valence[a] += 1
-            valence[b] += 1
-    interior = ~boundary
+    valence = fs.valences(len(vertices))
+    interior = (~boundary).tolist()
 
     def cost(v, val):
-        return abs(val - 4) if interior[v] else 0
+        return _valence_cost(interior, v, val)
 
     def neighbours(v):
         out = set()

@@ -5,18 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from knitfab.mesh import TriMesh
-
-
-def _edge_ids(faces: np.ndarray, n_vertices: int):
-    """Unique edges of a triangle list and, per face, the id of edge k (v_k -> v_k+1)."""
-    a = faces.ravel()
-    b = np.roll(faces, -1, axis=1).ravel()
-    lo = np.minimum(a, b).astype(np.int64)
-    hi = np.maximum(a, b).astype(np.int64)
-    key = lo * n_vertices + hi
-    uniq, inverse = np.unique(key, return_inverse=True)
-    edges = np.stack([uniq // n_vertices, uniq % n_vertices], axis=1)
-    return edges, inverse.reshape(-1, 3)
+from knitfab.topology import edge_topology
 
 
 def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> TriMesh:
@@ -45,7 +34,8 @@ def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> 
     faces = np.asarray(mesh.faces, dtype=np.int64)
     for _ in range(max_passes):
         n = len(vertices)
-        edges, face_edge = _edge_ids(faces, n)
+        topo = edge_topology(TriMesh(vertices, faces))
+        edges, face_edge = topo.edges.astype(np.int64), topo.halfedge_edge.reshape(-1, 3)
         length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
         # split only edges that are the longest of a triangle they bound: a
         # sliver then gets bisected along its length instead of quartered
