@@ -1,0 +1,617 @@
+"""Knitting direction assignment (paper, Section 6).
+
+The labelling stage marks every edge wale or course. Faces joined through
+wale edges form *rows*: each face has at most two wale edges, so a row is a
+path (ending at a triangle with a single wale edge, or at a wale edge on the
+boundary) or a closed loop. Walking a row, each of its course half-edges lies
+on the row's right or left side. The wale direction is fixed per row by one
+binary: which side is *bottom* (the loops below come through it) and which is
+*top*.
+
+Across an interior course edge the two rows should disagree (bottom on one
+side, top on the other). Where the shape forbids that everywhere, the number
+of course edges that are bottom/bottom or top/top (wale-direction mismatches)
+is minimised over the *meta-graph* (paper, Fig. 11): one node per row, one
+weighted edge per pair of row sides sharing course edges. Components of the
+meta-graph that can be 2-coloured without a mismatch (the common case) are
+solved by a breadth-first colouring; the others are shrunk by exact
+reductions (leaf rows, rows with two neighbours, parallel meta-edges) and
+the rest goes to an exact integer program (HiGHS through
+``scipy.optimize.milp``, which prints nothing), stopped at a time limit with
+the better of its incumbent and a local optimum of the colouring.
+
+Conventions: a row's sides are seen from outside while walking it; *right*
+is the side of the half-edges that follow the entry wale half-edge in
+counter-clockwise order, up to the exit wale half-edge. Where nothing forces
+it (the first row of each meta-graph component, rows without course
+neighbours) the right side is the bottom one, so such rows run left to right
+seen from outside with their wale direction pointing up.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from knitfab.errors import InvalidInputError
+from knitfab.graph import bfs_forest, csr
+from knitfab.knitmesh import Label, LabelledMesh, Role
+from knitfab.topology import edge_topology, interior_halfedge_pairs
+
+log = logging.getLogger(__name__)
+
+_W, _C = int(Label.WALE), int(Label.COURSE)
+
+
+@dataclass(frozen=True)
+class OrientOptions:
+    """Options of :func:`assign_directions`.
+
+    Attributes
+    ----------
+    time_limit : float
+        Seconds the integer program may run (only meta-graph components that
+        cannot be 2-coloured without a mismatch reach it); past it, the best
+        solution found is used and the stats say so. Default 10.
+    """
+
+    time_limit: float = 10.0
+
+
+@dataclass(frozen=True, eq=False)
+class OrientResult:
+    """Output of :func:`assign_directions`.
+
+    Attributes
+    ----------
+    mesh : LabelledMesh
+        The input mesh.
+    halfedge_role : (c,) int8
+        :class:`~knitfab.knitmesh.Role` of every half-edge (aligned with the
+        corners): ``WALE`` on wale half-edges, ``BOTTOM`` or ``TOP`` on course ones.
+    row_offsets : (r + 1,) int32
+        Row i has faces ``row_faces[row_offsets[i]:row_offsets[i + 1]]``.
+    row_faces : (m,) int32
+        Faces in row order (each face once).
+    row_entry : (m,) int32
+        Aligned with ``row_faces``: the wale half-edge (corner) through which
+        the row enters the face; -1 at the first face of an open row when that
+        face is a row-end triangle left through its only wale edge. A row's
+        first face on the boundary is entered through its boundary wale
+        half-edge.
+    row_closed : (r,) bool
+        True for rows that are closed loops.
+    face_row : (m,) int32
+        Row of each face.
+    stats : dict
+        JSON-serialisable counts: ``rows``, ``closed_rows``, ``meta_nodes``,
+        ``meta_edges`` (pairs of row sides sharing course edges, a side facing
+        its own row included), ``components`` (of the meta-graph),
+        ``solved_components`` (those given to the solver), ``course_edges``
+        (interior), ``mismatches``, ``forced_mismatches`` (a row side facing
+        itself), ``mismatch_percent`` (of interior course edges), ``solver``
+        (see :func:`best_row_flips`; status ``"none"`` when no component
+        needed it), ``seconds``.
+    """
+
+    mesh: LabelledMesh
+    halfedge_role: np.ndarray
+    row_offsets: np.ndarray
+    row_faces: np.ndarray
+    row_entry: np.ndarray
+    row_closed: np.ndarray
+    face_row: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.row_offsets) - 1
+
+    def rows(self) -> list[list[int]]:
+        """Faces of each row, in row order."""
+        off = self.row_offsets.tolist()
+        faces = self.row_faces.tolist()
+        return [faces[off[i]:off[i + 1]] for i in range(self.n_rows)]
+
+
+@dataclass(frozen=True, eq=False)
+class _Halfedges:
+    """Adjacency of a labelled mesh, checked against the labelling contract."""
+
+    label: np.ndarray        # (c,) int8
+    corner_face: np.ndarray  # (c,) int64
+    local: np.ndarray        # (c,) int64: position of the corner in its face
+    size: np.ndarray         # (m,) int64: corners per face
+    twin: np.ndarray         # (c,) int64: opposite half-edge, -1 on the boundary
+    wale2: np.ndarray        # (m, 2) int64: the face's wale corners in corner order, -1 padded
+
+
+def _halfedges(mesh: LabelledMesh) -> _Halfedges:
+    """Twins and wale corners of ``mesh``; raises on a broken labelling contract."""
+    poly = mesh.mesh()
+    size = poly.face_sizes().astype(np.int64)
+    label = mesh.halfedge_label
+    m = mesh.n_faces
+    bad = np.flatnonzero((size != 3) & (size != 4))
+    if len(bad):
+        raise InvalidInputError(f"stitchmesh: labelled mesh: {len(bad)} faces are not triangles or quads "
+                                f"(face {bad[0]} has {size[bad[0]]} corners)")
+    if np.any((label != _W) & (label != _C)):
+        raise InvalidInputError("stitchmesh: labelled mesh: a half-edge label is neither wale nor course")
+    corner_face = poly.corner_face().astype(np.int64)
+    local = np.arange(len(label), dtype=np.int64) - poly.face_offsets[:-1].astype(np.int64)[corner_face]
+    is_wale = label == _W
+    n_wale = np.bincount(corner_face, weights=is_wale, minlength=m).astype(np.int64)
+    off = poly.face_offsets[:-1].astype(np.int64)
+    quad = size == 4
+    q = off[quad]
+    alternating = (label[q] == label[q + 2]) & (label[q + 1] == label[q + 3]) & (label[q] != label[q + 1])
+    bad = np.r_[np.flatnonzero(quad)[~alternating], np.flatnonzero(~quad & ((n_wale < 1) | (n_wale > 2)))]
+    if len(bad):
+        bad.sort()
+        raise InvalidInputError(f"stitchmesh: labelled mesh: {len(bad)} faces break the labelling rules "
+                                f"(quads wale, course, wale, course; triangles one or two wale edges); "
+                                f"first: face {bad[0]}")
+
+    topo = edge_topology(poly)
+    if np.any(topo.edge_count > 2):
+        e = int(np.flatnonzero(topo.edge_count > 2)[0])
+        raise InvalidInputError(f"stitchmesh: labelled mesh: {int(np.sum(topo.edge_count > 2))} edges are "
+                                f"shared by more than two faces (edge {tuple(topo.edges[e].tolist())})")
+    a, b = interior_halfedge_pairs(topo)
+    a, b = a.astype(np.int64), b.astype(np.int64)
+    if np.any(topo.halfedge_forward[a] == topo.halfedge_forward[b]):
+        i = int(np.flatnonzero(topo.halfedge_forward[a] == topo.halfedge_forward[b])[0])
+        raise InvalidInputError(f"stitchmesh: labelled mesh: faces {corner_face[a[i]]} and {corner_face[b[i]]} "
+                                f"run their shared edge the same way (the mesh is not oriented)")
+    differ = label[a] != label[b]
+    if np.any(differ):
+        i = int(np.flatnonzero(differ)[0])
+        e = topo.edges[topo.halfedge_edge[a[i]]].tolist()
+        raise InvalidInputError(f"stitchmesh: labelled mesh: {int(differ.sum())} interior edges are wale on "
+                                f"one side and course on the other (edge {tuple(e)})")
+    twin = np.full(len(label), -1, dtype=np.int64)
+    twin[a] = b
+    twin[b] = a
+    return _Halfedges(label, corner_face, local, size, twin, wale_corners(corner_face, is_wale, m))
+
+
+def wale_corners(corner_face: np.ndarray, is_wale: np.ndarray, n_faces: int) -> np.ndarray:
+    """The wale corners of every face, for faces with one or two of them.
+
+    Parameters
+    ----------
+    corner_face : (c,) int
+        Face of every corner (corners grouped by face, in face order).
+    is_wale : (c,) bool
+        True at wale half-edges.
+    n_faces : int
+
+    Returns
+    -------
+    (n_faces, 2) int64
+        The first and second wale corner of each face in corner order; the
+        second is -1 on faces with a single wale half-edge.
+    """
+    idx = np.flatnonzero(is_wale)
+    f = corner_face[idx]
+    start = np.searchsorted(f, np.arange(n_faces))
+    count = np.bincount(f, minlength=n_faces)
+    out = np.full((n_faces, 2), -1, dtype=np.int64)
+    has = count > 0
+    out[has, 0] = idx[start[has]]
+    two = count > 1
+    out[two, 1] = idx[start[two] + 1]
+    return out
+
+
+def walk_rows(wale2: np.ndarray, twin: np.ndarray, corner_face: np.ndarray, path_starts, cycle_entry: np.ndarray):
+    """Chains of faces joined through wale half-edges, in walking order.
+
+    Parameters
+    ----------
+    wale2 : (m, 2) int
+        Wale corners of each face (second -1 where a face has one).
+    twin : (c,) int
+        Opposite half-edge of every corner, -1 on the boundary.
+    corner_face : (c,) int
+        Face of every corner.
+    path_starts : iterable of (face, entry)
+        Candidate first faces of open rows, in order of preference, with the
+        wale corner the walk enters through (-1: none, the face's only wale
+        corner is the exit). Must list at least one end of every open row.
+    cycle_entry : (m,) int
+        Entry corner used when a closed row starts at that face; closed rows
+        start at their smallest face.
+
+    Returns
+    -------
+    offsets : (r + 1,) int32
+    faces : (m,) int32
+    entry : (m,) int32
+        Entry corner of each face in ``faces``.
+    closed : (r,) bool
+
+    Notes
+    -----
+    A plain walk: every face is visited once, O(m) with Python ints.
+    """
+    w0 = wale2[:, 0].tolist()
+    w1 = wale2[:, 1].tolist()
+    tw = twin.tolist()
+    cf = corner_face.tolist()
+    m = len(w0)
+    visited = bytearray(m)
+    faces: list[int] = []
+    entries: list[int] = []
+    offsets = [0]
+    closed: list[bool] = []
+
+    def walk(start: int, entry: int) -> bool:
+        cur, ent = start, entry
+        while True:
+            visited[cur] = 1
+            faces.append(cur)
+            entries.append(ent)
+            ex = w1[cur] if ent == w0[cur] else w0[cur]
+            if ex < 0 or tw[ex] < 0:
+                return False
+            ent = tw[ex]
+            cur = cf[ent]
+            if visited[cur]:
+                return cur == start
+
+    for f, e in path_starts:
+        if not visited[f]:
+            closed.append(walk(int(f), int(e)))
+            offsets.append(len(faces))
+    entry_list = cycle_entry.tolist()
+    for f in range(m):
+        if not visited[f]:
+            closed.append(walk(f, entry_list[f]))
+            offsets.append(len(faces))
+    return (np.asarray(offsets, dtype=np.int32), np.asarray(faces, dtype=np.int32),
+            np.asarray(entries, dtype=np.int32), np.asarray(closed, dtype=bool))
+
+
+def _sides(he: _Halfedges, row_faces: np.ndarray, row_entry: np.ndarray) -> np.ndarray:
+    """(c,) int8: 0 where a half-edge lies on the right of its row's walk, 1 on the left."""
+    m = len(he.size)
+    entry = np.full(m, -1, dtype=np.int64)
+    entry[row_faces] = row_entry
+    w0, w1 = he.wale2[:, 0], he.wale2[:, 1]
+    exit_ = np.where(entry == w0, w1, w0)
+    f = he.corner_face
+    n = he.size[f]
+    has_entry = entry[f] >= 0
+    anchor = np.where(has_entry, entry[f], exit_[f])
+    rel = (he.local - he.local[anchor]) % n
+    # position of the exit counted from the entry; a row-end triangle entered
+    # through its only wale edge has a virtual exit at its far corner
+    rel_exit = np.where(exit_[f] >= 0, (he.local[np.maximum(exit_[f], 0)] - he.local[anchor]) % n, 2)
+    right = np.where(has_entry, (rel > 0) & (rel < rel_exit), rel == 2)
+    return np.where(right, 0, 1).astype(np.int8)
+
+
+def _colour(n: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray):
+    """Breadth-first 2-colouring of the meta-graph.
+
+    Returns (x, root): x (n,) int64 with ``x[a] ^ x[b] == parity`` along a
+    spanning forest, and the root (smallest row) of each row's component.
+    """
+    indptr, indices, (par,) = csr(n, np.r_[a, b], np.r_[b, a], np.r_[parity, parity])
+    parent, parent_entry = bfs_forest(n, indptr, indices)
+    x = np.zeros(n, dtype=np.int64)
+    child = parent_entry >= 0
+    x[child] = par[parent_entry[child]]
+    anc = parent.copy()
+    while True:
+        up = anc[anc]
+        if np.array_equal(up, anc):
+            break
+        x = x ^ x[anc]
+        anc = up
+    return x, anc
+
+
+def _reduce(a: np.ndarray, b: np.ndarray, parity: np.ndarray, weight: np.ndarray):
+    """Exact reductions of a parity-edge problem (no self-edges).
+
+    Merges parallel edges (opposite parities cost the lighter weight for
+    sure), peels nodes of degree one (their edge is always satisfiable) and
+    replaces each node of degree two by one edge between its neighbours
+    (parity the sum, weight the lighter one). Minimum costs are preserved:
+    ``cost(original) = cost(core) + constant`` at the optimum.
+
+    Returns
+    -------
+    core : list of (u, v, parity, weight)
+        The remaining edges (every node on them has degree three or more).
+    steps : list of tuples
+        Eliminated nodes, in elimination order (see :func:`_expand`).
+    constant : int
+    """
+    adj: dict[int, dict[int, list[int]]] = {}
+    constant = 0
+
+    def add(u: int, v: int, p: int, w: int) -> None:
+        nonlocal constant
+        old = adj.setdefault(u, {}).get(v)
+        if old is None:
+            adj[u][v] = [p, w]
+            adj.setdefault(v, {})[u] = adj[u][v]
+            return
+        if old[0] == p:
+            old[1] += w
+            return
+        constant += min(old[1], w)
+        if old[1] < w:
+            old[0] = p
+        old[1] = abs(old[1] - w)
+        if old[1] == 0:
+            del adj[u][v]
+            del adj[v][u]
+
+    for u, v, p, w in zip(a.tolist(), b.tolist(), parity.tolist(), weight.tolist()):
+        add(u, v, p, w)
+    steps: list[tuple] = []
+    stack = sorted((v for v, nb in adj.items() if len(nb) <= 2), reverse=True)
+    while stack:
+        v = stack.pop()
+        nb = adj.get(v)
+        if nb is None or len(nb) > 2:
+            continue
+        del adj[v]
+        for u in nb:
+            del adj[u][v]
+        if len(nb) == 0:
+            steps.append((v,))
+        elif len(nb) == 1:
+            (u, (p, _w)), = nb.items()
+            steps.append((v, u, p))
+            stack.append(u)
+        else:
+            (u, (p1, w1)), (z, (p2, w2)) = nb.items()
+            steps.append((v, u, p1, w1, z, p2, w2))
+            add(u, z, p1 ^ p2, min(w1, w2))
+            stack += [z, u]
+    core = [(u, v, p, w) for u, nb in adj.items() for v, (p, w) in nb.items() if u < v]
+    return core, steps, constant
+
+
+def _expand(x: np.ndarray, steps: list[tuple]) -> None:
+    """Values of the nodes :func:`_reduce` eliminated, in place, from the core's."""
+    for step in reversed(steps):
+        if len(step) == 1:
+            x[step[0]] = 0
+        elif len(step) == 3:
+            v, u, p = step
+            x[v] = x[u] ^ p
+        else:
+            v, u, p1, w1, z, p2, w2 = step
+            from_u, from_z = x[u] ^ p1, x[z] ^ p2
+            x[v] = from_u if (from_u == from_z or w1 >= w2) else from_z
+
+
+def _polish(x: np.ndarray, a: np.ndarray, b: np.ndarray, parity: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Flip single nodes while that lowers the unsatisfied weight (a local optimum; for the fallback)."""
+    x = x.copy()
+    n = len(x)
+    indptr, other, (par, w) = csr(n, np.r_[a, b], np.r_[b, a], np.r_[parity, parity], np.r_[weight, weight])
+    ptr, nb, par, w, xs = indptr.tolist(), other.tolist(), par.tolist(), w.tolist(), x.tolist()
+    changed = True
+    while changed:
+        changed = False
+        for v in range(n):
+            gain = 0
+            for i in range(ptr[v], ptr[v + 1]):
+                gain += w[i] if (xs[v] ^ xs[nb[i]]) != par[i] else -w[i]
+            if gain > 0:
+                xs[v] ^= 1
+                changed = True
+    return np.asarray(xs, dtype=np.int64)
+
+
+def _solve(n: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray, weight: np.ndarray,
+           fixed: np.ndarray, time_limit: float):
+    """Minimise the weight of edges with ``x[a] ^ x[b] != parity`` exactly (HiGHS via scipy).
+
+    Variables: a binary x per node (``fixed`` nodes at 0) and a mismatch
+    indicator m per edge (continuous in [0, 1], integral at an optimum):
+    ``m >= x_a + x_b - 1`` and ``m >= 1 - x_a - x_b`` for parity 1,
+    ``m >= |x_a - x_b|`` for parity 0. Returns (x or None, info).
+    """
+    from scipy.optimize import Bounds, LinearConstraint, milp
+    from scipy.sparse import csc_matrix
+
+    k = len(a)
+    e = np.arange(k)
+    one = parity == 1
+    # two rows per edge, c_a * x_a + c_b * x_b + m >= lo:
+    # parity 1:  x_a + x_b + m >= 1  and  -x_a - x_b + m >= -1
+    # parity 0: -x_a + x_b + m >= 0  and   x_a - x_b + m >= 0
+    c_a = np.where(one, 1.0, -1.0)
+    rows = np.r_[2 * e, 2 * e, 2 * e, 2 * e + 1, 2 * e + 1, 2 * e + 1]
+    cols = np.r_[a, b, n + e, a, b, n + e]
+    vals = np.r_[c_a, np.ones(k), np.ones(k), -c_a, -np.ones(k), np.ones(k)]
+    row_lo = np.stack([np.where(one, 1.0, 0.0), np.where(one, -1.0, 0.0)], axis=1).ravel()
+    matrix = csc_matrix((vals, (rows, cols)), shape=(2 * k, n + k))
+    upper = np.ones(n + k)
+    upper[fixed] = 0.0
+    t0 = time.perf_counter()
+    res = milp(np.r_[np.zeros(n), weight.astype(np.float64)],
+               constraints=LinearConstraint(matrix, row_lo, np.inf),
+               integrality=np.r_[np.ones(n), np.zeros(k)], bounds=Bounds(0.0, upper),
+               options={"disp": False, "time_limit": float(time_limit), "mip_rel_gap": 0.0})
+    seconds = time.perf_counter() - t0
+    x = None if res.x is None else np.rint(res.x[:n]).astype(np.int64)
+    bound = getattr(res, "mip_dual_bound", None)
+    bound = float(bound) if bound is not None and np.isfinite(bound) else None
+    status = {0: "optimal", 1: "time_limit"}.get(res.status, f"failed ({res.message})")
+    return x, {"status": status, "optimal": res.status == 0, "bound": bound, "seconds": seconds}
+
+
+def best_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray, weight: np.ndarray,
+                   time_limit: float = 10.0):
+    """Choose one binary per row minimising the weight of unsatisfied parity edges.
+
+    Parameters
+    ----------
+    n_rows : int
+    a, b : (k,) int
+        Meta-graph edges (rows; ``a == b`` allowed).
+    parity : (k,) int
+        Edge k is satisfied when ``x[a] ^ x[b] == parity``.
+    weight : (k,) int
+        Number of course edges behind each meta-edge.
+    time_limit : float
+        Seconds for the integer program.
+
+    Returns
+    -------
+    x : (n_rows,) int64
+        0 or 1 per row; the smallest row of each meta-graph component has 0.
+    info : dict
+        ``components``, ``solved_components``, ``mismatches`` (weight of
+        unsatisfied edges), ``forced`` (of those, self-edges with parity 1),
+        ``solver``: ``status`` (``"none"`` when every component was
+        2-coloured without a mismatch, ``"reduced"`` when the exact
+        reductions left nothing to solve, else the solver's ``"optimal"``,
+        ``"time_limit"``, ...), ``objective`` and ``bound`` (mismatches over
+        the solved components), ``core_rows``, ``core_edges`` (the program's
+        size), ``seconds``.
+
+    Notes
+    -----
+    Paper, Section 6: the meta-graph program. Components a breadth-first
+    2-colouring satisfies need no solver; the others are shrunk by exact
+    reductions (:func:`_reduce`) and the rest goes to HiGHS with one row per
+    component fixed against the top/bottom symmetry.
+    """
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    parity = np.asarray(parity, dtype=np.int64)
+    weight = np.asarray(weight, dtype=np.int64)
+    loop = a == b
+    forced = int(weight[loop & (parity == 1)].sum())
+    a, b, parity, weight = a[~loop], b[~loop], parity[~loop], weight[~loop]
+    x, root = _colour(n_rows, a, b, parity)
+    n_components = len(np.unique(root)) if n_rows else 0
+    violated = (x[a] ^ x[b]) != parity
+    solver = {"status": "none", "objective": None, "bound": None, "core_rows": 0, "core_edges": 0,
+              "seconds": 0.0}
+    bad_roots = np.unique(root[a[violated]])
+    if len(bad_roots):
+        sel = np.isin(root[a], bad_roots)
+        core, steps, constant = _reduce(a[sel], b[sel], parity[sel], weight[sel])
+        status, bound, seconds = "reduced", constant, 0.0
+        core_nodes = np.zeros(0, dtype=np.int64)
+        if core:
+            ca, cb, cp, cw = (np.array(c, dtype=np.int64) for c in zip(*core))
+            core_nodes, inverse = np.unique(np.r_[ca, cb], return_inverse=True)
+            la, lb = inverse[:len(ca)], inverse[len(ca):]
+            xc, core_root = _colour(len(core_nodes), la, lb, cp)
+            if np.any((xc[la] ^ xc[lb]) != cp):
+                xs, info = _solve(len(core_nodes), la, lb, cp, cw, np.unique(core_root), time_limit)
+                status, seconds = info["status"], info["seconds"]
+                bound = None if info["bound"] is None else constant + int(np.ceil(info["bound"] - 1e-6))
+                if info["optimal"]:
+                    xc = xs
+                else:
+                    # stopped early: the better of its incumbent and a local optimum
+                    candidates = [_polish(c, la, lb, cp, cw) for c in (xc, xs) if c is not None]
+                    xc = min(candidates, key=lambda c: int(cw[(c[la] ^ c[lb]) != cp].sum()))
+                    log.warning("knitting directions: solver %s after %.1f s; using the best solution found",
+                                status, seconds)
+            else:
+                bound = constant
+            x[core_nodes] = xc
+        _expand(x, steps)
+        objective = int(weight[sel][(x[a[sel]] ^ x[b[sel]]) != parity[sel]].sum())
+        solver = {"status": status, "objective": objective, "bound": bound, "core_rows": len(core_nodes),
+                  "core_edges": len(core), "seconds": round(seconds, 4)}
+    x = x ^ x[root]
+    mismatches = int(weight[(x[a] ^ x[b]) != parity].sum()) + forced
+    return x, {"components": n_components, "solved_components": len(bad_roots), "mismatches": mismatches,
+               "forced": forced, "solver": solver}
+
+
+def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) -> OrientResult:
+    """Give every row of a labelled mesh a wale direction (bottom and top sides).
+
+    Parameters
+    ----------
+    mesh : LabelledMesh
+        Triangles and quads, oriented manifold (boundary and several
+        components allowed); quads labelled wale, course, wale, course;
+        triangles with one or two wale edges; every interior edge labelled
+        the same from both sides.
+    options : OrientOptions, optional
+
+    Returns
+    -------
+    OrientResult
+        Roles of all half-edges, the rows and the counts.
+
+    Raises
+    ------
+    InvalidInputError
+        The mesh breaks the contract above (the message names the face or edge).
+
+    Notes
+    -----
+    Paper, Section 6: rows, the meta-graph of Fig. 11 and the integer program
+    minimising mismatched wale directions, solved exactly (HiGHS) only on the
+    meta-graph components a 2-colouring cannot satisfy.
+    """
+    options = options or OrientOptions()
+    t0 = time.perf_counter()
+    he = _halfedges(mesh)
+    w0, w1 = he.wale2[:, 0], he.wale2[:, 1]
+    tw0 = he.twin[w0]
+    tw1 = np.where(w1 >= 0, he.twin[np.maximum(w1, 0)], 0)
+    end = (w1 < 0) | (tw0 < 0) | (tw1 < 0)
+    end_faces = np.flatnonzero(end)
+    boundary_entry = np.where(tw0[end_faces] < 0, w0[end_faces],
+                              np.where((w1[end_faces] >= 0) & (tw1[end_faces] < 0), w1[end_faces], -1))
+    row_offsets, row_faces, row_entry, row_closed = walk_rows(
+        he.wale2, he.twin, he.corner_face, zip(end_faces.tolist(), boundary_entry.tolist()), w0)
+    n_rows = len(row_closed)
+    face_row = np.empty(mesh.n_faces, dtype=np.int32)
+    face_row[row_faces] = np.repeat(np.arange(n_rows, dtype=np.int32), np.diff(row_offsets))
+    side = _sides(he, row_faces, row_entry)
+
+    # meta-graph: one edge per interior course edge, between (row, side) halves
+    course = he.label == _C
+    ca = np.flatnonzero(course & (he.twin >= 0))
+    ca = ca[ca < he.twin[ca]]
+    cb = he.twin[ca]
+    ra, rb = face_row[he.corner_face[ca]].astype(np.int64), face_row[he.corner_face[cb]].astype(np.int64)
+    sa, sb = side[ca].astype(np.int64), side[cb].astype(np.int64)
+    swap = ra > rb
+    ra, rb = np.where(swap, rb, ra), np.where(swap, ra, rb)
+    sa, sb = np.where(swap, sb, sa), np.where(swap, sa, sb)
+    same = ra == rb
+    sa, sb = np.where(same, np.minimum(sa, sb), sa), np.where(same, np.maximum(sa, sb), sb)
+    n = max(n_rows, 1)
+    half_keys = np.unique(((ra * 2 + sa) * (2 * n)) + rb * 2 + sb)
+    parity = 1 ^ sa ^ sb
+    keys, weight = np.unique((ra * n + rb) * 2 + parity, return_counts=True)
+    x, info = best_row_flips(n_rows, keys // 2 // n, keys // 2 % n, keys % 2, weight, options.time_limit)
+
+    role = np.full(len(he.label), int(Role.WALE), dtype=np.int8)
+    top = (side.astype(np.int64) ^ x[face_row[he.corner_face]]) == 1
+    role[course] = np.where(top[course], int(Role.TOP), int(Role.BOTTOM))
+    n_course = len(ca)
+    stats = {
+        "rows": n_rows, "closed_rows": int(row_closed.sum()),
+        "meta_nodes": n_rows, "meta_edges": len(half_keys),
+        "components": info["components"], "solved_components": info["solved_components"],
+        "course_edges": n_course, "mismatches": info["mismatches"], "forced_mismatches": info["forced"],
+        "mismatch_percent": round(100.0 * info["mismatches"] / n_course, 3) if n_course else 0.0,
+        "solver": info["solver"], "seconds": round(time.perf_counter() - t0, 4),
+    }
+    return OrientResult(mesh, role, row_offsets, row_faces, row_entry, row_closed, face_row, stats)
