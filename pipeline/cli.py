@@ -42,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_usage(sys.stderr)
         print("knitfab: error: choose a command (knitfab --help lists them)", file=sys.stderr)
         return EXIT_USAGE
+    if args.command == "check":
+        return _check(args)
     _setup_logging(args.verbose, args.quiet)
     progress = _progress_display(args.quiet)
     try:
@@ -71,12 +73,46 @@ def main(argv: list[str] | None = None) -> int:
         for path in summary.outputs:
             print(f"wrote {path}")
         counts = summary.info["counts"]
+        if "stitchmesh" in counts:
+            c = counts["stitchmesh"]
+            print(f"stitchmesh: {c['faces']} stitches ({c['knit']} knit, {c['increase']} increase, "
+                  f"{c['decrease']} decrease, {c['row_end']} row end), {c['yarns']} yarns, "
+                  f"{c['wale_mismatches']} wale-direction mismatches ({c['wale_mismatch_percent']:.1f}% of "
+                  f"course edges), labelling {'optimal' if c['labelling_optimal'] else 'NOT proven optimal'}")
         if "remesh" in counts:
             c = counts["remesh"]
             print(f"remesh: {c['faces']} faces ({c['quads']} quads, {c['triangles']} triangles), "
                   f"stitch size {summary.info['parameters']['stitch_size']:.3g} mm, "
                   f"{summary.info['seconds']['total']:.1f} s")
     return EXIT_OK
+
+
+EXIT_CHECK_FAILED = 3
+
+
+def _check(args) -> int:
+    """``knitfab check FILE``: validate a stitchmesh.json; 0 valid, 3 invalid, 1 unreadable."""
+    path = Path(args.input)
+    if path.suffix.lower() != ".json":
+        print(f"knitfab: error: {path}: knitfab check reads stitchmesh.json files so far; checking yarn files "
+              f"(.bcc) and solids (.stl, .3mf) comes with the yarn and print stages", file=sys.stderr)
+        return EXIT_ERROR
+    try:
+        from knitfab.stitchmesh import stitchmesh_from_json, validate_stitchmesh
+        if not path.is_file():
+            raise KnitfabError(f"{path}: no such file")
+        report = validate_stitchmesh(stitchmesh_from_json(path, source=str(path)))
+    except KnitfabError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"knitfab: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    print(f"{path}: {report.summary()}")
+    for line in report.violations:
+        print(f"  {line}")
+    if report.n_violations > len(report.violations):
+        print(f"  ... and {report.n_violations - len(report.violations)} more")
+    return EXIT_OK if report.ok else EXIT_CHECK_FAILED
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -97,12 +133,27 @@ def build_parser() -> argparse.ArgumentParser:
     knit.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
                       help="last stage to run (default: %(default)s)")
 
-    for stage in STAGES:
-        sub = commands.add_parser(stage.name, parents=[common], help=stage.summary,
-                                  description=f"{stage.summary}; the same as knit --until {stage.name}.")
-        sub.add_argument("input", metavar="INPUT", help="mesh file: .obj, .off, .ply, .stl or .glb")
+    for i, stage in enumerate(STAGES):
+        if i == 0:
+            description = f"{stage.summary}; the same as knit --until {stage.name}."
+            what = "mesh file: .obj, .off, .ply, .stl or .glb"
+        else:
+            previous = STAGES[i - 1]
+            description = (f"{stage.summary}, from the {previous.name} stage's file "
+                           f"({', '.join(previous.outputs)}); only this stage runs.")
+            what = f"the {previous.name} stage's output ({previous.outputs[0]})"
+        sub = commands.add_parser(stage.name, parents=[common], help=stage.summary, description=description)
+        sub.add_argument("input", metavar="INPUT", help=what)
         sub.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
-        sub.set_defaults(until=stage.name)
+        sub.set_defaults(until=stage.name, start=stage.name if i else None)
+
+    check = commands.add_parser("check", help="validate an existing stitchmesh.json against SPEC.md's rules",
+                                description="Check a stitch mesh (stitchmesh.json) against every rule of "
+                                            "SPEC.md and name each face or edge that breaks one. Exit code 0 "
+                                            "when valid, 3 when not. Checking yarn files and solids comes "
+                                            "with the yarn and print stages.")
+    check.add_argument("input", metavar="FILE", help="stitchmesh.json")
+    check.add_argument("--debug", action="store_true", help="show tracebacks of errors")
 
     demo = commands.add_parser("demo", parents=[common], help="knit the built-in model (Spot the cow)",
                                description=f"Run knit on the model that ships with knitfab, scaled to "
@@ -165,7 +216,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     return RunConfig(input_path=input_path, output_dir=Path(args.output), until=args.until,
                      units=args.units or "mm", scale_to=scale_to, printer=printer,
                      stitch_size=args.stitch_size, stitches=args.stitches, seed=args.seed,
-                     stage_options=stage_options)
+                     stage_options=stage_options, start=getattr(args, "start", None))
 
 
 def _demo_model() -> Path:

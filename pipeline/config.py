@@ -53,6 +53,9 @@ class RunConfig:
     stage_options : dict
         Options dataclass of each stage by stage name; fields the run
         derives (the remesh ``target_edge``) are filled in by the runner.
+    start : str or None
+        First stage to run (a stage subcommand runs only its stage, on the
+        previous stage's file); None: the first stage.
     """
 
     input_path: Path
@@ -65,6 +68,7 @@ class RunConfig:
     stitches: int | None = None
     seed: int = 0
     stage_options: dict = field(default_factory=dict)
+    start: str | None = None
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,9 @@ import numpy as np
 import knitfab
 from knitfab.errors import InvalidInputError, KnitfabError
 from pipeline.artifacts import atomic_write, format_json
-from pipeline.config import RunConfig, plan_stitches
+from pipeline.config import RunConfig, StitchPlan, plan_stitches
 from pipeline.loading import load_mesh
-from pipeline.stages import StageContext, stages_until
+from pipeline.stages import STAGE_NAMES, StageContext, stages_until
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +77,7 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         A stage failed.
     """
     started = time.perf_counter()
-    stages = stages_until(config.until)
+    stages = stages_until(config.until, config.start)
     seconds: dict[str, float] = {}
 
     t = time.perf_counter()
@@ -87,7 +87,10 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     for warning in loaded.warnings:
         log.warning("%s: %s", source, warning)
     lo, hi = loaded.mesh.vertices.min(axis=0), loaded.mesh.vertices.max(axis=0)
-    plan = plan_stitches(config, loaded.components, source=source, extent=float(np.max(hi - lo)))
+    if stages[0].name == STAGE_NAMES[0]:
+        plan = plan_stitches(config, loaded.components, source=source, extent=float(np.max(hi - lo)))
+    else:  # a later stage on its own: the input is the previous stage's mesh, its edges are two stitches
+        plan = StitchPlan(0.5 * _mean_edge(loaded.mesh), "half the input's mean edge length")
     log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
@@ -104,7 +107,7 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
             "scale": loaded.scale, "file_vertices": loaded.file_vertices, "file_faces": loaded.file_faces,
         },
         "parameters": {
-            "until": config.until, "stages": [s.name for s in stages],
+            "until": config.until, "start": config.start or stages[0].name, "stages": [s.name for s in stages],
             "printer": _plain(config.printer), "stitch_size": plan.stitch_size,
             "stitch_size_source": plan.source, "stitches": config.stitches, "seed": config.seed,
         },
@@ -153,6 +156,11 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     return RunSummary(config.output_dir, tuple(written), info)
 
 
+def _mean_edge(mesh) -> float:
+    p = mesh.vertices[mesh.faces]
+    return float(np.mean(np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2)))
+
+
 def _write(output_dir: Path, name: str, data) -> Path:
     try:
         output_dir.mkdir(parents=True, exist_ok=True)
@@ -178,7 +186,7 @@ def _check_output_dir(output_dir: Path, input_path: Path, names: list[str]) -> N
 
 def _versions() -> dict[str, str]:
     versions = {"python": platform.python_version(), "knitfab": knitfab.__version__}
-    for package in ("numpy", "scipy"):
+    for package in ("numpy", "scipy", "highspy", "ortools"):
         try:
             versions[package] = metadata.version(package)
         except metadata.PackageNotFoundError:

@@ -14,9 +14,10 @@ from typing import Callable
 
 import numpy as np
 
-from knitfab.errors import KnitfabError, StageError
+from knitfab.errors import InvalidInputError, KnitfabError, StageError
 from knitfab.mesh import PolyMesh
 from knitfab.remesh.options import RemeshOptions
+from knitfab.stitchmesh.stage import StitchMeshOptions
 from pipeline.artifacts import format_obj
 from pipeline.config import StitchPlan
 
@@ -169,16 +170,83 @@ def concatenate(meshes: list[PolyMesh]) -> PolyMesh:
     return PolyMesh(vertices, offsets, corners)
 
 
+def _keep(options, plan: StitchPlan):
+    return options
+
+
+def _stage_input_polygons(context: StageContext) -> PolyMesh:
+    """The triangle/quad mesh a stage run on its own reads (e.g. ``knitfab stitchmesh remesh.obj``)."""
+    from pipeline.loading import MeshFormat, parse_obj, parse_off
+
+    loaded = context.loaded
+    source = str(loaded.path)
+    data = loaded.path.read_bytes()
+    if loaded.format is MeshFormat.OBJ:
+        raw = parse_obj(data, source=source)
+    elif loaded.format is MeshFormat.OFF:
+        raw = parse_off(data, source=source)
+    else:
+        raise InvalidInputError(f"{source}: knitfab stitchmesh reads the remesh stage's OBJ (remesh.obj) or an OFF "
+                                f"file of triangles and quads; for other meshes run knitfab knit")
+    sizes = raw.face_sizes()
+    other = (sizes != 3) & (sizes != 4)
+    if other.any():
+        raise InvalidInputError(f"{source}: {int(other.sum())} faces are neither triangles nor quads (e.g. face "
+                                f"{int(np.flatnonzero(other)[0]) + 1} with {int(sizes[other][0])} corners); "
+                                f"knitfab stitchmesh needs a quad-dominant mesh such as remesh.obj "
+                                f"(run knitfab knit to remesh first)")
+    used = np.unique(raw.face_vertices)
+    remap = np.full(raw.n_vertices, -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return PolyMesh(raw.vertices[used] * loaded.scale, raw.face_offsets, remap[raw.face_vertices])
+
+
+def _run_stitchmesh(context: StageContext) -> StageOutput:
+    from knitfab.stitchmesh import stitchmesh_to_json, stitchmesh_to_obj
+    from knitfab.stitchmesh.stage import stitch_mesh
+
+    mesh = context.results.get("remesh")
+    if mesh is None:
+        mesh = _stage_input_polygons(context)
+    try:
+        result = stitch_mesh(mesh, context.options, progress=context.progress)
+    except StageError as exc:
+        raise StageError(exc.stage, exc.detail, source=str(context.loaded.path)) from exc
+    except KnitfabError:
+        raise
+    except Exception as exc:
+        raise StageError("stitchmesh", f"unexpected {type(exc).__name__}: {exc} (this is a bug; please report "
+                                       f"it with the output of --debug)", source=str(context.loaded.path)) from exc
+    sm = result.stitch_mesh
+    c = result.report.counts
+    label_stats = result.stats["label"]["halfedge"]
+    direction = result.stats["direction"]
+    counts = {"faces": sm.n_faces, "knit": c["knit"], "increase": c["increase"], "decrease": c["decrease"],
+              "row_end": c["row_end"], "yarns": c["yarns"], "closed_yarns": c["closed_yarns"],
+              "open_yarns": c["open_yarns"], "wale_mismatches": direction["mismatches"],
+              "wale_mismatch_percent": direction["mismatch_percent"],
+              "disagreements": label_stats["disagreements"], "labelling_optimal": label_stats["optimal"]}
+    header = [f"knitfab {context.version} stitchmesh.obj: stitch mesh, units mm, one group per stitch type",
+              result.report.summary()]
+    files = {"stitchmesh.json": stitchmesh_to_json(sm), "stitchmesh.obj": stitchmesh_to_obj(sm, header)}
+    return StageOutput(sm, files, counts, result.stats)
+
+
 STAGES: tuple[Stage, ...] = (
     Stage(name="remesh",
           summary="field-aligned quad-dominant remesh of the input (remesh.obj)",
           options_type=RemeshOptions, derived=("target_edge",), outputs=("remesh.obj",),
           derive=_remesh_target, run=_run_remesh),
+    Stage(name="stitchmesh",
+          summary="course/wale labels, knitting directions and the stitch mesh (stitchmesh.json, stitchmesh.obj)",
+          options_type=StitchMeshOptions, derived=(), outputs=("stitchmesh.json", "stitchmesh.obj"),
+          derive=_keep, run=_run_stitchmesh),
 )
 
 STAGE_NAMES: tuple[str, ...] = tuple(s.name for s in STAGES)
 
 
-def stages_until(name: str) -> tuple[Stage, ...]:
-    """The stages from the first up to and including ``name``."""
-    return STAGES[:STAGE_NAMES.index(name) + 1]
+def stages_until(name: str, start: str | None = None) -> tuple[Stage, ...]:
+    """The stages from ``start`` (default: the first) up to and including ``name``."""
+    first = STAGE_NAMES.index(start) if start else 0
+    return STAGES[first:STAGE_NAMES.index(name) + 1]

@@ -55,17 +55,17 @@ def one_error_line(result, pattern):
 def test_help_lists_exactly_the_existing_commands(capsys):
     result = cli(capsys, "--help")
     assert result.code == 0
-    commands = re.findall(r"^    (\w+) ", result.out, re.M)
-    assert commands == ["knit", "remesh", "demo"]
+    commands = re.findall(r"^    (\w+)(?: |$)", result.out, re.M)
+    assert commands == ["knit", "remesh", "stitchmesh", "check", "demo"]
     assert list(build_parser()._subparsers._group_actions[0].choices) == commands
-    for absent in ("check", "print", "glove", "batch", "stitchmesh", "yarn", "relax"):
+    for absent in ("print", "glove", "batch", "yarn", "relax"):
         assert cli(capsys, absent, "x.obj", "-o", "out").code == 2
 
 
 def test_until_accepts_only_existing_stages(capsys, tmp_path):
-    result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "stitchmesh")
+    result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "yarn")
     assert result.code == 2
-    assert re.search(r"invalid choice: 'stitchmesh' \(choose from '?remesh'?\)", result.err)
+    assert re.search(r"invalid choice: 'yarn' \(choose from '?remesh'?, '?stitchmesh'?\)", result.err)
 
 
 def test_no_command_is_a_usage_error(capsys):
@@ -259,7 +259,7 @@ def test_knit_writes_remesh_obj_and_run_json(capsys, tmp_path, shapes, obj_file,
     vertices, faces = shapes.sphere(2, radius=4)
     path = obj_file((vertices, faces))
     out = tmp_path / "out"
-    result = cli(capsys, "knit", path, "-o", out, "--units", "cm")
+    result = cli(capsys, "knit", path, "-o", out, "--units", "cm", "--until", "remesh")
     assert result.code == 0, result.err
     assert result.out.splitlines()[:2] == [f"wrote {out / 'remesh.obj'}", f"wrote {out / 'run.json'}"]
     assert sorted(p.name for p in out.iterdir()) == ["remesh.obj", "run.json"]
@@ -276,7 +276,7 @@ def test_knit_writes_remesh_obj_and_run_json(capsys, tmp_path, shapes, obj_file,
     assert run["input"]["file_size"] == path.stat().st_size
     assert run["input"]["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
     assert (run["input"]["units"], run["input"]["scale"], run["input"]["scale_to"]) == ("cm", 10.0, None)
-    assert set(run["versions"]) == {"python", "knitfab", "numpy", "scipy"}
+    assert set(run["versions"]) == {"python", "knitfab", "numpy", "scipy", "highspy", "ortools"}
     assert run["versions"]["numpy"] == np.__version__
     assert run["parameters"]["seed"] == 0 and run["parameters"]["printer"]["name"] == "fdm-pla"
     assert set(run["seconds"]) == {"load", "remesh", "total"}
@@ -354,7 +354,7 @@ def test_progress_reaches_the_display(capsys, tmp_path, shapes, obj_file, fake_r
             seen.append("closed")
     monkeypatch.setattr("pipeline.cli._progress_display", lambda quiet: Display())
     path = obj_file(shapes.merge(shapes.sphere(2, radius=40), shapes.sphere(2, radius=40, center=(200, 0, 0))))
-    assert cli(capsys, "knit", path, "-o", tmp_path).code == 0
+    assert cli(capsys, "knit", path, "-o", tmp_path, "--until", "remesh").code == 0
     assert seen == [(0.25, "remesh: component 1 of 2: halfway"), (0.75, "remesh: component 2 of 2: halfway"),
                     "closed"]
 
@@ -532,3 +532,67 @@ def test_internal_error_is_one_line_naming_the_file(capsys, tmp_path, shapes, ob
     one_error_line(cli(capsys, "knit", path, "-o", tmp_path / "out"),
                    rf"^knitfab: error: {re.escape(str(path))}: internal error: RuntimeError: unexpected state "
                    r"\(run with --debug for the traceback, and please report it\)$")
+
+
+# --------------------------------------------------------------------------- stitchmesh and check
+
+def test_knit_until_stitchmesh_then_stage_alone_then_check(capsys, tmp_path, shapes, obj_file):
+    from knitfab.stitchmesh import stitchmesh_from_json, validate_stitchmesh
+
+    model = obj_file(shapes.torus())
+    out = tmp_path / "out"
+    result = cli(capsys, "knit", model, "-o", out, "--until", "stitchmesh", "--stitches", "1200", "-q")
+    assert result.code == 0, result.err
+    for name in ("remesh.obj", "stitchmesh.json", "stitchmesh.obj", "run.json"):
+        assert (out / name).is_file()
+    info = json.loads((out / "run.json").read_text())
+    stats = info["stats"]["stitchmesh"]
+    half = stats["label"]["halfedge"]
+    assert {"status", "disagreements", "bound", "seconds", "optimal"} <= set(half)
+    assert half["generators"] == 2          # a torus: two homology constraints
+    assert stats["validation"]["ok"]
+    sm = stitchmesh_from_json(out / "stitchmesh.json")
+    report = validate_stitchmesh(sm)
+    assert report.ok and report.counts["faces"] == info["counts"]["stitchmesh"]["faces"]
+    assert report.counts["open_yarns"] == 0
+
+    # the stage on its own, from the remesh file
+    alone = tmp_path / "alone"
+    result = cli(capsys, "stitchmesh", out / "remesh.obj", "-o", alone, "-q")
+    assert result.code == 0, result.err
+    assert not (alone / "remesh.obj").exists()
+    again = stitchmesh_from_json(alone / "stitchmesh.json")
+    assert again.n_faces == sm.n_faces
+    assert json.loads((alone / "run.json").read_text())["parameters"]["stages"] == ["stitchmesh"]
+
+    result = cli(capsys, "check", out / "stitchmesh.json")
+    assert result.code == 0 and "stitch mesh ok" in result.out
+
+
+def test_check_names_a_broken_rule_with_exit_code_3(capsys, tmp_path, shapes, obj_file):
+    model = obj_file(shapes.sphere())
+    out = tmp_path / "out"
+    assert cli(capsys, "knit", model, "-o", out, "--until", "stitchmesh", "--stitches", "800", "-q").code == 0
+    data = json.loads((out / "stitchmesh.json").read_text())
+    face = next(i for i, s in enumerate(data["stitch"]) if s == "knit")
+    data["edge_roles"][face] = ["wale", "wale", "wale", "top"]
+    broken = tmp_path / "broken.json"
+    broken.write_text(json.dumps(data))
+    result = cli(capsys, "check", broken)
+    assert result.code == 3
+    assert f"face {face}" in result.out
+
+
+def test_check_refuses_other_files_with_one_line(capsys, tmp_path):
+    one_error_line(cli(capsys, "check", tmp_path / "missing.json"), r"knitfab: error: .*missing\.json: ")
+    one_error_line(cli(capsys, "check", tmp_path / "yarn.bcc"), r"knitfab: error: .*yarn\.bcc: knitfab check reads")
+
+
+def test_stitchmesh_stage_refuses_polygons_beyond_quads(capsys, tmp_path):
+    hexagon = tmp_path / "hex.obj"
+    ring = np.array([[np.cos(a), np.sin(a), 0.0] for a in np.linspace(0, 2 * np.pi, 7)[:-1]]) * 100
+    lines = [f"v {x} {y} {z}" for x, y, z in ring] + ["v 0 0 50", "f 1 2 3 4 5 6"] + \
+        [f"f {i % 6 + 2} {i + 1} 7" for i in range(6)]
+    hexagon.write_text("\n".join(lines) + "\n")
+    result = cli(capsys, "stitchmesh", hexagon, "-o", tmp_path / "out", "-q")
+    one_error_line(result, r"knitfab: error: .*hex\.obj: 1 faces are neither triangles nor quads")

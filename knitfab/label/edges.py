@@ -1,0 +1,471 @@
+"""Edge labels from half-edge labels, and the post-processing (paper, 5.2-5.3).
+
+After :mod:`knitfab.label.halfedge` some interior edges still have two
+different half-edge labels. Topological operations settle each one without
+creating another:
+
+- between two quads: the edge becomes course and the quad holding the wale
+  half-edge is split into two triangles (paper, Fig. 7);
+- between a quad and a triangle: the quad is split, the edge keeps the
+  triangle's label;
+- between two triangles: the edge is rotated and the new edge is course
+  (paper, Fig. 8); where the rotated edge exists already or would fold the
+  surface, the edge is split at its midpoint instead.
+
+A split quad takes the labels of its neighbours and picks the diagonal (and
+its label) that leaves both triangles valid; one always exists.
+
+Then the rows are closed at open boundaries (a wale edge on the boundary
+would leave a row open): such a half-edge is relabelled course, splitting its
+quad where needed. Finally the post-processing of Section 5.3: merge triangle
+pairs into validly labelled quads, flip course edges between triangles where
+that lets them merge (Fig. 10), and turn a wale edge between two triangles
+with two wale edges each into a course edge, so every increase/decrease
+triangle has quads beside it for the subdivision (Section 7).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from knitfab.errors import StageError
+from knitfab.knitmesh import Label, LabelledMesh
+
+log = logging.getLogger(__name__)
+
+WALE, COURSE = int(Label.WALE), int(Label.COURSE)
+
+
+class _Editor:
+    """Faces and labels as lists, with an edge map rebuilt on demand."""
+
+    def __init__(self, vertices, faces, labels):
+        self.points = [np.asarray(p, dtype=np.float64) for p in vertices]
+        self.faces = [list(f) for f in faces]
+        self.labels = [list(lab) for lab in labels]
+        self.alive = [True] * len(self.faces)
+        self.stats = {"quad_splits": 0, "quad_fans": 0, "rotations": 0, "edge_splits": 0,
+                      "boundary_relabels": 0, "boundary_splits": 0, "merges": 0, "course_flips": 0,
+                      "wale_to_course": 0}
+        self._map = None
+
+    # ------------------------------------------------------------ topology
+    def edge_map(self) -> dict:
+        if self._map is None:
+            m = {}
+            for f, face in enumerate(self.faces):
+                if not self.alive[f]:
+                    continue
+                n = len(face)
+                for k in range(n):
+                    a, b = face[k], face[(k + 1) % n]
+                    m.setdefault((min(a, b), max(a, b)), []).append((f, k))
+            self._map = m
+        return self._map
+
+    def _unlink(self, f: int):
+        face = self.faces[f]
+        n = len(face)
+        m = self.edge_map()
+        for k in range(n):
+            a, b = face[k], face[(k + 1) % n]
+            key = (min(a, b), max(a, b))
+            sides = m.get(key)
+            if sides is not None:
+                sides[:] = [s for s in sides if s[0] != f]
+                if not sides:
+                    del m[key]
+
+    def _link(self, f: int):
+        face = self.faces[f]
+        n = len(face)
+        m = self.edge_map()
+        for k in range(n):
+            a, b = face[k], face[(k + 1) % n]
+            m.setdefault((min(a, b), max(a, b)), []).append((f, k))
+
+    def other_side(self, f: int, k: int):
+        face = self.faces[f]
+        a, b = face[k], face[(k + 1) % len(face)]
+        for g, j in self.edge_map().get((min(a, b), max(a, b)), ()):
+            if g != f:
+                return g, j
+        return None
+
+    def has_edge(self, a: int, b: int) -> bool:
+        return (min(a, b), max(a, b)) in self.edge_map()
+
+    def add_face(self, face, labels) -> int:
+        self.edge_map()
+        self.faces.append(list(face))
+        self.labels.append(list(labels))
+        self.alive.append(True)
+        self._link(len(self.faces) - 1)
+        return len(self.faces) - 1
+
+    def kill(self, f: int):
+        self._unlink(f)
+        self.alive[f] = False
+
+    def normal(self, face) -> np.ndarray:
+        p = [self.points[v] for v in face]
+        n = np.zeros(3)
+        for i in range(len(p)):
+            n += np.cross(p[i], p[(i + 1) % len(p)])
+        return n
+
+    # ------------------------------------------------------------ face splits
+    def split_quad(self, f: int, labels) -> None:
+        """Replace quad f by two triangles with the given edge labels (4 values)."""
+        q = self.faces[f]
+        best = None
+        for r in (0, 1):
+            a, b, c, d = q[r], q[r + 1], q[(r + 2) % 4], q[(r + 3) % 4]
+            la, lb, lc, ld = labels[r], labels[r + 1], labels[(r + 2) % 4], labels[(r + 3) % 4]
+            for diag in (WALE, COURSE):
+                if _valid_triangle((la, lb, diag)) and _valid_triangle((lc, ld, diag)):
+                    exists = self.has_edge(a, c)
+                    length = float(np.linalg.norm(self.points[a] - self.points[c]))
+                    key = (exists, length)
+                    if best is None or key < best[0]:
+                        best = (key, (a, b, c, d), (la, lb, lc, ld), diag)
+                    break
+        if best is None or best[0][0]:
+            self._fan_quad(f, labels)
+            return
+        _, (a, b, c, d), (la, lb, lc, ld), diag = best
+        self.kill(f)
+        self.add_face((a, b, c), (la, lb, diag))
+        self.add_face((c, d, a), (lc, ld, diag))
+        self.stats["quad_splits"] += 1
+
+    def _fan_quad(self, f: int, labels) -> None:
+        """Split quad f into four triangles around a new centre vertex (spokes alternate)."""
+        q = self.faces[f]
+        centre = len(self.points)
+        self.points.append(np.mean([self.points[v] for v in q], axis=0))
+        self.kill(f)
+        spoke = [WALE, COURSE, WALE, COURSE]  # spoke k runs from the centre to corner k
+        for k in range(4):
+            self.add_face((q[k], q[(k + 1) % 4], centre), (labels[k], spoke[(k + 1) % 4], spoke[k]))
+        self.stats["quad_fans"] += 1
+
+    # ------------------------------------------------------------ triangle pairs
+    def rotate_or_split(self, f: int, k: int, g: int, j: int) -> None:
+        """Settle a disagreement between triangles f and g (edge k of f, edge j of g)."""
+        t1, l1 = _rotated(self.faces[f], self.labels[f], k)     # t1 = [u, v, p], edge u->v first
+        t2, l2 = _rotated(self.faces[g], self.labels[g], j)     # t2 = [v, u, q]
+        u, v, p = t1
+        q = t2[2]
+        # rotation: the edge u-v becomes p-q; the new triangles keep the outer labels
+        new1, lab1 = (p, u, q), (l1[2], l2[1], COURSE)
+        new2, lab2 = (q, v, p), (l2[2], l1[1], COURSE)
+        n_old = self.normal(t1) + self.normal(t2)
+        ok = (p != q and not self.has_edge(p, q) and _valid_triangle(lab1) and _valid_triangle(lab2)
+              and float(np.dot(self.normal(new1), n_old)) > 0 and float(np.dot(self.normal(new2), n_old)) > 0)
+        self.kill(f)
+        self.kill(g)
+        if ok:
+            self.add_face(new1, lab1)
+            self.add_face(new2, lab2)
+            self.stats["rotations"] += 1
+            return
+        # split the edge u-v at its midpoint: four triangles, spokes chosen so each is valid
+        m = len(self.points)
+        self.points.append(0.5 * (self.points[u] + self.points[v]))
+        s1, s2, half = _edge_split_labels(l1, l2)
+        self.add_face((u, m, p), (half, s1, l1[2]))
+        self.add_face((m, v, p), (half, l1[1], s1))
+        self.add_face((v, m, q), (half, s2, l2[2]))
+        self.add_face((m, u, q), (half, l2[1], s2))
+        self.stats["edge_splits"] += 1
+
+
+def _valid_triangle(labels) -> bool:
+    return 1 <= sum(1 for x in labels if x == COURSE) <= 2
+
+
+def _valid_quad(labels) -> bool:
+    return labels[0] == labels[2] and labels[1] == labels[3] and labels[0] != labels[1]
+
+
+def _valid(labels) -> bool:
+    return _valid_triangle(labels) if len(labels) == 3 else _valid_quad(labels)
+
+
+def _rotated(face, labels, k):
+    n = len(face)
+    return [face[(k + i) % n] for i in range(n)], [labels[(k + i) % n] for i in range(n)]
+
+
+def _edge_split_labels(l1, l2):
+    """Spoke and half-edge labels for splitting the edge between two triangles at its midpoint.
+
+    The halves are (u, m, p), (m, v, p), (v, m, q), (m, u, q); returns (s1, s2, half)
+    making all four valid (course spokes and halves where there is a choice).
+    """
+    for half in (COURSE, WALE):
+        for s1 in (COURSE, WALE):
+            if not (_valid_triangle((half, s1, l1[2])) and _valid_triangle((half, l1[1], s1))):
+                continue
+            for s2 in (COURSE, WALE):
+                if _valid_triangle((half, s2, l2[2])) and _valid_triangle((half, l2[1], s2)):
+                    return s1, s2, half
+    raise StageError("stitchmesh", "no valid labelling for an edge split (this is a bug)")
+
+
+# ---------------------------------------------------------------- 5.2
+
+def _settle_disagreements(ed: _Editor) -> None:
+    for _ in range(8):
+        changed = False
+        # a triangle whose half-edge is free to agree simply agrees
+        for f in range(len(ed.faces)):
+            if not ed.alive[f] or len(ed.faces[f]) != 3:
+                continue
+            for k in range(3):
+                other = ed.other_side(f, k)
+                if other is None:
+                    continue
+                g, j = other
+                want = ed.labels[g][j]
+                if ed.labels[f][k] != want:
+                    trial = list(ed.labels[f])
+                    trial[k] = want
+                    if _valid_triangle(trial):
+                        ed.labels[f] = trial
+        pending = []
+        for key, sides in ed.edge_map().items():
+            if len(sides) != 2:
+                continue
+            (f, k), (g, j) = sides
+            if ed.labels[f][k] != ed.labels[g][j]:
+                pending.append(((f, k), (g, j)))
+        for (f, k), (g, j) in pending:
+            if not (ed.alive[f] and ed.alive[g]):
+                continue
+            other = ed.other_side(f, k)
+            if other is None or other[0] != g or ed.labels[f][k] == ed.labels[g][other[1]]:
+                continue
+            j = other[1]
+            nf, ng = len(ed.faces[f]), len(ed.faces[g])
+            if nf == 3 and ng == 3:
+                ed.rotate_or_split(f, k, g, j)
+            elif nf == 4 and ng == 4:
+                # course wins; split the quad holding the wale half-edge
+                if ed.labels[f][k] == WALE:
+                    _split_to(ed, f, k, COURSE)
+                else:
+                    _split_to(ed, g, j, COURSE)
+            elif nf == 4:
+                _split_to(ed, f, k, ed.labels[g][j])
+            else:
+                _split_to(ed, g, j, ed.labels[f][k])
+            changed = True
+        if not changed:
+            return
+    raise StageError("stitchmesh", "edge labelling did not settle every disagreement (this is a bug; "
+                                   "please report it with the output of --debug)")
+
+
+def _split_to(ed: _Editor, f: int, k: int, value: int) -> None:
+    """Split quad f with edge k relabelled ``value`` and every other edge agreeing with its neighbour."""
+    labels = list(ed.labels[f])
+    labels[k] = value
+    for i in range(4):
+        if i == k:
+            continue
+        other = ed.other_side(f, i)
+        if other is None:
+            continue
+        g, j = other
+        if ed.labels[g][j] != labels[i]:
+            # the final label of that edge by the same rules as _settle_disagreements
+            if len(ed.faces[g]) == 3:
+                labels[i] = ed.labels[g][j]
+            else:
+                labels[i] = COURSE
+    ed.split_quad(f, labels)
+
+
+# ---------------------------------------------------------------- boundary rows
+
+def _close_boundary_rows(ed: _Editor) -> None:
+    """Relabel wale half-edges on open boundaries as course (splitting quads), so rows close."""
+    for f in range(len(ed.faces)):
+        if not ed.alive[f]:
+            continue
+        face = ed.faces[f]
+        boundary = [k for k in range(len(face)) if ed.labels[f][k] == WALE and ed.other_side(f, k) is None]
+        if not boundary:
+            continue
+        trial = list(ed.labels[f])
+        if len(face) == 4:
+            for k in boundary:
+                trial[k] = COURSE
+            ed.split_quad(f, trial)
+            ed.stats["boundary_splits"] += 1
+            continue
+        for k in boundary:
+            t = list(trial)
+            t[k] = COURSE
+            if _valid_triangle(t):
+                trial = t
+                ed.stats["boundary_relabels"] += 1
+        ed.labels[f] = trial
+
+
+# ---------------------------------------------------------------- 5.3
+
+def _merged(ed: _Editor, f: int, k: int):
+    """The quad and labels from merging triangle f with its neighbour across edge k, or None."""
+    other = ed.other_side(f, k)
+    if other is None:
+        return None
+    g, j = other
+    if len(ed.faces[f]) != 3 or len(ed.faces[g]) != 3 or g == f:
+        return None
+    t1, l1 = _rotated(ed.faces[f], ed.labels[f], k)     # u, v, p
+    t2, l2 = _rotated(ed.faces[g], ed.labels[g], j)     # v, u, q
+    u, v, p = t1
+    q = t2[2]
+    if p == q:
+        return None
+    quad = (v, p, u, q)
+    labels = (l1[1], l1[2], l2[1], l2[2])
+    return g, quad, labels
+
+
+def _good_quad(ed: _Editor, quad) -> bool:
+    """Both triangulations of the quad face the same way (it is not folded or reflex)."""
+    v, p, u, q = quad
+    n = ed.normal(quad)
+    return all(float(np.dot(ed.normal(t), n)) > 0 for t in ((v, p, u), (u, q, v), (p, u, q), (q, v, p)))
+
+
+def _merge_pass(ed: _Editor) -> int:
+    merged = 0
+    for f in range(len(ed.faces)):
+        if not ed.alive[f] or len(ed.faces[f]) != 3:
+            continue
+        for k in range(3):
+            m = _merged(ed, f, k)
+            if m is None:
+                continue
+            g, quad, labels = m
+            if _valid_quad(labels) and _good_quad(ed, quad):
+                ed.kill(f)
+                ed.kill(g)
+                ed.add_face(quad, labels)
+                merged += 1
+                break
+    ed.stats["merges"] += merged
+    return merged
+
+
+def _mergeable_count(ed: _Editor, f: int) -> int:
+    return sum(1 for k in range(3) if (m := _merged(ed, f, k)) is not None and _valid_quad(m[2])
+               and _good_quad(ed, m[1]))
+
+
+def _course_flip_pass(ed: _Editor) -> None:
+    """Flip a course edge between two triangles to wale where that lets them merge with others (Fig. 10)."""
+    for f in range(len(ed.faces)):
+        if not ed.alive[f] or len(ed.faces[f]) != 3:
+            continue
+        for k in range(3):
+            if ed.labels[f][k] != COURSE:
+                continue
+            other = ed.other_side(f, k)
+            if other is None:
+                continue
+            g, j = other
+            if len(ed.faces[g]) != 3:
+                continue
+            before = _mergeable_count(ed, f) + _mergeable_count(ed, g)
+            lf, lg = list(ed.labels[f]), list(ed.labels[g])
+            nf, ng = list(lf), list(lg)
+            nf[k], ng[j] = WALE, WALE
+            if not (_valid_triangle(nf) and _valid_triangle(ng)):
+                continue
+            ed.labels[f], ed.labels[g] = nf, ng
+            after = _mergeable_count(ed, f) + _mergeable_count(ed, g)
+            if after > before:
+                ed.stats["course_flips"] += 1
+                _merge_pass(ed)
+                break
+            ed.labels[f], ed.labels[g] = lf, lg
+
+
+def _two_wale(labels) -> bool:
+    return len(labels) == 3 and sum(1 for x in labels if x == WALE) == 2
+
+
+def _separate_two_wale_triangles(ed: _Editor) -> None:
+    """A wale edge between two triangles with two wale edges each becomes course (paper, 5.3)."""
+    for f in range(len(ed.faces)):
+        if not ed.alive[f] or not _two_wale(ed.labels[f]):
+            continue
+        for k in range(3):
+            if ed.labels[f][k] != WALE:
+                continue
+            other = ed.other_side(f, k)
+            if other is None:
+                continue
+            g, j = other
+            if not _two_wale(ed.labels[g]):
+                continue
+            ed.labels[f][k] = COURSE
+            ed.labels[g][j] = COURSE
+            ed.stats["wale_to_course"] += 1
+            break
+
+
+# ---------------------------------------------------------------- driver
+
+def label_edges(mesh_vertices, faces, labels) -> tuple[LabelledMesh, dict]:
+    """Settle disagreements, close boundary rows and post-process.
+
+    Parameters
+    ----------
+    mesh_vertices : (n, 3) float64
+    faces, labels : list of lists
+        Triangles and quads with a half-edge label per edge (valid faces).
+
+    Returns
+    -------
+    mesh : LabelledMesh
+        Every interior edge labelled the same from both sides.
+    stats : dict
+        Counts of each operation, triangles before and after.
+
+    Notes
+    -----
+    Paper, Sections 5.2 and 5.3.
+    """
+    ed = _Editor(mesh_vertices, faces, labels)
+    triangles_before = sum(1 for f in faces if len(f) == 3)
+    _settle_disagreements(ed)
+    _close_boundary_rows(ed)
+    _settle_disagreements(ed)
+    triangles_settled = sum(1 for f, a in zip(ed.faces, ed.alive) if a and len(f) == 3)
+    _merge_pass(ed)
+    _course_flip_pass(ed)
+    _merge_pass(ed)
+    _separate_two_wale_triangles(ed)
+    _merge_pass(ed)
+    keep = [f for f in range(len(ed.faces)) if ed.alive[f]]
+    out_faces = [ed.faces[f] for f in keep]
+    out_labels = [ed.labels[f] for f in keep]
+    bad = [f for f, lab in zip(keep, out_labels) if not _valid(lab)]
+    if bad:
+        raise StageError("stitchmesh", f"{len(bad)} faces are labelled invalidly after the edge labelling "
+                                       f"(this is a bug; please report it with the output of --debug)")
+    result = LabelledMesh.from_lists(np.asarray(ed.points), out_faces, out_labels)
+    stats = dict(ed.stats)
+    stats.update({"triangles_before": triangles_before, "triangles_after_settling": triangles_settled,
+                  "triangles_after": sum(1 for f in out_faces if len(f) == 3),
+                  "faces": len(out_faces)})
+    return result, stats

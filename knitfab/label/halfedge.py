@@ -1,0 +1,907 @@
+"""Half-edge labelling as a parity program (paper, Section 5.1).
+
+The paper labels every half-edge wale or course with an integer program whose
+objective counts the interior edges whose two half-edges disagree. Posed
+naively (a binary per half-edge and per edge) free solvers do not scale, so
+the same problem is posed here through its parity structure:
+
+- Walking around a vertex, the label flips at every quad corner, and at
+  exactly two of the three corners of a valid triangle (the third corner, the
+  one between its two equal edges, is its *non-flip* corner). Crossing an
+  edge, it flips exactly when the edge disagrees. A walk must come back to the
+  label it started with, so around every vertex
+  ``#disagreeing edges + #non-flip triangle corners = #face corners (mod 2)``.
+- The same must hold along every closed walk over the faces, not only those
+  around a vertex. Those around vertices span all of them except ``2g`` per
+  handle and one per boundary loop beyond the first; one constraint per such
+  generator (found by a tree-cotree decomposition) closes the gap.
+- Open boundaries are glued to one extra node whose half-edges are all
+  course; a boundary edge "disagrees" when its half-edge is wale. Those get a
+  small weight, so among labellings with fewest disagreements the solver
+  picks the one with most course edges along the boundary: cuffs and rims
+  become course rows.
+
+Variables: a binary per edge (disagreement), three per triangle (which corner
+is non-flip, exactly one), an integer slack per vertex and per generator.
+Given a solution, the labels follow by propagation over a spanning tree of the
+faces, and every edge is checked against it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from knitfab.errors import StageError
+from knitfab.knitmesh import Label
+from knitfab.mesh import PolyMesh
+from knitfab.topology import edge_topology
+
+log = logging.getLogger(__name__)
+
+WALE, COURSE = int(Label.WALE), int(Label.COURSE)
+
+
+@dataclass(frozen=True)
+class HalfedgeOptions:
+    """Options of :func:`label_halfedges`.
+
+    Attributes
+    ----------
+    time_limit : float
+        Seconds the solver may spend; past it the best labelling found is used
+        and the result says so.
+    boundary_course : bool
+        Prefer course half-edges on open boundaries (a secondary objective:
+        never at the cost of an interior disagreement).
+    triangulate_odd : bool
+        Split the quads around interior vertices of odd valence into two
+        triangles each before solving (paper, Fig. 5): it frees the labels
+        around those singularities; the pairs merge back afterwards.
+    """
+
+    time_limit: float = 30.0
+    boundary_course: bool = True
+    triangulate_odd: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class HalfedgeLabelling:
+    """Result of :func:`label_halfedges`.
+
+    Attributes
+    ----------
+    mesh : PolyMesh
+        The mesh that was labelled (the input, with the quads around odd
+        singularities split).
+    halfedge_label : (c,) int8
+        :class:`~knitfab.knitmesh.Label` per corner of ``mesh``.
+    stats : dict
+        ``odd_vertices``, ``split_quads``, ``generators``, ``variables``,
+        ``constraints``, ``status``, ``optimal``, ``disagreements``,
+        ``bound`` (a lower bound on the disagreements), ``boundary_wale``,
+        ``greedy_disagreements``, ``seconds``.
+    """
+
+    mesh: PolyMesh
+    halfedge_label: np.ndarray
+    stats: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------- mesh helpers
+
+@dataclass(frozen=True, eq=False)
+class _Halfedges:
+    """Flat corner tables of a triangle/quad mesh."""
+
+    mesh: PolyMesh
+    face: np.ndarray        # (c,) face of each corner
+    local: np.ndarray       # (c,) index of the corner inside its face
+    size: np.ndarray        # (c,) size of its face
+    edge: np.ndarray        # (c,) undirected edge of the half-edge
+    twin: np.ndarray        # (c,) the other half-edge of its edge, -1 on the boundary
+    edges: np.ndarray       # (e, 2)
+    edge_count: np.ndarray  # (e,)
+
+    @classmethod
+    def of(cls, mesh: PolyMesh) -> "_Halfedges":
+        topo = edge_topology(mesh)
+        if np.any(topo.edge_count > 2):
+            raise StageError("stitchmesh", f"{int(np.sum(topo.edge_count > 2))} edges are shared by more than "
+                                           f"two faces: the labelling needs a manifold mesh")
+        sizes = mesh.face_sizes()
+        face = mesh.corner_face()
+        local = np.arange(len(face), dtype=np.int32) - mesh.face_offsets[face]
+        order = np.argsort(topo.halfedge_edge, kind="stable")
+        sorted_edge = topo.halfedge_edge[order]
+        same = np.flatnonzero(sorted_edge[1:] == sorted_edge[:-1])
+        twin = np.full(len(face), -1, dtype=np.int64)
+        twin[order[same]] = order[same + 1]
+        twin[order[same + 1]] = order[same]
+        return cls(mesh, face, local, sizes[face], topo.halfedge_edge, twin, topo.edges, topo.edge_count)
+
+    def corner(self, f: int, k: int) -> int:
+        start = int(self.mesh.face_offsets[f])
+        size = int(self.mesh.face_offsets[f + 1]) - start
+        return start + k % size
+
+
+def boundary_vertex_mask(mesh: PolyMesh) -> np.ndarray:
+    """(n,) bool: vertices on an open boundary."""
+    topo = edge_topology(mesh)
+    mask = np.zeros(mesh.n_vertices, dtype=bool)
+    mask[topo.edges[topo.edge_count == 1].ravel()] = True
+    return mask
+
+
+def triangulate_odd_singularities(mesh: PolyMesh) -> tuple[PolyMesh, int, int]:
+    """Split every quad that touches an interior vertex of odd valence.
+
+    Parameters
+    ----------
+    mesh : PolyMesh
+        Triangles and quads.
+
+    Returns
+    -------
+    mesh : PolyMesh
+        The mesh with those quads split along their shorter diagonal.
+    odd_vertices : int
+        Interior vertices of odd valence.
+    split_quads : int
+        Quads split.
+
+    Notes
+    -----
+    Paper, Section 5.1 and Fig. 5: around an odd vertex surrounded by quads a
+    disagreement is unavoidable; triangles give the labels room.
+    """
+    valence = np.bincount(mesh.face_vertices, minlength=mesh.n_vertices)
+    odd = (valence % 2 == 1) & ~boundary_vertex_mask(mesh)
+    sizes = mesh.face_sizes()
+    quads = np.flatnonzero(sizes == 4)
+    corners = mesh.face_vertices[mesh.face_offsets[quads][:, None] + np.arange(4)]
+    split = odd[corners].any(axis=1)
+    n_odd = int(odd.sum())
+    if not split.any():
+        return mesh, n_odd, 0
+    p = mesh.vertices
+    topo = edge_topology(mesh)
+    n = mesh.n_vertices
+    existing = set((topo.edges[:, 0].astype(np.int64) * n + topo.edges[:, 1]).tolist())
+    faces = mesh.faces()
+    keep = np.ones(mesh.n_faces, dtype=bool)
+    tris = []
+    for f, q in zip(quads[split].tolist(), corners[split].tolist()):
+        d02 = np.linalg.norm(p[q[0]] - p[q[2]])
+        d13 = np.linalg.norm(p[q[1]] - p[q[3]])
+        for r in ((0, 1) if d02 <= d13 else (1, 0)):
+            a, b = q[r], q[r + 2]
+            key = min(a, b) * n + max(a, b)
+            if key in existing:  # the diagonal is an edge already: splitting would make it non-manifold
+                continue
+            existing.add(key)
+            keep[f] = False
+            tris += [[q[r], q[r + 1], q[r + 2]], [q[r + 2], q[(r + 3) % 4], q[r]]]
+            break
+    out = PolyMesh.from_faces(mesh.vertices, [faces[f] for f in np.flatnonzero(keep)] + tris)
+    return out, n_odd, len(tris) // 2
+
+
+# ---------------------------------------------------------------- the program
+
+@dataclass
+class _Program:
+    """The parity program in coordinate form."""
+
+    n_x: int                 # disagreement binaries, one per edge
+    tri_faces: np.ndarray    # (t,) faces that are triangles
+    n_vertex_rows: int
+    rows: list
+    cols: list
+    vals: list
+    rhs: list
+    slack_bounds: list       # (lo, hi) per slack
+    x_cost: np.ndarray
+    generators: int = 0
+
+    @property
+    def n_y(self) -> int:
+        return 3 * len(self.tri_faces)
+
+
+def _build_program(he: _Halfedges, boundary_weight: float, generator_cycles: list) -> _Program:
+    mesh = he.mesh
+    n_e = len(he.edges)
+    sizes = mesh.face_sizes()
+    tri_faces = np.flatnonzero(sizes == 3)
+    tri_index = np.full(mesh.n_faces, -1, dtype=np.int64)
+    tri_index[tri_faces] = np.arange(len(tri_faces))
+    n_x = n_e
+    y0 = n_x
+    x_cost = np.where(he.edge_count == 2, 1.0, boundary_weight)
+
+    # vertex rows: sum of x over incident edges + y over incident triangle corners = #corners (mod 2)
+    n_v = mesh.n_vertices
+    rows_x = np.concatenate([he.edges[:, 0], he.edges[:, 1]])
+    cols_x = np.concatenate([np.arange(n_e), np.arange(n_e)])
+    tri_corner = np.flatnonzero(tri_index[he.face] >= 0)
+    rows_y = mesh.face_vertices[tri_corner]
+    cols_y = y0 + 3 * tri_index[he.face[tri_corner]] + he.local[tri_corner]
+    corners_per_vertex = np.bincount(mesh.face_vertices, minlength=n_v)
+    terms = np.bincount(rows_x, minlength=n_v) + np.bincount(rows_y, minlength=n_v)
+    rows = [rows_x, rows_y]
+    cols = [cols_x, cols_y]
+    vals = [np.ones(len(rows_x)), np.ones(len(rows_y))]
+    rhs = [(corners_per_vertex % 2).astype(np.float64)]
+    slack_bounds = [(np.zeros(n_v), np.floor(terms / 2.0))]
+    prog = _Program(n_x, tri_faces, n_v, rows, cols, vals, rhs, slack_bounds, x_cost)
+
+    # generator rows: sum of x on the cycle + flips inside the faces it passes = 0 (mod 2)
+    for g, cycle in enumerate(generator_cycles):
+        row = n_v + g
+        xs, ys, const = [], [], 0
+        for edge, face, k_in, k_out in cycle:
+            if edge >= 0:
+                xs.append(edge)
+            if face < 0:
+                continue
+            if sizes[face] == 4:
+                const += (k_in - k_out) % 2
+            else:  # triangle: flips unless the corner between the two edges is its non-flip corner
+                corner = k_out if (k_in + 1) % 3 == k_out else k_in
+                const += 1
+                ys.append(y0 + 3 * tri_index[face] + corner)
+        n_terms = len(xs) + len(ys)
+        rows += [np.full(len(xs), row), np.full(len(ys), row)]
+        cols += [np.asarray(xs, dtype=np.int64), np.asarray(ys, dtype=np.int64)]
+        vals += [np.ones(len(xs)), -np.ones(len(ys))]
+        # sum x - sum y + const = 2 k  ->  sum x - sum y - 2 k = -const
+        rhs.append(np.array([-float(const)]))
+        slack_bounds.append((np.array([-np.ceil((n_terms + const) / 2.0)]),
+                             np.array([np.ceil((n_terms + const) / 2.0)])))
+    prog.generators = len(generator_cycles)
+    return prog
+
+
+def _dual_spanning_tree(he: _Halfedges):
+    """BFS over faces (and the boundary node), then the cotree generators.
+
+    Returns
+    -------
+    order : list of int
+        Dual nodes in discovery order (faces, and ``n_faces`` for the boundary node).
+    parent_halfedge : (F + 1,) int64
+        Half-edge (inside the child face) through which each node was reached;
+        -1 at roots, ``-2 - corner`` for a face reached from the boundary node
+        through boundary corner ``corner``.
+    cycles : list
+        One generator per leftover edge: a list of ``(edge, face, k_in, k_out)``
+        passages (``face`` -1 for the boundary node).
+    """
+    mesh = he.mesh
+    n_f = mesh.n_faces
+    boundary_node = n_f
+    off = mesh.face_offsets
+    twin = he.twin
+    face_of = he.face
+    is_boundary_corner = twin < 0
+    has_boundary = bool(is_boundary_corner.any())
+    boundary_corners = np.flatnonzero(is_boundary_corner)
+
+    parent = np.full(n_f + 1, -1, dtype=np.int64)     # parent node
+    via = np.full(n_f + 1, -1, dtype=np.int64)        # corner in the child on the tree edge (-1 root)
+    depth = np.zeros(n_f + 1, dtype=np.int64)
+    seen = np.zeros(n_f + 1, dtype=bool)
+    tree_edge = np.zeros(len(he.edges), dtype=bool)
+    order = []
+    off_list = off.tolist()
+    twin_list = twin.tolist()
+    face_list = face_of.tolist()
+    edge_list = he.edge.tolist()
+    roots = ([boundary_node] if has_boundary else []) + list(range(n_f))
+    for root in roots:
+        if seen[root]:
+            continue
+        seen[root] = True
+        order.append(root)
+        queue = deque([root])
+        while queue:
+            node = queue.popleft()
+            if node == boundary_node:
+                out = [(int(c), int(c)) for c in boundary_corners]   # (corner in child, corner in child)
+                for c, _ in out:
+                    child = face_list[c]
+                    if not seen[child]:
+                        seen[child] = True
+                        parent[child], via[child], depth[child] = node, c, depth[node] + 1
+                        tree_edge[edge_list[c]] = True
+                        order.append(child)
+                        queue.append(child)
+                continue
+            for c in range(off_list[node], off_list[node + 1]):
+                t = twin_list[c]
+                child = boundary_node if t < 0 else face_list[t]
+                if t < 0 and not has_boundary:
+                    continue
+                if seen[child]:
+                    continue
+                seen[child] = True
+                parent[child] = node
+                via[child] = c if t < 0 else t
+                depth[child] = depth[node] + 1
+                tree_edge[edge_list[c]] = True
+                order.append(child)
+                queue.append(child)
+
+    # primal spanning forest over vertices on the edges the dual tree leaves
+    free = np.flatnonzero(~tree_edge)
+    n_v = mesh.n_vertices
+    vparent = np.arange(n_v)
+
+    def find(a):
+        while vparent[a] != a:
+            vparent[a] = vparent[vparent[a]]
+            a = vparent[a]
+        return a
+
+    leftover = []
+    edges = he.edges
+    for e in free.tolist():
+        a, b = find(edges[e, 0]), find(edges[e, 1])
+        if a == b:
+            leftover.append(e)
+        else:
+            vparent[a] = b
+
+    # one corner per edge side: the corner whose half-edge lies on edge e
+    edge_corners = {}
+    for e in leftover:
+        edge_corners[e] = np.flatnonzero(he.edge == e)
+
+    cycles = []
+    for e in leftover:
+        cs = edge_corners[e]
+        c0 = int(cs[0])
+        c1 = int(cs[1]) if len(cs) > 1 else -1
+        a = face_list[c0]
+        b = face_list[c1] if c1 >= 0 else boundary_node
+        cycles.append(_fundamental_cycle(e, a, c0, b, c1, parent, via, depth, face_list, edge_list,
+                                         off_list, boundary_node))
+    return order, parent, via, cycles
+
+
+def _fundamental_cycle(edge, a, corner_a, b, corner_b, parent, via, depth, face_list, edge_list,
+                       off_list, boundary_node):
+    """Passages of the cycle: edge (a -> b), then the tree path b -> a."""
+    # node path b -> lca -> a, with the corner (inside each child) of every tree edge used
+    up_b, up_a = [b], [a]
+    x, y = b, a
+    while depth[x] > depth[y]:
+        x = parent[x]
+        up_b.append(x)
+    while depth[y] > depth[x]:
+        y = parent[y]
+        up_a.append(y)
+    while x != y:
+        x, y = parent[x], parent[y]
+        up_b.append(x)
+        up_a.append(y)
+    path = up_b + up_a[-2::-1]      # b ... lca ... a
+    # the corner through which we enter/leave each node along b -> a, then a -> b through `edge`
+    passages = []
+    n = len(path)
+
+    def local(node, corner):
+        return -1 if node == boundary_node or corner < 0 else corner - off_list[node]
+
+    def tree_corners(child, par):
+        """(corner in child, corner in parent) of the tree edge child - par."""
+        c_child = int(via[child])
+        if child == boundary_node:
+            raise AssertionError("the boundary node is never a child")
+        if par == boundary_node:
+            return c_child, -1
+        # the twin corner lies in the parent
+        return c_child, _twin_in(c_child, par)
+
+    def _twin_in(c, node):
+        e = edge_list[c]
+        for k in range(off_list[node], off_list[node + 1]):
+            if edge_list[k] == e:
+                return k
+        raise AssertionError("tree edge not found in its parent")
+
+    # entering corner per node along the path, leaving corner per node
+    enter = {}
+    leave = {}
+    # cycle orientation: ... -> a --edge--> b -> ... -> a
+    enter[path[0]] = corner_b if b != boundary_node else -1
+    leave[path[-1]] = corner_a
+    for i in range(n - 1):
+        u, v = path[i], path[i + 1]
+        if parent[u] == v:
+            c_u, c_v = tree_corners(u, v)
+        else:
+            c_v, c_u = tree_corners(v, u)
+        leave[u] = c_u
+        enter[v] = c_v
+    for i, node in enumerate(path):
+        if i + 1 < n:
+            u, v = path[i], path[i + 1]
+            crossing = edge_list[leave[u]] if leave[u] >= 0 else edge_list[enter[v]]
+        else:
+            crossing = edge
+        passages.append((crossing, -1 if node == boundary_node else node,
+                         local(node, enter[node]), local(node, leave[node])))
+    return passages
+
+
+# ---------------------------------------------------------------- labels <-> variables
+
+def _face_labels(size: int, known_k: int, known_label: int, nonflip: int) -> list[int]:
+    """Labels of a face's edges given one of them (quads alternate; triangles: see module doc)."""
+    if size == 4:
+        return [known_label ^ ((k - known_k) % 2) for k in range(4)]
+    # triangle with non-flip corner c: edges c-1 and c equal, edge c+1 differs
+    odd_edge = (nonflip + 1) % 3
+    s = known_label ^ 1 if known_k == odd_edge else known_label
+    return [s ^ 1 if k == odd_edge else s for k in range(3)]
+
+
+def _labels_from_solution(he: _Halfedges, x: np.ndarray, nonflip: np.ndarray, order, parent, via) -> np.ndarray:
+    """Propagate labels over the dual spanning tree; the boundary node is all course."""
+    mesh = he.mesh
+    n_f = mesh.n_faces
+    off = mesh.face_offsets.tolist()
+    label = np.full(len(he.face), -1, dtype=np.int64)
+    edge_list = he.edge.tolist()
+    twin = he.twin.tolist()
+    x = x.tolist()
+    for node in order:
+        if node == n_f:
+            continue
+        start, size = off[node], off[node + 1] - off[node]
+        p = int(parent[node])
+        if p < 0:            # root face (a closed component): course on its first edge
+            k, value = 0, COURSE
+        else:
+            c = int(via[node])
+            k = c - start
+            if p == n_f:
+                value = COURSE ^ int(x[edge_list[c]])
+            else:
+                value = int(label[twin[c]]) ^ int(x[edge_list[c]])
+        label[start:start + size] = _face_labels(size, k, value, int(nonflip[node]))
+    return label.astype(np.int8)
+
+
+def _check_labels(he: _Halfedges, label: np.ndarray, x: np.ndarray, check_boundary: bool) -> int:
+    """Number of edges whose labels contradict the disagreement variables."""
+    interior = he.twin >= 0
+    bad = interior & ((label ^ label[np.where(interior, he.twin, 0)]) != x[he.edge])
+    n = int(bad.sum()) // 2
+    if check_boundary:
+        n += int(np.sum(~interior & ((label ^ COURSE) != x[he.edge])))
+    return n
+
+
+def _valid_faces(he: _Halfedges, label: np.ndarray) -> np.ndarray:
+    """(F,) bool: quads alternate, triangles have one or two wale edges."""
+    mesh = he.mesh
+    sizes = mesh.face_sizes()
+    ok = np.ones(mesh.n_faces, dtype=bool)
+    off = mesh.face_offsets
+    quads = np.flatnonzero(sizes == 4)
+    ql = label[off[quads][:, None] + np.arange(4)]
+    ok[quads] = (ql[:, 0] == ql[:, 2]) & (ql[:, 1] == ql[:, 3]) & (ql[:, 0] != ql[:, 1])
+    tris = np.flatnonzero(sizes == 3)
+    tl = label[off[tris][:, None] + np.arange(3)].sum(axis=1)
+    ok[tris] = (tl >= 1) & (tl <= 2)
+    return ok
+
+
+def greedy_labels(he: _Halfedges, boundary_course: bool) -> np.ndarray:
+    """A valid labelling grown face by face, each agreeing with most labelled neighbours.
+
+    Returns
+    -------
+    (c,) int8 labels per corner.
+    """
+    mesh = he.mesh
+    off = mesh.face_offsets.tolist()
+    twin = he.twin.tolist()
+    face_of = he.face.tolist()
+    label = [-1] * len(face_of)
+    options = {4: [[0, 1, 0, 1], [1, 0, 1, 0]],
+               3: [_face_labels(3, 0, s, c) for s in (0, 1) for c in range(3)]}
+    done = [False] * mesh.n_faces
+    for root in range(mesh.n_faces):
+        if done[root]:
+            continue
+        queue = deque([root])
+        done[root] = True
+        while queue:
+            f = queue.popleft()
+            start, end = off[f], off[f + 1]
+            want = []
+            for c in range(start, end):
+                t = twin[c]
+                if t < 0:
+                    want.append(COURSE if boundary_course else -1)
+                else:
+                    want.append(label[t])
+            best, best_score = None, -1
+            for cand in options[end - start]:
+                score = sum(1 for a, b in zip(cand, want) if b >= 0 and a == b)
+                if score > best_score:
+                    best, best_score = cand, score
+            label[start:end] = best
+            for c in range(start, end):
+                t = twin[c]
+                if t >= 0 and not done[face_of[t]]:
+                    done[face_of[t]] = True
+                    queue.append(face_of[t])
+    return np.asarray(label, dtype=np.int8)
+
+
+def _variables_from_labels(he: _Halfedges, prog: _Program, label: np.ndarray, generator_cycles) -> np.ndarray:
+    """The program's variable vector for a valid labelling (a warm start)."""
+    n_x = prog.n_x
+    x = np.zeros(n_x)
+    interior = he.twin >= 0
+    x[he.edge[interior]] = (label[interior] ^ label[he.twin[interior]])
+    x[he.edge[~interior]] = label[~interior] ^ COURSE
+    mesh = he.mesh
+    off = mesh.face_offsets
+    y = np.zeros(prog.n_y)
+    tl = label[off[prog.tri_faces][:, None] + np.arange(3)]
+    # non-flip corner c: edges c-1 and c equal
+    for c in range(3):
+        y[c::3] = (tl[:, (c - 1) % 3] == tl[:, c]).astype(np.float64)
+    values = np.concatenate([x, y])
+    # slacks from the row sums
+    A, rhs, _, _ = _matrix(prog, with_slacks=False)
+    row_sum = A @ values
+    slacks = (row_sum - rhs) / 2.0
+    return np.concatenate([values, slacks])
+
+
+def _matrix(prog: _Program, with_slacks: bool = True):
+    from scipy.sparse import coo_matrix
+
+    rows = np.concatenate(prog.rows)
+    cols = np.concatenate(prog.cols)
+    vals = np.concatenate(prog.vals)
+    rhs = np.concatenate(prog.rhs)
+    n_rows = len(rhs)
+    n_base = prog.n_x + prog.n_y
+    lo = np.concatenate([b[0] for b in prog.slack_bounds])
+    hi = np.concatenate([b[1] for b in prog.slack_bounds])
+    if with_slacks:
+        rows = np.concatenate([rows, np.arange(n_rows)])
+        cols = np.concatenate([cols, n_base + np.arange(n_rows)])
+        vals = np.concatenate([vals, np.full(n_rows, -2.0)])
+        shape = (n_rows, n_base + n_rows)
+    else:
+        shape = (n_rows, n_base)
+    A = coo_matrix((vals, (rows, cols)), shape=shape).tocsr()
+    return A, rhs, lo, hi
+
+
+# ---------------------------------------------------------------- solve
+
+def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> HalfedgeLabelling:
+    """Label every half-edge wale or course with fewest disagreeing edges.
+
+    Parameters
+    ----------
+    mesh : PolyMesh
+        Triangles and quads, an oriented manifold (several components and open
+        boundaries are fine).
+    options : HalfedgeOptions, optional
+
+    Returns
+    -------
+    HalfedgeLabelling
+
+    Raises
+    ------
+    StageError
+        The mesh has faces other than triangles and quads, or is not manifold.
+
+    Notes
+    -----
+    Paper, Section 5.1, solved exactly through the parity program of the
+    module docstring with HiGHS (highspy), warm-started from
+    :func:`greedy_labels`.
+    """
+    options = options or HalfedgeOptions()
+    t0 = time.perf_counter()
+    sizes = mesh.face_sizes()
+    if np.any((sizes != 3) & (sizes != 4)):
+        raise StageError("stitchmesh", "the labelling takes triangles and quads only")
+    n_odd, n_split = 0, 0
+    if options.triangulate_odd:
+        mesh, n_odd, n_split = triangulate_odd_singularities(mesh)
+    he = _Halfedges.of(mesh)
+    order, parent, via, cycles = _dual_spanning_tree(he)
+    n_boundary = int(np.sum(he.edge_count == 1))
+    boundary_weight = 1.0 / (n_boundary + 1) if options.boundary_course and n_boundary else 0.0
+    prog = _build_program(he, boundary_weight, cycles)
+    greedy = greedy_labels(he, options.boundary_course)
+    if not _valid_faces(he, greedy).all():
+        raise AssertionError("greedy labelling produced an invalid face")
+    start = _variables_from_labels(he, prog, greedy, cycles)
+    # phase 1: local parity only (a lower bound, and often already the answer)
+    solution, info = _solve(prog, start, options.time_limit, with_generators=False)
+    bound = _disagreement_bound(info["bound"], boundary_weight)
+    label = _solution_labels(he, prog, solution, order, parent, via)
+    x = _disagreement_vector(he, label)
+    phases = [info]
+    if prog.generators and _check_labels(he, label, np.rint(solution[:prog.n_x]).astype(np.int64), True):
+        # the relaxed optimum is in the wrong homology class: repair it, then solve the whole program
+        label = improve_labels(he, label, options.boundary_course)
+        start = _variables_from_labels(he, prog, label, cycles)
+        remaining = max(1.0, options.time_limit - info["seconds"])
+        solution, info2 = _solve_cpsat(prog, start, remaining,
+                                       lower_bound=info["bound"] if info["optimal"] else None)
+        phases.append(info2)
+        label = _solution_labels(he, prog, solution, order, parent, via)
+        x = _disagreement_vector(he, label)
+        bound2 = _disagreement_bound(info2["bound"], boundary_weight)
+        bound = max(b for b in (bound, bound2) if b is not None) if bound2 is not None else bound
+        if _check_labels(he, label, np.rint(solution[:prog.n_x]).astype(np.int64), True):
+            raise StageError("stitchmesh", "the labelling solution breaks a homology constraint (this is a bug; "
+                                           "please report it with the output of --debug)")
+    if not _valid_faces(he, label).all():
+        raise StageError("stitchmesh", "the labelling solution has an invalid face (this is a bug; "
+                                       "please report it with the output of --debug)")
+    info = {"status": phases[-1]["status"], "seconds": sum(p["seconds"] for p in phases)}
+    interior = he.edge_count == 2
+    disagreements = int(x[interior].sum())
+    greedy_x = _disagreement_vector(he, greedy)
+    optimal = bound is not None and disagreements <= bound
+    stats = {
+        "odd_vertices": n_odd, "split_quads": n_split, "generators": prog.generators,
+        "variables": int(prog.n_x + prog.n_y + len(np.concatenate(prog.rhs))),
+        "constraints": int(len(np.concatenate(prog.rhs)) + len(prog.tri_faces)),
+        "status": info["status"], "optimal": optimal, "phases": len(phases),
+        "disagreements": disagreements,
+        "bound": bound,
+        "boundary_wale": int(x[~interior].sum()),
+        "greedy_disagreements": int(greedy_x[interior].sum()),
+        "solver_seconds": round(info["seconds"], 3),
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+    if not optimal:
+        log.warning("half-edge labelling: %s after %.1f s; using the best labelling found (%d disagreements, "
+                    "bound %s)", info["status"], info["seconds"], disagreements, stats["bound"])
+    return HalfedgeLabelling(mesh, label, stats)
+
+
+def _solution_labels(he, prog, solution, order, parent, via) -> np.ndarray:
+    x = np.rint(solution[:prog.n_x]).astype(np.int64)
+    y = np.rint(solution[prog.n_x:prog.n_x + prog.n_y]).reshape(-1, 3)
+    nonflip = np.zeros(he.mesh.n_faces, dtype=np.int64)
+    nonflip[prog.tri_faces] = np.argmax(y, axis=1)
+    return _labels_from_solution(he, x, nonflip, order, parent, via)
+
+
+def _disagreement_vector(he: _Halfedges, label: np.ndarray) -> np.ndarray:
+    """(e,) int64: 1 where an interior edge's half-edges differ or a boundary half-edge is wale."""
+    x = np.zeros(len(he.edges), dtype=np.int64)
+    interior = he.twin >= 0
+    x[he.edge[interior]] = label[interior] ^ label[he.twin[interior]]
+    x[he.edge[~interior]] = label[~interior] ^ COURSE
+    return x
+
+
+def improve_labels(he: _Halfedges, label: np.ndarray, boundary_course: bool, max_passes: int = 20) -> np.ndarray:
+    """Local descent: give each face the valid labelling that agrees most with its neighbours.
+
+    Parameters
+    ----------
+    he : _Halfedges
+    label : (c,) int8
+        A valid labelling.
+
+    Returns
+    -------
+    (c,) int8, valid, with no more disagreements than ``label``.
+    """
+    mesh = he.mesh
+    off = mesh.face_offsets.tolist()
+    twin = he.twin.tolist()
+    lab = label.astype(np.int64).tolist()
+    options = {4: [[0, 1, 0, 1], [1, 0, 1, 0]],
+               3: [_face_labels(3, 0, s, c) for s in (0, 1) for c in range(3)]}
+    for _ in range(max_passes):
+        changed = False
+        for f in range(mesh.n_faces):
+            a, b = off[f], off[f + 1]
+            want = [lab[twin[c]] if twin[c] >= 0 else (COURSE if boundary_course else -1) for c in range(a, b)]
+            current = lab[a:b]
+
+            def score(cand):
+                return sum(1 for u, w in zip(cand, want) if w >= 0 and u == w)
+
+            best, best_score = current, score(current)
+            for cand in options[b - a]:
+                sc = score(cand)
+                if sc > best_score:
+                    best, best_score = cand, sc
+            if best is not current:
+                lab[a:b] = best
+                changed = True
+        if not changed:
+            break
+    return np.asarray(lab, dtype=np.int8)
+
+
+def _solve_cpsat(prog: _Program, start: np.ndarray, time_limit: float, lower_bound: float | None = None):
+    """Solve the whole program (generators included) with OR-Tools CP-SAT.
+
+    The parity rows become XOR constraints, which CP-SAT propagates natively;
+    HiGHS's linear relaxation cannot see them. ``lower_bound`` (the
+    relaxation's optimum) is added as a constraint on the objective, so a
+    solution that reaches it is proven optimal at once.
+    """
+    from ortools.sat.python import cp_model
+
+    A, rhs, _, _ = _matrix(prog, with_slacks=False)
+    n = prog.n_x + prog.n_y
+    scale = int(round(1.0 / min(prog.x_cost[prog.x_cost > 0].min(), 1.0))) if np.any(prog.x_cost > 0) else 1
+    weights = np.rint(prog.x_cost * scale).astype(np.int64)
+    model = cp_model.CpModel()
+    v = [model.NewBoolVar("") for _ in range(n)]
+    true = model.NewConstant(1)
+    for r in range(A.shape[0]):
+        cols = A.indices[A.indptr[r]:A.indptr[r + 1]]
+        lits = [v[c] for c in cols]
+        if int(round(rhs[r])) % 2 == 1:
+            model.AddBoolXOr(lits)
+        else:
+            model.AddBoolXOr(lits + [true])
+    for t in range(len(prog.tri_faces)):
+        model.AddExactlyOne(v[prog.n_x + 3 * t:prog.n_x + 3 * t + 3])
+    objective = sum(int(w) * v[i] for i, w in enumerate(weights) if w)
+    if lower_bound is not None:
+        model.Add(objective >= int(np.ceil(lower_bound * scale - 1e-6)))
+    model.Minimize(objective)
+    for i in range(n):
+        model.AddHint(v[i], int(round(start[i])))
+    solver = cp_model.CpSolver()
+    solver.parameters.max_time_in_seconds = float(time_limit)
+    solver.parameters.num_workers = 2
+    solver.parameters.random_seed = 0
+    t0 = time.perf_counter()
+    status = solver.Solve(model)
+    seconds = time.perf_counter() - t0
+    if status in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+        values = np.array([solver.Value(x) for x in v], dtype=np.float64)
+        bound = solver.BestObjectiveBound() / scale
+    else:
+        values, bound = start[:n], lower_bound
+    # slacks are not needed by the caller beyond the base variables
+    values = np.concatenate([values, start[n:]])
+    return values, {"status": f"CP-SAT {solver.StatusName(status)}", "optimal": status == cp_model.OPTIMAL,
+                    "bound": bound, "seconds": seconds}
+
+
+def _disagreement_bound(bound, boundary_weight: float):
+    """A lower bound on the disagreements from the solver's bound on the weighted objective.
+
+    The boundary terms weigh less than one in total, so the disagreements are
+    more than ``bound - 1`` (and at least ``bound`` without them).
+    """
+    if bound is None:
+        return None
+    return int(np.floor(bound + 1e-7)) if boundary_weight > 0 else int(np.ceil(bound - 1e-7))
+
+
+def _quiet_highs(highspy):
+    """A Highs instance; the first one of a process prints a banner on stdout, which stages must not."""
+    import os
+    import sys
+
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            h = highspy.Highs()
+            h.setOptionValue("output_flag", False)
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+    return h
+
+
+def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators: bool = True,
+           target: float | None = None):
+    """Solve the program with HiGHS; returns (solution, info).
+
+    Without generators only the vertex rows are kept (a relaxation); the
+    returned vector still has the full program's length. With a ``target``
+    (a proven lower bound on the objective, from the relaxation) the search
+    stops as soon as a solution reaches it: that solution is optimal.
+    """
+    import highspy
+
+    A, rhs, lo, hi = _matrix(prog)
+    n_base = prog.n_x + prog.n_y
+    n_full = A.shape[1]
+    full_start = start
+    if not with_generators:
+        keep = n_base + prog.n_vertex_rows
+        A, rhs, lo, hi = A[:prog.n_vertex_rows, :keep], rhs[:prog.n_vertex_rows], lo[:prog.n_vertex_rows], \
+            hi[:prog.n_vertex_rows]
+        start = start[:keep]
+    n = A.shape[1]
+    n_s = n - n_base
+    # triangle rows: the three corner binaries sum to one
+    from scipy.sparse import csr_matrix, vstack
+
+    n_t = len(prog.tri_faces)
+    T = csr_matrix((np.ones(3 * n_t), (np.repeat(np.arange(n_t), 3), prog.n_x + np.arange(3 * n_t))),
+                   shape=(n_t, n))
+    M = vstack([A, T]).tocsc()
+    row_lo = np.concatenate([rhs, np.ones(n_t)])
+    row_hi = row_lo.copy()
+    cost = np.concatenate([prog.x_cost, np.zeros(prog.n_y), np.zeros(n_s)])
+    col_lo = np.concatenate([np.zeros(n_base), lo])
+    col_hi = np.concatenate([np.ones(n_base), hi])
+
+    h = _quiet_highs(highspy)
+    h.setOptionValue("time_limit", float(time_limit))
+    h.setOptionValue("mip_rel_gap", 0.0)
+    h.setOptionValue("mip_abs_gap", 0.5 * min(1.0, float(np.min(prog.x_cost[prog.x_cost > 0])) if
+                                              np.any(prog.x_cost > 0) else 1.0))
+    h.setOptionValue("threads", 1)
+    lp = highspy.HighsLp()
+    lp.num_col_ = n
+    lp.num_row_ = M.shape[0]
+    lp.col_cost_ = cost
+    lp.col_lower_ = col_lo
+    lp.col_upper_ = col_hi
+    lp.row_lower_ = row_lo
+    lp.row_upper_ = row_hi
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = M.indptr
+    lp.a_matrix_.index_ = M.indices
+    lp.a_matrix_.value_ = M.data
+    lp.integrality_ = [highspy.HighsVarType.kInteger] * n
+    h.passModel(lp)
+    reached = []
+    if target is not None:
+        def stop_at_target(event):
+            if event.data_out.mip_primal_bound <= target + 1e-9:
+                reached.append(True)
+                event.interrupt()
+
+        h.cbMipInterrupt.subscribe(stop_at_target)
+    sol = highspy.HighsSolution()
+    sol.col_value = list(start)
+    sol.value_valid = True
+    h.setSolution(sol)
+    t0 = time.perf_counter()
+    h.run()
+    seconds = time.perf_counter() - t0
+    status = h.getModelStatus()
+    name = h.modelStatusToString(status)
+    info = h.getInfo()
+    values = np.asarray(h.getSolution().col_value)
+    if len(values) != n or not np.all(np.isfinite(values)):
+        values = start
+    if len(values) < n_full:
+        values = np.concatenate([values, full_start[len(values):]])
+    optimal = status == highspy.HighsModelStatus.kOptimal or bool(reached)
+    if reached:
+        name = "Optimal (reached the relaxation's bound)"
+    bound = info.mip_dual_bound if np.isfinite(info.mip_dual_bound) else None
+    return values, {"status": name, "optimal": bool(optimal), "bound": bound, "seconds": seconds}
