@@ -777,7 +777,7 @@ def _solve_cpsat(prog: _Program, start: np.ndarray, time_limit: float, lower_bou
         model.AddHint(v[i], int(round(start[i])))
     solver = cp_model.CpSolver()
     solver.parameters.max_time_in_seconds = float(time_limit)
-    solver.parameters.num_workers = 2
+    solver.parameters.num_workers = 1  # one worker: the same input gives the same labelling
     solver.parameters.random_seed = 0
     t0 = time.perf_counter()
     status = solver.Solve(model)
