@@ -39,7 +39,7 @@ import numpy as np
 from knitfab.errors import InvalidInputError
 from knitfab.graph import bfs_forest, csr
 from knitfab.knitmesh import Label, LabelledMesh, Role
-from knitfab.topology import edge_topology, interior_halfedge_pairs
+from knitfab.topology import edge_topology, halfedge_twins, interior_halfedge_pairs
 
 log = logging.getLogger(__name__)
 
@@ -173,10 +173,7 @@ def _halfedges(mesh: LabelledMesh) -> _Halfedges:
         e = topo.edges[topo.halfedge_edge[a[i]]].tolist()
         raise InvalidInputError(f"stitchmesh: labelled mesh: {int(differ.sum())} interior edges are wale on "
                                 f"one side and course on the other (edge {tuple(e)})")
-    twin = np.full(len(label), -1, dtype=np.int64)
-    twin[a] = b
-    twin[b] = a
-    return _Halfedges(label, corner_face, local, size, twin, wale_corners(corner_face, is_wale, m))
+    return _Halfedges(label, corner_face, local, size, halfedge_twins(topo), wale_corners(corner_face, is_wale, m))
 
 
 def wale_corners(corner_face: np.ndarray, is_wale: np.ndarray, n_faces: int) -> np.ndarray:

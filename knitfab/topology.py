@@ -66,6 +66,15 @@ def interior_halfedge_pairs(topo: EdgeTopology) -> tuple[np.ndarray, np.ndarray]
     return order[pair], order[pair + 1]
 
 
+def halfedge_twins(topo: EdgeTopology) -> np.ndarray:
+    """(c,) int64: the other half-edge of every half-edge's edge; -1 on boundary (and non-manifold) edges."""
+    a, b = interior_halfedge_pairs(topo)
+    twin = np.full(len(topo.halfedge_edge), -1, dtype=np.int64)
+    twin[a] = b
+    twin[b] = a
+    return twin
+
+
 def non_manifold_edges(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
     """Indices into ``topo.edges`` of edges shared by more than two faces."""
     topo = topo or edge_topology(mesh)

@@ -39,7 +39,7 @@ import numpy as np
 from knitfab.errors import StageError
 from knitfab.knitmesh import Label
 from knitfab.mesh import PolyMesh
-from knitfab.topology import edge_topology
+from knitfab.topology import edge_topology, halfedge_twins
 
 log = logging.getLogger(__name__)
 
@@ -116,23 +116,13 @@ class _Halfedges:
         sizes = mesh.face_sizes()
         face = mesh.corner_face()
         local = np.arange(len(face), dtype=np.int32) - mesh.face_offsets[face]
-        order = np.argsort(topo.halfedge_edge, kind="stable")
-        sorted_edge = topo.halfedge_edge[order]
-        same = np.flatnonzero(sorted_edge[1:] == sorted_edge[:-1])
-        twin = np.full(len(face), -1, dtype=np.int64)
-        twin[order[same]] = order[same + 1]
-        twin[order[same + 1]] = order[same]
-        return cls(mesh, face, local, sizes[face], topo.halfedge_edge, twin, topo.edges, topo.edge_count)
-
-    def corner(self, f: int, k: int) -> int:
-        start = int(self.mesh.face_offsets[f])
-        size = int(self.mesh.face_offsets[f + 1]) - start
-        return start + k % size
+        return cls(mesh, face, local, sizes[face], topo.halfedge_edge, halfedge_twins(topo), topo.edges,
+                   topo.edge_count)
 
 
-def boundary_vertex_mask(mesh: PolyMesh) -> np.ndarray:
+def boundary_vertex_mask(mesh: PolyMesh, topo=None) -> np.ndarray:
     """(n,) bool: vertices on an open boundary."""
-    topo = edge_topology(mesh)
+    topo = topo if topo is not None else edge_topology(mesh)
     mask = np.zeros(mesh.n_vertices, dtype=bool)
     mask[topo.edges[topo.edge_count == 1].ravel()] = True
     return mask
@@ -161,7 +151,8 @@ def triangulate_odd_singularities(mesh: PolyMesh) -> tuple[PolyMesh, int, int]:
     disagreement is unavoidable; triangles give the labels room.
     """
     valence = np.bincount(mesh.face_vertices, minlength=mesh.n_vertices)
-    odd = (valence % 2 == 1) & ~boundary_vertex_mask(mesh)
+    topo = edge_topology(mesh)
+    odd = (valence % 2 == 1) & ~boundary_vertex_mask(mesh, topo)
     sizes = mesh.face_sizes()
     quads = np.flatnonzero(sizes == 4)
     corners = mesh.face_vertices[mesh.face_offsets[quads][:, None] + np.arange(4)]
@@ -170,7 +161,6 @@ def triangulate_odd_singularities(mesh: PolyMesh) -> tuple[PolyMesh, int, int]:
     if not split.any():
         return mesh, n_odd, 0
     p = mesh.vertices
-    topo = edge_topology(mesh)
     n = mesh.n_vertices
     existing = set((topo.edges[:, 0].astype(np.int64) * n + topo.edges[:, 1]).tolist())
     faces = mesh.faces()
@@ -358,24 +348,19 @@ def _dual_spanning_tree(he: _Halfedges):
         else:
             vparent[a] = b
 
-    # one corner per edge side: the corner whose half-edge lies on edge e
-    edge_corners = {}
-    for e in leftover:
-        edge_corners[e] = np.flatnonzero(he.edge == e)
-
     cycles = []
     for e in leftover:
-        cs = edge_corners[e]
+        cs = np.flatnonzero(he.edge == e)   # the corners on edge e (one on the boundary)
         c0 = int(cs[0])
         c1 = int(cs[1]) if len(cs) > 1 else -1
         a = face_list[c0]
         b = face_list[c1] if c1 >= 0 else boundary_node
-        cycles.append(_fundamental_cycle(e, a, c0, b, c1, parent, via, depth, face_list, edge_list,
+        cycles.append(_fundamental_cycle(e, a, c0, b, c1, parent, via, depth, twin_list, edge_list,
                                          off_list, boundary_node))
     return order, parent, via, cycles
 
 
-def _fundamental_cycle(edge, a, corner_a, b, corner_b, parent, via, depth, face_list, edge_list,
+def _fundamental_cycle(edge, a, corner_a, b, corner_b, parent, via, depth, twin, edge_list,
                        off_list, boundary_node):
     """Passages of the cycle: edge (a -> b), then the tree path b -> a."""
     # node path b -> lca -> a, with the corner (inside each child) of every tree edge used
@@ -400,21 +385,9 @@ def _fundamental_cycle(edge, a, corner_a, b, corner_b, parent, via, depth, face_
         return -1 if node == boundary_node or corner < 0 else corner - off_list[node]
 
     def tree_corners(child, par):
-        """(corner in child, corner in parent) of the tree edge child - par."""
+        """(corner in child, corner in parent, -1 for the boundary node) of the tree edge child - par."""
         c_child = int(via[child])
-        if child == boundary_node:
-            raise AssertionError("the boundary node is never a child")
-        if par == boundary_node:
-            return c_child, -1
-        # the twin corner lies in the parent
-        return c_child, _twin_in(c_child, par)
-
-    def _twin_in(c, node):
-        e = edge_list[c]
-        for k in range(off_list[node], off_list[node + 1]):
-            if edge_list[k] == e:
-                return k
-        raise AssertionError("tree edge not found in its parent")
+        return c_child, (-1 if par == boundary_node else int(twin[c_child]))
 
     # entering corner per node along the path, leaving corner per node
     enter = {}
@@ -480,14 +453,9 @@ def _labels_from_solution(he: _Halfedges, x: np.ndarray, nonflip: np.ndarray, or
     return label.astype(np.int8)
 
 
-def _check_labels(he: _Halfedges, label: np.ndarray, x: np.ndarray, check_boundary: bool) -> int:
-    """Number of edges whose labels contradict the disagreement variables."""
-    interior = he.twin >= 0
-    bad = interior & ((label ^ label[np.where(interior, he.twin, 0)]) != x[he.edge])
-    n = int(bad.sum()) // 2
-    if check_boundary:
-        n += int(np.sum(~interior & ((label ^ COURSE) != x[he.edge])))
-    return n
+def _check_labels(he: _Halfedges, label: np.ndarray, x: np.ndarray) -> int:
+    """Number of edges whose labels contradict the disagreement variables ``x``."""
+    return int(np.sum(_disagreement_vector(he, label) != x))
 
 
 def _valid_faces(he: _Halfedges, label: np.ndarray) -> np.ndarray:
@@ -505,6 +473,30 @@ def _valid_faces(he: _Halfedges, label: np.ndarray) -> np.ndarray:
     return ok
 
 
+def _patterns() -> dict:
+    """The valid labellings of each face size: 2 for a quad, 6 for a triangle."""
+    return {4: [[0, 1, 0, 1], [1, 0, 1, 0]],
+            3: [_face_labels(3, 0, s, c) for s in (0, 1) for c in range(3)]}
+
+
+def _best_pattern(candidates, want, current=None):
+    """The candidate agreeing with most wanted labels (-1: no wish); ``current`` wins ties."""
+    def score(cand):
+        return sum(1 for u, w in zip(cand, want) if w >= 0 and u == w)
+
+    best, best_score = current, (score(current) if current is not None else -1)
+    for cand in candidates:
+        sc = score(cand)
+        if sc > best_score:
+            best, best_score = cand, sc
+    return best
+
+
+def _wanted(lab, twin, start, end, boundary_course):
+    """What the neighbours across each edge of a face say its labels should be."""
+    return [lab[twin[c]] if twin[c] >= 0 else (COURSE if boundary_course else -1) for c in range(start, end)]
+
+
 def greedy_labels(he: _Halfedges, boundary_course: bool) -> np.ndarray:
     """A valid labelling grown face by face, each agreeing with most labelled neighbours.
 
@@ -517,8 +509,7 @@ def greedy_labels(he: _Halfedges, boundary_course: bool) -> np.ndarray:
     twin = he.twin.tolist()
     face_of = he.face.tolist()
     label = [-1] * len(face_of)
-    options = {4: [[0, 1, 0, 1], [1, 0, 1, 0]],
-               3: [_face_labels(3, 0, s, c) for s in (0, 1) for c in range(3)]}
+    options = _patterns()
     done = [False] * mesh.n_faces
     for root in range(mesh.n_faces):
         if done[root]:
@@ -528,19 +519,7 @@ def greedy_labels(he: _Halfedges, boundary_course: bool) -> np.ndarray:
         while queue:
             f = queue.popleft()
             start, end = off[f], off[f + 1]
-            want = []
-            for c in range(start, end):
-                t = twin[c]
-                if t < 0:
-                    want.append(COURSE if boundary_course else -1)
-                else:
-                    want.append(label[t])
-            best, best_score = None, -1
-            for cand in options[end - start]:
-                score = sum(1 for a, b in zip(cand, want) if b >= 0 and a == b)
-                if score > best_score:
-                    best, best_score = cand, score
-            label[start:end] = best
+            label[start:end] = _best_pattern(options[end - start], _wanted(label, twin, start, end, boundary_course))
             for c in range(start, end):
                 t = twin[c]
                 if t >= 0 and not done[face_of[t]]:
@@ -549,13 +528,9 @@ def greedy_labels(he: _Halfedges, boundary_course: bool) -> np.ndarray:
     return np.asarray(label, dtype=np.int8)
 
 
-def _variables_from_labels(he: _Halfedges, prog: _Program, label: np.ndarray, generator_cycles) -> np.ndarray:
+def _variables_from_labels(he: _Halfedges, prog: _Program, label: np.ndarray) -> np.ndarray:
     """The program's variable vector for a valid labelling (a warm start)."""
-    n_x = prog.n_x
-    x = np.zeros(n_x)
-    interior = he.twin >= 0
-    x[he.edge[interior]] = (label[interior] ^ label[he.twin[interior]])
-    x[he.edge[~interior]] = label[~interior] ^ COURSE
+    x = _disagreement_vector(he, label).astype(np.float64)
     mesh = he.mesh
     off = mesh.face_offsets
     y = np.zeros(prog.n_y)
@@ -636,32 +611,31 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
     greedy = greedy_labels(he, options.boundary_course)
     if not _valid_faces(he, greedy).all():
         raise AssertionError("greedy labelling produced an invalid face")
-    start = _variables_from_labels(he, prog, greedy, cycles)
+    start = _variables_from_labels(he, prog, greedy)
     # phase 1: local parity only (a lower bound, and often already the answer)
     solution, info = _solve(prog, start, options.time_limit, with_generators=False)
     bound = _disagreement_bound(info["bound"], boundary_weight)
     label = _solution_labels(he, prog, solution, order, parent, via)
-    x = _disagreement_vector(he, label)
     phases = [info]
-    if prog.generators and _check_labels(he, label, np.rint(solution[:prog.n_x]).astype(np.int64), True):
+    if prog.generators and _check_labels(he, label, _rounded_x(prog, solution)):
         # the relaxed optimum is in the wrong homology class: repair it, then solve the whole program
         label = improve_labels(he, label, options.boundary_course)
-        start = _variables_from_labels(he, prog, label, cycles)
+        start = _variables_from_labels(he, prog, label)
         remaining = max(1.0, options.time_limit - info["seconds"])
         solution, info2 = _solve_cpsat(prog, start, remaining,
                                        lower_bound=info["bound"] if info["optimal"] else None)
         phases.append(info2)
         label = _solution_labels(he, prog, solution, order, parent, via)
-        x = _disagreement_vector(he, label)
         bound2 = _disagreement_bound(info2["bound"], boundary_weight)
         bound = max(b for b in (bound, bound2) if b is not None) if bound2 is not None else bound
-        if _check_labels(he, label, np.rint(solution[:prog.n_x]).astype(np.int64), True):
+        if _check_labels(he, label, _rounded_x(prog, solution)):
             raise StageError("stitchmesh", "the labelling solution breaks a homology constraint (this is a bug; "
                                            "please report it with the output of --debug)")
     if not _valid_faces(he, label).all():
         raise StageError("stitchmesh", "the labelling solution has an invalid face (this is a bug; "
                                        "please report it with the output of --debug)")
     info = {"status": phases[-1]["status"], "seconds": sum(p["seconds"] for p in phases)}
+    x = _disagreement_vector(he, label)
     interior = he.edge_count == 2
     disagreements = int(x[interior].sum())
     greedy_x = _disagreement_vector(he, greedy)
@@ -684,8 +658,12 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
     return HalfedgeLabelling(mesh, label, stats)
 
 
+def _rounded_x(prog: _Program, solution: np.ndarray) -> np.ndarray:
+    return np.rint(solution[:prog.n_x]).astype(np.int64)
+
+
 def _solution_labels(he, prog, solution, order, parent, via) -> np.ndarray:
-    x = np.rint(solution[:prog.n_x]).astype(np.int64)
+    x = _rounded_x(prog, solution)
     y = np.rint(solution[prog.n_x:prog.n_x + prog.n_y]).reshape(-1, 3)
     nonflip = np.zeros(he.mesh.n_faces, dtype=np.int64)
     nonflip[prog.tri_faces] = np.argmax(y, axis=1)
@@ -718,23 +696,13 @@ def improve_labels(he: _Halfedges, label: np.ndarray, boundary_course: bool, max
     off = mesh.face_offsets.tolist()
     twin = he.twin.tolist()
     lab = label.astype(np.int64).tolist()
-    options = {4: [[0, 1, 0, 1], [1, 0, 1, 0]],
-               3: [_face_labels(3, 0, s, c) for s in (0, 1) for c in range(3)]}
+    options = _patterns()
     for _ in range(max_passes):
         changed = False
         for f in range(mesh.n_faces):
             a, b = off[f], off[f + 1]
-            want = [lab[twin[c]] if twin[c] >= 0 else (COURSE if boundary_course else -1) for c in range(a, b)]
             current = lab[a:b]
-
-            def score(cand):
-                return sum(1 for u, w in zip(cand, want) if w >= 0 and u == w)
-
-            best, best_score = current, score(current)
-            for cand in options[b - a]:
-                sc = score(cand)
-                if sc > best_score:
-                    best, best_score = cand, sc
+            best = _best_pattern(options[b - a], _wanted(lab, twin, a, b, boundary_course), current)
             if best is not current:
                 lab[a:b] = best
                 changed = True
@@ -822,14 +790,11 @@ def _quiet_highs(highspy):
     return h
 
 
-def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators: bool = True,
-           target: float | None = None):
+def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators: bool = True):
     """Solve the program with HiGHS; returns (solution, info).
 
     Without generators only the vertex rows are kept (a relaxation); the
-    returned vector still has the full program's length. With a ``target``
-    (a proven lower bound on the objective, from the relaxation) the search
-    stops as soon as a solution reaches it: that solution is optimal.
+    returned vector still has the full program's length.
     """
     import highspy
 
@@ -877,14 +842,6 @@ def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators
     lp.a_matrix_.value_ = M.data
     lp.integrality_ = [highspy.HighsVarType.kInteger] * n
     h.passModel(lp)
-    reached = []
-    if target is not None:
-        def stop_at_target(event):
-            if event.data_out.mip_primal_bound <= target + 1e-9:
-                reached.append(True)
-                event.interrupt()
-
-        h.cbMipInterrupt.subscribe(stop_at_target)
     sol = highspy.HighsSolution()
     sol.col_value = list(start)
     sol.value_valid = True
@@ -900,8 +857,6 @@ def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators
         values = start
     if len(values) < n_full:
         values = np.concatenate([values, full_start[len(values):]])
-    optimal = status == highspy.HighsModelStatus.kOptimal or bool(reached)
-    if reached:
-        name = "Optimal (reached the relaxation's bound)"
+    optimal = status == highspy.HighsModelStatus.kOptimal
     bound = info.mip_dual_bound if np.isfinite(info.mip_dual_bound) else None
     return values, {"status": name, "optimal": bool(optimal), "bound": bound, "seconds": seconds}

@@ -33,7 +33,7 @@ from knitfab.errors import StageError
 from knitfab.knitmesh import Label, Role, Stitch, StitchMesh
 from knitfab.mesh import PolyMesh
 from knitfab.orient import OrientResult, wale_corners, walk_rows
-from knitfab.topology import edge_topology, interior_halfedge_pairs
+from knitfab.topology import edge_topology, halfedge_twins
 
 _W, _B, _T = int(Role.WALE), int(Role.BOTTOM), int(Role.TOP)
 
@@ -41,11 +41,7 @@ _W, _B, _T = int(Role.WALE), int(Role.BOTTOM), int(Role.TOP)
 def _twins(mesh: PolyMesh) -> tuple[np.ndarray, np.ndarray]:
     """(halfedge_edge, twin): the edge of every half-edge and its opposite half-edge (-1 on the boundary)."""
     topo = edge_topology(mesh)
-    a, b = interior_halfedge_pairs(topo)
-    twin = np.full(len(mesh.face_vertices), -1, dtype=np.int64)
-    twin[a] = b
-    twin[b] = a
-    return topo.halfedge_edge.astype(np.int64), twin
+    return topo.halfedge_edge.astype(np.int64), halfedge_twins(topo)
 
 
 def build_stitch_mesh(directed: OrientResult) -> StitchMesh:

@@ -448,7 +448,7 @@ def _random_parity_solutions(mesh, with_generators: bool, n: int, seed: int = 0)
 def _inconsistent(he, tree, x, nonflip) -> int:
     label = H._labels_from_solution(he, x, nonflip, *tree)
     assert H._valid_faces(he, label).all()
-    return H._check_labels(he, label, x, True)
+    return H._check_labels(he, label, x)
 
 
 @pytest.mark.parametrize("name", ["torus_3x3_split", "torus_3x3_split_ring", "annulus_5", "patch_3x3_split",
