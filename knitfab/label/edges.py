@@ -345,24 +345,36 @@ def _good_quad(ed: _Editor, quad) -> bool:
     return all(float(np.dot(ed.normal(t), n)) > 0 for t in ((v, p, u), (u, q, v), (p, u, q), (q, v, p)))
 
 
-def _merge_pass(ed: _Editor) -> int:
-    merged = 0
-    for f in range(len(ed.faces)):
-        if not ed.alive[f] or len(ed.faces[f]) != 3:
+def _merge_at(ed: _Editor, f: int) -> bool:
+    """Merge triangle f with the first neighbouring triangle that makes a valid, unfolded quad."""
+    if not ed.alive[f] or len(ed.faces[f]) != 3:
+        return False
+    for k in range(3):
+        m = _merged(ed, f, k)
+        if m is None:
             continue
-        for k in range(3):
-            m = _merged(ed, f, k)
-            if m is None:
-                continue
-            g, quad, labels = m
-            if _valid_quad(labels) and _good_quad(ed, quad):
-                ed.kill(f)
-                ed.kill(g)
-                ed.add_face(quad, labels)
-                merged += 1
-                break
-    ed.stats["merges"] += merged
-    return merged
+        g, quad, labels = m
+        if _valid_quad(labels) and _good_quad(ed, quad):
+            ed.kill(f)
+            ed.kill(g)
+            ed.add_face(quad, labels)
+            ed.stats["merges"] += 1
+            return True
+    return False
+
+
+def _merge_pass(ed: _Editor) -> int:
+    return sum(_merge_at(ed, f) for f in range(len(ed.faces)))
+
+
+def _triangle_neighbours(ed: _Editor, f: int, label: int):
+    """(k, g, j) for each edge k of face f labelled ``label`` whose other side is edge j of a triangle g."""
+    for k in range(len(ed.faces[f])):
+        if ed.labels[f][k] != label:
+            continue
+        other = ed.other_side(f, k)
+        if other is not None and len(ed.faces[other[0]]) == 3:
+            yield k, other[0], other[1]
 
 
 def _mergeable_count(ed: _Editor, f: int) -> int:
@@ -375,15 +387,7 @@ def _course_flip_pass(ed: _Editor) -> None:
     for f in range(len(ed.faces)):
         if not ed.alive[f] or len(ed.faces[f]) != 3:
             continue
-        for k in range(3):
-            if ed.labels[f][k] != COURSE:
-                continue
-            other = ed.other_side(f, k)
-            if other is None:
-                continue
-            g, j = other
-            if len(ed.faces[g]) != 3:
-                continue
+        for k, g, j in _triangle_neighbours(ed, f, COURSE):
             before = _mergeable_count(ed, f) + _mergeable_count(ed, g)
             lf, lg = list(ed.labels[f]), list(ed.labels[g])
             nf, ng = list(lf), list(lg)
@@ -392,9 +396,10 @@ def _course_flip_pass(ed: _Editor) -> None:
                 continue
             ed.labels[f], ed.labels[g] = nf, ng
             after = _mergeable_count(ed, f) + _mergeable_count(ed, g)
-            if after > before:
+            if after > before:  # the flip changed what f and g can merge with, nothing else
                 ed.stats["course_flips"] += 1
-                _merge_pass(ed)
+                _merge_at(ed, f)
+                _merge_at(ed, g)
                 break
             ed.labels[f], ed.labels[g] = lf, lg
 
@@ -408,13 +413,7 @@ def _separate_two_wale_triangles(ed: _Editor) -> None:
     for f in range(len(ed.faces)):
         if not ed.alive[f] or not _two_wale(ed.labels[f]):
             continue
-        for k in range(3):
-            if ed.labels[f][k] != WALE:
-                continue
-            other = ed.other_side(f, k)
-            if other is None:
-                continue
-            g, j = other
+        for k, g, j in _triangle_neighbours(ed, f, WALE):
             if not _two_wale(ed.labels[g]):
                 continue
             ed.labels[f][k] = COURSE
