@@ -57,9 +57,19 @@ class Stitch(IntEnum):
         return self.name.lower()
 
 
-def _flat_faces(vertices, face_offsets, face_vertices):
-    mesh = PolyMesh(vertices, face_offsets, face_vertices)
-    return mesh.vertices, mesh.face_offsets, mesh.face_vertices
+def _freeze(obj, per_corner: str, **arrays) -> None:
+    """Check and freeze the flat face arrays of ``obj`` and its other arrays (name -> dtype).
+
+    ``per_corner`` names the array that needs one value per corner.
+    """
+    mesh = PolyMesh(obj.vertices, obj.face_offsets, obj.face_vertices)
+    values = {"vertices": mesh.vertices, "face_offsets": mesh.face_offsets, "face_vertices": mesh.face_vertices}
+    for name, dtype in arrays.items():
+        values[name] = _frozen(np.ascontiguousarray(getattr(obj, name), dtype=dtype).ravel())
+    if len(values[per_corner]) != len(mesh.face_vertices):
+        raise ValueError(f"{per_corner} needs one value per corner")
+    for name, value in values.items():
+        object.__setattr__(obj, name, value)
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,13 +94,7 @@ class LabelledMesh:
     halfedge_label: np.ndarray
 
     def __post_init__(self):
-        v, off, fv = _flat_faces(self.vertices, self.face_offsets, self.face_vertices)
-        label = np.ascontiguousarray(self.halfedge_label, dtype=np.int8).ravel()
-        if len(label) != len(fv):
-            raise ValueError("halfedge_label needs one value per corner")
-        for name, value in (("vertices", v), ("face_offsets", off), ("face_vertices", fv),
-                            ("halfedge_label", _frozen(label))):
-            object.__setattr__(self, name, value)
+        _freeze(self, "halfedge_label", halfedge_label=np.int8)
 
     @property
     def n_faces(self) -> int:
@@ -148,21 +152,12 @@ class StitchMesh:
     yarn_faces: np.ndarray
 
     def __post_init__(self):
-        v, off, fv = _flat_faces(self.vertices, self.face_offsets, self.face_vertices)
-        role = np.ascontiguousarray(self.halfedge_role, dtype=np.int8).ravel()
-        stitch = np.ascontiguousarray(self.stitch, dtype=np.int8).ravel()
-        yarn_offsets = np.ascontiguousarray(self.yarn_offsets, dtype=np.int32).ravel()
-        yarn_faces = np.ascontiguousarray(self.yarn_faces, dtype=np.int32).ravel()
-        if len(role) != len(fv):
-            raise ValueError("halfedge_role needs one value per corner")
-        if len(stitch) != len(off) - 1:
+        _freeze(self, "halfedge_role", halfedge_role=np.int8, stitch=np.int8, yarn_offsets=np.int32,
+                yarn_faces=np.int32)
+        if len(self.stitch) != self.n_faces:
             raise ValueError("stitch needs one value per face")
-        if len(yarn_offsets) == 0 or yarn_offsets[0] != 0 or yarn_offsets[-1] != len(yarn_faces):
+        if len(self.yarn_offsets) == 0 or self.yarn_offsets[0] != 0 or self.yarn_offsets[-1] != len(self.yarn_faces):
             raise ValueError("yarn_offsets must start at 0 and end at len(yarn_faces)")
-        for name, value in (("vertices", v), ("face_offsets", off), ("face_vertices", fv),
-                            ("halfedge_role", _frozen(role)), ("stitch", _frozen(stitch)),
-                            ("yarn_offsets", _frozen(yarn_offsets)), ("yarn_faces", _frozen(yarn_faces))):
-            object.__setattr__(self, name, value)
 
     @property
     def n_faces(self) -> int:
