@@ -84,6 +84,9 @@ class LoadedInput:
         ``mesh`` split into connected components.
     warnings : tuple of str
         What cleaning changed, one line each.
+    polygons : PolyMesh
+        The file's own polygons, scaled like ``mesh`` but not cleaned (a stage
+        run on its own, such as ``knitfab stitchmesh remesh.obj``, needs them).
     """
 
     path: Path
@@ -98,6 +101,7 @@ class LoadedInput:
     mesh: TriMesh
     components: tuple[TriMesh, ...]
     warnings: tuple[str, ...]
+    polygons: PolyMesh
 
 
 def load_mesh(path, *, units: Units | str = Units.MM, scale_to: float | None = None) -> LoadedInput:
@@ -154,7 +158,8 @@ def load_mesh(path, *, units: Units | str = Units.MM, scale_to: float | None = N
     return LoadedInput(
         path=path, format=fmt, file_size=len(data), sha256=hashlib.sha256(data).hexdigest(),
         file_vertices=raw.n_vertices, file_faces=raw.n_faces, units=units, scale_to=scale_to,
-        scale=scale, mesh=mesh, components=tuple(split_components(mesh)), warnings=tuple(warnings))
+        scale=scale, mesh=mesh, components=tuple(split_components(mesh)), warnings=tuple(warnings),
+        polygons=PolyMesh(raw.vertices * scale, raw.face_offsets, raw.face_vertices))
 
 
 def _units(units: Units | str) -> Units:

@@ -90,7 +90,8 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     if stages[0].name == STAGE_NAMES[0]:
         plan = plan_stitches(config, loaded.components, source=source, extent=float(np.max(hi - lo)))
     else:  # a later stage on its own: the input is the previous stage's mesh, its edges are two stitches
-        plan = StitchPlan(0.5 * _mean_edge(loaded.mesh), "half the input's mean edge length")
+        from knitfab.metrics import edge_length_stats
+        plan = StitchPlan(0.5 * edge_length_stats(loaded.mesh)["mean"], "half the input's mean edge length")
     log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
@@ -154,11 +155,6 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     seconds["total"] = time.perf_counter() - started
     written.append(_write(config.output_dir, RUN_FILE, format_json(info)))
     return RunSummary(config.output_dir, tuple(written), info)
-
-
-def _mean_edge(mesh) -> float:
-    p = mesh.vertices[mesh.faces]
-    return float(np.mean(np.linalg.norm(p - np.roll(p, 1, axis=1), axis=2)))
 
 
 def _write(output_dir: Path, name: str, data) -> Path:

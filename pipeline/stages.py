@@ -176,18 +176,8 @@ def _keep(options, plan: StitchPlan):
 
 def _stage_input_polygons(context: StageContext) -> PolyMesh:
     """The triangle/quad mesh a stage run on its own reads (e.g. ``knitfab stitchmesh remesh.obj``)."""
-    from pipeline.loading import MeshFormat, parse_obj, parse_off
-
-    loaded = context.loaded
-    source = str(loaded.path)
-    data = loaded.path.read_bytes()
-    if loaded.format is MeshFormat.OBJ:
-        raw = parse_obj(data, source=source)
-    elif loaded.format is MeshFormat.OFF:
-        raw = parse_off(data, source=source)
-    else:
-        raise InvalidInputError(f"{source}: knitfab stitchmesh reads the remesh stage's OBJ (remesh.obj) or an OFF "
-                                f"file of triangles and quads; for other meshes run knitfab knit")
+    raw = context.loaded.polygons
+    source = str(context.loaded.path)
     sizes = raw.face_sizes()
     other = (sizes != 3) & (sizes != 4)
     if other.any():
@@ -198,7 +188,7 @@ def _stage_input_polygons(context: StageContext) -> PolyMesh:
     used = np.unique(raw.face_vertices)
     remap = np.full(raw.n_vertices, -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
-    return PolyMesh(raw.vertices[used] * loaded.scale, raw.face_offsets, remap[raw.face_vertices])
+    return PolyMesh(raw.vertices[used], raw.face_offsets, remap[raw.face_vertices])
 
 
 def _run_stitchmesh(context: StageContext) -> StageOutput:
