@@ -11,14 +11,16 @@ binary: which side is *bottom* (the loops below come through it) and which is
 Across an interior course edge the two rows should disagree (bottom on one
 side, top on the other). Where the shape forbids that everywhere, the number
 of course edges that are bottom/bottom or top/top (wale-direction mismatches)
-is minimised over the *meta-graph* (paper, Fig. 11): one node per row, one
-weighted edge per pair of row sides sharing course edges. Components of the
-meta-graph that can be 2-coloured without a mismatch (the common case) are
-solved by a breadth-first colouring; the others are shrunk by exact
-reductions (leaf rows, rows with two neighbours, parallel meta-edges) and
-the rest goes to an exact integer program (HiGHS through
-``scipy.optimize.milp``, which prints nothing), stopped at a time limit with
-the better of its incumbent and a local optimum of the colouring.
+is minimised. The paper poses this over the *meta-graph* (Fig. 11: one node
+per row, one weighted edge per pair of row sides sharing course edges);
+that program is :func:`best_row_flips`, kept as the reference. The stage
+solves the same problem as a minimum T-join over the course edges of the
+mesh (:func:`course_row_flips`): the vertices where an odd number of
+mismatches must meet are fixed by the labelling, and the best choice of
+flips is the shortest set of course edges pairing them up. Posed as a
+parity program, HiGHS proves it optimal several times faster than the
+meta-graph program (bunny, 4K faces: 0.35 s against 2.0 s), and its bound
+is strong. Cycle rows for handles and boundary loops are added lazily.
 
 Conventions: a row's sides are seen from outside while walking it; *right*
 is the side of the half-edges that follow the entry wale half-edge in
@@ -37,7 +39,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from knitfab.errors import InvalidInputError
-from knitfab.graph import bfs_forest, csr
+from knitfab.graph import bfs_forest, connected_components, csr
+from knitfab.highs import solve_integer_program
 from knitfab.knitmesh import Label, LabelledMesh, Role
 from knitfab.topology import edge_topology, halfedge_twins, interior_halfedge_pairs
 
@@ -92,9 +95,10 @@ class OrientResult:
         its own row included), ``components`` (of the meta-graph),
         ``solved_components`` (those given to the solver), ``course_edges``
         (interior), ``mismatches``, ``forced_mismatches`` (a row side facing
-        itself), ``mismatch_percent`` (of interior course edges), ``solver``
-        (see :func:`best_row_flips`; status ``"none"`` when no component
-        needed it), ``seconds``.
+        itself), ``mismatch_percent`` (of interior course edges),
+        ``odd_vertices`` (where an odd number of mismatches must meet, fixed
+        by the labelling), ``solver`` (see :func:`course_row_flips`; status
+        ``"none"`` when no component needed it), ``seconds``.
     """
 
     mesh: LabelledMesh
@@ -293,13 +297,17 @@ def _sides(he: _Halfedges, row_faces: np.ndarray, row_entry: np.ndarray) -> np.n
     return np.where(right, 0, 1).astype(np.int8)
 
 
-def _colour(n: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray):
+def _colour(n: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray, tree: bool = False):
     """Breadth-first 2-colouring of the meta-graph.
 
     Returns (x, root): x (n,) int64 with ``x[a] ^ x[b] == parity`` along a
     spanning forest, and the root (smallest row) of each row's component.
+    With ``tree``, also (parent, parent_edge): each node's parent in the
+    forest and the index into ``a`` of the edge to it (-1 at roots).
     """
-    indptr, indices, (par,) = csr(n, np.r_[a, b], np.r_[b, a], np.r_[parity, parity])
+    k = len(a)
+    indptr, indices, (par, eid) = csr(n, np.r_[a, b], np.r_[b, a], np.r_[parity, parity],
+                                      np.r_[np.arange(k), np.arange(k)])
     parent, parent_entry = bfs_forest(n, indptr, indices)
     x = np.zeros(n, dtype=np.int64)
     child = parent_entry >= 0
@@ -311,7 +319,10 @@ def _colour(n: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray):
             break
         x = x ^ x[anc]
         anc = up
-    return x, anc
+    if not tree:
+        return x, anc
+    parent_edge = np.where(child, eid[np.maximum(parent_entry, 0)], -1)
+    return x, anc, parent, parent_edge
 
 
 def _reduce(a: np.ndarray, b: np.ndarray, parity: np.ndarray, weight: np.ndarray):
@@ -536,6 +547,182 @@ def best_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray
                "forced": forced, "solver": solver}
 
 
+def _tree_cycle(e: int, a: np.ndarray, b: np.ndarray, parent: np.ndarray, parent_edge: np.ndarray,
+                depth: np.ndarray) -> list[int]:
+    """Edges of the cycle that edge ``e`` closes in the spanning forest (``e`` included)."""
+    u, v = int(a[e]), int(b[e])
+    edges = [e]
+    while depth[u] > depth[v]:
+        edges.append(int(parent_edge[u]))
+        u = int(parent[u])
+    while depth[v] > depth[u]:
+        edges.append(int(parent_edge[v]))
+        v = int(parent[v])
+    while u != v:
+        edges += [int(parent_edge[u]), int(parent_edge[v])]
+        u, v = int(parent[u]), int(parent[v])
+    return edges
+
+
+def _depths(parent: np.ndarray) -> np.ndarray:
+    """Depth of every node in a forest given by its parents (roots are their own parent)."""
+    root = parent == np.arange(len(parent))
+    depth = np.zeros(len(parent), dtype=np.int64)
+    while True:
+        nxt = np.where(root, 0, depth[parent] + 1)
+        if np.array_equal(nxt, depth):
+            return depth
+        depth = nxt
+
+
+def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray, u: np.ndarray,
+                     v: np.ndarray, free: np.ndarray, time_limit: float = 10.0, max_cuts_per_round: int = 32):
+    """One binary per row minimising mismatched course edges, as a T-join on the mesh.
+
+    Parameters
+    ----------
+    n_rows : int
+    a, b : (k,) int
+        Rows on the two sides of each interior course edge (``a == b`` allowed).
+    parity : (k,) int
+        Edge i is matched (bottom on one side, top on the other) when
+        ``x[a[i]] ^ x[b[i]] == parity[i]``.
+    u, v : (k,) int
+        The edge's two mesh vertices.
+    free : (n_vertices,) bool
+        Vertices on an open boundary.
+    time_limit : float
+        Seconds for all the integer programs together.
+    max_cuts_per_round : int
+        Cycle rows added per round at most.
+
+    Returns
+    -------
+    x : (n_rows,) int64
+        0 or 1 per row; the smallest row of each meta-graph component has 0.
+    info : dict
+        ``components``, ``solved_components``, ``mismatches``, ``forced``
+        (edges between a row side and itself that cannot match),
+        ``odd_vertices`` (where an odd number of mismatches must meet),
+        ``solver``: ``status`` (``"none"`` when a 2-colouring matches every
+        edge, else HiGHS's last status), ``objective``, ``bound``, ``rounds``
+        and ``cuts`` (cycle rows added), ``seconds``.
+
+    Notes
+    -----
+    The mismatched edges M of any choice of row flips meet every interior
+    vertex an even or odd number of times, the same for every choice: a row
+    flip changes the status of all course edges on one side of that row, and
+    those meet each vertex twice or not at all. Two choices differ by a cut
+    of the meta-graph, i.e. by the boundary of a set of whole rows, which is
+    a cycle of course edges; on a sphere every such cycle is one. So the best
+    choice is a minimum T-join over the course edges (T the odd vertices),
+    posed with one binary per edge and an integer slack per vertex, which
+    HiGHS solves fast with a strong bound (the program of the half-edge
+    labelling, here without triangles). Rows then follow by propagation.
+
+    On a surface with handles or several boundary loops some cycles of
+    course edges bound no set of rows; a T-join made of such a cycle cannot
+    be propagated. Then the propagation fails along an edge, that edge and
+    the spanning-forest path between its rows form a cycle of the meta-graph
+    whose mismatches must have the parity of its edges' ``parity``, and that
+    row is added to the program (a lazy constraint) until the propagation
+    succeeds. Every row added is valid, so the program's bound stays a bound.
+    """
+    t0 = time.perf_counter()
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    parity = np.asarray(parity, dtype=np.int64)
+    u = np.asarray(u, dtype=np.int64)
+    v = np.asarray(v, dtype=np.int64)
+    loop = a == b
+    forced = int(np.sum(loop & (parity == 1)))
+    x, root = _colour(n_rows, a[~loop], b[~loop], parity[~loop])
+    mis = ((x[a] ^ x[b]) != parity).astype(np.int64)
+    n_components = len(np.unique(root)) if n_rows else 0
+    solver = {"status": "none", "objective": None, "bound": None, "rounds": 0, "cuts": 0, "seconds": 0.0}
+    bad_roots = np.unique(root[a[mis.astype(bool)]])
+    n_odd = 0
+    if len(bad_roots):
+        from scipy.sparse import coo_matrix
+
+        sel = np.flatnonzero(np.isin(root[a], bad_roots))
+        ea, eb, ep, eu, ev = a[sel], b[sel], parity[sel], u[sel], v[sel]
+        k = len(sel)
+        ends = np.r_[eu, ev]
+        end_edge = np.r_[np.arange(k), np.arange(k)]
+        n_v = len(free)
+        odd = np.bincount(ends, weights=np.r_[mis[sel], mis[sel]], minlength=n_v).astype(np.int64) % 2
+        n_odd = int(odd[~free].sum())
+        # chains: through an even interior vertex with two course edges both edges are in M or neither
+        degree = np.bincount(ends, minlength=n_v)
+        through = (degree == 2) & (odd == 0) & ~free
+        order = np.argsort(ends, kind="stable")
+        pos = np.searchsorted(ends[order], np.flatnonzero(through))
+        _, group = connected_components(k, end_edge[order[pos]], end_edge[order[pos + 1]])
+        n_g = int(group.max()) + 1 if k else 0
+        weight = np.bincount(group, minlength=n_g).astype(np.float64)
+        keep_v = ~through[ends] & ~free[ends]
+        verts, v_rows = np.unique(ends[keep_v], return_inverse=True)
+        vg = np.unique(v_rows.astype(np.int64) * n_g + group[end_edge[keep_v]], return_counts=True)
+        cuts: list[np.ndarray] = []
+        cut_rhs: list[int] = []
+        best = mis[sel].copy()
+        best_x = x.copy()
+        bound = None
+        rounds = 0
+        while True:
+            rounds += 1
+            n_r = len(verts) + len(cuts)
+            keys, counts = vg
+            c_keys = [np.unique(group[c], return_counts=True) for c in cuts]
+            rows = np.r_[keys // n_g, *[np.full(len(g), len(verts) + i) for i, (g, _) in enumerate(c_keys)]]
+            gs = np.r_[keys % n_g, *[g for g, _ in c_keys]].astype(np.int64)
+            vals = np.r_[counts, *[c for _, c in c_keys]].astype(np.float64)
+            rhs = np.r_[odd[verts], cut_rhs].astype(np.float64)
+            rows = rows.astype(np.int64)
+            span = np.bincount(rows, weights=vals, minlength=n_r)
+            matrix = coo_matrix((np.r_[vals, -2.0 * np.ones(n_r)], (np.r_[rows, np.arange(n_r)],
+                                 np.r_[gs, n_g + np.arange(n_r)])), shape=(n_r, n_g + n_r)).tocsr()
+            start = np.zeros(n_g)
+            start[group] = best
+            start_slack = (matrix[:, :n_g] @ start - rhs) / 2.0
+            values, info = solve_integer_program(
+                np.r_[weight, np.zeros(n_r)], matrix, rhs, rhs, np.zeros(n_g + n_r),
+                np.r_[np.ones(n_g), np.floor((span - rhs) / 2.0)], start=np.r_[start, start_slack],
+                time_limit=max(0.05, time_limit - (time.perf_counter() - t0)), abs_gap=0.5)
+            status = info["status"]
+            if info["bound"] is not None:
+                bound = int(np.ceil(info["bound"] - 1e-6))
+            z = best if values is None else np.rint(values[:n_g]).astype(np.int64)[group]
+            target = ep ^ z
+            xs, _, parent, parent_edge = _colour(n_rows, ea, eb, target, tree=True)
+            wrong = np.flatnonzero((xs[ea] ^ xs[eb]) != target)
+            got = ((xs[ea] ^ xs[eb]) != ep).astype(np.int64)   # what the propagated flips really give
+            if got.sum() < best.sum() or not len(wrong):
+                best, best_x = got, xs
+            if not len(wrong) or not info["optimal"] or time.perf_counter() - t0 > time_limit:
+                break
+            depth = _depths(parent)
+            for e in sorted(wrong.tolist(), key=lambda e: depth[ea[e]] + depth[eb[e]])[:max_cuts_per_round]:
+                cycle = np.asarray(_tree_cycle(e, ea, eb, parent, parent_edge, depth), dtype=np.int64)
+                cuts.append(cycle)
+                cut_rhs.append(int(ep[cycle].sum() % 2))
+        objective = int(best.sum())
+        optimal = bool(info["optimal"] and bound is not None and objective <= bound)
+        if not optimal:
+            log.warning("knitting directions: %s after %.1f s; using the best solution found (%d mismatches, "
+                        "bound %s)", status, time.perf_counter() - t0, objective, bound)
+        comp = np.isin(root, bad_roots)
+        x[comp] = best_x[comp]
+        solver = {"status": "optimal" if optimal else status, "objective": objective, "bound": bound,
+                  "rounds": rounds, "cuts": len(cuts), "seconds": round(time.perf_counter() - t0, 4)}
+    x = x ^ x[root]
+    mismatches = int(np.sum((x[a] ^ x[b]) != parity))
+    return x, {"components": n_components, "solved_components": len(bad_roots), "mismatches": mismatches,
+               "forced": forced, "odd_vertices": n_odd, "solver": solver}
+
+
 def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) -> OrientResult:
     """Give every row of a labelled mesh a wale direction (bottom and top sides).
 
@@ -560,8 +747,8 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
 
     Notes
     -----
-    Paper, Section 6: rows, the meta-graph of Fig. 11 and the integer program
-    minimising mismatched wale directions, solved exactly (HiGHS) only on the
+    Paper, Section 6: rows, and the fewest mismatched wale directions,
+    solved exactly as a T-join (:func:`course_row_flips`) only on the
     meta-graph components a 2-colouring cannot satisfy.
     """
     options = options or OrientOptions()
@@ -596,8 +783,14 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
     n = max(n_rows, 1)
     half_keys = np.unique(((ra * 2 + sa) * (2 * n)) + rb * 2 + sb)
     parity = 1 ^ sa ^ sb
-    keys, weight = np.unique((ra * n + rb) * 2 + parity, return_counts=True)
-    x, info = best_row_flips(n_rows, keys // 2 // n, keys // 2 % n, keys % 2, weight, options.time_limit)
+    faces = mesh.face_vertices.astype(np.int64)
+    off = mesh.face_offsets.astype(np.int64)
+    nxt = off[he.corner_face] + (he.local + 1) % he.size[he.corner_face]
+    free = np.zeros(len(mesh.vertices), dtype=bool)
+    open_ = np.flatnonzero(he.twin < 0)
+    free[faces[open_]] = True
+    free[faces[nxt[open_]]] = True
+    x, info = course_row_flips(n_rows, ra, rb, parity, faces[ca], faces[nxt[ca]], free, options.time_limit)
 
     role = np.full(len(he.label), int(Role.WALE), dtype=np.int8)
     top = (side.astype(np.int64) ^ x[face_row[he.corner_face]]) == 1
@@ -608,6 +801,7 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
         "meta_nodes": n_rows, "meta_edges": len(half_keys),
         "components": info["components"], "solved_components": info["solved_components"],
         "course_edges": n_course, "mismatches": info["mismatches"], "forced_mismatches": info["forced"],
+        "odd_vertices": info["odd_vertices"],
         "mismatch_percent": round(100.0 * info["mismatches"] / n_course, 3) if n_course else 0.0,
         "solver": info["solver"], "seconds": round(time.perf_counter() - t0, 4),
     }

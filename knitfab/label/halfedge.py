@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from knitfab.errors import StageError
+from knitfab.highs import solve_integer_program
 from knitfab.knitmesh import Label
 from knitfab.mesh import PolyMesh
 from knitfab.topology import edge_topology, halfedge_twins
@@ -772,32 +773,12 @@ def _disagreement_bound(bound, boundary_weight: float):
     return int(np.floor(bound + 1e-7)) if boundary_weight > 0 else int(np.ceil(bound - 1e-7))
 
 
-def _quiet_highs(highspy):
-    """A Highs instance; the first one of a process prints a banner on stdout, which stages must not."""
-    import os
-    import sys
-
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "w") as null:
-            os.dup2(null.fileno(), 1)
-            h = highspy.Highs()
-            h.setOptionValue("output_flag", False)
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-    return h
-
-
 def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators: bool = True):
     """Solve the program with HiGHS; returns (solution, info).
 
     Without generators only the vertex rows are kept (a relaxation); the
     returned vector still has the full program's length.
     """
-    import highspy
-
     A, rhs, lo, hi = _matrix(prog)
     n_base = prog.n_x + prog.n_y
     n_full = A.shape[1]
@@ -822,41 +803,9 @@ def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators
     col_lo = np.concatenate([np.zeros(n_base), lo])
     col_hi = np.concatenate([np.ones(n_base), hi])
 
-    h = _quiet_highs(highspy)
-    h.setOptionValue("time_limit", float(time_limit))
-    h.setOptionValue("mip_rel_gap", 0.0)
-    h.setOptionValue("mip_abs_gap", 0.5 * min(1.0, float(np.min(prog.x_cost[prog.x_cost > 0])) if
-                                              np.any(prog.x_cost > 0) else 1.0))
-    h.setOptionValue("threads", 1)
-    lp = highspy.HighsLp()
-    lp.num_col_ = n
-    lp.num_row_ = M.shape[0]
-    lp.col_cost_ = cost
-    lp.col_lower_ = col_lo
-    lp.col_upper_ = col_hi
-    lp.row_lower_ = row_lo
-    lp.row_upper_ = row_hi
-    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
-    lp.a_matrix_.start_ = M.indptr
-    lp.a_matrix_.index_ = M.indices
-    lp.a_matrix_.value_ = M.data
-    lp.integrality_ = [highspy.HighsVarType.kInteger] * n
-    h.passModel(lp)
-    sol = highspy.HighsSolution()
-    sol.col_value = list(start)
-    sol.value_valid = True
-    h.setSolution(sol)
-    t0 = time.perf_counter()
-    h.run()
-    seconds = time.perf_counter() - t0
-    status = h.getModelStatus()
-    name = h.modelStatusToString(status)
-    info = h.getInfo()
-    values = np.asarray(h.getSolution().col_value)
-    if len(values) != n or not np.all(np.isfinite(values)):
-        values = start
+    abs_gap = 0.5 * min(1.0, float(np.min(prog.x_cost[prog.x_cost > 0])) if np.any(prog.x_cost > 0) else 1.0)
+    values, info = solve_integer_program(cost, M, row_lo, row_hi, col_lo, col_hi, start=start,
+                                         time_limit=time_limit, abs_gap=abs_gap)
     if len(values) < n_full:
         values = np.concatenate([values, full_start[len(values):]])
-    optimal = status == highspy.HighsModelStatus.kOptimal
-    bound = info.mip_dual_bound if np.isfinite(info.mip_dual_bound) else None
-    return values, {"status": name, "optimal": bool(optimal), "bound": bound, "seconds": seconds}
+    return values, info

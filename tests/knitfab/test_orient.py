@@ -362,3 +362,56 @@ def test_bad_labelled_meshes(faces, labels, match):
         return
     with pytest.raises(InvalidInputError, match=match):
         assign_directions(mesh)
+
+
+# --------------------------------------------------------------------------- the T-join on real labellings
+
+def meta_graph_optimum(res: OrientResult) -> int:
+    """Fewest mismatches by the independent meta-graph program (best_row_flips) from res's rows."""
+    a, b = interior_course_pairs(res.mesh)
+    corner_face = res.mesh.mesh().corner_face()
+    ra, rb = res.face_row[corner_face[a]], res.face_row[corner_face[b]]
+    # x = 0 (keep res's choice) satisfies an edge exactly when it is matched now
+    parity = (res.halfedge_role[a] == res.halfedge_role[b]).astype(np.int64)
+    _, info = best_row_flips(res.n_rows, ra, rb, parity, np.ones(len(a), dtype=np.int64))
+    return info["mismatches"]
+
+
+@pytest.mark.parametrize("name", ["sphere", "torus", "plane", "cylinder"])
+def test_tjoin_matches_the_meta_graph_program(name):
+    from test_label import remeshed
+
+    from knitfab.label import label
+
+    res = assign_directions(label(remeshed(name)).mesh)
+    check_result(res)
+    stats = res.stats
+    assert stats["solver"]["status"] in ("none", "optimal")
+    assert stats["mismatches"] == meta_graph_optimum(res)
+    if stats["solver"]["status"] == "optimal":
+        assert stats["solver"]["bound"] == stats["solver"]["objective"]
+    # every vertex where an odd number of mismatches must meet has one
+    assert stats["odd_vertices"] <= 2 * stats["mismatches"]
+
+
+def test_tjoin_on_a_torus_needs_cycle_rows():
+    """A torus whose rows wind so that the relaxed T-join is in the wrong homology class."""
+    from knitfab.orient import course_row_flips
+
+    # rows: a ring of 4 rows around a torus; every course edge between row i and i+1 must match
+    # with parity 1 except one ring edge with parity 0: an odd cycle of the meta-graph, so one
+    # mismatch is forced, and it is never at a vertex (every vertex sees an even number)
+    n = 4
+    a = np.array([0, 1, 2, 3] * 2)
+    b = np.array([1, 2, 3, 0] * 2)
+    parity = np.array([1, 1, 1, 0] * 2)
+    # two parallel course edges between each pair of rows, forming closed loops of course edges
+    # around the torus: loop i has edges i and i + 4, meeting at vertices 2i and 2i + 1
+    u = np.r_[np.arange(0, 8, 2), np.arange(0, 8, 2)]
+    v = np.r_[np.arange(1, 8, 2), np.arange(1, 8, 2)]
+    u, v = np.r_[u[:4], v[4:]], np.r_[v[:4], u[4:]]
+    free = np.zeros(8, dtype=bool)
+    x, info = course_row_flips(n, a, b, parity, u, v, free)
+    assert info["mismatches"] == int(np.sum((x[a] ^ x[b]) != parity)) == 2
+    assert info["odd_vertices"] == 0
+    assert info["solver"]["status"] == "optimal" and info["solver"]["cuts"] >= 1
