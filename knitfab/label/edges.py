@@ -102,19 +102,25 @@ class _Editor:
         self.faces.append(list(face))
         self.labels.append(list(labels))
         self.alive.append(True)
-        self._link(len(self.faces) - 1)
-        return len(self.faces) - 1
+        f = len(self.faces) - 1
+        self._link(f)
+        return f
 
     def kill(self, f: int):
         self._unlink(f)
         self.alive[f] = False
 
-    def normal(self, face) -> np.ndarray:
-        p = [self.points[v] for v in face]
-        n = np.zeros(3)
+    def normal(self, face) -> tuple[float, float, float]:
+        """Area vector of a polygon (twice its area along its normal), in plain floats: called
+        for every candidate merge, where numpy's per-call overhead dominated."""
+        p = [self.points[v].tolist() for v in face]
+        nx = ny = nz = 0.0
         for i in range(len(p)):
-            n += np.cross(p[i], p[(i + 1) % len(p)])
-        return n
+            (ax, ay, az), (bx, by, bz) = p[i], p[(i + 1) % len(p)]
+            nx += ay * bz - az * by
+            ny += az * bx - ax * bz
+            nz += ax * by - ay * bx
+        return nx, ny, nz
 
     # ------------------------------------------------------------ face splits
     def split_quad(self, f: int, labels) -> None:
@@ -162,7 +168,7 @@ class _Editor:
         # rotation: the edge u-v becomes p-q; the new triangles keep the outer labels
         new1, lab1 = (p, u, q), (l1[2], l2[1], COURSE)
         new2, lab2 = (q, v, p), (l2[2], l1[1], COURSE)
-        n_old = self.normal(t1) + self.normal(t2)
+        n_old = np.add(self.normal(t1), self.normal(t2))
         ok = (p != q and not self.has_edge(p, q) and _valid_triangle(lab1) and _valid_triangle(lab2)
               and float(np.dot(self.normal(new1), n_old)) > 0 and float(np.dot(self.normal(new2), n_old)) > 0)
         self.kill(f)
@@ -342,7 +348,8 @@ def _good_quad(ed: _Editor, quad) -> bool:
     """Both triangulations of the quad face the same way (it is not folded or reflex)."""
     v, p, u, q = quad
     n = ed.normal(quad)
-    return all(float(np.dot(ed.normal(t), n)) > 0 for t in ((v, p, u), (u, q, v), (p, u, q), (q, v, p)))
+    return all(a * n[0] + b * n[1] + c * n[2] > 0 for a, b, c in
+               (ed.normal(t) for t in ((v, p, u), (u, q, v), (p, u, q), (q, v, p))))
 
 
 def _merge_at(ed: _Editor, f: int) -> bool:
