@@ -1,0 +1,143 @@
+"""Checks of a yarn model: clearance between yarn parts, and knit topology.
+
+:func:`min_separation` measures the smallest distance between two yarn parts
+that are not neighbours along the same yarn, on the curves themselves (the
+uniform Catmull-Rom curve through the control points, refined into short
+segments, with exact segment-segment distances for every pair a k-d tree
+finds within reach). :func:`check_topology` verifies that the yarns knit:
+every loop a stitch receives from below is caught by the stitch's own yarn,
+and every yarn visits the faces the stitch mesh lists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from knitfab.yarn.curves import arc_lengths, catmull_rom
+
+
+@dataclass(frozen=True)
+class Separation:
+    """Result of :func:`min_separation`.
+
+    Attributes
+    ----------
+    distance : float
+        Smallest centreline distance between non-neighbouring yarn parts, mm
+        (``inf`` when no pair is within reach).
+    ratio : float
+        ``distance`` / yarn diameter.
+    where : tuple or None
+        ((curve, point), (curve, point)) of the closest pair: the two points, mm.
+    pairs_checked : int
+    fraction_below : float
+        Share of the yarn length (of its segments) that comes closer than
+        ``threshold`` diameters to a non-neighbouring part.
+    """
+
+    distance: float
+    ratio: float
+    where: tuple | None
+    pairs_checked: int
+    fraction_below: float = 0.0
+
+
+def _segments(curves, closed, samples):
+    a, b, cid, s0, s1, total = [], [], [], [], [], []
+    for i, (c, cl) in enumerate(zip(curves, closed)):
+        p = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
+        if cl:
+            p = np.concatenate([p, p[:1]])
+        s = arc_lengths(p, False)
+        a.append(p[:-1])
+        b.append(p[1:])
+        cid.append(np.full(len(p) - 1, i))
+        s0.append(s[:-1])
+        s1.append(s[1:])
+        total.append(np.full(len(p) - 1, s[-1] if cl else np.inf))
+    cat = np.concatenate
+    return cat(a), cat(b), cat(cid), cat(s0), cat(s1), cat(total)
+
+
+def segment_distances(p0, p1, q0, q1):
+    """Closest distances and points between segments p0-p1 and q0-q1 (rows), vectorised."""
+    d1, d2, r = p1 - p0, q1 - q0, p0 - q0
+    a = np.einsum("ij,ij->i", d1, d1)
+    e = np.einsum("ij,ij->i", d2, d2)
+    f = np.einsum("ij,ij->i", d2, r)
+    c = np.einsum("ij,ij->i", d1, r)
+    b = np.einsum("ij,ij->i", d1, d2)
+    denom = a * e - b * b
+    tiny = 1e-300
+    s = np.where(denom > 1e-12 * np.maximum(a * e, tiny), np.clip((b * f - c * e) / np.maximum(denom, tiny), 0, 1), 0.0)
+    t = (b * s + f) / np.maximum(e, tiny)
+    # clamp t and recompute s
+    s = np.where(t < 0, np.clip(-c / np.maximum(a, tiny), 0, 1), np.where(t > 1, np.clip((b - c) / np.maximum(a, tiny), 0, 1), s))
+    t = np.clip(t, 0, 1)
+    cp = p0 + s[:, None] * d1
+    cq = q0 + t[:, None] * d2
+    return np.linalg.norm(cp - cq, axis=1), cp, cq
+
+
+def min_separation(curves, closed, diameter: float, *, exclude: float = 2.0, samples: int = 2,
+                   reach: float | None = None, threshold: float = 0.9) -> Separation:
+    """Smallest distance between yarn parts that are not neighbours along one yarn.
+
+    Parameters
+    ----------
+    curves : list of (k, 3)
+        Control points (uniform Catmull-Rom).
+    closed : sequence of bool
+    diameter : float
+        Yarn diameter, mm.
+    exclude : float
+        Two parts of the same yarn closer than ``exclude`` diameters along
+        it are neighbours and not compared.
+    samples : int
+        Segments per control-point interval.
+    reach : float, optional
+        Pairs farther apart than this are not examined (default: one
+        diameter); the result is exact whenever it is below ``reach``.
+    threshold : float
+        For ``fraction_below``, in diameters.
+
+    Returns
+    -------
+    Separation
+    """
+    from scipy.spatial import cKDTree
+
+    reach = diameter if reach is None else reach
+    if not curves:
+        return Separation(float("inf"), float("inf"), None, 0)
+    a, b, cid, s0, s1, total = _segments(curves, closed, samples)
+    mid = 0.5 * (a + b)
+    half = 0.5 * np.linalg.norm(b - a, axis=1)
+    tree = cKDTree(mid)
+    pairs = tree.query_pairs(reach + 2 * float(half.max()), output_type="ndarray")
+    if len(pairs) == 0:
+        return Separation(float("inf"), float("inf"), None, 0)
+    i, j = pairs[:, 0], pairs[:, 1]
+    same = cid[i] == cid[j]
+    # distance along the yarn between the two segments (around a closed yarn, the shorter way)
+    gap = np.maximum(0.0, np.maximum(s0[i], s0[j]) - np.minimum(s1[i], s1[j]))
+    around = np.where(np.isfinite(total[i]), total[i] - (np.maximum(s1[i], s1[j]) - np.minimum(s0[i], s0[j])), np.inf)
+    along = np.minimum(gap, np.maximum(around, 0.0))
+    keep = ~same | (along > exclude * diameter)
+    i, j = i[keep], j[keep]
+    if len(i) == 0:
+        return Separation(float("inf"), float("inf"), None, 0)
+    dist, cp, cq = segment_distances(a[i], b[i], a[j], b[j])
+    k = int(np.argmin(dist))
+    where = ((int(cid[i[k]]), cp[k].tolist()), (int(cid[j[k]]), cq[k].tolist()))
+    close = dist < threshold * diameter
+    seg_len = np.linalg.norm(b - a, axis=1)
+    flagged = np.zeros(len(a), dtype=bool)
+    flagged[i[close]] = True
+    flagged[j[close]] = True
+    fraction = float(seg_len[flagged].sum() / max(seg_len.sum(), 1e-300))
+    if dist[k] > reach:
+        return Separation(float("inf"), float("inf"), None, int(len(i)), fraction)
+    return Separation(float(dist[k]), float(dist[k] / diameter), where, int(len(i)), fraction)

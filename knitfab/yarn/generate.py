@@ -1,0 +1,623 @@
+"""Yarn curves from a stitch mesh (paper, Section 8; Fig. 15).
+
+Every face gets the yarn of its stitch type, laid out in a *reference
+polygon* (a unit square for knit and row-end quads, a pentagon with unit
+edges for increases and decreases) and carried onto the face by a smooth map
+(bilinear for quads, mean value coordinates for pentagons), with an offset
+along the interpolated vertex normal for the depth. Yarn parts that cross
+sit on opposite sides of the surface by more than a yarn diameter.
+
+The layout of a knit stitch, in its face (x from the left wale edge to the
+right one, y from the bottom course edge to the top one), front = outside:
+
+- the row's yarn crosses each wale edge once, low, in front (``+depth``);
+- it passes *over* the side of the loop that comes up from the stitch below,
+  dives behind it at the stitch's *neck*, rises behind as the left leg,
+  leaves through the top edge and forms this stitch's loop head in the face
+  above, comes back down as the right leg and out over the other side;
+- the head of the stitch below, in this face: it enters through the bottom
+  edge behind (``-depth``), widens, comes to the front above the neck and
+  closes over the legs. So the legs pass under the head and the row's yarn
+  passes over its lower sides: the new loop is pulled through the old one.
+
+An increase knits into the loop below and then makes a second loop beside
+it (a yarn-over, held by the row's yarn); a decrease passes its left leg
+through the left loop below and its right leg through the right one, so both
+are caught. A row-end quad joins its two wale edges (the row turns to the
+next one) and passes the loop from below straight through to its top edge.
+
+Yarn parts meet exactly at face edges: each edge's crossing points are
+computed once, per edge, and both faces use them. The key points of a yarn,
+in the order it visits them, are joined by a centripetal Catmull-Rom curve
+(continuous position and tangent) and resampled at about half a yarn
+diameter.
+
+Where a top edge sends its loop nowhere (an open boundary, or a
+wale-direction mismatch where the face across has its top there too) the
+loop turns inside the face; where a bottom edge receives none, the row's
+yarn takes the same path with nothing to pass through.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from knitfab.errors import StageError
+from knitfab.knitmesh import Role, Stitch, StitchMesh
+from knitfab.topology import edge_topology, halfedge_twins
+from knitfab.yarn.curves import catmull_rom, resample
+
+_W, _B, _T = int(Role.WALE), int(Role.BOTTOM), int(Role.TOP)
+_KNIT, _INC, _DEC, _END = (int(s) for s in (Stitch.KNIT, Stitch.INCREASE, Stitch.DECREASE, Stitch.ROW_END))
+
+
+@dataclass(frozen=True)
+class StitchLayout:
+    """Where the yarn runs inside a stitch, in fractions of the stitch and yarn diameters.
+
+    The defaults were chosen by maximising the smallest distance between
+    non-neighbouring yarn parts of a flat stockinette with yarn diameter /
+    stitch width = 0.208 (``printprep.printers``: a stitch is 4 x (diameter +
+    gap)); ``benchmarks/yarn.py`` measures it on real models.
+
+    Attributes
+    ----------
+    wale_height : float
+        Height of the wale-edge crossing above the bottom edge.
+    over_x, over_y : float
+        Point where the row's yarn passes over the side of the loop below
+        (from the left wale edge), in the bottom edge's frame.
+    neck_half_width, neck_height : float
+        The neck: where the legs pass behind the loop below.
+    edge_half_width : float
+        Half the distance between the two legs where they cross a course edge.
+    head_half_width, head_widest : float
+        Half width of a loop head and the height of its widest point above
+        the bottom edge of the face it lies in.
+    head_height : float
+        Height of the crown of a loop head above that edge.
+    depth : float
+        Distance of the yarn parts in front and behind from the surface, in
+        yarn diameters.
+    """
+
+    wale_height: float = 0.098
+    over_x: float = 0.269
+    over_y: float = 0.154
+    neck_half_width: float = 0.123
+    neck_height: float = 0.286
+    edge_half_width: float = 0.354
+    head_half_width: float = 0.373
+    head_widest: float = 0.297
+    head_height: float = 0.662
+    depth: float = 0.697
+
+
+@dataclass(frozen=True, eq=False)
+class YarnModel:
+    """Yarn centrelines.
+
+    Attributes
+    ----------
+    curves : list of (k, 3) float64
+        Control points of each curve (uniform Catmull-Rom, as in BCC), mm.
+    closed : (n,) bool
+        True for closed curves.
+    diameter : float
+        Yarn diameter in mm.
+    stats : dict
+        Counts and seconds.
+    """
+
+    curves: list
+    closed: np.ndarray
+    diameter: float
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def n_curves(self) -> int:
+        return len(self.curves)
+
+    @property
+    def n_points(self) -> int:
+        return int(sum(len(c) for c in self.curves))
+
+
+# ---------------------------------------------------------------- reference polygons
+
+#: canonical role sequences and their reference polygons (counter-clockwise)
+_CANONICAL = {
+    _KNIT: ((_W, _B, _W, _T), np.array([[0, 1], [0, 0], [1, 0], [1, 1]], dtype=np.float64)),
+    _INC: ((_W, _B, _W, _T, _T), np.array([[-0.5, 1], [0, 0], [1, 0], [1.5, 1], [0.5, 1]], dtype=np.float64)),
+    _DEC: ((_W, _B, _B, _W, _T), np.array([[0, 1], [-0.5, 0], [0.5, 0], [1.5, 0], [1, 1]], dtype=np.float64)),
+}
+_ROW_END_SQUARE = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float64)
+
+
+def _canonical_rotation(roles: list[int], stitch: int) -> int:
+    """Offset r such that ``roles[(i + r) % n]`` is the canonical pattern of ``stitch``."""
+    n = len(roles)
+    if stitch == _END:
+        for r in range(n):
+            if roles[r] == _W and roles[(r + 1) % n] == _W:
+                return r
+    else:
+        want = _CANONICAL[stitch][0]
+        for r in range(n):
+            if tuple(roles[(i + r) % n] for i in range(n)) == want:
+                return r
+    raise StageError("yarn", f"a {Stitch(stitch).json_name} face has edge roles {roles} that do not match "
+                             f"its stitch type (the stitch mesh is invalid; run knitfab check on it)")
+
+
+def _mean_value_weights(poly: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(k, n) mean value coordinates of points x (k, 2) in a convex polygon (n, 2)."""
+    d = poly[None, :, :] - x[:, None, :]
+    r = np.linalg.norm(d, axis=2)
+    n = len(poly)
+    nxt = np.roll(np.arange(n), -1)
+    cross = d[:, :, 0] * d[:, nxt, 1] - d[:, :, 1] * d[:, nxt, 0]
+    dot = np.einsum("kij,kij->ki", d, d[:, nxt])
+    angle = np.arctan2(cross, dot)
+    tan_half = np.tan(0.5 * angle)
+    prev = np.roll(np.arange(n), 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        w = (tan_half[:, prev] + tan_half) / r
+    on_vertex = r < 1e-12
+    w = np.where(on_vertex.any(axis=1, keepdims=True), on_vertex.astype(np.float64), w)
+    # on an edge (angle = pi): linear interpolation between its two ends
+    on_edge = np.abs(np.abs(angle) - np.pi) < 1e-9
+    if on_edge.any():
+        k, i = np.nonzero(on_edge)
+        j = nxt[i]
+        t = r[k, i] / (r[k, i] + r[k, j])
+        w[k] = 0.0
+        w[k, i] = 1 - t
+        w[k, j] = t
+    return w / w.sum(axis=1, keepdims=True)
+
+
+def _bilinear_weights(square: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(k, 4) bilinear weights of points x (k, 2) in a unit square given by its 4 corners."""
+    return np.clip(1 - np.abs(x[:, None, 0] - square[None, :, 0]), 0, None) * \
+        np.clip(1 - np.abs(x[:, None, 1] - square[None, :, 1]), 0, None)
+
+
+# ---------------------------------------------------------------- the mesh, prepared
+
+class _Mesh:
+    """Faces in canonical order, reference polygons, edge crossings."""
+
+    def __init__(self, sm: StitchMesh, diameter: float, layout: StitchLayout):
+        self.sm = sm
+        self.layout = layout
+        self.depth = layout.depth * diameter
+        poly = sm.mesh()
+        self.V = sm.vertices
+        off = sm.face_offsets.astype(np.int64)
+        self.off = off
+        fv = sm.face_vertices.astype(np.int64)
+        self.fv = fv
+        topo = edge_topology(poly)
+        self.edge_of = topo.halfedge_edge.astype(np.int64)
+        self.twin = halfedge_twins(topo)
+        self.corner_face = poly.corner_face().astype(np.int64)
+        self.role = sm.halfedge_role.astype(np.int64)
+        self.normals = _vertex_normals(self.V, off, fv)
+        m = sm.n_faces
+        self.rot = np.zeros(m, dtype=np.int64)
+        self.ref = [None] * m
+        roles = self.role.tolist()
+        stitch = sm.stitch.tolist()
+        for f in range(m):
+            a, b = off[f], off[f + 1]
+            r = _canonical_rotation(roles[a:b], stitch[f])
+            self.rot[f] = r
+            if stitch[f] == _END:
+                self.ref[f] = _ROW_END_SQUARE
+            elif stitch[f] == _KNIT:
+                self.ref[f] = _CANONICAL[_KNIT][1]
+            else:
+                # a pentagon's shape varies (a knit quad with half a quad merged into it): its
+                # reference is the face itself, flattened, so the map is close to an isometry
+                self.ref[f] = _flattened(self.V[[fv[self.corner(f, i)] for i in range(b - a)]])
+        self._wale_bottom = self._wale_bottom_ends()
+
+    # corners in canonical order: canonical corner i of face f is corner rot + i
+    def corner(self, f: int, i: int) -> int:
+        n = self.off[f + 1] - self.off[f]
+        return int(self.off[f] + (self.rot[f] + i) % n)
+
+    def canonical_index(self, f: int, c: int) -> int:
+        n = self.off[f + 1] - self.off[f]
+        return int((c - self.off[f] - self.rot[f]) % n)
+
+    def size(self, f: int) -> int:
+        return int(self.off[f + 1] - self.off[f])
+
+    def to_3d(self, f: int, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """3D points of reference points ``xy`` (k, 2) at depths ``w`` (k,) in face f."""
+        ref = self.ref[f]
+        n = len(ref)
+        corners = [self.fv[self.corner(f, i)] for i in range(n)]
+        lam = _bilinear_weights(ref, xy) if n == 4 else _mean_value_weights(ref, xy)
+        p = lam @ self.V[corners]
+        nrm = lam @ self.normals[corners]
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+        return p + w[:, None] * nrm
+
+    def _wale_bottom_ends(self) -> dict:
+        """Undirected wale edge -> its bottom vertex (shared with a bottom edge of a face beside it)."""
+        votes: dict = {}
+        role, off = self.role, self.off
+        for c in np.flatnonzero(role == _W).tolist():
+            f = int(self.corner_face[c])
+            if self.sm.stitch[f] == _END:
+                continue
+            n = off[f + 1] - off[f]
+            nxt = off[f] + (c - off[f] + 1) % n
+            prv = off[f] + (c - off[f] - 1) % n
+            if role[nxt] == _B:
+                v = int(self.fv[nxt])
+            elif role[prv] == _B:
+                v = int(self.fv[c])
+            else:
+                continue
+            votes.setdefault(int(self.edge_of[c]), set()).add(v)
+        return {e: next(iter(v)) for e, v in votes.items() if len(v) == 1}
+
+    def _wale_param(self, c: int) -> tuple[int, int, float]:
+        """(from vertex, to vertex, fraction) of the crossing on the wale edge of half-edge c."""
+        e = int(self.edge_of[c])
+        a, b = int(self.fv[c]), int(self.fv[self._next(c)])
+        bottom = self._wale_bottom.get(e)
+        if bottom is None:
+            return min(a, b), max(a, b), 0.5
+        return bottom, (b if bottom == a else a), self.layout.wale_height
+
+    def wale_crossing(self, c: int) -> np.ndarray:
+        """The 3D point where the yarn crosses the wale edge of half-edge c (same from both sides)."""
+        lo, hi, t = self._wale_param(c)
+        return self._edge_point(lo, hi, t, self.depth)
+
+    def wale_ref(self, f: int, i: int) -> np.ndarray:
+        """Reference point of the crossing on canonical wale edge i of face f."""
+        c = self.corner(f, i)
+        lo, _, t = self._wale_param(c)
+        return self.edge_ref(f, i, t if int(self.fv[c]) == lo else 1 - t)
+
+    def course_crossings(self, c: int) -> tuple[np.ndarray, np.ndarray]:
+        """(left, right) 3D crossings of course half-edge c, left/right as seen from its face with the
+        edge at the bottom (a bottom edge runs left to right, a top edge right to left)."""
+        a, b = int(self.fv[c]), int(self.fv[self._next(c)])
+        lo, hi = min(a, b), max(a, b)
+        e = self.layout.edge_half_width
+        near_lo = self._edge_point(lo, hi, 0.5 - e, -self.depth)
+        near_hi = self._edge_point(lo, hi, 0.5 + e, -self.depth)
+        near_a, near_b = (near_lo, near_hi) if a == lo else (near_hi, near_lo)
+        if self.role[c] == _B:
+            return near_a, near_b
+        return near_b, near_a
+
+    def _edge_point(self, a: int, b: int, t: float, w: float) -> np.ndarray:
+        p = (1 - t) * self.V[a] + t * self.V[b]
+        n = (1 - t) * self.normals[a] + t * self.normals[b]
+        return p + w * n / max(np.linalg.norm(n), 1e-300)
+
+    def _next(self, c: int) -> int:
+        f = int(self.corner_face[c])
+        n = self.off[f + 1] - self.off[f]
+        return int(self.off[f] + (c - self.off[f] + 1) % n)
+
+    def edge_ref(self, f: int, i: int, t: float) -> np.ndarray:
+        """Reference point at fraction t along canonical edge i of face f."""
+        ref = self.ref[f]
+        return ref[i] + t * (ref[(i + 1) % len(ref)] - ref[i])
+
+    def edge_frame(self, f: int, i: int, sigma: np.ndarray, tau: np.ndarray, *, top: bool = False) -> np.ndarray:
+        """Reference points of canonical edge i of face f in the edge's frame: sigma along the edge from
+        the left (as seen from inside with the edge at the bottom; for a top edge, seen with it at the
+        top, so left is still the face's left), tau towards the inside, in units of the edge length."""
+        ref = self.ref[f]
+        p, q = ref[i], ref[(i + 1) % len(ref)]
+        along = q - p
+        inward = np.array([-along[1], along[0]])
+        start, direction = (q, -along) if top else (p, along)
+        return start[None] + np.outer(sigma, direction) + np.outer(tau, inward)
+
+
+def _flattened(points: np.ndarray) -> np.ndarray:
+    """(n, 2) a polygon's corners in its best-fitting plane, counter-clockwise, in units of its mean
+    edge length (about one stitch)."""
+    c = points.mean(axis=0)
+    q = points - c
+    normal = np.sum(np.cross(q, np.roll(q, -1, axis=0)), axis=0)
+    normal /= max(np.linalg.norm(normal), 1e-300)
+    u = q[0] - normal * (q[0] @ normal)
+    u /= max(np.linalg.norm(u), 1e-300)
+    v = np.cross(normal, u)
+    flat = np.stack([q @ u, q @ v], axis=1)
+    edge = np.linalg.norm(np.roll(flat, -1, axis=0) - flat, axis=1).mean()
+    return flat / max(edge, 1e-300)
+
+
+def _vertex_normals(V, off, fv) -> np.ndarray:
+    """Unit vertex normals: the sum of the Newell normals (area vectors) of the faces around each vertex."""
+    n = np.zeros_like(V)
+    sizes = np.diff(off)
+    face = np.repeat(np.arange(len(sizes)), sizes)
+    nxt = np.arange(len(fv)) + 1
+    nxt[off[1:] - 1] = off[:-1]
+    cross = np.cross(V[fv], V[fv[nxt]])
+    area = np.zeros((len(sizes), 3))
+    np.add.at(area, face, cross)
+    np.add.at(n, fv, area[face])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
+# ---------------------------------------------------------------- key points of one yarn
+
+class _Builder:
+    """Key points of one yarn, appended in the order the yarn visits them.
+
+    ``own`` lays out a face's own yarn in canonical order (from its left wale
+    edge to its right one) into a scratch builder, then appends it, reversed
+    when the yarn crosses the face from right to left. The loop heads above
+    the face's top edges are laid out in the faces across, where they lie.
+    """
+
+    def __init__(self, mesh: _Mesh):
+        self.m = mesh
+        self.points: list[np.ndarray] = []
+        L = mesh.layout
+        self.head_sigma = np.array([0.5 - L.head_half_width, 0.5 - 0.7 * L.head_half_width, 0.5,
+                                    0.5 + 0.7 * L.head_half_width, 0.5 + L.head_half_width])
+        mid = 0.5 * (L.head_widest + L.head_height) + 0.05
+        self.head_tau = np.array([L.head_widest, mid, L.head_height, mid, L.head_widest])
+        self.head_w = np.array([-0.6, 1, 1, 1, -0.6]) * mesh.depth
+        self._last = None   # (face, reference point, depth) of the last key point laid out in the face
+
+    def add(self, p: np.ndarray) -> None:
+        self.points.extend(np.atleast_2d(p))
+
+    def face_points(self, f: int, xy: np.ndarray, w) -> None:
+        xy = np.atleast_2d(xy)
+        w = np.broadcast_to(np.asarray(w, dtype=np.float64), (len(xy),))
+        self.add(self.m.to_3d(f, xy, w))
+        self._last = (f, xy[-1], float(w[-1]))
+
+    def between(self, f: int, xy: np.ndarray, w: float) -> None:
+        """A key point halfway from the last one laid out in face f to ``xy`` (reference), at depth w."""
+        if self._last is not None and self._last[0] == f:
+            self.face_points(f, 0.5 * (self._last[1] + xy), w)
+
+    # -- the own yarn of a face
+    def own(self, f: int, entry_c: int | None, exit_c: int | None, visited: set) -> None:
+        m = self.m
+        stitch = int(m.sm.stitch[f])
+        if entry_c is not None:
+            self.add(m.wale_crossing(entry_c))
+        if stitch == _END:
+            self._row_end_turn(f, entry_c, exit_c)
+            return
+        left_wale = 0
+        right_wale = 2 if stitch in (_KNIT, _INC) else 3
+        if entry_c is not None:
+            reverse = m.canonical_index(f, entry_c) == right_wale
+        else:
+            reverse = exit_c is not None and m.canonical_index(f, exit_c) == left_wale
+        sub = _Builder(m)
+        # the wale crossings, as reference points, so the legs next to them can aim at them
+        left_ref = m.wale_ref(f, left_wale)
+        right_ref = m.wale_ref(f, right_wale)
+        sub._last = (f, left_ref, m.depth)
+        if stitch == _KNIT:
+            sub._pierce(f, 1, left=True)
+            sub._up(f, 3, visited)
+            sub._pierce(f, 1, left=False)
+        elif stitch == _INC:
+            sub._pierce(f, 1, left=True)
+            sub._up(f, 4, visited)
+            sub._pierce(f, 1, left=False)
+            sub._up(f, 3, visited)
+            sub.between(f, right_ref, 0.0)
+        else:
+            sub._pierce(f, 1, left=True)
+            sub._up(f, 4, visited)
+            sub._pierce(f, 2, left=False)
+        self.add(np.asarray(sub.points[::-1] if reverse else sub.points))
+
+    def _pierce(self, f: int, i: int, *, left: bool) -> None:
+        """Over the side of the loop from below at canonical bottom edge i and behind it at the neck
+        (left side: in that order; right side: neck first)."""
+        L, m = self.m.layout, self.m
+        sx = np.array([L.over_x, 0.5 - L.neck_half_width])
+        ty = np.array([L.over_y, L.neck_height])
+        w = np.array([1.0, -1.0]) * m.depth
+        if not left:
+            sx, ty, w = (1 - sx)[::-1], ty[::-1], w[::-1]
+        pts = m.edge_frame(f, i, sx, ty)
+        self.between(f, pts[0], float(w[0]))
+        self.face_points(f, pts, w)
+
+    def _up(self, f: int, i: int, visited: set) -> None:
+        """A leg up to canonical top edge i, the loop head beyond it, the other leg back down."""
+        m, L = self.m, self.m.layout
+        c = m.corner(f, i)
+        e = L.edge_half_width
+        legs = m.edge_frame(f, i, np.array([0.5 - e, 0.5 + e]), np.zeros(2), top=True)
+        if self._loop_target(c) is None:
+            # no face takes the loop: it turns inside this face, below the edge
+            inside = m.edge_frame(f, i, np.array([0.5 - e, 0.5, 0.5 + e]), np.array([0.28, 0.2, 0.28]), top=True)
+            self.between(f, inside[0], -m.depth)
+            self.face_points(f, inside, -m.depth)
+            return
+        self.between(f, legs[0], -m.depth)
+        left, right = m.course_crossings(c)
+        self.add(left)
+        self._loop_beyond(c, visited, from_left=True)
+        self.add(right)
+        self._last = (f, legs[1], -m.depth)
+
+    def _loop_target(self, c: int):
+        """The half-edge across top half-edge c that takes the loop (a bottom edge), or None."""
+        t = int(self.m.twin[c])
+        if t < 0 or self.m.role[t] != _B:
+            return None
+        return t
+
+    def _loop_beyond(self, c: int, visited: set, *, from_left: bool) -> None:
+        """The loop head across top half-edge c, between its crossings (not included); left to right
+        as seen from the face below (which is also left to right seen from the face above)."""
+        m = self.m
+        t = int(m.twin[c])
+        g = int(m.corner_face[t])
+        if t in visited:
+            raise StageError("yarn", f"the loop through face {g} runs in a circle through row ends "
+                                     f"(the stitch mesh is invalid; run knitfab check on it)")
+        visited.add(t)
+        i = m.canonical_index(g, t)
+        if int(m.sm.stitch[g]) == _END:
+            self._through_row_end(g, i, visited, from_left=from_left)
+            return
+        sigma, tau, w = self.head_sigma, self.head_tau, self.head_w
+        if not from_left:
+            sigma, tau, w = sigma[::-1], tau[::-1], w[::-1]
+        self.face_points(g, m.edge_frame(g, i, sigma, tau), w)
+
+    def _through_row_end(self, g: int, i_b: int, visited: set, *, from_left: bool) -> None:
+        """Up through a row-end quad from its bottom edge i_b to its top edge and the loop beyond,
+        and back down; the two legs run in arcs around the corner the two edges share."""
+        m = self.m
+        roles = [int(m.role[m.corner(g, k)]) for k in range(4)]
+        i_t = next(k for k in range(4) if roles[k] == _T)
+        ref = m.ref[g]
+        C = ref[i_b] if (i_t + 1) % 4 == i_b else ref[(i_b + 1) % 4]
+        e = m.layout.edge_half_width
+        # bottom crossings: left (seen from below) is near the bottom edge's start
+        b_left, b_right = m.edge_ref(g, i_b, 0.5 - e), m.edge_ref(g, i_b, 0.5 + e)
+        # top crossings as course_crossings names them for g: left near the top edge's end
+        t_left, t_right = m.edge_ref(g, i_t, 0.5 + e), m.edge_ref(g, i_t, 0.5 - e)
+        c_top = m.corner(g, i_t)
+        p_left, p_right = m.course_crossings(c_top)
+        first_b, second_b = (b_left, b_right) if from_left else (b_right, b_left)
+        r = np.linalg.norm(first_b - C)
+        up_left = abs(np.linalg.norm(t_left - C) - r) <= abs(np.linalg.norm(t_right - C) - r)
+        first_t, second_t = (t_left, t_right) if up_left else (t_right, t_left)
+        self.face_points(g, _arc(C, first_b, first_t), -m.depth)
+        if self._loop_target(c_top) is None:
+            centre = ref.mean(axis=0)
+            turn = np.stack([0.7 * first_t + 0.3 * centre, 0.35 * (first_t + second_t) + 0.3 * centre,
+                             0.7 * second_t + 0.3 * centre])
+            self.face_points(g, turn, -m.depth)
+        else:
+            self.add(p_left if up_left else p_right)
+            self._loop_beyond(c_top, visited, from_left=up_left)
+            self.add(p_right if up_left else p_left)
+        self.face_points(g, _arc(C, second_t, second_b), -m.depth)
+
+    def _row_end_turn(self, f: int, entry_c: int | None, exit_c: int | None) -> None:
+        """The row's yarn in a row-end quad: from one wale edge to the other around their shared
+        corner, in front."""
+        m = self.m
+        roles = [int(m.role[m.corner(f, k)]) for k in range(4)]
+        w0 = next(k for k in range(4) if roles[k] == _W and roles[(k + 1) % 4] == _W)
+        C = m.ref[f][(w0 + 1) % 4]
+        self.face_points(f, _arc(C, m.wale_ref(f, w0), m.wale_ref(f, (w0 + 1) % 4)), m.depth)
+
+
+def _arc(C: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The point halfway along a round arc around corner C from p to q (reference coordinates)."""
+    a, b = p - C, q - C
+    ra, rb = np.linalg.norm(a), np.linalg.norm(b)
+    u = a / max(ra, 1e-12) + b / max(rb, 1e-12)
+    u /= max(np.linalg.norm(u), 1e-12)
+    return (C + 0.5 * (ra + rb) * u)[None]
+
+
+# ---------------------------------------------------------------- assembly
+
+def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None = None, *,
+                   spacing: float | None = None) -> YarnModel:
+    """Yarn centrelines for every yarn of a stitch mesh.
+
+    Parameters
+    ----------
+    sm : StitchMesh
+        A valid stitch mesh (``validate_stitchmesh``), vertices in mm.
+    diameter : float
+        Yarn diameter in mm (sets the depth of the yarn parts).
+    layout : StitchLayout, optional
+    spacing : float, optional
+        Distance between control points; default half the yarn diameter.
+
+    Returns
+    -------
+    YarnModel
+        One curve per yarn of ``sm``, in the same order; closed where the
+        yarn is (a yarn that ends at a boundary wale edge is open, its ends
+        on that edge).
+    """
+    t0 = time.perf_counter()
+    layout = layout or StitchLayout()
+    spacing = 0.5 * diameter if spacing is None else spacing
+    m = _Mesh(sm, diameter, layout)
+    curves, closed = [], []
+    visited: set = set()
+    twin = m.twin
+    for faces in sm.yarns():
+        b = _Builder(m)
+        n = len(faces)
+        # wale half-edges between consecutive faces
+        links = []
+        for k in range(n - 1):
+            links.append(_shared_wale(m, faces[k], faces[k + 1]))
+        cyclic = n > 1 and _shared_wale(m, faces[-1], faces[0], required=False) is not None
+        if cyclic:
+            links.append(_shared_wale(m, faces[-1], faces[0]))
+        for k, f in enumerate(faces):
+            entry = None
+            if k > 0 or cyclic:
+                prev = links[k - 1]          # (corner in the previous face, corner in this one)
+                entry = prev[1]
+            exit_ = links[k][0] if k < len(links) else None
+            if entry is None:
+                entry = _boundary_wale(m, f, exclude=exit_)
+            if exit_ is None and not cyclic:
+                exit_ = _boundary_wale(m, f, exclude=entry)
+            b.own(f, entry, exit_, visited)
+        if not cyclic and exit_ is not None:
+            b.add(m.wale_crossing(exit_))
+        key = np.asarray(b.points)
+        dense = catmull_rom(key, cyclic, samples=8, alpha=0.5)
+        curves.append(resample(dense, cyclic, spacing))
+        closed.append(cyclic)
+    del twin
+    closed = np.asarray(closed, dtype=bool)
+    stats = {"curves": len(curves), "closed": int(closed.sum()), "open": int((~closed).sum()),
+             "control_points": int(sum(len(c) for c in curves)), "diameter": diameter,
+             "seconds": round(time.perf_counter() - t0, 3)}
+    return YarnModel(curves, closed, diameter, stats)
+
+
+def _shared_wale(m: _Mesh, f: int, g: int, required: bool = True):
+    """(corner of f, corner of g) of the wale edge f and g share."""
+    for c in range(m.off[f], m.off[f + 1]):
+        t = int(m.twin[c])
+        if t >= 0 and m.role[c] == _W and m.corner_face[t] == g:
+            return int(c), t
+    if required:
+        raise StageError("yarn", f"faces {f} and {g} follow each other in a yarn but share no wale edge "
+                                 f"(the stitch mesh is invalid; run knitfab check on it)")
+    return None
+
+
+def _boundary_wale(m: _Mesh, f: int, exclude) -> int | None:
+    """A wale half-edge of face f on the boundary (where an open yarn starts or ends)."""
+    for c in range(m.off[f], m.off[f + 1]):
+        if m.role[c] == _W and m.twin[c] < 0 and c != exclude:
+            return int(c)
+    return None

@@ -1,0 +1,219 @@
+"""Yarn curves (knitfab.yarn): files, curve tools, clearance, and the generator on flat knits."""
+
+import numpy as np
+import pytest
+
+from knitfab.errors import InvalidInputError
+from knitfab.knitmesh import Role, StitchMesh
+from knitfab.yarn import generate_yarns, min_separation, polylines_obj, read_bcc, write_bcc
+from knitfab.yarn.check import segment_distances
+from knitfab.yarn.curves import arc_lengths, catmull_rom, resample
+
+W, B, T = int(Role.WALE), int(Role.BOTTOM), int(Role.TOP)
+#: yarn diameter / stitch width of the default printer profile (2.0 / (4 x 2.4))
+D = 2.0 / 9.6
+
+
+def knit_grid(n_wide: int, n_high: int, *, closed_rows: bool = False, size: float = 1.0) -> StitchMesh:
+    """Knit quads in rows along x, wale direction +y; with ``closed_rows`` the rows run around a
+    cylinder of circumference n_wide."""
+    cols = n_wide if closed_rows else n_wide + 1
+
+    def vid(i, j):
+        return j * cols + (i % n_wide if closed_rows else i)
+    if closed_rows:
+        r = n_wide * size / (2 * np.pi)
+        V = np.array([[r * np.cos(2 * np.pi * i / n_wide), r * np.sin(2 * np.pi * i / n_wide), j * size]
+                      for j in range(n_high + 1) for i in range(cols)])
+    else:
+        V = np.array([[i * size, j * size, 0.0] for j in range(n_high + 1) for i in range(cols)])
+    faces = []
+    for j in range(n_high):
+        for i in range(n_wide):
+            # counter-clockwise from outside: top-left, bottom-left, bottom-right, top-right
+            faces.append([vid(i, j + 1), vid(i, j), vid(i + 1, j), vid(i + 1, j + 1)])
+    if closed_rows:  # outside is away from the axis: reverse so the normals point out
+        faces = [[f[0], f[3], f[2], f[1]] for f in faces]
+        roles = [[T, W, B, W]] * len(faces)
+    else:
+        roles = [[W, B, W, T]] * len(faces)
+    m = len(faces)
+    return StitchMesh(V, np.arange(0, 4 * m + 1, 4), np.array(faces).ravel(), np.array(roles).ravel(),
+                      np.zeros(m), np.arange(0, m + 1, n_wide), np.arange(m))
+
+
+# ---------------------------------------------------------------- files
+
+def test_bcc_round_trip():
+    rng = np.random.default_rng(1)
+    curves = [rng.normal(size=(k, 3)) for k in (3, 10, 1)]
+    closed = [True, False, False]
+    data = write_bcc(curves, closed, text="knitfab test")
+    assert data[:3] == b"BCC" and data[3] == 0x44 and data[4:6] == b"C0"
+    back, back_closed, text = read_bcc(data)
+    assert text == "knitfab test" and back_closed.tolist() == closed
+    for a, b in zip(curves, back):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    assert len(data) == 64 + sum(4 + 12 * len(c) for c in curves)
+
+
+@pytest.mark.parametrize("mutate, match", [
+    (lambda d: d[:40], "too short"),
+    (lambda d: b"XYZ" + d[3:], "not a BCC"),
+    (lambda d: d[:3] + b"\x48" + d[4:], "value size"),
+    (lambda d: d[:-4], "ends first"),
+    (lambda d: d + b"\0\0", "bytes after"),
+])
+def test_bcc_bad_files(mutate, match):
+    data = write_bcc([np.zeros((4, 3))], [False])
+    with pytest.raises(InvalidInputError, match=match):
+        read_bcc(mutate(data), source="x.bcc")
+
+
+def test_polylines_obj_closes_closed_curves():
+    text = polylines_obj([np.zeros((3, 3)), np.ones((2, 3))], [True, False], ["hello"])
+    lines = text.splitlines()
+    assert lines[0] == "# hello"
+    assert "l 1 2 3 1" in lines and "l 4 5" in lines
+
+
+# ---------------------------------------------------------------- curve tools
+
+@pytest.mark.parametrize("closed", [False, True])
+@pytest.mark.parametrize("alpha", [0.0, 0.5])
+def test_catmull_rom_interpolates_its_points(closed, alpha):
+    rng = np.random.default_rng(2)
+    p = rng.normal(size=(7, 3))
+    c = catmull_rom(p, closed, samples=5, alpha=alpha)
+    np.testing.assert_allclose(c[::5][:len(p)], p, atol=1e-12)
+    assert len(c) == (7 * 5 if closed else 6 * 5 + 1)
+
+
+def test_resample_spacing():
+    t = np.linspace(0, 2 * np.pi, 400, endpoint=False)
+    circle = np.c_[np.cos(t), np.sin(t), np.zeros_like(t)]
+    r = resample(circle, True, 0.1)
+    gaps = np.linalg.norm(np.diff(np.r_[r, r[:1]], axis=0), axis=1)
+    assert abs(len(r) - 2 * np.pi / 0.1) <= 1 and gaps.std() < 1e-3
+    line = resample(np.array([[0.0, 0, 0], [1, 0, 0]]), False, 0.3)
+    assert line[0].tolist() == [0, 0, 0] and line[-1].tolist() == [1, 0, 0]
+    assert arc_lengths(line, False)[-1] == pytest.approx(1.0)
+
+
+def test_segment_distances_match_sampling():
+    rng = np.random.default_rng(3)
+    p0, p1, q0, q1 = (rng.normal(size=(200, 3)) for _ in range(4))
+    dist, cp, cq = segment_distances(p0, p1, q0, q1)
+    s = np.linspace(0, 1, 201)
+    for k in range(0, 200, 17):
+        a = p0[k] + s[:, None] * (p1[k] - p0[k])
+        b = q0[k] + s[:, None] * (q1[k] - q0[k])
+        brute = np.min(np.linalg.norm(a[:, None] - b[None], axis=2))
+        assert dist[k] <= brute + 1e-12 and dist[k] >= brute - 0.02
+        assert np.linalg.norm(cp[k] - cq[k]) == pytest.approx(dist[k])
+
+
+def test_min_separation_between_curves_and_along_one():
+    x = np.linspace(0, 10, 21)
+    a = np.c_[x, np.zeros_like(x), np.zeros_like(x)]
+    b = a + [0, 0.7, 0]
+    sep = min_separation([a, b], [False, False], 1.0)
+    assert sep.ratio == pytest.approx(0.7, abs=1e-9) and sep.fraction_below == pytest.approx(1.0)
+    # a hairpin: its two arms are 0.5 apart, but far apart along the curve, so they count
+    t = np.linspace(0, np.pi, 15)
+    hairpin = np.r_[np.c_[x, np.zeros_like(x), 0 * x], np.c_[10 + 0.25 * np.sin(t), 0.25 - 0.25 * np.cos(t), 0 * t],
+                    np.c_[x[::-1], np.full_like(x, 0.5), 0 * x]]
+    sep = min_separation([hairpin], [False], 1.0)
+    assert sep.ratio == pytest.approx(0.5, abs=0.02)
+    # a straight yarn alone has no non-neighbouring parts
+    assert min_separation([a], [False], 1.0).ratio == np.inf
+
+
+# ---------------------------------------------------------------- the generator on flat knits
+
+def projected_crossings(p, q):
+    """(x, y, z_p - z_q) of the xy crossings of polylines p and q."""
+    out = []
+    for i in range(len(p) - 1):
+        a, b = p[i, :2], p[i + 1, :2]
+        c, d = q[:-1, :2], q[1:, :2]
+        r, s = b - a, d - c
+        den = r[0] * s[:, 1] - r[1] * s[:, 0]
+        ok = np.abs(den) > 1e-15
+        t = np.where(ok, ((c[:, 0] - a[0]) * s[:, 1] - (c[:, 1] - a[1]) * s[:, 0]) / np.where(ok, den, 1), -1)
+        u = np.where(ok, ((c[:, 0] - a[0]) * r[1] - (c[:, 1] - a[1]) * r[0]) / np.where(ok, den, 1), -1)
+        for j in np.flatnonzero((t >= 0) & (t < 1) & (u >= 0) & (u < 1)):
+            zp = p[i, 2] + t[j] * (p[i + 1, 2] - p[i, 2])
+            zq = q[j, 2] + u[j] * (q[j + 1, 2] - q[j, 2])
+            out.append((a[0] + t[j] * r[0], a[1] + t[j] * r[1], zp - zq))
+    return out
+
+
+def test_flat_knit_one_open_yarn_per_row_through_shared_crossings():
+    sm = knit_grid(5, 4)
+    y = generate_yarns(sm, D)
+    assert y.n_curves == 4 and not y.closed.any()
+    for j, c in enumerate(y.curves):
+        # each row starts and ends on the boundary wale edges, low in the row, in front
+        assert c[0][0] == pytest.approx(0.0) and c[-1][0] == pytest.approx(5.0)
+        assert c[0][1] == pytest.approx(j + 0.098) and c[0][2] > 0
+        gaps = np.linalg.norm(np.diff(c, axis=0), axis=1)
+        assert np.all(gaps < 0.55 * D) and np.median(gaps) == pytest.approx(0.5 * D, rel=0.05)
+
+
+def test_flat_knit_rows_interlock():
+    """Each loop head is crossed four times by the row above: its lower sides under the row's
+    yarn, its upper sides over the legs, so the new loops pass through the old ones."""
+    y = generate_yarns(knit_grid(6, 4), D)
+    lower, upper = y.curves[1], y.curves[2]
+    dense = [catmull_rom(c, False, samples=4) for c in (lower, upper)]
+    for i in range(1, 5):  # stitches away from the side edges
+        cross = sorted((x, yy, dz) for x, yy, dz in projected_crossings(*dense) if i <= x < i + 1)
+        assert len(cross) == 4
+        ys = np.array([c[1] for c in cross])
+        dz = np.array([c[2] for c in cross])
+        low, high = ys < np.median(ys), ys > np.median(ys)
+        assert low.sum() == 2 and high.sum() == 2
+        # positive dz: the lower row's yarn (the old head) is in front
+        assert np.all(dz[low] < -D) and np.all(dz[high] > D)
+    # rows two apart never cross
+    assert not projected_crossings(catmull_rom(y.curves[0], False, 4), catmull_rom(y.curves[2], False, 4))
+
+
+def test_flat_knit_clearance_away_from_the_edges():
+    sm = knit_grid(8, 8)
+    y = generate_yarns(sm, D)
+    inner = []
+    for c in y.curves[2:6]:
+        keep = (c[:, 0] > 2) & (c[:, 0] < 6)
+        inner.append(c[keep])
+    sep = min_separation(inner, [False] * len(inner), D, reach=2 * D)
+    assert sep.ratio > 1.1
+
+
+def test_knit_cylinder_rows_are_closed_and_clear():
+    y = generate_yarns(knit_grid(12, 5, closed_rows=True, size=1.0), D)
+    assert y.n_curves == 5 and y.closed.all()
+    sep = min_separation(y.curves[1:4], [True] * 3, D, reach=2 * D)
+    assert sep.ratio > 1.0
+
+
+def test_yarns_on_a_remeshed_sphere_follow_the_stitch_mesh():
+    from test_label import remeshed
+
+    from knitfab.stitchmesh.stage import stitch_mesh
+
+    sm = stitch_mesh(remeshed("sphere")).stitch_mesh
+    edges = sm.mesh().halfedges()
+    stitch = float(np.median(np.linalg.norm(sm.vertices[edges[:, 1]] - sm.vertices[edges[:, 0]], axis=1)))
+    y = generate_yarns(sm, D * stitch)
+    assert y.n_curves == sm.n_yarns and y.closed.all()   # a closed surface: every row closes
+    assert all(np.all(np.isfinite(c)) and len(c) >= 3 for c in y.curves)
+    # every curve stays within a stitch of the surface it was built on
+    from scipy.spatial import cKDTree
+    tree = cKDTree(sm.vertices)
+    dist, _ = tree.query(np.concatenate(y.curves))
+    assert dist.max() < 1.5 * stitch
+    # about half a diameter between control points
+    gaps = np.concatenate([np.linalg.norm(np.diff(np.r_[c, c[:1]], axis=0), axis=1) for c in y.curves])
+    assert np.median(gaps) == pytest.approx(0.5 * D * stitch, rel=0.1)
