@@ -141,3 +141,126 @@ def min_separation(curves, closed, diameter: float, *, exclude: float = 2.0, sam
     if dist[k] > reach:
         return Separation(float("inf"), float("inf"), None, int(len(i)), fraction)
     return Separation(float(dist[k]), float(dist[k] / diameter), where, int(len(i)), fraction)
+
+
+@dataclass(frozen=True)
+class Topology:
+    """Result of :func:`check_topology`.
+
+    Attributes
+    ----------
+    ok : bool
+    loops : int
+        Loops received by a stitch through a bottom edge (row-end quads, which
+        pass their loop on, excluded).
+    caught : int
+        Of those, the ones the receiving stitch's own yarn passes through.
+    not_caught : list of int
+        Faces (stitches) with a loop that nothing passes through (at most 20).
+    faces_without_yarn : int
+        Faces the yarns do not visit.
+    ends_inside : int
+        Ends of open yarns that are not on the boundary.
+    """
+
+    ok: bool
+    loops: int
+    caught: int
+    not_caught: list
+    faces_without_yarn: int
+    ends_inside: int
+
+    def summary(self) -> str:
+        if self.ok:
+            return f"yarn topology: all {self.loops} loops are caught by the stitch above them"
+        parts = []
+        if self.caught < self.loops:
+            parts.append(f"{self.loops - self.caught} of {self.loops} loops are not caught (first at stitch "
+                         f"{self.not_caught[0]})")
+        if self.faces_without_yarn:
+            parts.append(f"{self.faces_without_yarn} stitches have no yarn")
+        if self.ends_inside:
+            parts.append(f"{self.ends_inside} yarn ends lie inside the surface")
+        return "yarn topology: " + "; ".join(parts)
+
+
+def _sub_curve(points: np.ndarray, s: np.ndarray, a: float, b: float) -> np.ndarray:
+    """The part of a polyline with arc lengths s between a and b (ends interpolated)."""
+    inside = np.flatnonzero((s > a) & (s < b))
+    ends = np.array([np.interp(a, s, points[:, k]) for k in range(3)]), \
+        np.array([np.interp(b, s, points[:, k]) for k in range(3)])
+    return np.vstack([ends[0], points[inside], ends[1]])
+
+
+def _pierces(disk_rim: np.ndarray, path: np.ndarray) -> int:
+    """Crossings of a polyline through the disk spanned (as a fan from its centroid) by a closed rim."""
+    c = disk_rim.mean(axis=0)
+    a = disk_rim
+    b = np.roll(disk_rim, -1, axis=0)
+    p, q = path[:-1], path[1:]
+    # Moller-Trumbore, every segment against every fan triangle (c, a_i, b_i)
+    e1, e2 = a - c, b - c                                  # (t, 3)
+    d = q - p                                              # (s, 3)
+    h = np.cross(d[:, None, :], e2[None, :, :])            # (s, t, 3)
+    det = np.einsum("tk,stk->st", e1, h)
+    ok = np.abs(det) > 1e-18
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    sv = p[:, None, :] - c[None, None, :]
+    u = np.einsum("stk,stk->st", sv, h) * inv
+    qv = np.cross(sv, e1[None, :, :])
+    v = np.einsum("sk,stk->st", d, qv) * inv
+    t = np.einsum("tk,stk->st", e2, qv) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t < 1)
+    return int(hit.sum())
+
+
+def check_topology(model) -> Topology:
+    """Check that a generated yarn model knits.
+
+    Every loop a stitch receives through a bottom edge (the head of the
+    stitch below, from where it crosses that edge going up to where it
+    crosses it coming back, closed by the straight segment between the two)
+    must be pierced by the receiving stitch's own yarn: its legs pass
+    through the old loop, so the old loop is caught and cannot unravel.
+    Every face must be visited by its yarn, and open yarns must end on the
+    boundary.
+
+    Parameters
+    ----------
+    model : YarnModel
+        With ``provenance`` (as :func:`knitfab.yarn.generate_yarns` returns it).
+
+    Returns
+    -------
+    Topology
+    """
+    prov = model.provenance
+    if prov is None:
+        raise ValueError("the topology check needs the yarn model's provenance (a generated model)")
+    refined = []
+    for c, cl, total in zip(model.curves, model.closed, prov.lengths):
+        p = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=4)
+        if cl:
+            p = np.concatenate([p, p[:1]])
+        s = arc_lengths(p, False)
+        refined.append((p, s * (total / max(s[-1], 1e-300))))
+    row_end = 3
+    loops = [tuple(x) for x in prov.loops.tolist() if prov.stitch[int(x[3])] != row_end]
+    caught, missing = 0, []
+    for yarn, s0, s1, face in loops:
+        p, s = refined[int(yarn)]
+        head = _sub_curve(p, s, s0, s1)
+        oy, o0, o1 = prov.own[int(face)]
+        if np.isnan(oy):
+            missing.append(int(face))
+            continue
+        q, sq = refined[int(oy)]
+        path = _sub_curve(q, sq, o0, o1)
+        if _pierces(head, path) > 0:
+            caught += 1
+        elif len(missing) < 20:
+            missing.append(int(face))
+    no_yarn = int(np.isnan(prov.own[:, 0]).sum())
+    ends_inside = int(model.stats.get("ends_inside", 0))
+    ok = caught == len(loops) and no_yarn == 0 and ends_inside == 0
+    return Topology(ok, len(loops), caught, missing, no_yarn, ends_inside)

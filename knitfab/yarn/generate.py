@@ -20,10 +20,10 @@ right one, y from the bottom course edge to the top one), front = outside:
   closes over the legs. So the legs pass under the head and the row's yarn
   passes over its lower sides: the new loop is pulled through the old one.
 
-An increase knits into the loop below and then makes a second loop beside
-it (a yarn-over, held by the row's yarn); a decrease passes its left leg
-through the left loop below and its right leg through the right one, so both
-are caught. A row-end quad joins its two wale edges (the row turns to the
+An increase pulls one loop with two heads through the loop below (its
+legs pass through the old loop; between the heads the yarn dips behind, just
+above the old crown); a decrease passes its left leg through the left loop
+below and its right leg through the right one, so both are caught. A row-end quad joins its two wale edges (the row turns to the
 next one) and passes the loop from below straight through to its top edge.
 
 Yarn parts meet exactly at face edges: each edge's crossing points are
@@ -48,7 +48,7 @@ import numpy as np
 from knitfab.errors import StageError
 from knitfab.knitmesh import Role, Stitch, StitchMesh
 from knitfab.topology import edge_topology, halfedge_twins
-from knitfab.yarn.curves import catmull_rom, resample
+from knitfab.yarn.curves import arc_lengths, catmull_rom, resample
 
 _W, _B, _T = int(Role.WALE), int(Role.BOTTOM), int(Role.TOP)
 _KNIT, _INC, _DEC, _END = (int(s) for s in (Stitch.KNIT, Stitch.INCREASE, Stitch.DECREASE, Stitch.ROW_END))
@@ -110,12 +110,16 @@ class YarnModel:
         Yarn diameter in mm.
     stats : dict
         Counts and seconds.
+    provenance : Provenance or None
+        Where each stitch's parts lie along the curves (for the topology
+        check); None for curves read from a file.
     """
 
     curves: list
     closed: np.ndarray
     diameter: float
     stats: dict = field(default_factory=dict)
+    provenance: "Provenance | None" = None
 
     @property
     def n_curves(self) -> int:
@@ -124,6 +128,34 @@ class YarnModel:
     @property
     def n_points(self) -> int:
         return int(sum(len(c) for c in self.curves))
+
+
+@dataclass(frozen=True, eq=False)
+class Provenance:
+    """Where the parts of each stitch lie along the yarn curves, as arc lengths.
+
+    Arc lengths are measured along the curves as built (before resampling);
+    ``lengths`` holds each curve's total, so they can be scaled to the
+    resampled curves.
+
+    Attributes
+    ----------
+    loops : (k, 4) float
+        Per loop received through a bottom edge: curve, arc length where it
+        crosses that edge going up, where it crosses it coming back, and the
+        face that receives it.
+    own : (m, 3) float
+        Per face: curve, first and last arc length of the face's own yarn
+        (from its entry wale crossing to its exit).
+    lengths : (n,) float
+    stitch : (m,) int8
+        Stitch type of each face.
+    """
+
+    loops: np.ndarray
+    own: np.ndarray
+    lengths: np.ndarray
+    stitch: np.ndarray
 
 
 # ---------------------------------------------------------------- reference polygons
@@ -372,6 +404,7 @@ class _Builder:
     def __init__(self, mesh: _Mesh):
         self.m = mesh
         self.points: list[np.ndarray] = []
+        self.marks: list = []   # per point: None, ("loop", bottom half-edge) or ("own", face)
         L = mesh.layout
         self.head_sigma = np.array([0.5 - L.head_half_width, 0.5 - 0.7 * L.head_half_width, 0.5,
                                     0.5 + 0.7 * L.head_half_width, 0.5 + L.head_half_width])
@@ -379,9 +412,12 @@ class _Builder:
         self.head_tau = np.array([L.head_widest, mid, L.head_height, mid, L.head_widest])
         self.head_w = np.array([-0.6, 1, 1, 1, -0.6]) * mesh.depth
         self._last = None   # (face, reference point, depth) of the last key point laid out in the face
+        self.own_ranges: list = []   # (face, first key point, last key point) of each face's own yarn
 
-    def add(self, p: np.ndarray) -> None:
-        self.points.extend(np.atleast_2d(p))
+    def add(self, p: np.ndarray, mark=None) -> None:
+        p = np.atleast_2d(p)
+        self.points.extend(p)
+        self.marks.extend([mark] + [None] * (len(p) - 1))
 
     def face_points(self, f: int, xy: np.ndarray, w) -> None:
         xy = np.atleast_2d(xy)
@@ -401,7 +437,9 @@ class _Builder:
         if entry_c is not None:
             self.add(m.wale_crossing(entry_c))
         if stitch == _END:
+            start = len(self.points) - (1 if entry_c is not None else 0)
             self._row_end_turn(f, entry_c, exit_c)
+            self.own_ranges.append((f, start, len(self.points) - 1))
             return
         left_wale = 0
         right_wale = 2 if stitch in (_KNIT, _INC) else 3
@@ -412,23 +450,30 @@ class _Builder:
         sub = _Builder(m)
         # the wale crossings, as reference points, so the legs next to them can aim at them
         left_ref = m.wale_ref(f, left_wale)
-        right_ref = m.wale_ref(f, right_wale)
         sub._last = (f, left_ref, m.depth)
         if stitch == _KNIT:
             sub._pierce(f, 1, left=True)
             sub._up(f, 3, visited)
             sub._pierce(f, 1, left=False)
         elif stitch == _INC:
+            # one loop through the loop below with two heads: down between them to a valley
+            # above the old crown, behind it
             sub._pierce(f, 1, left=True)
             sub._up(f, 4, visited)
-            sub._pierce(f, 1, left=False)
+            ref = m.ref[f]
+            bottom_mid = 0.5 * (ref[1] + ref[2])
+            sub.face_points(f, ref[4] + 0.2 * (bottom_mid - ref[4]), -m.depth)
             sub._up(f, 3, visited)
-            sub.between(f, right_ref, 0.0)
+            sub._pierce(f, 1, left=False)
         else:
             sub._pierce(f, 1, left=True)
             sub._up(f, 4, visited)
             sub._pierce(f, 2, left=False)
-        self.add(np.asarray(sub.points[::-1] if reverse else sub.points))
+        pts, marks = (sub.points[::-1], sub.marks[::-1]) if reverse else (sub.points, sub.marks)
+        start = len(self.points) - (1 if entry_c is not None else 0)
+        self.points.extend(pts)
+        self.marks.extend(marks)
+        self.own_ranges.append((f, start, len(self.points) - 1))
 
     def _pierce(self, f: int, i: int, *, left: bool) -> None:
         """Over the side of the loop from below at canonical bottom edge i and behind it at the neck
@@ -440,8 +485,15 @@ class _Builder:
         if not left:
             sx, ty, w = (1 - sx)[::-1], ty[::-1], w[::-1]
         pts = m.edge_frame(f, i, sx, ty)
-        self.between(f, pts[0], float(w[0]))
-        self.face_points(f, pts, w)
+        ref = m.ref[f]
+        along = ref[(i + 1) % len(ref)] - ref[i]
+        if left:
+            self.face_points(f, pts, w)
+            self._neck = (f, pts[1], along)
+        else:
+            self._rise(f, pts[0], along, self._last[1] if self._last is not None else None)
+            self.face_points(f, pts, w)
+            self._neck = None
 
     def _up(self, f: int, i: int, visited: set) -> None:
         """A leg up to canonical top edge i, the loop head beyond it, the other leg back down."""
@@ -455,12 +507,36 @@ class _Builder:
             self.between(f, inside[0], -m.depth)
             self.face_points(f, inside, -m.depth)
             return
-        self.between(f, legs[0], -m.depth)
+        if self._neck is not None and self._neck[0] == f:
+            self._rise(f, self._neck[1], self._neck[2], legs[0])
+        else:
+            self.between(f, legs[0], -m.depth)
+        self._neck = None
         left, right = m.course_crossings(c)
-        self.add(left)
+        t = int(m.twin[c])
+        self.add(left, ("loop", t))
         self._loop_beyond(c, visited, from_left=True)
-        self.add(right)
+        self.add(right, ("loop", t))
         self._last = (f, legs[1], -m.depth)
+
+    _neck = None
+
+    def _rise(self, f: int, neck: np.ndarray, along: np.ndarray, top) -> None:
+        """The leg's point between a neck and a top-edge crossing. The leg rises nearly straight from
+        the neck past the sides of the loop below (to a little under its crown, where that loop is in
+        front) and only then leans towards its crossing, however far to the side that is (in an
+        increase, half a stitch)."""
+        if top is None:
+            return
+        L = self.m.layout
+        length = float(np.linalg.norm(along))
+        e = along / max(length, 1e-300)
+        n = np.array([-e[1], e[0]])
+        delta = top - neck
+        side, up = float(delta @ e), float(delta @ n)
+        rise = min(max(0.5 * up, (0.6 * L.head_height / 0.662 - L.neck_height) * length), 0.8 * up)
+        point = neck + np.clip(side, -0.12 * length, 0.12 * length) * e + rise * n
+        self.face_points(f, point, -self.m.depth)
 
     def _loop_target(self, c: int):
         """The half-edge across top half-edge c that takes the loop (a bottom edge), or None."""
@@ -514,9 +590,10 @@ class _Builder:
                              0.7 * second_t + 0.3 * centre])
             self.face_points(g, turn, -m.depth)
         else:
-            self.add(p_left if up_left else p_right)
+            t = int(m.twin[c_top])
+            self.add(p_left if up_left else p_right, ("loop", t))
             self._loop_beyond(c_top, visited, from_left=up_left)
-            self.add(p_right if up_left else p_left)
+            self.add(p_right if up_left else p_left, ("loop", t))
         self.face_points(g, _arc(C, second_t, second_b), -m.depth)
 
     def _row_end_turn(self, f: int, entry_c: int | None, exit_c: int | None) -> None:
@@ -568,6 +645,10 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     curves, closed = [], []
     visited: set = set()
     twin = m.twin
+    loops: list = []
+    own = np.full((sm.n_faces, 3), np.nan)
+    lengths: list = []
+    ends_inside = 0
     for faces in sm.yarns():
         b = _Builder(m)
         n = len(faces)
@@ -589,18 +670,36 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
             if exit_ is None and not cyclic:
                 exit_ = _boundary_wale(m, f, exclude=entry)
             b.own(f, entry, exit_, visited)
-        if not cyclic and exit_ is not None:
-            b.add(m.wale_crossing(exit_))
+        if not cyclic:
+            if exit_ is not None:
+                b.add(m.wale_crossing(exit_))
+            ends_inside += int(_boundary_wale(m, faces[0], exclude=None) is None) + \
+                int(_boundary_wale(m, faces[-1], exclude=None) is None)
         key = np.asarray(b.points)
         dense = catmull_rom(key, cyclic, samples=8, alpha=0.5)
+        s_dense = arc_lengths(dense, cyclic)
+        s_key = s_dense[8 * np.arange(len(key))]
+        yi = len(curves)
+        ends: dict = {}
+        for k, mark in enumerate(b.marks):
+            if mark is not None and mark[0] == "loop":
+                ends.setdefault(mark[1], []).append(s_key[k])
+        for t, ss in ends.items():
+            g = int(m.corner_face[t])
+            loops.append((yi, min(ss), max(ss), g))
+        for f, a, z in b.own_ranges:
+            own[f] = (yi, s_key[a], s_key[z])
+        lengths.append(s_dense[-1])
         curves.append(resample(dense, cyclic, spacing))
         closed.append(cyclic)
     del twin
     closed = np.asarray(closed, dtype=bool)
     stats = {"curves": len(curves), "closed": int(closed.sum()), "open": int((~closed).sum()),
-             "control_points": int(sum(len(c) for c in curves)), "diameter": diameter,
-             "seconds": round(time.perf_counter() - t0, 3)}
-    return YarnModel(curves, closed, diameter, stats)
+             "control_points": int(sum(len(c) for c in curves)), "ends_inside": ends_inside,
+             "diameter": diameter, "seconds": round(time.perf_counter() - t0, 3)}
+    provenance = Provenance(np.asarray(loops, dtype=np.float64).reshape(-1, 4), own,
+                            np.asarray(lengths, dtype=np.float64), sm.stitch.copy())
+    return YarnModel(curves, closed, diameter, stats, provenance)
 
 
 def _shared_wale(m: _Mesh, f: int, g: int, required: bool = True):

@@ -42,6 +42,44 @@ def knit_grid(n_wide: int, n_high: int, *, closed_rows: bool = False, size: floa
                       np.zeros(m), np.arange(0, m + 1, n_wide), np.arange(m))
 
 
+def fan(n0: int = 8, rows: int = 4, kind: str = "inc") -> StitchMesh:
+    """Flat rows on concentric arcs, one stitch wide per unit; each row has one increase in the middle
+    (``kind="inc"``: rows grow outward) or one decrease (``"dec"``: rows shrink outward)."""
+    counts = [n0 + j for j in range(rows + 1)] if kind == "inc" else [n0 + rows - j for j in range(rows + 1)]
+    theta = 1.0
+    V, ids = [], []
+    for j in range(rows + 1):
+        n = counts[j]
+        row = []
+        for i in range(n + 1):
+            a = theta * i / n - theta / 2
+            row.append(len(V))
+            V.append([counts[j] / theta * np.sin(a), counts[j] / theta * np.cos(a), 0.0])
+        ids.append(row)
+    faces, roles, stitch, per_row = [], [], [], []
+    for j in range(rows):
+        bot, top = ids[j], ids[j + 1]
+        m = min(counts[j], counts[j + 1])
+        k = max(counts[j], counts[j + 1]) // 2
+        for i in range(m):
+            if i < k:
+                faces.append([top[i], bot[i], bot[i + 1], top[i + 1]]); roles.append([W, B, W, T]); stitch.append(0)
+            elif i == k and kind == "inc":
+                faces.append([top[i], bot[i], bot[i + 1], top[i + 2], top[i + 1]])
+                roles.append([W, B, W, T, T]); stitch.append(1)
+            elif i == k:
+                faces.append([top[i], bot[i], bot[i + 1], bot[i + 2], top[i + 1]])
+                roles.append([W, B, B, W, T]); stitch.append(2)
+            elif kind == "inc":
+                faces.append([top[i + 1], bot[i], bot[i + 1], top[i + 2]]); roles.append([W, B, W, T]); stitch.append(0)
+            else:
+                faces.append([top[i], bot[i + 1], bot[i + 2], top[i + 1]]); roles.append([W, B, W, T]); stitch.append(0)
+        per_row.append(m)
+    off = np.r_[0, np.cumsum([len(f) for f in faces])]
+    return StitchMesh(np.array(V), off, np.concatenate(faces), np.concatenate(roles), np.array(stitch),
+                      np.r_[0, np.cumsum(per_row)], np.arange(len(faces)))
+
+
 # ---------------------------------------------------------------- files
 
 def test_bcc_round_trip():
@@ -208,6 +246,9 @@ def test_yarns_on_a_remeshed_sphere_follow_the_stitch_mesh():
     stitch = float(np.median(np.linalg.norm(sm.vertices[edges[:, 1]] - sm.vertices[edges[:, 0]], axis=1)))
     y = generate_yarns(sm, D * stitch)
     assert y.n_curves == sm.n_yarns and y.closed.all()   # a closed surface: every row closes
+    from knitfab.yarn.check import check_topology
+    top = check_topology(y)
+    assert top.ok, top.summary()
     assert all(np.all(np.isfinite(c)) and len(c) >= 3 for c in y.curves)
     # every curve stays within a stitch of the surface it was built on
     from scipy.spatial import cKDTree
@@ -217,3 +258,63 @@ def test_yarns_on_a_remeshed_sphere_follow_the_stitch_mesh():
     # about half a diameter between control points
     gaps = np.concatenate([np.linalg.norm(np.diff(np.r_[c, c[:1]], axis=0), axis=1) for c in y.curves])
     assert np.median(gaps) == pytest.approx(0.5 * D * stitch, rel=0.1)
+
+
+def test_topology_check_passes_on_knits_and_fails_without_interlock():
+    from dataclasses import replace
+
+    from knitfab.yarn.check import check_topology
+
+    y = generate_yarns(knit_grid(5, 4), D)
+    top = check_topology(y)
+    # rows 1..3 receive 5 loops each
+    assert top.ok and top.loops == 15 and top.caught == 15
+    # flatten the depth: nothing passes through anything any more
+    flat = replace(y, curves=[np.c_[c[:, :2], np.zeros(len(c))] for c in y.curves])
+    bad = check_topology(flat)
+    assert not bad.ok and bad.caught == 0 and "not caught" in bad.summary()
+
+
+def test_topology_on_fans_with_increases_and_decreases():
+    from knitfab.yarn.check import check_topology
+
+    from knitfab.stitchmesh.validate import validate_stitchmesh
+
+    for sm in (fan(kind="inc"), fan(kind="dec")):
+        assert validate_stitchmesh(sm).ok
+        top = check_topology(generate_yarns(sm, D))
+        assert top.ok, top.summary()
+
+
+# ---------------------------------------------------------------- mesh-based relaxation
+
+def test_relaxation_evens_out_a_jittered_knit_and_stays_on_the_surface():
+    from dataclasses import replace
+
+    from knitfab.mesh import TriMesh
+    from knitfab.stitchmesh.validate import validate_stitchmesh
+    from knitfab.yarn.relax import edge_length_stats, relax_stitch_mesh
+
+    sm = knit_grid(8, 8)
+    rng = np.random.default_rng(5)
+    jitter = rng.uniform(-0.2, 0.2, size=sm.vertices.shape) * [1, 1, 0]
+    inner = (sm.vertices[:, 0] > 0) & (sm.vertices[:, 0] < 8) & (sm.vertices[:, 1] > 0) & (sm.vertices[:, 1] < 8)
+    jittered = replace(sm, vertices=sm.vertices + jitter * inner[:, None])
+    plane = TriMesh(np.array([[0.0, 0, 0], [8, 0, 0], [8, 8, 0], [0, 8, 0]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    relaxed, stats = relax_stitch_mesh(jittered, plane)
+    assert stats["after"]["cv"] < 0.6 * stats["before"]["cv"]
+    assert np.allclose(relaxed.vertices[:, 2], 0.0)
+    assert validate_stitchmesh(relaxed).ok
+    assert np.array_equal(relaxed.face_vertices, sm.face_vertices) and np.array_equal(relaxed.yarn_faces, sm.yarn_faces)
+    # the rim stays on the rim of the surface it is given (here the stitch mesh itself)
+    rim, _ = relax_stitch_mesh(jittered)
+    assert sum(edge_length_stats(rim)["histogram"]["counts"]) == edge_length_stats(rim)["edges"]
+
+
+def test_relaxation_keeps_a_regular_knit():
+    from knitfab.yarn.relax import relax_stitch_mesh
+
+    sm = knit_grid(6, 6)
+    relaxed, stats = relax_stitch_mesh(sm)
+    np.testing.assert_allclose(relaxed.vertices, sm.vertices, atol=1e-9)
+    assert stats["after"]["cv"] == pytest.approx(0.0, abs=1e-9) and stats["reverted"] == 0

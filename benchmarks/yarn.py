@@ -1,0 +1,145 @@
+"""Benchmark of the yarn curves (issue 4): mesh relaxation, generation, clearance, topology.
+
+Runs ``knit --until stitchmesh`` in-process on the models of the stitch-mesh
+benchmark at about 1,000 remesh faces, then the library's mesh-based
+relaxation (``knitfab.yarn.relax_stitch_mesh``), yarn generation
+(``generate_yarns``), the clearance measurement and the topology check, and
+prints per model: stitches, yarn curves (closed / open), control points,
+stitch edge-length coefficient of variation before / after the relaxation,
+the smallest distance between non-neighbouring yarn parts / yarn diameter,
+the share of yarn length under 0.9 diameters, loops caught / received, and
+seconds for the relaxation and the generation. Writes the rows as JSON to
+benchmarks/results/.
+
+The yarn diameter is the default printer profile's ratio to the stitch
+size: 2.0 / 9.6 of the mean stitch edge.
+
+Usage::
+
+    python benchmarks/yarn.py [--models DIR] [--only NAME[,NAME]] [--faces 1000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from remesh import DEFAULT_MODELS, STITCHES_PER_FACE, select_models  # noqa: E402
+
+COLUMNS = [  # header, width, key, format
+    ("model", 20, "model", "s"), ("stitches", 8, "stitches", "d"), ("curves", 6, "curves", "d"),
+    ("closed", 6, "closed", "d"), ("open", 5, "open", "d"), ("points", 8, "control_points", "d"),
+    ("cv<", 6, "cv_before", ".3f"), ("cv>", 6, "cv_after", ".3f"), ("min/d", 6, "min_over_d", ".3f"),
+    ("<0.9d%", 7, "percent_below", ".2f"), ("caught", 7, "caught", "d"), ("loops", 6, "loops", "d"),
+    ("topo", 5, "topology_ok", "b"), ("t rlx", 6, "t_relax", ".2f"), ("t gen", 6, "t_generate", ".2f"),
+]
+#: yarn diameter / stitch width of the default profile (fdm-pla: 2.0 mm, stitch 4 x (2.0 + 0.4))
+DIAMETER_PER_STITCH = 2.0 / 9.6
+
+
+def run_one(model: dict, target_faces: int, out: Path) -> dict:
+    from knitfab.yarn import generate_yarns, min_separation
+    from knitfab.yarn.check import check_topology
+    from knitfab.yarn.relax import relax_stitch_mesh
+    from pipeline.config import RunConfig
+    from pipeline.loading import load_mesh
+    from pipeline.runner import run
+
+    row = {"model": model["name"], "target_faces": target_faces}
+    config = RunConfig(input_path=model["path"], output_dir=out, until="stitchmesh",
+                       stitches=STITCHES_PER_FACE * target_faces)
+    try:
+        from knitfab.stitchmesh import stitchmesh_from_json
+
+        run(config)
+        sm = stitchmesh_from_json(out / "stitchmesh.json")
+        surface = load_mesh(model["path"]).mesh
+        t = time.perf_counter()
+        relaxed, rstats = relax_stitch_mesh(sm, surface)
+        t_relax = time.perf_counter() - t
+        d = DIAMETER_PER_STITCH * rstats["after"]["mean"]
+        t = time.perf_counter()
+        yarn = generate_yarns(relaxed, d)
+        t_gen = time.perf_counter() - t
+        sep = min_separation(yarn.curves, yarn.closed, d)
+        top = check_topology(yarn)
+    except Exception as exc:  # a failed model is a row, not the end of the benchmark
+        row["error"] = f"{type(exc).__name__}: {exc}"
+        return row
+    row.update({
+        "stitches": sm.n_faces, "curves": yarn.n_curves, "closed": yarn.stats["closed"],
+        "open": yarn.stats["open"], "control_points": yarn.n_points, "diameter": d,
+        "cv_before": rstats["before"]["cv"], "cv_after": rstats["after"]["cv"],
+        "histogram_before": rstats["before"]["histogram"]["counts"],
+        "histogram_after": rstats["after"]["histogram"]["counts"],
+        "min_over_d": min(sep.ratio, 9.999), "percent_below": 100 * sep.fraction_below,
+        "loops": top.loops, "caught": top.caught, "topology_ok": top.ok, "topology": top.summary(),
+        "t_relax": t_relax, "t_generate": t_gen,
+    })
+    return row
+
+
+def _cell(row, key, fmt):
+    value = row.get(key)
+    if value is None:
+        return "-"
+    if fmt == "b":
+        return "yes" if value else "NO"
+    return format(value, fmt)
+
+
+def format_table(rows: list[dict]) -> str:
+    lines = [" ".join(h.rjust(w) if i else h.ljust(w) for i, (h, w, _, _) in enumerate(COLUMNS))]
+    for row in rows:
+        if "error" in row:
+            lines.append(f"{row['model']:<20} error: {row['error']}")
+            continue
+        lines.append(" ".join(_cell(row, k, f).rjust(w) if i else _cell(row, k, f).ljust(w)
+                              for i, (_, w, k, f) in enumerate(COLUMNS)))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--models", type=Path, default=DEFAULT_MODELS)
+    parser.add_argument("--only", help="comma-separated model names")
+    parser.add_argument("--faces", type=int, default=1000, help="target remesh faces (default: %(default)s)")
+    args = parser.parse_args(argv)
+    only = set(args.only.split(",")) if args.only else None
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for model in select_models(args.models, only):
+            row = run_one(model, args.faces, Path(tmp) / model["name"])
+            rows.append(row)
+            print(format_table([row]).splitlines()[-1], flush=True)
+    print()
+    print(format_table(rows))
+    ok = [r for r in rows if "error" not in r]
+    summary = {"runs": len(rows), "failed": len(rows) - len(ok),
+               "topology_ok": sum(1 for r in ok if r["topology_ok"]),
+               "min_over_d": min((r["min_over_d"] for r in ok), default=None),
+               "clearance_ok": sum(1 for r in ok if r["min_over_d"] >= 0.9),
+               "relaxation_lowers_cv": sum(1 for r in ok if r["cv_after"] < r["cv_before"])}
+    print(f"\n{summary['runs']} models, {summary['failed']} failed, topology passes on {summary['topology_ok']}, "
+          f"clearance >= 0.9 d on {summary['clearance_ok']}, relaxation lowers the CV on "
+          f"{summary['relaxation_lowers_cv']}")
+    results = REPO / "benchmarks" / "results"
+    results.mkdir(parents=True, exist_ok=True)
+    path = results / f"yarn-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    path.write_text(json.dumps({"rows": rows, "summary": summary}, indent=1, default=float))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,189 @@
+"""Mesh-based relaxation of a stitch mesh (paper, Section 8; Yuksel et al. 2012).
+
+The stitch mesh comes out of the subdivision with stitches of uneven size
+and shape: the topological operations of the labelling stretch faces near
+singularities. Before the yarns are laid out, every vertex moves so that
+every face comes closer to the shape of its stitch type at the common stitch
+size, while staying on the input surface:
+
+- each face's *target shape* (a unit square for knit and row-end quads; a
+  trapezoid with one unit bottom and two unit tops for an increase, the
+  reverse for a decrease) is scaled to the mean edge length and fitted to
+  the face's corners by the best rotation and translation (Kabsch, batched);
+- each vertex moves part of the way towards the mean of the positions its
+  faces' fitted shapes give it (a shape-matching, or projective-dynamics,
+  step);
+- it is then projected back onto the surface (open-boundary vertices onto
+  the boundary).
+
+A step that would fold a face (turn its normal against the surface's) is
+taken back for the vertices of that face.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from knitfab.geometry import SurfaceProjector
+from knitfab.knitmesh import Stitch, StitchMesh
+from knitfab.mesh import TriMesh
+
+_TARGETS = {
+    # corner positions of each stitch type in canonical role order (see knitfab.yarn.generate)
+    int(Stitch.KNIT): np.array([[0, 1], [0, 0], [1, 0], [1, 1]], dtype=np.float64),
+    int(Stitch.INCREASE): np.array([[-0.5, 1], [0, 0], [1, 0], [1.5, 1], [0.5, 1]], dtype=np.float64),
+    int(Stitch.DECREASE): np.array([[0, 1], [-0.5, 0], [0.5, 0], [1.5, 0], [1, 1]], dtype=np.float64),
+    int(Stitch.ROW_END): np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float64),
+}
+
+
+@dataclass(frozen=True)
+class RelaxOptions:
+    """Options of :func:`relax_stitch_mesh`.
+
+    Attributes
+    ----------
+    iterations : int
+        Shape-matching steps (0: no relaxation).
+    step : float
+        Fraction of the way each vertex moves towards its goal per step.
+    """
+
+    iterations: int = 30
+    step: float = 0.5
+
+
+def edge_length_stats(sm: StitchMesh, bins: int = 20) -> dict:
+    """Edge lengths of a stitch mesh: mean, coefficient of variation and a histogram.
+
+    The histogram has ``bins`` bins over [0, 2] x the mean length (longer
+    edges fall in the last bin).
+    """
+    he = sm.mesh().halfedges().astype(np.int64)
+    lo, hi = np.minimum(he[:, 0], he[:, 1]), np.maximum(he[:, 0], he[:, 1])
+    key = np.unique(lo * len(sm.vertices) + hi)
+    a, b = key // len(sm.vertices), key % len(sm.vertices)
+    length = np.linalg.norm(sm.vertices[a] - sm.vertices[b], axis=1)
+    mean = float(length.mean())
+    counts, _ = np.histogram(np.minimum(length / mean, 2.0 - 1e-9), bins=bins, range=(0.0, 2.0))
+    return {"edges": int(len(length)), "mean": mean, "cv": float(length.std() / mean),
+            "min": float(length.min()), "max": float(length.max()),
+            "histogram": {"bin_edges_over_mean": np.linspace(0, 2, bins + 1).round(3).tolist(),
+                          "counts": counts.tolist()}}
+
+
+def _canonical_corners(sm: StitchMesh) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """Per stitch type: (type, faces (k,), corner vertex ids (k, n) in canonical role order)."""
+    from knitfab.yarn.generate import _canonical_rotation
+
+    off = sm.face_offsets.astype(np.int64)
+    fv = sm.face_vertices.astype(np.int64)
+    roles = sm.halfedge_role.tolist()
+    groups: dict = {}
+    for f in range(sm.n_faces):
+        a, b = off[f], off[f + 1]
+        r = _canonical_rotation(roles[a:b], int(sm.stitch[f]))
+        n = b - a
+        groups.setdefault(int(sm.stitch[f]), ([], []))
+        groups[int(sm.stitch[f])][0].append(f)
+        groups[int(sm.stitch[f])][1].append([fv[a + (r + i) % n] for i in range(n)])
+    return [(k, np.asarray(fs), np.asarray(cs, dtype=np.int64)) for k, (fs, cs) in sorted(groups.items())]
+
+
+def _fit(points: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Best rotation + translation of the planar ``target`` (n, 2) onto each row of points (k, n, 3)."""
+    k, n, _ = points.shape
+    t3 = np.c_[target, np.zeros(n)]
+    t3 = t3 - t3.mean(axis=0)
+    centre = points.mean(axis=1, keepdims=True)
+    x = points - centre
+    h = np.einsum("ni,knj->kij", t3, x)            # cross-covariance target -> points
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(np.einsum("kij,kjl->kil", u, vt)))
+    fix = np.ones((k, 3))
+    fix[:, 2] = d
+    r = np.einsum("kij,kj,kjl->kil", u, fix, vt)   # rotation taking target coordinates to the face
+    return centre + np.einsum("ni,kij->knj", t3, r)
+
+
+def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: RelaxOptions | None = None):
+    """Even out stitch sizes and shapes on the surface.
+
+    Parameters
+    ----------
+    sm : StitchMesh
+    surface : TriMesh, optional
+        The surface to stay on (the model); default the stitch mesh itself,
+        triangulated, as it is before relaxation.
+    options : RelaxOptions, optional
+
+    Returns
+    -------
+    relaxed : StitchMesh
+        The same faces, roles and yarns; new vertex positions.
+    stats : dict
+        ``before`` and ``after`` (:func:`edge_length_stats`), ``iterations``,
+        ``reverted`` (vertex moves taken back to avoid a fold), ``seconds``.
+    """
+    options = options or RelaxOptions()
+    t0 = time.perf_counter()
+    before = edge_length_stats(sm)
+    if surface is None:
+        surface = sm.mesh().triangulate()
+    projector = SurfaceProjector(surface)
+    V = sm.vertices.copy()
+    V, hint = projector.project(V)
+    groups = _canonical_corners(sm)
+    length = before["mean"]
+    n = len(V)
+    off = sm.face_offsets.astype(np.int64)
+    fv = sm.face_vertices.astype(np.int64)
+    corner_face = np.repeat(np.arange(sm.n_faces), np.diff(off))
+    nxt = np.arange(len(fv)) + 1
+    nxt[off[1:] - 1] = off[:-1]
+    # boundary vertices: on a half-edge without a twin
+    he = np.stack([fv, fv[nxt]], axis=1)
+    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    on_boundary = np.zeros(n, dtype=bool)
+    on_boundary[he[cnt[inv] == 1].ravel()] = True
+    inner = np.flatnonzero(~on_boundary)
+    rim = np.flatnonzero(on_boundary)
+    rim_hint = None
+    reverted = 0
+    for _ in range(options.iterations):
+        goal = np.zeros_like(V)
+        weight = np.zeros(n)
+        for kind, _faces, corners in groups:
+            fitted = _fit(V[corners], _TARGETS[kind] * length)
+            np.add.at(goal, corners.ravel(), fitted.reshape(-1, 3))
+            np.add.at(weight, corners.ravel(), 1.0)
+        moved = V + options.step * (goal / np.maximum(weight, 1)[:, None] - V)
+        new = V.copy()
+        new[inner], hint_inner = projector.project(moved[inner], hint[inner])
+        hint[inner] = hint_inner
+        if len(rim):
+            new[rim], rim_hint = projector.project_boundary(moved[rim], rim_hint)
+        # take back the moves around faces that would fold
+        normal_old = _face_normals(V, fv, nxt, corner_face, sm.n_faces)
+        normal_new = _face_normals(new, fv, nxt, corner_face, sm.n_faces)
+        folded = np.einsum("ij,ij->i", normal_old, normal_new) <= 0
+        if folded.any():
+            back = np.unique(fv[np.isin(corner_face, np.flatnonzero(folded))])
+            new[back] = V[back]
+            reverted += len(back)
+        V = new
+    relaxed = replace(sm, vertices=V)
+    stats = {"before": before, "after": edge_length_stats(relaxed), "iterations": options.iterations,
+             "reverted": reverted, "seconds": round(time.perf_counter() - t0, 3)}
+    return relaxed, stats
+
+
+def _face_normals(V, fv, nxt, corner_face, m) -> np.ndarray:
+    cross = np.cross(V[fv], V[fv[nxt]])
+    out = np.zeros((m, 3))
+    np.add.at(out, corner_face, cross)
+    return out
