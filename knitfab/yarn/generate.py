@@ -209,7 +209,14 @@ def _mean_value_weights(poly: np.ndarray, x: np.ndarray) -> np.ndarray:
         w[k] = 0.0
         w[k, i] = 1 - t
         w[k, j] = t
-    return w / w.sum(axis=1, keepdims=True)
+    total = w.sum(axis=1, keepdims=True)
+    # far outside a non-convex polygon the weights can cancel: fall back to inverse distances there
+    bad = ~np.isfinite(total[:, 0]) | (np.abs(total[:, 0]) < 1e-9) | ~np.all(np.isfinite(w), axis=1)
+    if bad.any():
+        inv = 1.0 / np.maximum(r[bad], 1e-12) ** 2
+        w[bad] = inv
+        total[bad] = inv.sum(axis=1, keepdims=True)
+    return w / total
 
 
 def _bilinear_weights(square: np.ndarray, x: np.ndarray) -> np.ndarray:

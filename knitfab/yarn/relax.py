@@ -13,8 +13,10 @@ size, while staying on the input surface:
 - each vertex moves part of the way towards the mean of the positions its
   faces' fitted shapes give it (a shape-matching, or projective-dynamics,
   step);
-- it is then projected back onto the surface (open-boundary vertices onto
-  the boundary).
+- it is then projected back onto the surface, exactly (open3d's
+  ``RaycastingScene``, a BVH; the walking projector of the remesher only
+  searches next to the nearest vertex, which misses on coarse CAD meshes
+  with long triangles), open-boundary vertices onto the boundary.
 
 A step that would fold a face (turn its normal against the surface's) is
 taken back for the vertices of that face.
@@ -109,6 +111,22 @@ def _fit(points: np.ndarray, target: np.ndarray) -> np.ndarray:
     return centre + np.einsum("ni,kij->knj", t3, r)
 
 
+class _Closest:
+    """Exact closest points on a triangle surface (open3d's BVH)."""
+
+    def __init__(self, surface: TriMesh):
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(surface.vertices, dtype=np.float32)),
+                                 o3d.core.Tensor(np.ascontiguousarray(surface.faces, dtype=np.uint32)))
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        q = self._o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
+        return self.scene.compute_closest_points(q)["points"].numpy().astype(np.float64)
+
+
 def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: RelaxOptions | None = None):
     """Even out stitch sizes and shapes on the surface.
 
@@ -134,8 +152,8 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     if surface is None:
         surface = sm.mesh().triangulate()
     projector = SurfaceProjector(surface)
+    closest = _Closest(surface)
     V = sm.vertices.copy()
-    V, hint = projector.project(V)
     groups = _canonical_corners(sm)
     length = before["mean"]
     n = len(V)
@@ -152,6 +170,7 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     on_boundary[he[cnt[inv] == 1].ravel()] = True
     inner = np.flatnonzero(~on_boundary)
     rim = np.flatnonzero(on_boundary)
+    V[inner] = closest.project(V[inner])
     rim_hint = None
     reverted = 0
     for _ in range(options.iterations):
@@ -163,8 +182,7 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
             np.add.at(weight, corners.ravel(), 1.0)
         moved = V + options.step * (goal / np.maximum(weight, 1)[:, None] - V)
         new = V.copy()
-        new[inner], hint_inner = projector.project(moved[inner], hint[inner])
-        hint[inner] = hint_inner
+        new[inner] = closest.project(moved[inner])
         if len(rim):
             new[rim], rim_hint = projector.project_boundary(moved[rim], rim_hint)
         # take back the moves around faces that would fold
