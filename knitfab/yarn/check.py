@@ -247,7 +247,7 @@ def check_topology(model) -> Topology:
     row_end = 3
     loops = [tuple(x) for x in prov.loops.tolist() if prov.stitch[int(x[3])] != row_end]
     caught, missing = 0, []
-    for yarn, s0, s1, face in loops:
+    for yarn, s0, s1, face, _corner in loops:
         p, s = refined[int(yarn)]
         head = _sub_curve(p, s, s0, s1)
         oy, o0, o1 = prov.own[int(face)]

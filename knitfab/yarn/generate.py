@@ -140,13 +140,13 @@ class Provenance:
 
     Attributes
     ----------
-    loops : (k, 4) float
+    loops : (k, 5) float
         Per loop received through a bottom edge: curve, arc length where it
-        crosses that edge going up, where it crosses it coming back, and the
-        face that receives it.
+        crosses that edge going up, where it crosses it coming back, the
+        face that receives it and its bottom half-edge (corner).
     own : (m, 3) float
         Per face: curve, first and last arc length of the face's own yarn
-        (from its entry wale crossing to its exit).
+        (from its entry wale crossing to its exit wale crossing).
     lengths : (n,) float
     stitch : (m,) int8
         Stitch type of each face.
@@ -186,10 +186,11 @@ def _canonical_rotation(roles: list[int], stitch: int) -> int:
 
 
 def _mean_value_weights(poly: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """(k, n) mean value coordinates of points x (k, 2) in a convex polygon (n, 2)."""
-    d = poly[None, :, :] - x[:, None, :]
+    """(k, n) mean value coordinates of points x (k, 2) in a polygon (n, 2), or each in its own (k, n, 2)."""
+    poly = poly if poly.ndim == 3 else poly[None]
+    d = poly - x[:, None, :]
     r = np.linalg.norm(d, axis=2)
-    n = len(poly)
+    n = poly.shape[1]
     nxt = np.roll(np.arange(n), -1)
     cross = d[:, :, 0] * d[:, nxt, 1] - d[:, :, 1] * d[:, nxt, 0]
     dot = np.einsum("kij,kij->ki", d, d[:, nxt])
@@ -219,10 +220,10 @@ def _mean_value_weights(poly: np.ndarray, x: np.ndarray) -> np.ndarray:
     return w / total
 
 
-def _bilinear_weights(square: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """(k, 4) bilinear weights of points x (k, 2) in a unit square given by its 4 corners."""
-    return np.clip(1 - np.abs(x[:, None, 0] - square[None, :, 0]), 0, None) * \
-        np.clip(1 - np.abs(x[:, None, 1] - square[None, :, 1]), 0, None)
+def _bilinear_rows(squares: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(k, 4) bilinear weights of points x (k, 2), each in its own unit square (k, 4, 2)."""
+    return np.clip(1 - np.abs(x[:, None, 0] - squares[:, :, 0]), 0, None) * \
+        np.clip(1 - np.abs(x[:, None, 1] - squares[:, :, 1]), 0, None)
 
 
 # ---------------------------------------------------------------- the mesh, prepared
@@ -264,6 +265,12 @@ class _Mesh:
                 # reference is the face itself, flattened, so the map is close to an isometry
                 self.ref[f] = _flattened(self.V[[fv[self.corner(f, i)] for i in range(b - a)]])
         self._wale_bottom = self._wale_bottom_ends()
+        self.canon = np.full((m, 5), -1, dtype=np.int64)
+        self.ref_array = np.zeros((m, 5, 2))
+        for f in range(m):
+            n = int(off[f + 1] - off[f])
+            self.canon[f, :n] = [fv[self.corner(f, i)] for i in range(n)]
+            self.ref_array[f, :n] = self.ref[f]
 
     # corners in canonical order: canonical corner i of face f is corner rot + i
     def corner(self, f: int, i: int) -> int:
@@ -277,16 +284,30 @@ class _Mesh:
     def size(self, f: int) -> int:
         return int(self.off[f + 1] - self.off[f])
 
-    def to_3d(self, f: int, xy: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """3D points of reference points ``xy`` (k, 2) at depths ``w`` (k,) in face f."""
-        ref = self.ref[f]
-        n = len(ref)
-        corners = [self.fv[self.corner(f, i)] for i in range(n)]
-        lam = _bilinear_weights(ref, xy) if n == 4 else _mean_value_weights(ref, xy)
-        p = lam @ self.V[corners]
-        nrm = lam @ self.normals[corners]
+    def resolve(self, rows: np.ndarray) -> np.ndarray:
+        """3D points of builder rows (face, a, b, c): face -1 holds a 3D point, a face index holds a
+        reference point (a, b) of that face at depth c. Vectorised over all rows."""
+        out = rows[:, 1:4].copy()
+        ref = rows[:, 0] >= 0
+        if not ref.any():
+            return out
+        idx = np.flatnonzero(ref)
+        f = rows[idx, 0].astype(np.int64)
+        xy, w = rows[idx, 1:3], rows[idx, 3]
+        size = np.diff(self.off)[f]
+        lam = np.zeros((len(idx), 5))
+        quad = size == 4
+        if quad.any():
+            lam[quad, :4] = _bilinear_rows(self.ref_array[f[quad], :4], xy[quad])
+        if (~quad).any():
+            lam[~quad] = _mean_value_weights(self.ref_array[f[~quad]], xy[~quad])
+        corners = self.canon[f]                           # (k, 5), -1 padded
+        safe = np.maximum(corners, 0)
+        p = np.einsum("kn,knj->kj", lam, self.V[safe])
+        nrm = np.einsum("kn,knj->kj", lam, self.normals[safe])
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
-        return p + w[:, None] * nrm
+        out[idx] = p + w[:, None] * nrm
+        return out
 
     def _wale_bottom_ends(self) -> dict:
         """Undirected wale edge -> its bottom vertex (shared with a bottom edge of a face beside it)."""
@@ -422,14 +443,17 @@ class _Builder:
         self.own_ranges: list = []   # (face, first key point, last key point) of each face's own yarn
 
     def add(self, p: np.ndarray, mark=None) -> None:
+        """3D points (k, 3) or (3,)."""
         p = np.atleast_2d(p)
-        self.points.extend(p)
+        self.points.extend((-1.0, x, y, z) for x, y, z in p.tolist())
         self.marks.extend([mark] + [None] * (len(p) - 1))
 
     def face_points(self, f: int, xy: np.ndarray, w) -> None:
+        """Reference points of face f at depths w; carried into 3D later, all at once (:meth:`_Mesh.resolve`)."""
         xy = np.atleast_2d(xy)
         w = np.broadcast_to(np.asarray(w, dtype=np.float64), (len(xy),))
-        self.add(self.m.to_3d(f, xy, w))
+        self.points.extend((float(f), x, y, d) for (x, y), d in zip(xy.tolist(), w.tolist()))
+        self.marks.extend([None] * len(xy))
         self._last = (f, xy[-1], float(w[-1]))
 
     def between(self, f: int, xy: np.ndarray, w: float) -> None:
@@ -682,7 +706,7 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
                 b.add(m.wale_crossing(exit_))
             ends_inside += int(_boundary_wale(m, faces[0], exclude=None) is None) + \
                 int(_boundary_wale(m, faces[-1], exclude=None) is None)
-        key = np.asarray(b.points)
+        key = m.resolve(np.asarray(b.points, dtype=np.float64))
         dense = catmull_rom(key, cyclic, samples=8, alpha=0.5)
         s_dense = arc_lengths(dense, cyclic)
         s_key = s_dense[8 * np.arange(len(key))]
@@ -693,9 +717,11 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
                 ends.setdefault(mark[1], []).append(s_key[k])
         for t, ss in ends.items():
             g = int(m.corner_face[t])
-            loops.append((yi, min(ss), max(ss), g))
+            loops.append((yi, min(ss), max(ss), g, t))
         for f, a, z in b.own_ranges:
-            own[f] = (yi, s_key[a], s_key[z])
+            # up to the exit crossing (the next face's entry, or around a closed yarn its start)
+            end = s_key[z + 1] if z + 1 < len(key) else (s_dense[-1] if cyclic else s_key[z])
+            own[f] = (yi, s_key[a], end)
         lengths.append(s_dense[-1])
         curves.append(resample(dense, cyclic, spacing))
         closed.append(cyclic)
@@ -704,7 +730,7 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     stats = {"curves": len(curves), "closed": int(closed.sum()), "open": int((~closed).sum()),
              "control_points": int(sum(len(c) for c in curves)), "ends_inside": ends_inside,
              "diameter": diameter, "seconds": round(time.perf_counter() - t0, 3)}
-    provenance = Provenance(np.asarray(loops, dtype=np.float64).reshape(-1, 4), own,
+    provenance = Provenance(np.asarray(loops, dtype=np.float64).reshape(-1, 5), own,
                             np.asarray(lengths, dtype=np.float64), sm.stitch.copy())
     return YarnModel(curves, closed, diameter, stats, provenance)
 
