@@ -237,13 +237,14 @@ def check_topology(model) -> Topology:
     prov = model.provenance
     if prov is None:
         raise ValueError("the topology check needs the yarn model's provenance (a generated model)")
+    samples = 4
     refined = []
-    for c, cl, total in zip(model.curves, model.closed, prov.lengths):
-        p = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=4)
+    for c, cl, spacing in zip(model.curves, model.closed, prov.spacing):
+        p = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
         if cl:
             p = np.concatenate([p, p[:1]])
-        s = arc_lengths(p, False)
-        refined.append((p, s * (total / max(s[-1], 1e-300))))
+        # refined point j is at curve parameter j / samples, i.e. arc length j * spacing / samples
+        refined.append((p, np.arange(len(p)) * (spacing / samples)))
     row_end = 3
     loops = [tuple(x) for x in prov.loops.tolist() if prov.stitch[int(x[3])] != row_end]
     caught, missing = 0, []

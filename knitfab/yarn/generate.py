@@ -134,9 +134,10 @@ class YarnModel:
 class Provenance:
     """Where the parts of each stitch lie along the yarn curves, as arc lengths.
 
-    Arc lengths are measured along the curves as built (before resampling);
-    ``lengths`` holds each curve's total, so they can be scaled to the
-    resampled curves.
+    Arc lengths are measured along the curves as built (before resampling).
+    The resampled control points are evenly spaced in that arc length, so
+    arc length / ``spacing`` is the parameter of a point on the output
+    curve: control point i at parameter i.
 
     Attributes
     ----------
@@ -147,14 +148,15 @@ class Provenance:
     own : (m, 3) float
         Per face: curve, first and last arc length of the face's own yarn
         (from its entry wale crossing to its exit wale crossing).
-    lengths : (n,) float
+    spacing : (n,) float
+        Arc length between consecutive control points of each curve.
     stitch : (m,) int8
         Stitch type of each face.
     """
 
     loops: np.ndarray
     own: np.ndarray
-    lengths: np.ndarray
+    spacing: np.ndarray
     stitch: np.ndarray
 
 
@@ -722,8 +724,10 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
             # up to the exit crossing (the next face's entry, or around a closed yarn its start)
             end = s_key[z + 1] if z + 1 < len(key) else (s_dense[-1] if cyclic else s_key[z])
             own[f] = (yi, s_key[a], end)
-        lengths.append(s_dense[-1])
-        curves.append(resample(dense, cyclic, spacing))
+        curve = resample(dense, cyclic, spacing)
+        # arc length on the built curve -> parameter of the resampled curve (control point index)
+        lengths.append(s_dense[-1] / (len(curve) if cyclic else max(len(curve) - 1, 1)))
+        curves.append(curve)
         closed.append(cyclic)
     del twin
     closed = np.asarray(closed, dtype=bool)
