@@ -1,10 +1,10 @@
 """Benchmark of the yarn curves (issue 4): mesh relaxation, generation, clearance, topology.
 
 Runs ``knit --until stitchmesh`` in-process on the models of the stitch-mesh
-benchmark at about 1,000 remesh faces, then the library's mesh-based
-relaxation (``knitfab.yarn.relax_stitch_mesh``), yarn generation
-(``generate_yarns``), the clearance measurement and the topology check, and
-prints per model: stitches, yarn curves (closed / open), control points,
+benchmark at about 1,000 remesh faces, then the yarn stage's work
+(``knitfab.yarn.stage.yarn_curves``: mesh-based relaxation on the model's
+surface, yarn generation, the clearance measurement and the topology check),
+and prints per model: stitches, yarn curves (closed / open), control points,
 stitch edge-length coefficient of variation before / after the relaxation,
 the smallest distance between non-neighbouring yarn parts / yarn diameter,
 the share of yarn length under 0.9 diameters, loops caught / received, and
@@ -47,9 +47,9 @@ DIAMETER_PER_STITCH = 2.0 / 9.6
 
 
 def run_one(model: dict, target_faces: int, out: Path) -> dict:
-    from knitfab.yarn import generate_yarns, min_separation
-    from knitfab.yarn.check import check_topology
-    from knitfab.yarn.relax import relax_stitch_mesh
+    from knitfab.stitchmesh import stitchmesh_from_json
+    from knitfab.yarn.relax import edge_length_stats
+    from knitfab.yarn.stage import YarnOptions, yarn_curves
     from pipeline.config import RunConfig
     from pipeline.loading import load_mesh
     from pipeline.runner import run
@@ -58,23 +58,29 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
     config = RunConfig(input_path=model["path"], output_dir=out, until="stitchmesh",
                        stitches=STITCHES_PER_FACE * target_faces)
     try:
-        from knitfab.stitchmesh import stitchmesh_from_json
-
         run(config)
         sm = stitchmesh_from_json(out / "stitchmesh.json")
         surface = load_mesh(model["path"]).mesh
-        t = time.perf_counter()
-        relaxed, rstats = relax_stitch_mesh(sm, surface)
-        t_relax = time.perf_counter() - t
-        d = DIAMETER_PER_STITCH * rstats["after"]["mean"]
-        t = time.perf_counter()
-        yarn = generate_yarns(relaxed, d)
-        t_gen = time.perf_counter() - t
-        sep = min_separation(yarn.curves, yarn.closed, d)
-        top = check_topology(yarn)
+        d = DIAMETER_PER_STITCH * edge_length_stats(sm)["mean"]
+        result = yarn_curves(sm, surface, YarnOptions(diameter=d))
     except Exception as exc:  # a failed model is a row, not the end of the benchmark
         row["error"] = f"{type(exc).__name__}: {exc}"
         return row
+    yarn, st = result.model, result.stats
+    sep, top = st["separation"], st["topology"]
+    row.update({
+        "stitches": sm.n_faces, "curves": yarn.n_curves, "closed": yarn.stats["closed"],
+        "open": yarn.stats["open"], "control_points": yarn.n_points, "diameter": d,
+        "cv_before": st["relaxation"]["before"]["cv"], "cv_after": st["relaxation"]["after"]["cv"],
+        "histogram_before": st["relaxation"]["before"]["histogram"]["counts"],
+        "histogram_after": st["relaxation"]["after"]["histogram"]["counts"],
+        "min_over_d": 9.999 if sep["min_over_diameter"] is None else sep["min_over_diameter"],
+        "percent_below": 100 * sep["fraction_under_0.9_diameter"],
+        "loops": top["loops"], "caught": top["caught"], "topology_ok": top["ok"],
+        "layout": top["attempts"][-1]["layout"],
+        "t_relax": st["seconds"]["relaxation"], "t_generate": yarn.stats["seconds"],
+    })
+    return row
     row.update({
         "stitches": sm.n_faces, "curves": yarn.n_curves, "closed": yarn.stats["closed"],
         "open": yarn.stats["open"], "control_points": yarn.n_points, "diameter": d,

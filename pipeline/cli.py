@@ -73,6 +73,14 @@ def main(argv: list[str] | None = None) -> int:
         for path in summary.outputs:
             print(f"wrote {path}")
         counts = summary.info["counts"]
+        if "yarn" in counts:
+            c = counts["yarn"]
+            sep = c["min_separation_over_diameter"]
+            print(f"yarn: {c['curves']} yarns ({c['closed']} closed), {c['control_points']} control points, "
+                  f"yarn diameter {c['diameter_mm']:g} mm, stitch edge-length CV {c['cv_before']:.3f} -> "
+                  f"{c['cv_after']:.3f} after relaxation, all {c['loops']} loops caught, closest non-neighbouring "
+                  f"yarn parts {'over 1' if sep is None else f'{sep:.2f}'} x the diameter (yarn-level "
+                  f"relaxation, to come, must push them apart)")
         if "stitchmesh" in counts:
             c = counts["stitchmesh"]
             print(f"stitchmesh: {c['faces']} stitches ({c['knit']} knit, {c['increase']} increase, "

@@ -81,10 +81,14 @@ class StitchPlan:
         Stitch width in mm.
     source : str
         ``"--stitch-size"``, ``"--stitches"`` or ``"printer <name>"``.
+    yarn_diameter, gap : float
+        The printer profile's (overrides applied), mm; 0 where unknown.
     """
 
     stitch_size: float
     source: str
+    yarn_diameter: float = 0.0
+    gap: float = 0.0
 
 
 def plan_stitches(config: RunConfig, components, *, source: str, extent: float) -> StitchPlan:

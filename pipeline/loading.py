@@ -43,6 +43,7 @@ class MeshFormat(Enum):
     PLY = "ply"
     STL = "stl"
     GLB = "glb"
+    JSON = "json"   # a stitch mesh (stitchmesh.json), for the stages after it
 
     @classmethod
     def from_path(cls, path: Path) -> "MeshFormat":
@@ -87,6 +88,8 @@ class LoadedInput:
     polygons : PolyMesh
         The file's own polygons, scaled like ``mesh`` but not cleaned (a stage
         run on its own, such as ``knitfab stitchmesh remesh.obj``, needs them).
+    stitch_mesh : StitchMesh or None
+        For a stitchmesh.json input: the stitch mesh, scaled like ``mesh``.
     """
 
     path: Path
@@ -102,6 +105,7 @@ class LoadedInput:
     components: tuple[TriMesh, ...]
     warnings: tuple[str, ...]
     polygons: PolyMesh
+    stitch_mesh: object = None
 
 
 def load_mesh(path, *, units: Units | str = Units.MM, scale_to: float | None = None) -> LoadedInput:
@@ -138,7 +142,13 @@ def load_mesh(path, *, units: Units | str = Units.MM, scale_to: float | None = N
     source = str(path)
     if not data.strip():
         raise InvalidInputError(f"{source}: the file is empty")
-    if fmt is MeshFormat.OBJ:
+    stitch_mesh = None
+    if fmt is MeshFormat.JSON:
+        from knitfab.stitchmesh import stitchmesh_from_json
+
+        stitch_mesh = stitchmesh_from_json(data, source=source)
+        raw = stitch_mesh.mesh()
+    elif fmt is MeshFormat.OBJ:
         raw = parse_obj(data, source=source)
     elif fmt is MeshFormat.OFF:
         raw = parse_off(data, source=source)
@@ -155,11 +165,15 @@ def load_mesh(path, *, units: Units | str = Units.MM, scale_to: float | None = N
         scale = units.mm_per_unit
     if scale != 1.0:
         mesh = TriMesh(mesh.vertices * scale, mesh.faces)
+        if stitch_mesh is not None:
+            from dataclasses import replace
+
+            stitch_mesh = replace(stitch_mesh, vertices=stitch_mesh.vertices * scale)
     return LoadedInput(
         path=path, format=fmt, file_size=len(data), sha256=hashlib.sha256(data).hexdigest(),
         file_vertices=raw.n_vertices, file_faces=raw.n_faces, units=units, scale_to=scale_to,
         scale=scale, mesh=mesh, components=tuple(split_components(mesh)), warnings=tuple(warnings),
-        polygons=PolyMesh(raw.vertices * scale, raw.face_offsets, raw.face_vertices))
+        polygons=PolyMesh(raw.vertices * scale, raw.face_offsets, raw.face_vertices), stitch_mesh=stitch_mesh)
 
 
 def _units(units: Units | str) -> Units:

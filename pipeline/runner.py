@@ -89,9 +89,13 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     lo, hi = loaded.mesh.vertices.min(axis=0), loaded.mesh.vertices.max(axis=0)
     if stages[0].name == STAGE_NAMES[0]:
         plan = plan_stitches(config, loaded.components, source=source, extent=float(np.max(hi - lo)))
+    elif loaded.stitch_mesh is not None:  # a stitch mesh: its edges are one stitch
+        from knitfab.metrics import edge_length_stats
+        plan = StitchPlan(edge_length_stats(loaded.polygons)["mean"], "the stitch mesh's mean edge length")
     else:  # a later stage on its own: the input is the previous stage's mesh, its edges are two stitches
         from knitfab.metrics import edge_length_stats
         plan = StitchPlan(0.5 * edge_length_stats(loaded.mesh)["mean"], "half the input's mean edge length")
+    plan = dataclasses.replace(plan, yarn_diameter=config.printer.yarn_diameter, gap=config.printer.gap)
     log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])

@@ -18,6 +18,7 @@ from knitfab.errors import InvalidInputError, KnitfabError, StageError
 from knitfab.mesh import PolyMesh
 from knitfab.remesh.options import RemeshOptions
 from knitfab.stitchmesh.stage import StitchMeshOptions
+from knitfab.yarn.stage import YarnOptions
 from pipeline.artifacts import format_obj
 from pipeline.config import StitchPlan
 
@@ -222,6 +223,50 @@ def _run_stitchmesh(context: StageContext) -> StageOutput:
     return StageOutput(sm, files, counts, result.stats)
 
 
+def _yarn_diameter(options: YarnOptions, plan: StitchPlan) -> YarnOptions:
+    return replace(options, diameter=plan.yarn_diameter)
+
+
+def _run_yarn(context: StageContext) -> StageOutput:
+    from knitfab.yarn import polylines_obj, write_bcc
+    from knitfab.yarn.stage import yarn_curves
+
+    sm = context.results.get("stitchmesh")
+    surface = context.loaded.mesh
+    if sm is None:
+        sm = context.loaded.stitch_mesh
+        surface = None   # the stitch mesh is all there is of the surface
+        if sm is None:
+            raise InvalidInputError(f"{context.loaded.path}: knitfab yarn reads a stitch mesh (stitchmesh.json, "
+                                    f"from knitfab stitchmesh or knit --until stitchmesh)")
+    try:
+        result = yarn_curves(sm, surface, context.options, progress=context.progress)
+    except StageError as exc:
+        raise StageError(exc.stage, exc.detail, source=str(context.loaded.path)) from exc
+    except KnitfabError:
+        raise
+    except Exception as exc:
+        raise StageError("yarn", f"unexpected {type(exc).__name__}: {exc} (this is a bug; please report it "
+                                 f"with the output of --debug)", source=str(context.loaded.path)) from exc
+    model = result.model
+    st = result.stats
+    sep = st["separation"]
+    counts = {"stitches": sm.n_faces, "curves": model.n_curves, "closed": int(model.closed.sum()),
+              "open": int((~model.closed).sum()), "control_points": model.n_points,
+              "diameter_mm": context.options.diameter,
+              "cv_before": round(st["relaxation"]["before"]["cv"], 4),
+              "cv_after": round(st["relaxation"]["after"]["cv"], 4),
+              "min_separation_over_diameter": sep["min_over_diameter"],
+              "loops_caught": st["topology"]["caught"], "loops": st["topology"]["loops"]}
+    text = f"knitfab {context.version}"[:40]
+    header = [f"knitfab {context.version} yarn.obj: yarn centrelines before yarn-level relaxation, units mm",
+              f"{model.n_curves} curves ({counts['closed']} closed), {model.n_points} control points, "
+              f"yarn diameter {context.options.diameter:g} mm"]
+    files = {"yarn_initial.bcc": write_bcc(model.curves, model.closed, text=text),
+             "yarn.obj": polylines_obj(model.curves, model.closed, header)}
+    return StageOutput(model, files, counts, st)
+
+
 STAGES: tuple[Stage, ...] = (
     Stage(name="remesh",
           summary="field-aligned quad-dominant remesh of the input (remesh.obj)",
@@ -231,6 +276,10 @@ STAGES: tuple[Stage, ...] = (
           summary="course/wale labels, knitting directions and the stitch mesh (stitchmesh.json, stitchmesh.obj)",
           options_type=StitchMeshOptions, derived=(), outputs=("stitchmesh.json", "stitchmesh.obj"),
           derive=_keep, run=_run_stitchmesh),
+    Stage(name="yarn",
+          summary="mesh-based relaxation and yarn curves of every stitch (yarn_initial.bcc, yarn.obj)",
+          options_type=YarnOptions, derived=("diameter",), outputs=("yarn_initial.bcc", "yarn.obj"),
+          derive=_yarn_diameter, run=_run_yarn),
 )
 
 STAGE_NAMES: tuple[str, ...] = tuple(s.name for s in STAGES)

@@ -233,7 +233,7 @@ def _bilinear_rows(squares: np.ndarray, x: np.ndarray) -> np.ndarray:
 class _Mesh:
     """Faces in canonical order, reference polygons, edge crossings."""
 
-    def __init__(self, sm: StitchMesh, diameter: float, layout: StitchLayout):
+    def __init__(self, sm: StitchMesh, diameter: float, layout: StitchLayout, normals: np.ndarray | None = None):
         self.sm = sm
         self.layout = layout
         self.depth = layout.depth * diameter
@@ -248,7 +248,7 @@ class _Mesh:
         self.twin = halfedge_twins(topo)
         self.corner_face = poly.corner_face().astype(np.int64)
         self.role = sm.halfedge_role.astype(np.int64)
-        self.normals = _vertex_normals(self.V, off, fv)
+        self.normals = _vertex_normals(self.V, off, fv) if normals is None else np.asarray(normals, dtype=np.float64)
         m = sm.n_faces
         self.rot = np.zeros(m, dtype=np.int64)
         self.ref = [None] * m
@@ -535,9 +535,14 @@ class _Builder:
         e = L.edge_half_width
         legs = m.edge_frame(f, i, np.array([0.5 - e, 0.5 + e]), np.zeros(2), top=True)
         if self._loop_target(c) is None:
-            # no face takes the loop: it turns inside this face, below the edge
-            inside = m.edge_frame(f, i, np.array([0.5 - e, 0.5, 0.5 + e]), np.array([0.28, 0.2, 0.28]), top=True)
-            self.between(f, inside[0], -m.depth)
+            # no face takes the loop: it turns inside this face, below the edge (above the crown of
+            # the loop below; the face across, if it turns too, keeps as far on its side)
+            inside = m.edge_frame(f, i, np.array([0.5 - e, 0.5, 0.5 + e]), np.array([0.2, 0.14, 0.2]), top=True)
+            if self._neck is not None and self._neck[0] == f:
+                self._rise(f, self._neck[1], self._neck[2], inside[0])
+            else:
+                self.between(f, inside[0], -m.depth)
+            self._neck = None
             self.face_points(f, inside, -m.depth)
             return
         if self._neck is not None and self._neck[0] == f:
@@ -651,7 +656,7 @@ def _arc(C: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------- assembly
 
 def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None = None, *,
-                   spacing: float | None = None) -> YarnModel:
+                   spacing: float | None = None, normals: np.ndarray | None = None) -> YarnModel:
     """Yarn centrelines for every yarn of a stitch mesh.
 
     Parameters
@@ -663,6 +668,10 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     layout : StitchLayout, optional
     spacing : float, optional
         Distance between control points; default half the yarn diameter.
+    normals : (n, 3) float, optional
+        Unit normals at the stitch-mesh vertices for the depth offsets, e.g.
+        the model surface's (:func:`knitfab.yarn.relax.surface_normals`);
+        default the stitch mesh's own (sums of its faces' area vectors).
 
     Returns
     -------
@@ -674,7 +683,7 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     t0 = time.perf_counter()
     layout = layout or StitchLayout()
     spacing = 0.5 * diameter if spacing is None else spacing
-    m = _Mesh(sm, diameter, layout)
+    m = _Mesh(sm, diameter, layout, normals)
     curves, closed = [], []
     visited: set = set()
     twin = m.twin

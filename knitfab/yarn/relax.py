@@ -95,20 +95,40 @@ def _canonical_corners(sm: StitchMesh) -> list[tuple[int, np.ndarray, np.ndarray
     return [(k, np.asarray(fs), np.asarray(cs, dtype=np.int64)) for k, (fs, cs) in sorted(groups.items())]
 
 
-def _fit(points: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Best rotation + translation of the planar ``target`` (n, 2) onto each row of points (k, n, 3)."""
-    k, n, _ = points.shape
-    t3 = np.c_[target, np.zeros(n)]
-    t3 = t3 - t3.mean(axis=0)
+def _fit(points: np.ndarray, target: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Best rotation + translation of the planar ``target`` (n, 2) onto each row of points (k, n, 3),
+    the target kept in the plane through the points' centre across ``normal`` (k, 3), counter-clockwise
+    around it: a face folded against the surface is fitted unfolded, so relaxing unfolds it."""
     centre = points.mean(axis=1, keepdims=True)
     x = points - centre
-    h = np.einsum("ni,knj->kij", t3, x)            # cross-covariance target -> points
-    u, _, vt = np.linalg.svd(h)
-    d = np.sign(np.linalg.det(np.einsum("kij,kjl->kil", u, vt)))
-    fix = np.ones((k, 3))
-    fix[:, 2] = d
-    r = np.einsum("kij,kj,kjl->kil", u, fix, vt)   # rotation taking target coordinates to the face
-    return centre + np.einsum("ni,kij->knj", t3, r)
+    helper = np.where(np.abs(normal[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(normal, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(normal, u)
+    xu, xv = np.einsum("knj,kj->kn", x, u), np.einsum("knj,kj->kn", x, v)
+    t = target - target.mean(axis=0)
+    # the rotation angle maximising sum t_rotated . x (2D Procrustes without reflection)
+    dot = xu @ t[:, 0] + xv @ t[:, 1]
+    cross = xv @ t[:, 0] - xu @ t[:, 1]
+    angle = np.arctan2(cross, dot)
+    c, s_ = np.cos(angle)[:, None], np.sin(angle)[:, None]
+    ru = c * t[None, :, 0] - s_ * t[None, :, 1]
+    rv = s_ * t[None, :, 0] + c * t[None, :, 1]
+    return centre + ru[:, :, None] * u[:, None, :] + rv[:, :, None] * v[:, None, :]
+
+
+def surface_normals(points: np.ndarray, surface: TriMesh) -> np.ndarray:
+    """Unit normals of ``surface`` at the points closest to ``points``: its vertex normals, interpolated
+    over the closest triangle (smooth across edges)."""
+    from knitfab.geometry import vertex_normals_and_areas
+
+    closest = _Closest(surface)
+    hit = closest.query(points)
+    tri = surface.faces[hit["primitive_ids"].numpy().astype(np.int64)]
+    uv = hit["primitive_uvs"].numpy().astype(np.float64)
+    vn, _ = vertex_normals_and_areas(surface)
+    n = (1 - uv[:, :1] - uv[:, 1:]) * vn[tri[:, 0]] + uv[:, :1] * vn[tri[:, 1]] + uv[:, 1:] * vn[tri[:, 2]]
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 class _Closest:
@@ -122,9 +142,16 @@ class _Closest:
         self.scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(surface.vertices, dtype=np.float32)),
                                  o3d.core.Tensor(np.ascontiguousarray(surface.faces, dtype=np.uint32)))
 
-    def project(self, points: np.ndarray) -> np.ndarray:
+    def query(self, points: np.ndarray) -> dict:
         q = self._o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
-        return self.scene.compute_closest_points(q)["points"].numpy().astype(np.float64)
+        return self.scene.compute_closest_points(q)
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        return self.query(points)["points"].numpy().astype(np.float64)
+
+    def normals(self, points: np.ndarray) -> np.ndarray:
+        """Normals of the closest triangles."""
+        return self.query(points)["primitive_normals"].numpy().astype(np.float64)
 
 
 def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: RelaxOptions | None = None):
@@ -177,7 +204,8 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
         goal = np.zeros_like(V)
         weight = np.zeros(n)
         for kind, _faces, corners in groups:
-            fitted = _fit(V[corners], _TARGETS[kind] * length)
+            normal = closest.normals(V[corners].mean(axis=1))
+            fitted = _fit(V[corners], _TARGETS[kind] * length, normal)
             np.add.at(goal, corners.ravel(), fitted.reshape(-1, 3))
             np.add.at(weight, corners.ravel(), 1.0)
         moved = V + options.step * (goal / np.maximum(weight, 1)[:, None] - V)
@@ -185,7 +213,8 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
         new[inner] = closest.project(moved[inner])
         if len(rim):
             new[rim], rim_hint = projector.project_boundary(moved[rim], rim_hint)
-        # take back the moves around faces that would fold
+        # take back the moves around faces that would fold (turn against the surface, where they
+        # did not before)
         normal_old = _face_normals(V, fv, nxt, corner_face, sm.n_faces)
         normal_new = _face_normals(new, fv, nxt, corner_face, sm.n_faces)
         folded = np.einsum("ij,ij->i", normal_old, normal_new) <= 0

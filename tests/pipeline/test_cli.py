@@ -56,16 +56,16 @@ def test_help_lists_exactly_the_existing_commands(capsys):
     result = cli(capsys, "--help")
     assert result.code == 0
     commands = re.findall(r"^    (\w+)(?: |$)", result.out, re.M)
-    assert commands == ["knit", "remesh", "stitchmesh", "check", "demo"]
+    assert commands == ["knit", "remesh", "stitchmesh", "yarn", "check", "demo"]
     assert list(build_parser()._subparsers._group_actions[0].choices) == commands
-    for absent in ("print", "glove", "batch", "yarn", "relax"):
+    for absent in ("print", "glove", "batch", "relax"):
         assert cli(capsys, absent, "x.obj", "-o", "out").code == 2
 
 
 def test_until_accepts_only_existing_stages(capsys, tmp_path):
-    result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "yarn")
+    result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "relax")
     assert result.code == 2
-    assert re.search(r"invalid choice: 'yarn' \(choose from '?remesh'?, '?stitchmesh'?\)", result.err)
+    assert re.search(r"invalid choice: 'relax' \(choose from '?remesh'?, '?stitchmesh'?, '?yarn'?\)", result.err)
 
 
 def test_no_command_is_a_usage_error(capsys):
@@ -126,7 +126,7 @@ def test_stitch_size_and_target_edge(capsys, tmp_path, shapes, obj_file, fake_re
 
 def test_stitches_sets_the_stitch_size_from_the_area(capsys, tmp_path, shapes, obj_file, fake_remesh):
     path = obj_file(shapes.torus())
-    result = cli(capsys, "knit", path, "-o", tmp_path, "--stitches", "400")
+    result = cli(capsys, "knit", path, "-o", tmp_path, "--stitches", "400", "--until", "remesh")
     assert result.code == 0, result.err
     run = json.loads((tmp_path / "run.json").read_text())
     area = run["counts"]["input"]["area_mm2"]
@@ -291,7 +291,7 @@ def test_knit_writes_remesh_obj_and_run_json(capsys, tmp_path, shapes, obj_file,
 def test_components_are_remeshed_separately_and_concatenated(capsys, tmp_path, shapes, obj_file, fake_remesh):
     a, b = shapes.sphere(2, radius=40), shapes.torus(major=60, minor=20)
     path = obj_file(shapes.merge(a, b))
-    assert cli(capsys, "knit", path, "-o", tmp_path).code == 0
+    assert cli(capsys, "knit", path, "-o", tmp_path, "--until", "remesh").code == 0
     assert [c.mesh.n_faces for c in fake_remesh] == [len(a[1]), len(b[1])]
     poly = parse_obj((tmp_path / "remesh.obj").read_bytes(), source="remesh.obj")
     assert (poly.n_vertices, poly.n_faces) == (len(a[0]) + len(b[0]), len(a[1]) + len(b[1]))
@@ -447,7 +447,7 @@ def test_demo_scales_the_built_in_model(capsys, tmp_path, fake_remesh, monkeypat
 
 @pytest.mark.parametrize("args, longest", [(["--scale-to", "300"], 300.0), (["--units", "m"], None)])
 def test_demo_keeps_the_users_scale(capsys, tmp_path, fake_remesh, args, longest):
-    result = cli(capsys, "demo", "-o", tmp_path, *args)
+    result = cli(capsys, "demo", "-o", tmp_path, "--until", "remesh", *args)
     assert result.code == 0, result.err
     run = json.loads((tmp_path / "run.json").read_text())
     if longest:
@@ -596,3 +596,43 @@ def test_stitchmesh_stage_refuses_polygons_beyond_quads(capsys, tmp_path):
     hexagon.write_text("\n".join(lines) + "\n")
     result = cli(capsys, "stitchmesh", hexagon, "-o", tmp_path / "out", "-q")
     one_error_line(result, r"knitfab: error: .*hex\.obj: 1 faces are neither triangles nor quads")
+
+
+# --------------------------------------------------------------------------- yarn
+
+def test_knit_until_yarn_then_the_yarn_stage_alone(capsys, tmp_path, shapes, obj_file):
+    from knitfab.yarn import read_bcc
+
+    model = obj_file(shapes.sphere())
+    out = tmp_path / "out"
+    result = cli(capsys, "knit", model, "-o", out, "--until", "yarn", "--stitches", "800")
+    assert result.code == 0, result.err
+    assert re.search(r"^yarn: \d+ yarns \(\d+ closed\), \d+ control points, yarn diameter 2 mm", result.out, re.M)
+    info = json.loads((out / "run.json").read_text())
+    counts = info["counts"]["yarn"]
+    curves, closed, text = read_bcc((out / "yarn_initial.bcc").read_bytes())
+    assert len(curves) == counts["curves"] == info["counts"]["stitchmesh"]["yarns"]
+    assert closed.all() and sum(len(c) for c in curves) == counts["control_points"]
+    assert text.startswith("knitfab")
+    assert counts["loops_caught"] == counts["loops"] > 0
+    stats = info["stats"]["yarn"]
+    assert stats["relaxation"]["after"]["cv"] < stats["relaxation"]["before"]["cv"]
+    assert len(stats["relaxation"]["before"]["histogram"]["counts"]) == 20
+    assert info["parameters"]["yarn"]["diameter"] == 2.0
+    obj = (out / "yarn.obj").read_text()
+    assert obj.count("\nl ") == len(curves)
+
+    # the stage on its own, from the stitch mesh file, with another diameter
+    alone = tmp_path / "alone"
+    result = cli(capsys, "yarn", out / "stitchmesh.json", "-o", alone, "--yarn-diameter", "1.8", "-q")
+    assert result.code == 0, result.err
+    assert sorted(p.name for p in alone.iterdir()) == ["run.json", "yarn.obj", "yarn_initial.bcc"]
+    again = json.loads((alone / "run.json").read_text())
+    assert again["parameters"]["stages"] == ["yarn"] and again["parameters"]["yarn"]["diameter"] == 1.8
+    assert again["counts"]["yarn"]["curves"] == counts["curves"]
+
+
+def test_yarn_stage_needs_a_stitch_mesh(capsys, tmp_path, shapes, obj_file):
+    model = obj_file(shapes.sphere())
+    one_error_line(cli(capsys, "yarn", model, "-o", tmp_path / "out", "-q"),
+                   r"knitfab: error: .*: knitfab yarn reads a stitch mesh \(stitchmesh\.json")

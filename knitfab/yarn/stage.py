@@ -1,0 +1,131 @@
+"""The yarn stage: mesh-based relaxation, yarn curves, clearance and topology checks.
+
+``yarn_curves(stitch_mesh, surface, options)`` is the convenience wrapper
+over :func:`knitfab.yarn.relax.relax_stitch_mesh`,
+:func:`knitfab.yarn.generate_yarns`, :func:`knitfab.yarn.min_separation` and
+:func:`knitfab.yarn.check.check_topology`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from knitfab.errors import StageError
+from knitfab.knitmesh import StitchMesh
+from knitfab.mesh import TriMesh
+
+
+@dataclass(frozen=True)
+class YarnOptions:
+    """Options of :func:`yarn_curves`.
+
+    Attributes
+    ----------
+    relax_iterations : int
+        Steps of the mesh-based relaxation of the stitch mesh (0: none).
+    diameter : float
+        Yarn diameter in mm; from the printer profile (``--yarn-diameter``).
+    """
+
+    relax_iterations: int = 30
+    diameter: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class YarnResult:
+    """Result of :func:`yarn_curves`.
+
+    Attributes
+    ----------
+    model : YarnModel
+    relaxed : StitchMesh
+        The stitch mesh after the mesh-based relaxation.
+    stats : dict
+        ``relaxation`` (edge lengths before and after, with histograms),
+        ``generation``, ``separation``, ``topology`` and ``seconds``.
+    """
+
+    model: object
+    relaxed: StitchMesh
+    stats: dict = field(default_factory=dict)
+
+
+def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *, progress=None) -> YarnResult:
+    """Relax a stitch mesh and lay out its yarns; check them.
+
+    Parameters
+    ----------
+    sm : StitchMesh
+        A valid stitch mesh.
+    surface : TriMesh, optional
+        The model's surface to relax on (default: the stitch mesh itself).
+    options : YarnOptions
+        ``diameter`` must be positive.
+    progress : callable, optional
+        ``progress(fraction, message)``.
+
+    Returns
+    -------
+    YarnResult
+
+    Raises
+    ------
+    StageError
+        A loop that no stitch catches, a stitch without yarn or a yarn ending
+        inside the surface (the message names the first stitch).
+    """
+    from knitfab.yarn.check import check_topology, min_separation
+    from knitfab.yarn.generate import generate_yarns
+    from knitfab.yarn.relax import RelaxOptions, relax_stitch_mesh, surface_normals
+
+    if not options.diameter > 0:
+        raise StageError("yarn", f"the yarn diameter must be positive, got {options.diameter}")
+
+    def say(fraction, message):
+        if progress is not None:
+            progress(fraction, message)
+
+    say(0.0, "relaxing the stitch mesh")
+    t0 = time.perf_counter()
+    relaxed, relax_stats = relax_stitch_mesh(sm, surface, RelaxOptions(iterations=options.relax_iterations))
+    t1 = time.perf_counter()
+    say(0.4, "laying out the yarns")
+    # depth along the model's own normals where there is a model (a coarse stitch mesh's vertex
+    # normals can point the wrong way next to a folded face); should a stitch still not catch its
+    # loop, the stitch mesh's own normals, then the unrelaxed mesh, are tried
+    attempts = [(relaxed, None if surface is None else surface_normals(relaxed.vertices, surface), "relaxed")]
+    if surface is not None:
+        attempts.append((relaxed, None, "relaxed, stitch-mesh normals"))
+    attempts.append((sm, None if surface is None else surface_normals(sm.vertices, surface), "unrelaxed"))
+    tried = []
+    for mesh, normals, name in attempts:
+        model = generate_yarns(mesh, options.diameter, normals=normals)
+        top = check_topology(model)
+        tried.append({"layout": name, "loops": top.loops, "caught": top.caught})
+        if top.ok:
+            break
+    t2 = time.perf_counter()
+    if not top.ok:
+        raise StageError("yarn", f"{top.summary()} (this is a bug; please report it with the output of --debug)")
+    if mesh is sm:
+        relaxed = sm
+        relax_stats = dict(relax_stats, after=relax_stats["before"],
+                           used="unrelaxed: the relaxed layout did not catch every loop")
+    say(0.7, "measuring the clearance")
+    sep = min_separation(model.curves, model.closed, options.diameter)
+    t3 = time.perf_counter()
+    say(1.0, "done")
+    stats = {
+        "relaxation": relax_stats,
+        "generation": model.stats,
+        "separation": {"min_mm": None if sep.where is None else sep.distance,
+                       "min_over_diameter": None if sep.where is None else sep.ratio,
+                       "at_least_over_diameter": 1.0 if sep.where is None else None,
+                       "fraction_under_0.9_diameter": sep.fraction_below,
+                       "where": sep.where},
+        "topology": {"ok": top.ok, "loops": top.loops, "caught": top.caught, "attempts": tried},
+        "seconds": {"relaxation": round(t1 - t0, 3), "generation_and_topology": round(t2 - t1, 3),
+                    "separation": round(t3 - t2, 3)},
+    }
+    return YarnResult(model, relaxed, stats)
