@@ -81,17 +81,6 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         "t_relax": st["seconds"]["relaxation"], "t_generate": yarn.stats["seconds"],
     })
     return row
-    row.update({
-        "stitches": sm.n_faces, "curves": yarn.n_curves, "closed": yarn.stats["closed"],
-        "open": yarn.stats["open"], "control_points": yarn.n_points, "diameter": d,
-        "cv_before": rstats["before"]["cv"], "cv_after": rstats["after"]["cv"],
-        "histogram_before": rstats["before"]["histogram"]["counts"],
-        "histogram_after": rstats["after"]["histogram"]["counts"],
-        "min_over_d": min(sep.ratio, 9.999), "percent_below": 100 * sep.fraction_below,
-        "loops": top.loops, "caught": top.caught, "topology_ok": top.ok, "topology": top.summary(),
-        "t_relax": t_relax, "t_generate": t_gen,
-    })
-    return row
 
 
 def _cell(row, key, fmt):
