@@ -99,6 +99,8 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
+    if any(s.name == "yarn" for s in stages):
+        _check_yarn_fits(plan, source)
 
     info = {
         "format": "knitfab-run",
@@ -167,6 +169,21 @@ def _write(output_dir: Path, name: str, data) -> Path:
         return atomic_write(output_dir / name, data)
     except OSError as exc:
         raise KnitfabError(f"{output_dir / name}: cannot write the file ({exc.strerror or exc})") from None
+
+
+#: the yarn layout holds a yarn of up to this fraction of the stitch size (the default is 1 / 4.8)
+MAX_DIAMETER_PER_STITCH = 0.25
+
+
+def _check_yarn_fits(plan: StitchPlan, source: str) -> None:
+    """Refuse, before any stage runs, stitches too small for the yarn."""
+    d = plan.yarn_diameter
+    if d > 0 and plan.stitch_size * MAX_DIAMETER_PER_STITCH < d:
+        need = d / MAX_DIAMETER_PER_STITCH
+        raise InvalidInputError(
+            f"{source}: stitches of {plan.stitch_size:.3g} mm ({plan.source}) are too small for a {d:g} mm yarn: "
+            f"the yarn needs stitches of at least {need:.3g} mm; use a larger --stitch-size (the printer's "
+            f"default is 4 x (diameter + gap)), fewer --stitches, a larger --scale-to or a thinner --yarn-diameter")
 
 
 def _check_output_dir(output_dir: Path, input_path: Path, names: list[str]) -> None:

@@ -214,6 +214,21 @@ def _pierces(disk_rim: np.ndarray, path: np.ndarray) -> int:
     return int(hit.sum())
 
 
+def _pierce_counts(rims: list, paths: list) -> np.ndarray:
+    """:func:`_pierces` for many (rim, path) pairs; path segments outside the rim's box are skipped."""
+    out = np.zeros(len(rims), dtype=np.int64)
+    for i, (r, p) in enumerate(zip(rims, paths)):
+        lo, hi = r.min(axis=0), r.max(axis=0)
+        s_lo = np.minimum(p[:-1], p[1:])
+        s_hi = np.maximum(p[:-1], p[1:])
+        near = np.flatnonzero(np.all(s_hi >= lo, axis=1) & np.all(s_lo <= hi, axis=1))
+        if len(near) == 0:
+            continue
+        runs = np.split(near, np.flatnonzero(np.diff(near) > 1) + 1)
+        out[i] = sum(_pierces(r, p[run[0]:run[-1] + 2]) for run in runs)
+    return out
+
+
 def check_topology(model) -> Topology:
     """Check that a generated yarn model knits.
 
@@ -237,7 +252,7 @@ def check_topology(model) -> Topology:
     prov = model.provenance
     if prov is None:
         raise ValueError("the topology check needs the yarn model's provenance (a generated model)")
-    samples = 4
+    samples = 2
     refined = []
     for c, cl, spacing in zip(model.curves, model.closed, prov.spacing):
         p = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
@@ -247,20 +262,21 @@ def check_topology(model) -> Topology:
         refined.append((p, np.arange(len(p)) * (spacing / samples)))
     row_end = 3
     loops = [tuple(x) for x in prov.loops.tolist() if prov.stitch[int(x[3])] != row_end]
-    caught, missing = 0, []
+    heads, paths, faces, missing = [], [], [], []
     for yarn, s0, s1, face, _corner in loops:
         p, s = refined[int(yarn)]
-        head = _sub_curve(p, s, s0, s1)
         oy, o0, o1 = prov.own[int(face)]
         if np.isnan(oy):
             missing.append(int(face))
             continue
         q, sq = refined[int(oy)]
-        path = _sub_curve(q, sq, o0, o1)
-        if _pierces(head, path) > 0:
-            caught += 1
-        elif len(missing) < 20:
-            missing.append(int(face))
+        heads.append(_sub_curve(p, s, s0, s1))
+        paths.append(_sub_curve(q, sq, o0, o1))
+        faces.append(int(face))
+    hits = _pierce_counts(heads, paths)
+    caught = int(np.sum(hits > 0))
+    missing += [f for f, h in zip(faces, hits.tolist()) if h == 0]
+    missing = missing[:20]
     no_yarn = int(np.isnan(prov.own[:, 0]).sum())
     ends_inside = int(model.stats.get("ends_inside", 0))
     ok = caught == len(loops) and no_yarn == 0 and ends_inside == 0
