@@ -11,8 +11,10 @@ size, while staying on the input surface:
   reverse for a decrease) is scaled to the mean edge length and fitted to
   the face's corners by the best rotation and translation (Kabsch, batched);
 - each vertex moves part of the way towards the mean of the positions its
-  faces' fitted shapes give it (a shape-matching, or projective-dynamics,
-  step);
+  faces' fitted shapes give it, together with springs along its edges
+  towards the mean length (a shape-matching, or projective-dynamics, step;
+  the springs pull up the short half edges the subdivision leaves in
+  increases and decreases, which the shapes alone shortened further);
 - it is then projected back onto the surface, exactly (open3d's
   ``RaycastingScene``, a BVH; the walking projector of the remesher only
   searches next to the nearest vertex, which misses on coarse CAD meshes
@@ -52,10 +54,14 @@ class RelaxOptions:
         Shape-matching steps (0: no relaxation).
     step : float
         Fraction of the way each vertex moves towards its goal per step.
+    edge_weight : float
+        Weight of a spring along every edge towards the mean edge length,
+        against 1 for each face's shape.
     """
 
     iterations: int = 30
     step: float = 0.5
+    edge_weight: float = 2.0
 
 
 def edge_length_stats(sm: StitchMesh, bins: int = 20) -> dict:
@@ -198,6 +204,7 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     inner = np.flatnonzero(~on_boundary)
     rim = np.flatnonzero(on_boundary)
     V[inner] = closest.project(V[inner])
+    edges = np.unique(np.sort(he, axis=1), axis=0)
     rim_hint = None
     reverted = 0
     for _ in range(options.iterations):
@@ -208,6 +215,18 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
             fitted = _fit(V[corners], _TARGETS[kind] * length, normal)
             np.add.at(goal, corners.ravel(), fitted.reshape(-1, 3))
             np.add.at(weight, corners.ravel(), 1.0)
+        if options.edge_weight > 0:
+            # springs along every edge towards the mean length: they pull up edges the face shapes
+            # alone leave short (the half edges of increases and decreases)
+            ea, eb = edges[:, 0], edges[:, 1]
+            d = V[ea] - V[eb]
+            n_d = np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+            mid = 0.5 * (V[ea] + V[eb])
+            half = 0.5 * length * d / n_d
+            np.add.at(goal, ea, options.edge_weight * (mid + half))
+            np.add.at(goal, eb, options.edge_weight * (mid - half))
+            np.add.at(weight, ea, options.edge_weight)
+            np.add.at(weight, eb, options.edge_weight)
         moved = V + options.step * (goal / np.maximum(weight, 1)[:, None] - V)
         new = V.copy()
         new[inner] = closest.project(moved[inner])
