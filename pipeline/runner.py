@@ -99,6 +99,9 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
+    if stages[0].name == "yarn" and loaded.stitch_mesh is None:
+        raise InvalidInputError(f"{source}: knitfab yarn reads a stitch mesh (stitchmesh.json, from knitfab "
+                                f"stitchmesh or knit --until stitchmesh)")
     if any(s.name == "yarn" for s in stages):
         _check_yarn_fits(plan, source)
 

@@ -116,7 +116,7 @@ def test_remesh_flags_reach_the_remesher(capsys, tmp_path, shapes, obj_file, fak
 ])
 def test_stitch_size_and_target_edge(capsys, tmp_path, shapes, obj_file, fake_remesh, args, stitch_size):
     path = obj_file(shapes.sphere(2, radius=40))
-    result = cli(capsys, "knit", path, "-o", tmp_path / "out", *args)
+    result = cli(capsys, "knit", path, "-o", tmp_path / "out", "--until", "remesh", *args)
     assert result.code == 0, result.err
     assert fake_remesh[0].options.target_edge == pytest.approx(2 * stitch_size)
     run = json.loads((tmp_path / "out" / "run.json").read_text())
@@ -148,8 +148,8 @@ def test_model_too_small_for_the_stitch_size_says_which_scale_works(capsys, tmp_
                            r"\(.*\)\) would hold only [\d.]+ stitches of 9\.6 mm \(at least 20 needed\): "
                            r"use --scale-to [\d.]+ or more, or --stitch-size [\d.]+ or less$")
     scale_to, stitch_size = re.search(r"--scale-to ([\d.]+) .* --stitch-size ([\d.]+)", result.err).groups()
-    assert cli(capsys, "knit", path, "-o", tmp_path / "a", "--scale-to", scale_to).code == 0
-    assert cli(capsys, "knit", path, "-o", tmp_path / "b", "--stitch-size", stitch_size).code == 0
+    assert cli(capsys, "knit", path, "-o", tmp_path / "a", "--scale-to", scale_to, "--until", "remesh").code == 0
+    assert cli(capsys, "knit", path, "-o", tmp_path / "b", "--stitch-size", stitch_size, "--until", "remesh").code == 0
     assert not (tmp_path / "out").exists()
 
 
@@ -167,7 +167,7 @@ def test_too_few_stitches_suggests_more_stitches(capsys, tmp_path, shapes, obj_f
     result = cli(capsys, "knit", path, "-o", tmp_path, "--stitches", "300")
     one_error_line(result, r".*use --stitches \d+ or more \(or remove that part\)$")
     needed = re.search(r"--stitches (\d+)", result.err).group(1)
-    assert cli(capsys, "knit", path, "-o", tmp_path, "--stitches", needed).code == 0
+    assert cli(capsys, "knit", path, "-o", tmp_path, "--stitches", needed, "--until", "remesh").code == 0
 
 
 # --------------------------------------------------------------------------- bad inputs: one line, exit 1
@@ -605,7 +605,7 @@ def test_knit_until_yarn_then_the_yarn_stage_alone(capsys, tmp_path, shapes, obj
 
     model = obj_file(shapes.sphere())
     out = tmp_path / "out"
-    result = cli(capsys, "knit", model, "-o", out, "--until", "yarn", "--stitches", "800")
+    result = cli(capsys, "knit", model, "-o", out, "--until", "yarn", "--stitches", "800", "--scale-to", "300")
     assert result.code == 0, result.err
     assert re.search(r"^yarn: \d+ yarns \(\d+ closed\), \d+ control points, yarn diameter 2 mm", result.out, re.M)
     info = json.loads((out / "run.json").read_text())
@@ -636,3 +636,15 @@ def test_yarn_stage_needs_a_stitch_mesh(capsys, tmp_path, shapes, obj_file):
     model = obj_file(shapes.sphere())
     one_error_line(cli(capsys, "yarn", model, "-o", tmp_path / "out", "-q"),
                    r"knitfab: error: .*: knitfab yarn reads a stitch mesh \(stitchmesh\.json")
+
+
+def test_yarn_refuses_stitches_too_small_for_the_yarn_before_anything_runs(capsys, tmp_path, shapes, obj_file):
+    model = obj_file(shapes.sphere())
+    result = cli(capsys, "knit", model, "-o", tmp_path / "out", "--until", "yarn", "--stitch-size", "5")
+    one_error_line(result, r"knitfab: error: .*: stitches of 5 mm \(--stitch-size\) are too small for a 2 mm yarn: "
+                           r"the yarn needs stitches of at least 8 mm; use a larger --stitch-size")
+    assert not (tmp_path / "out").exists()
+    # a thinner yarn fits
+    ok = cli(capsys, "knit", model, "-o", tmp_path / "thin", "--until", "remesh", "--stitch-size", "5",
+             "--printer", "sls-pa12", "--yarn-diameter", "1.2")
+    assert ok.code == 0, ok.err
