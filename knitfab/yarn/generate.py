@@ -267,6 +267,8 @@ class _Mesh:
                 # reference is the face itself, flattened, so the map is close to an isometry
                 self.ref[f] = _flattened(self.V[[fv[self.corner(f, i)] for i in range(b - a)]])
         self._wale_bottom = self._wale_bottom_ends()
+        self._cache: dict = {}
+        self._crossing_tables()
         self.canon = np.full((m, 5), -1, dtype=np.int64)
         self.ref_array = np.zeros((m, 5, 2))
         for f in range(m):
@@ -340,10 +342,40 @@ class _Mesh:
             return min(a, b), max(a, b), 0.5
         return bottom, (b if bottom == a else a), self.layout.wale_height
 
+    def _crossing_tables(self) -> None:
+        """Every half-edge's crossing points at once: the wale crossing of wale half-edges, the left and
+        right crossings of course ones (computed per undirected edge, so both sides agree exactly)."""
+        c = np.arange(len(self.fv))
+        nxt = self.off[self.corner_face] + (c - self.off[self.corner_face] + 1) % np.diff(self.off)[self.corner_face]
+        a, b = self.fv, self.fv[nxt]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        wale = self.role == _W
+        # wale: from the bottom end when the faces beside it agree on one, else the middle
+        bottom = np.array([self._wale_bottom.get(int(e), -1) for e in self.edge_of.tolist()])
+        has = wale & (bottom >= 0)
+        start = np.where(has, bottom, lo)
+        end = np.where(has, np.where(bottom == a, b, a), hi)
+        t = np.where(has, self.layout.wale_height, 0.5)
+        self.wale_point = self._edge_points(start, end, t, self.depth)
+        e = self.layout.edge_half_width
+        near_lo = self._edge_points(lo, hi, np.full(len(c), 0.5 - e), -self.depth)
+        near_hi = self._edge_points(lo, hi, np.full(len(c), 0.5 + e), -self.depth)
+        a_lo = (a == lo)[:, None]
+        near_a = np.where(a_lo, near_lo, near_hi)
+        near_b = np.where(a_lo, near_hi, near_lo)
+        is_bottom = (self.role == _B)[:, None]
+        self.course_left = np.where(is_bottom, near_a, near_b)
+        self.course_right = np.where(is_bottom, near_b, near_a)
+
+    def _edge_points(self, a, b, t, w) -> np.ndarray:
+        t = t[:, None]
+        p = (1 - t) * self.V[a] + t * self.V[b]
+        n = (1 - t) * self.normals[a] + t * self.normals[b]
+        return p + w * n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
     def wale_crossing(self, c: int) -> np.ndarray:
         """The 3D point where the yarn crosses the wale edge of half-edge c (same from both sides)."""
-        lo, hi, t = self._wale_param(c)
-        return self._edge_point(lo, hi, t, self.depth)
+        return self.wale_point[c]
 
     def wale_ref(self, f: int, i: int) -> np.ndarray:
         """Reference point of the crossing on canonical wale edge i of face f."""
@@ -354,20 +386,7 @@ class _Mesh:
     def course_crossings(self, c: int) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) 3D crossings of course half-edge c, left/right as seen from its face with the
         edge at the bottom (a bottom edge runs left to right, a top edge right to left)."""
-        a, b = int(self.fv[c]), int(self.fv[self._next(c)])
-        lo, hi = min(a, b), max(a, b)
-        e = self.layout.edge_half_width
-        near_lo = self._edge_point(lo, hi, 0.5 - e, -self.depth)
-        near_hi = self._edge_point(lo, hi, 0.5 + e, -self.depth)
-        near_a, near_b = (near_lo, near_hi) if a == lo else (near_hi, near_lo)
-        if self.role[c] == _B:
-            return near_a, near_b
-        return near_b, near_a
-
-    def _edge_point(self, a: int, b: int, t: float, w: float) -> np.ndarray:
-        p = (1 - t) * self.V[a] + t * self.V[b]
-        n = (1 - t) * self.normals[a] + t * self.normals[b]
-        return p + w * n / max(np.linalg.norm(n), 1e-300)
+        return self.course_left[c], self.course_right[c]
 
     def _next(self, c: int) -> int:
         f = int(self.corner_face[c])
@@ -379,16 +398,22 @@ class _Mesh:
         ref = self.ref[f]
         return ref[i] + t * (ref[(i + 1) % len(ref)] - ref[i])
 
-    def edge_frame(self, f: int, i: int, sigma: np.ndarray, tau: np.ndarray, *, top: bool = False) -> np.ndarray:
-        """Reference points of canonical edge i of face f in the edge's frame: sigma along the edge from
-        the left (as seen from inside with the edge at the bottom; for a top edge, seen with it at the
-        top, so left is still the face's left), tau towards the inside, in units of the edge length."""
-        ref = self.ref[f]
-        p, q = ref[i], ref[(i + 1) % len(ref)]
-        along = q - p
-        inward = np.array([-along[1], along[0]])
-        start, direction = (q, -along) if top else (p, along)
-        return start[None] + np.outer(sigma, direction) + np.outer(tau, inward)
+    def edge_frame(self, f: int, i: int, sigma, tau, *, top: bool = False) -> list:
+        """Reference points (a list of (x, y)) of canonical edge i of face f in the edge's frame: sigma
+        along the edge from the left (as seen from inside with the edge at the bottom; for a top edge,
+        seen with it at the top, so left is still the face's left), tau towards the inside, in units of
+        the edge length."""
+        frame = self._cache.get(("f", f, i, top))
+        if frame is None:
+            ref = self.ref[f]
+            p, q = ref[i], ref[(i + 1) % len(ref)]
+            along = q - p
+            inward = np.array([-along[1], along[0]])
+            start, direction = (q, -along) if top else (p, along)
+            frame = self._cache[("f", f, i, top)] = (tuple(start.tolist()), tuple(direction.tolist()),
+                                                      tuple(inward.tolist()))
+        (sx, sy), (dx, dy), (nx, ny) = frame
+        return [(sx + a * dx + b * nx, sy + a * dy + b * ny) for a, b in zip(sigma, tau)]
 
 
 def _flattened(points: np.ndarray) -> np.ndarray:
@@ -445,23 +470,32 @@ class _Builder:
         self.own_ranges: list = []   # (face, first key point, last key point) of each face's own yarn
 
     def add(self, p: np.ndarray, mark=None) -> None:
-        """3D points (k, 3) or (3,)."""
+        """3D points (k, 3) or one (3,)."""
+        if np.ndim(p) == 1:
+            x, y, z = p.tolist()
+            self.points.append((-1.0, x, y, z))
+            self.marks.append(mark)
+            return
         p = np.atleast_2d(p)
         self.points.extend((-1.0, x, y, z) for x, y, z in p.tolist())
         self.marks.extend([mark] + [None] * (len(p) - 1))
 
-    def face_points(self, f: int, xy: np.ndarray, w) -> None:
-        """Reference points of face f at depths w; carried into 3D later, all at once (:meth:`_Mesh.resolve`)."""
-        xy = np.atleast_2d(xy)
-        w = np.broadcast_to(np.asarray(w, dtype=np.float64), (len(xy),))
-        self.points.extend((float(f), x, y, d) for (x, y), d in zip(xy.tolist(), w.tolist()))
-        self.marks.extend([None] * len(xy))
-        self._last = (f, xy[-1], float(w[-1]))
+    def face_points(self, f: int, xy, w) -> None:
+        """Reference points of face f at depths w (one or one each), carried into 3D later, all at once
+        (:meth:`_Mesh.resolve`). ``xy``: a list of (x, y), or an array (k, 2) or (2,)."""
+        pts = xy if isinstance(xy, list) else np.atleast_2d(xy).tolist()
+        ws = [w] * len(pts) if isinstance(w, float) else \
+            ([float(w)] * len(pts) if np.ndim(w) == 0 else [float(v) for v in w])
+        ff = float(f)
+        self.points.extend((ff, x, y, d) for (x, y), d in zip(pts, ws))
+        self.marks.extend([None] * len(pts))
+        self._last = (f, tuple(pts[-1]), ws[-1])
 
-    def between(self, f: int, xy: np.ndarray, w: float) -> None:
+    def between(self, f: int, xy, w: float) -> None:
         """A key point halfway from the last one laid out in face f to ``xy`` (reference), at depth w."""
         if self._last is not None and self._last[0] == f:
-            self.face_points(f, 0.5 * (self._last[1] + xy), w)
+            a = self._last[1]
+            self.face_points(f, [(0.5 * (a[0] + xy[0]), 0.5 * (a[1] + xy[1]))], w)
 
     # -- the own yarn of a face
     def own(self, f: int, entry_c: int | None, exit_c: int | None, visited: set) -> None:
@@ -512,11 +546,10 @@ class _Builder:
         """Over the side of the loop from below at canonical bottom edge i and behind it at the neck
         (left side: in that order; right side: neck first)."""
         L, m = self.m.layout, self.m
-        sx = np.array([L.over_x, 0.5 - L.neck_half_width])
-        ty = np.array([L.over_y, L.neck_height])
-        w = np.array([1.0, -1.0]) * m.depth
-        if not left:
-            sx, ty, w = (1 - sx)[::-1], ty[::-1], w[::-1]
+        if left:
+            sx, ty, w = (L.over_x, 0.5 - L.neck_half_width), (L.over_y, L.neck_height), (m.depth, -m.depth)
+        else:
+            sx, ty, w = (0.5 + L.neck_half_width, 1 - L.over_x), (L.neck_height, L.over_y), (-m.depth, m.depth)
         pts = m.edge_frame(f, i, sx, ty)
         ref = m.ref[f]
         along = ref[(i + 1) % len(ref)] - ref[i]
@@ -533,11 +566,11 @@ class _Builder:
         m, L = self.m, self.m.layout
         c = m.corner(f, i)
         e = L.edge_half_width
-        legs = m.edge_frame(f, i, np.array([0.5 - e, 0.5 + e]), np.zeros(2), top=True)
+        legs = m.edge_frame(f, i, (0.5 - e, 0.5 + e), (0.0, 0.0), top=True)
         if self._loop_target(c) is None:
             # no face takes the loop: it turns inside this face, below the edge (above the crown of
             # the loop below; the face across, if it turns too, keeps as far on its side)
-            inside = m.edge_frame(f, i, np.array([0.5 - e, 0.5, 0.5 + e]), np.array([0.2, 0.14, 0.2]), top=True)
+            inside = m.edge_frame(f, i, (0.5 - e, 0.5, 0.5 + e), (0.2, 0.14, 0.2), top=True)
             if self._neck is not None and self._neck[0] == f:
                 self._rise(f, self._neck[1], self._neck[2], inside[0])
             else:
@@ -567,14 +600,16 @@ class _Builder:
         if top is None:
             return
         L = self.m.layout
-        length = float(np.linalg.norm(along))
-        e = along / max(length, 1e-300)
-        n = np.array([-e[1], e[0]])
-        delta = top - neck
-        side, up = float(delta @ e), float(delta @ n)
+        ax, ay = float(along[0]), float(along[1])
+        length = (ax * ax + ay * ay) ** 0.5
+        ex, ey = ax / max(length, 1e-300), ay / max(length, 1e-300)
+        nx, ny = -ey, ex
+        dx, dy = float(top[0] - neck[0]), float(top[1] - neck[1])
+        side, up = dx * ex + dy * ey, dx * nx + dy * ny
         rise = min(max(0.5 * up, (0.6 * L.head_height / 0.662 - L.neck_height) * length), 0.8 * up)
-        point = neck + np.clip(side, -0.12 * length, 0.12 * length) * e + rise * n
-        self.face_points(f, point, -self.m.depth)
+        side = min(max(side, -0.12 * length), 0.12 * length)
+        point = (float(neck[0]) + side * ex + rise * nx, float(neck[1]) + side * ey + rise * ny)
+        self.face_points(f, np.array([point]), -self.m.depth)
 
     def _loop_target(self, c: int):
         """The half-edge across top half-edge c that takes the loop (a bottom edge), or None."""
