@@ -11,10 +11,9 @@ size, while staying on the input surface:
   reverse for a decrease) is scaled to the mean edge length and fitted to
   the face's corners by the best rotation and translation (Kabsch, batched);
 - each vertex moves part of the way towards the mean of the positions its
-  faces' fitted shapes give it, together with springs along its edges
-  towards the mean length (a shape-matching, or projective-dynamics, step;
-  the springs pull up the short half edges the subdivision leaves in
-  increases and decreases, which the shapes alone shortened further);
+  faces' fitted shapes give it (a shape-matching, or projective-dynamics,
+  step); optional springs along every edge towards the mean length pull up
+  the short half edges the subdivision leaves in increases and decreases;
 - it is then projected back onto the surface, exactly (open3d's
   ``RaycastingScene``, a BVH; the walking projector of the remesher only
   searches next to the nearest vertex, which misses on coarse CAD meshes
@@ -56,12 +55,15 @@ class RelaxOptions:
         Fraction of the way each vertex moves towards its goal per step.
     edge_weight : float
         Weight of a spring along every edge towards the mean edge length,
-        against 1 for each face's shape.
+        against 1 for each face's shape. Off by default: at 2 the CV drops
+        further (bunny 0.139 -> 0.120), but over the 23 benchmark models 16
+        instead of 18 pass the topology check and more yarn comes under 0.9
+        diameters.
     """
 
     iterations: int = 30
     step: float = 0.5
-    edge_weight: float = 2.0
+    edge_weight: float = 0.0
 
 
 def edge_length_stats(sm: StitchMesh, bins: int = 20) -> dict:
