@@ -62,7 +62,7 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         sm = stitchmesh_from_json(out / "stitchmesh.json")
         surface = load_mesh(model["path"]).mesh
         d = DIAMETER_PER_STITCH * edge_length_stats(sm)["mean"]
-        result = yarn_curves(sm, surface, YarnOptions(diameter=d))
+        result = yarn_curves(sm, surface, YarnOptions(diameter=d), strict=False)
     except Exception as exc:  # a failed model is a row, not the end of the benchmark
         row["error"] = f"{type(exc).__name__}: {exc}"
         return row

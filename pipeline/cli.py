@@ -98,12 +98,42 @@ def main(argv: list[str] | None = None) -> int:
 EXIT_CHECK_FAILED = 3
 
 
+def _check_yarn(args, path: Path) -> int:
+    """``knitfab check yarn.bcc``: the clearance between yarn parts against the printer's; 0 pass, 3 fail."""
+    try:
+        from knitfab.yarn import min_separation, read_bcc
+        if not path.is_file():
+            raise KnitfabError(f"{path}: no such file")
+        printer = get_printer(args.printer, yarn_diameter=args.yarn_diameter, gap=args.gap)
+        curves, closed, _ = read_bcc(path.read_bytes(), source=str(path))
+    except KnitfabError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"knitfab: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    d, gap = printer.yarn_diameter, printer.gap
+    need = d + gap
+    sep = min_separation(curves, closed, d, reach=need, threshold=need / d)
+    print(f"{path}: {len(curves)} yarns, {sum(len(c) for c in curves)} control points; yarn diameter {d:g} mm, "
+          f"gap {gap:g} mm ({printer.name}): centrelines must stay {need:g} mm apart")
+    if sep.where is None:
+        print(f"  clearance ok: no two non-neighbouring yarn parts closer than {need:g} mm")
+        return EXIT_OK
+    (ca, pa), (cb, pb) = sep.where
+    where = ", ".join(f"{v:.4g}" for v in pa)
+    print(f"  clearance FAILS: closest non-neighbouring parts {sep.distance:.3g} mm apart (yarns {ca} and {cb}, "
+          f"at ({where})); {100 * sep.fraction_below:.1f}% of the yarn length is closer than {need:g} mm")
+    return EXIT_CHECK_FAILED
+
+
 def _check(args) -> int:
-    """``knitfab check FILE``: validate a stitchmesh.json; 0 valid, 3 invalid, 1 unreadable."""
+    """``knitfab check FILE``: validate a stitchmesh.json, or a yarn file's clearance; 0 valid, 3 not, 1 unreadable."""
     path = Path(args.input)
+    if path.suffix.lower() == ".bcc":
+        return _check_yarn(args, path)
     if path.suffix.lower() != ".json":
-        print(f"knitfab: error: {path}: knitfab check reads stitchmesh.json files so far; checking yarn files "
-              f"(.bcc) and solids (.stl, .3mf) comes with the yarn and print stages", file=sys.stderr)
+        print(f"knitfab: error: {path}: knitfab check reads stitchmesh.json and yarn (.bcc) files so far; "
+              f"checking solids (.stl, .3mf) comes with the print stage", file=sys.stderr)
         return EXIT_ERROR
     try:
         from knitfab.stitchmesh import stitchmesh_from_json, validate_stitchmesh
@@ -155,12 +185,20 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
         sub.set_defaults(until=stage.name, start=stage.name if i else None)
 
-    check = commands.add_parser("check", help="validate an existing stitchmesh.json against SPEC.md's rules",
+    check = commands.add_parser("check", help="validate a stitchmesh.json, or the clearance of a yarn file",
                                 description="Check a stitch mesh (stitchmesh.json) against every rule of "
-                                            "SPEC.md and name each face or edge that breaks one. Exit code 0 "
-                                            "when valid, 3 when not. Checking yarn files and solids comes "
-                                            "with the yarn and print stages.")
-    check.add_argument("input", metavar="FILE", help="stitchmesh.json")
+                                            "SPEC.md and name each face or edge that breaks one; or check "
+                                            "that no two non-neighbouring parts of the yarns of a .bcc file "
+                                            "come closer than the yarn diameter plus the printer's gap. Exit "
+                                            "code 0 when valid, 3 when not. Checking solids comes with the "
+                                            "print stage.")
+    check.add_argument("input", metavar="FILE", help="stitchmesh.json or a yarn file (.bcc)")
+    check.add_argument("--printer", choices=list(PRINTERS), default=DEFAULT_PRINTER,
+                       help="printer profile for a yarn file (default: %(default)s)")
+    check.add_argument("--yarn-diameter", metavar="MM", type=_positive(float),
+                       help="yarn diameter in mm (default: the printer's)")
+    check.add_argument("--gap", metavar="MM", type=_positive(float),
+                       help="clear gap between yarns in mm (default: the printer's)")
     check.add_argument("--debug", action="store_true", help="show tracebacks of errors")
 
     demo = commands.add_parser("demo", parents=[common], help="knit the built-in model (Spot the cow)",

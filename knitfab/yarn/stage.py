@@ -51,7 +51,8 @@ class YarnResult:
     stats: dict = field(default_factory=dict)
 
 
-def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *, progress=None) -> YarnResult:
+def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *, progress=None,
+                strict: bool = True) -> YarnResult:
     """Relax a stitch mesh and lay out its yarns; check them.
 
     Parameters
@@ -64,6 +65,10 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         ``diameter`` must be positive.
     progress : callable, optional
         ``progress(fraction, message)``.
+    strict : bool
+        Raise when the topology check fails (the stage does); False returns
+        the last layout tried, with the check's figures in the stats (for
+        benchmarks and diagnosis).
 
     Returns
     -------
@@ -106,7 +111,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         if top.ok:
             break
     t2 = time.perf_counter()
-    if not top.ok:
+    if not top.ok and strict:
         raise StageError("yarn", f"{top.summary()} (this is a bug; please report it with the output of --debug)")
     if mesh is sm:
         relaxed = sm

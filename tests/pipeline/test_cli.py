@@ -585,7 +585,10 @@ def test_check_names_a_broken_rule_with_exit_code_3(capsys, tmp_path, shapes, ob
 
 def test_check_refuses_other_files_with_one_line(capsys, tmp_path):
     one_error_line(cli(capsys, "check", tmp_path / "missing.json"), r"knitfab: error: .*missing\.json: ")
-    one_error_line(cli(capsys, "check", tmp_path / "yarn.bcc"), r"knitfab: error: .*yarn\.bcc: knitfab check reads")
+    one_error_line(cli(capsys, "check", tmp_path / "print.stl"), r"knitfab: error: .*print\.stl: knitfab check reads")
+    one_error_line(cli(capsys, "check", tmp_path / "yarn.bcc"), r"knitfab: error: .*yarn\.bcc: no such file")
+    (tmp_path / "bad.bcc").write_bytes(b"BCC nonsense")
+    one_error_line(cli(capsys, "check", tmp_path / "bad.bcc"), r"knitfab: error: .*bad\.bcc: too short for a BCC file")
 
 
 def test_stitchmesh_stage_refuses_polygons_beyond_quads(capsys, tmp_path):
@@ -648,3 +651,19 @@ def test_yarn_refuses_stitches_too_small_for_the_yarn_before_anything_runs(capsy
     ok = cli(capsys, "knit", model, "-o", tmp_path / "thin", "--until", "remesh", "--stitch-size", "5",
              "--printer", "sls-pa12", "--yarn-diameter", "1.2")
     assert ok.code == 0, ok.err
+
+
+def test_check_a_yarn_files_clearance(capsys, tmp_path):
+    from knitfab.yarn import write_bcc
+
+    x = np.linspace(0, 50, 101)
+    line = np.c_[x, np.zeros_like(x), np.zeros_like(x)]
+    far, near = tmp_path / "far.bcc", tmp_path / "near.bcc"
+    far.write_bytes(write_bcc([line, line + [0, 3.0, 0]], [False, False]))
+    near.write_bytes(write_bcc([line, line + [0, 2.0, 0]], [False, False]))
+    ok = cli(capsys, "check", far)            # fdm-pla: 2 mm yarn + 0.4 mm gap
+    assert ok.code == 0 and "clearance ok" in ok.out
+    bad = cli(capsys, "check", near)
+    assert bad.code == 3 and re.search(r"clearance FAILS: closest non-neighbouring parts 2 mm apart", bad.out)
+    # a thinner yarn and gap from the options
+    assert cli(capsys, "check", near, "--printer", "sls-pa12", "--yarn-diameter", "1.2", "--gap", "0.6").code == 0
