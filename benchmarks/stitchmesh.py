@@ -28,6 +28,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from remesh import DEFAULT_MODELS, STITCHES_PER_FACE, select_models  # noqa: E402
+from table import format_table as _format_table  # noqa: E402
 
 COLUMNS = [  # header, width, key, format
     ("model", 20, "model", "s"), ("F", 5, "target_faces", "d"), ("F rm", 6, "remesh_faces", "d"),
@@ -73,24 +74,8 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
     return row
 
 
-def _cell(row, key, fmt):
-    value = row.get(key)
-    if value is None:
-        return "-"
-    if fmt == "b":
-        return "yes" if value else "NO"
-    return format(value, fmt)
-
-
 def format_table(rows: list[dict]) -> str:
-    lines = [" ".join(h.rjust(w) if i else h.ljust(w) for i, (h, w, _, _) in enumerate(COLUMNS))]
-    for row in rows:
-        if "error" in row:
-            lines.append(f"{row['model']:<20} {row['target_faces']:>5} error: {row['error']}")
-            continue
-        lines.append(" ".join(_cell(row, k, f).rjust(w) if i else _cell(row, k, f).ljust(w)
-                              for i, (_, w, k, f) in enumerate(COLUMNS)))
-    return "\n".join(lines)
+    return _format_table(rows, COLUMNS, lambda row: f"{row['model']:<20} {row['target_faces']:>5}")
 
 
 def main(argv=None) -> int:

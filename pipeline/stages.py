@@ -192,6 +192,21 @@ def _stage_input_polygons(context: StageContext) -> PolyMesh:
     return PolyMesh(raw.vertices[used], raw.face_offsets, remap[raw.face_vertices])
 
 
+def _guarded(stage: str, context: StageContext, fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` with its errors as one line naming the input: a stage's own error gets the
+    file; anything unexpected becomes a StageError that asks for a report (traceback with --debug)."""
+    source = str(context.loaded.path)
+    try:
+        return fn(*args, **kwargs)
+    except StageError as exc:
+        raise StageError(exc.stage, exc.detail, source=source) from exc
+    except KnitfabError:
+        raise
+    except Exception as exc:
+        raise StageError(stage, f"unexpected {type(exc).__name__}: {exc} (this is a bug; please report it with "
+                                f"the output of --debug)", source=source) from exc
+
+
 def _run_stitchmesh(context: StageContext) -> StageOutput:
     from knitfab.stitchmesh import stitchmesh_to_json, stitchmesh_to_obj
     from knitfab.stitchmesh.stage import stitch_mesh
@@ -199,15 +214,7 @@ def _run_stitchmesh(context: StageContext) -> StageOutput:
     mesh = context.results.get("remesh")
     if mesh is None:
         mesh = _stage_input_polygons(context)
-    try:
-        result = stitch_mesh(mesh, context.options, progress=context.progress)
-    except StageError as exc:
-        raise StageError(exc.stage, exc.detail, source=str(context.loaded.path)) from exc
-    except KnitfabError:
-        raise
-    except Exception as exc:
-        raise StageError("stitchmesh", f"unexpected {type(exc).__name__}: {exc} (this is a bug; please report "
-                                       f"it with the output of --debug)", source=str(context.loaded.path)) from exc
+    result = _guarded("stitchmesh", context, stitch_mesh, mesh, context.options, progress=context.progress)
     sm = result.stitch_mesh
     c = result.report.counts
     label_stats = result.stats["label"]["halfedge"]
@@ -239,15 +246,7 @@ def _run_yarn(context: StageContext) -> StageOutput:
         if sm is None:
             raise InvalidInputError(f"{context.loaded.path}: knitfab yarn reads a stitch mesh (stitchmesh.json, "
                                     f"from knitfab stitchmesh or knit --until stitchmesh)")
-    try:
-        result = yarn_curves(sm, surface, context.options, progress=context.progress)
-    except StageError as exc:
-        raise StageError(exc.stage, exc.detail, source=str(context.loaded.path)) from exc
-    except KnitfabError:
-        raise
-    except Exception as exc:
-        raise StageError("yarn", f"unexpected {type(exc).__name__}: {exc} (this is a bug; please report it "
-                                 f"with the output of --debug)", source=str(context.loaded.path)) from exc
+    result = _guarded("yarn", context, yarn_curves, sm, surface, context.options, progress=context.progress)
     model = result.model
     st = result.stats
     sep = st["separation"]

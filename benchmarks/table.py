@@ -1,0 +1,26 @@
+"""Fixed-width tables for the benchmarks' console output."""
+
+from __future__ import annotations
+
+
+def cell(row: dict, key: str, fmt: str) -> str:
+    """One value: ``-`` when missing, yes/NO for booleans (``fmt == "b"``), else ``format(value, fmt)``."""
+    value = row.get(key)
+    if value is None:
+        return "-"
+    if fmt == "b":
+        return "yes" if value else "NO"
+    return format(value, fmt)
+
+
+def format_table(rows: list[dict], columns: list[tuple], error_prefix=lambda row: f"{row['model']:<20}") -> str:
+    """A header and one line per row; ``columns`` holds (header, width, key, format); a row with an
+    ``error`` prints it instead of its values."""
+    lines = [" ".join(h.rjust(w) if i else h.ljust(w) for i, (h, w, _, _) in enumerate(columns))]
+    for row in rows:
+        if "error" in row:
+            lines.append(f"{error_prefix(row)} error: {row['error']}")
+            continue
+        lines.append(" ".join(cell(row, k, f).rjust(w) if i else cell(row, k, f).ljust(w)
+                              for i, (_, w, k, f) in enumerate(columns)))
+    return "\n".join(lines)
