@@ -250,31 +250,39 @@ class _Mesh:
         self.role = sm.halfedge_role.astype(np.int64)
         self.normals = _vertex_normals(self.V, off, fv) if normals is None else np.asarray(normals, dtype=np.float64)
         m = sm.n_faces
-        self.rot = np.zeros(m, dtype=np.int64)
-        self.ref = [None] * m
-        roles = self.role.tolist()
-        stitch = sm.stitch.tolist()
-        for f in range(m):
-            a, b = off[f], off[f + 1]
-            r = _canonical_rotation(roles[a:b], stitch[f])
-            self.rot[f] = r
-            if stitch[f] == _END:
-                self.ref[f] = _ROW_END_SQUARE
-            elif stitch[f] == _KNIT:
-                self.ref[f] = _CANONICAL[_KNIT][1]
-            else:
-                # a pentagon's shape varies (a knit quad with half a quad merged into it): its
-                # reference is the face itself, flattened, so the map is close to an isometry
-                self.ref[f] = _flattened(self.V[[fv[self.corner(f, i)] for i in range(b - a)]])
+        sizes = np.diff(off)
+        stitch = sm.stitch.astype(np.int64)
+        # canonical rotation of every face, vectorised over the faces and the five possible offsets
+        col = np.arange(5)[None, :]
+        self.rot = np.full(m, -1, dtype=np.int64)
+        for r in range(5):
+            pos = (r + col) % sizes[:, None]
+            rolled = self.role[off[:-1, None] + pos]
+            free = self.rot < 0
+            for kind, (pattern, _) in _CANONICAL.items():
+                n = len(pattern)
+                hit = free & (stitch == kind) & (sizes == n) & np.all(rolled[:, :n] == np.array(pattern), axis=1)
+                self.rot[hit & (r < n)] = r
+            end = free & (stitch == _END) & (rolled[:, 0] == _W) & (rolled[:, 1] == _W) & (r < sizes)
+            self.rot[end] = r
+        bad = np.flatnonzero(self.rot < 0)
+        if len(bad):
+            f = int(bad[0])
+            _canonical_rotation(self.role[off[f]:off[f + 1]].tolist(), int(stitch[f]))   # raises, naming it
+        pos = (self.rot[:, None] + col) % sizes[:, None]
+        valid = col < sizes[:, None]
+        self.canon = np.where(valid, fv[np.minimum(off[:-1, None] + pos, len(fv) - 1)], -1)
+        self.ref_array = np.zeros((m, 5, 2))
+        self.ref_array[stitch == _KNIT, :4] = _CANONICAL[_KNIT][1]
+        self.ref_array[stitch == _END, :4] = _ROW_END_SQUARE
+        # a pentagon's shape varies (a knit quad with half a quad merged into it): its reference is
+        # the face itself, flattened, so the map is close to an isometry
+        for f in np.flatnonzero(sizes == 5).tolist():
+            self.ref_array[f] = _flattened(self.V[self.canon[f]])
+        self.ref = [self.ref_array[f, :n] for f, n in enumerate(sizes.tolist())]
         self._wale_bottom = self._wale_bottom_ends()
         self._cache: dict = {}
         self._crossing_tables()
-        self.canon = np.full((m, 5), -1, dtype=np.int64)
-        self.ref_array = np.zeros((m, 5, 2))
-        for f in range(m):
-            n = int(off[f + 1] - off[f])
-            self.canon[f, :n] = [fv[self.corner(f, i)] for i in range(n)]
-            self.ref_array[f, :n] = self.ref[f]
 
     # corners in canonical order: canonical corner i of face f is corner rot + i
     def corner(self, f: int, i: int) -> int:
