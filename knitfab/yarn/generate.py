@@ -187,6 +187,51 @@ def _canonical_rotation(roles: list[int], stitch: int) -> int:
                              f"its stitch type (the stitch mesh is invalid; run knitfab check on it)")
 
 
+def canonical_corners(sm: StitchMesh) -> tuple[np.ndarray, np.ndarray]:
+    """Every face's corners in the canonical role order of its stitch type.
+
+    Returns
+    -------
+    rot : (m,) int64
+        Offset r such that corner ``r + i`` (cyclic) of the face is canonical corner i.
+    canon : (m, 5) int64
+        Vertex of each canonical corner, -1 past the face's size.
+
+    Raises
+    ------
+    StageError
+        A face whose roles do not match its stitch type (names it).
+
+    Notes
+    -----
+    Vectorised over the faces and the five possible offsets.
+    """
+    off = sm.face_offsets.astype(np.int64)
+    fv = sm.face_vertices.astype(np.int64)
+    role = sm.halfedge_role.astype(np.int64)
+    sizes = np.diff(off)
+    stitch = sm.stitch.astype(np.int64)
+    m = len(sizes)
+    col = np.arange(5)[None, :]
+    rot = np.full(m, -1, dtype=np.int64)
+    for r in range(5):
+        rolled = role[off[:-1, None] + (r + col) % sizes[:, None]]
+        free = rot < 0
+        for kind, (pattern, _) in _CANONICAL.items():
+            n = len(pattern)
+            hit = free & (stitch == kind) & (sizes == n) & np.all(rolled[:, :n] == np.array(pattern), axis=1)
+            rot[hit & (r < n)] = r
+        end = free & (stitch == _END) & (rolled[:, 0] == _W) & (rolled[:, 1] == _W) & (r < sizes)
+        rot[end] = r
+    bad = np.flatnonzero(rot < 0)
+    if len(bad):
+        f = int(bad[0])
+        _canonical_rotation(role[off[f]:off[f + 1]].tolist(), int(stitch[f]))   # raises, naming it
+    pos = (rot[:, None] + col) % sizes[:, None]
+    canon = np.where(col < sizes[:, None], fv[np.minimum(off[:-1, None] + pos, len(fv) - 1)], -1)
+    return rot, canon
+
+
 def _mean_value_weights(poly: np.ndarray, x: np.ndarray) -> np.ndarray:
     """(k, n) mean value coordinates of points x (k, 2) in a polygon (n, 2), or each in its own (k, n, 2)."""
     poly = poly if poly.ndim == 3 else poly[None]
@@ -252,26 +297,7 @@ class _Mesh:
         m = sm.n_faces
         sizes = np.diff(off)
         stitch = sm.stitch.astype(np.int64)
-        # canonical rotation of every face, vectorised over the faces and the five possible offsets
-        col = np.arange(5)[None, :]
-        self.rot = np.full(m, -1, dtype=np.int64)
-        for r in range(5):
-            pos = (r + col) % sizes[:, None]
-            rolled = self.role[off[:-1, None] + pos]
-            free = self.rot < 0
-            for kind, (pattern, _) in _CANONICAL.items():
-                n = len(pattern)
-                hit = free & (stitch == kind) & (sizes == n) & np.all(rolled[:, :n] == np.array(pattern), axis=1)
-                self.rot[hit & (r < n)] = r
-            end = free & (stitch == _END) & (rolled[:, 0] == _W) & (rolled[:, 1] == _W) & (r < sizes)
-            self.rot[end] = r
-        bad = np.flatnonzero(self.rot < 0)
-        if len(bad):
-            f = int(bad[0])
-            _canonical_rotation(self.role[off[f]:off[f + 1]].tolist(), int(stitch[f]))   # raises, naming it
-        pos = (self.rot[:, None] + col) % sizes[:, None]
-        valid = col < sizes[:, None]
-        self.canon = np.where(valid, fv[np.minimum(off[:-1, None] + pos, len(fv) - 1)], -1)
+        self.rot, self.canon = canonical_corners(sm)
         self.ref_array = np.zeros((m, 5, 2))
         self.ref_array[stitch == _KNIT, :4] = _CANONICAL[_KNIT][1]
         self.ref_array[stitch == _END, :4] = _ROW_END_SQUARE

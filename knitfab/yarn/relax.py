@@ -87,20 +87,16 @@ def edge_length_stats(sm: StitchMesh, bins: int = 20) -> dict:
 
 def _canonical_corners(sm: StitchMesh) -> list[tuple[int, np.ndarray, np.ndarray]]:
     """Per stitch type: (type, faces (k,), corner vertex ids (k, n) in canonical role order)."""
-    from knitfab.yarn.generate import _canonical_rotation
+    from knitfab.yarn.generate import canonical_corners
 
-    off = sm.face_offsets.astype(np.int64)
-    fv = sm.face_vertices.astype(np.int64)
-    roles = sm.halfedge_role.tolist()
-    groups: dict = {}
-    for f in range(sm.n_faces):
-        a, b = off[f], off[f + 1]
-        r = _canonical_rotation(roles[a:b], int(sm.stitch[f]))
-        n = b - a
-        groups.setdefault(int(sm.stitch[f]), ([], []))
-        groups[int(sm.stitch[f])][0].append(f)
-        groups[int(sm.stitch[f])][1].append([fv[a + (r + i) % n] for i in range(n)])
-    return [(k, np.asarray(fs), np.asarray(cs, dtype=np.int64)) for k, (fs, cs) in sorted(groups.items())]
+    _, canon = canonical_corners(sm)
+    sizes = np.diff(sm.face_offsets)
+    out = []
+    for kind in sorted(set(sm.stitch.tolist())):
+        faces = np.flatnonzero(sm.stitch == kind)
+        n = int(sizes[faces[0]])
+        out.append((kind, faces, canon[faces, :n]))
+    return out
 
 
 def _fit(points: np.ndarray, target: np.ndarray, normal: np.ndarray) -> np.ndarray:
