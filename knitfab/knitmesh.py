@@ -72,8 +72,21 @@ def _freeze(obj, per_corner: str, **arrays) -> None:
         object.__setattr__(obj, name, value)
 
 
+class _Polygons:
+    """What the labelled and the stitch mesh share: flat polygon arrays (``vertices``,
+    ``face_offsets``, ``face_vertices``) with one more value per corner."""
+
+    @property
+    def n_faces(self) -> int:
+        return len(self.face_offsets) - 1
+
+    def mesh(self) -> PolyMesh:
+        """The polygons alone."""
+        return PolyMesh(self.vertices, self.face_offsets, self.face_vertices)
+
+
 @dataclass(frozen=True, eq=False)
-class LabelledMesh:
+class LabelledMesh(_Polygons):
     """Triangles and quads with a wale/course label on every half-edge.
 
     Attributes
@@ -96,14 +109,6 @@ class LabelledMesh:
     def __post_init__(self):
         _freeze(self, "halfedge_label", halfedge_label=np.int8)
 
-    @property
-    def n_faces(self) -> int:
-        return len(self.face_offsets) - 1
-
-    def mesh(self) -> PolyMesh:
-        """The polygons without labels."""
-        return PolyMesh(self.vertices, self.face_offsets, self.face_vertices)
-
     @classmethod
     def from_lists(cls, vertices, faces: list[list[int]], labels: list[list[int]]) -> "LabelledMesh":
         """Build from per-face corner lists and per-face label lists."""
@@ -122,7 +127,7 @@ class LabelledMesh:
 
 
 @dataclass(frozen=True, eq=False)
-class StitchMesh:
+class StitchMesh(_Polygons):
     """A stitch mesh (SPEC.md, stitchmesh.json version 1).
 
     Attributes
@@ -160,16 +165,8 @@ class StitchMesh:
             raise ValueError("yarn_offsets must start at 0 and end at len(yarn_faces)")
 
     @property
-    def n_faces(self) -> int:
-        return len(self.face_offsets) - 1
-
-    @property
     def n_yarns(self) -> int:
         return len(self.yarn_offsets) - 1
-
-    def mesh(self) -> PolyMesh:
-        """The polygons without roles."""
-        return PolyMesh(self.vertices, self.face_offsets, self.face_vertices)
 
     def yarns(self) -> list[list[int]]:
         """Faces of each yarn, in yarn order."""

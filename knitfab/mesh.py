@@ -139,6 +139,16 @@ class PolyMesh:
         """(c, 2) int32: the directed edge from every corner to the next one."""
         return np.stack([self.face_vertices, self.face_vertices[self.corner_next()]], axis=1)
 
+    def area_vectors(self, vertices: np.ndarray | None = None) -> np.ndarray:
+        """(m, 3): each face's area vector (Newell: twice the area along the normal), at ``vertices``
+        (default the mesh's own positions; the same corners at other positions)."""
+        v = self.vertices if vertices is None else vertices
+        fv = self.face_vertices
+        cross = np.cross(v[fv], v[fv[self.corner_next()]])
+        out = np.zeros((self.n_faces, 3))
+        np.add.at(out, self.corner_face(), cross)
+        return out
+
     def triangulate(self) -> TriMesh:
         """Fan-triangulate every face (exact for triangles and convex quads)."""
         sizes = self.face_sizes()

@@ -293,7 +293,7 @@ class _Mesh:
         self.twin = halfedge_twins(topo)
         self.corner_face = poly.corner_face().astype(np.int64)
         self.role = sm.halfedge_role.astype(np.int64)
-        self.normals = _vertex_normals(self.V, off, fv) if normals is None else np.asarray(normals, dtype=np.float64)
+        self.normals = _vertex_normals(poly) if normals is None else np.asarray(normals, dtype=np.float64)
         m = sm.n_faces
         sizes = np.diff(off)
         stitch = sm.stitch.astype(np.int64)
@@ -465,17 +465,11 @@ def _flattened(points: np.ndarray) -> np.ndarray:
     return flat / max(edge, 1e-300)
 
 
-def _vertex_normals(V, off, fv) -> np.ndarray:
-    """Unit vertex normals: the sum of the Newell normals (area vectors) of the faces around each vertex."""
-    n = np.zeros_like(V)
-    sizes = np.diff(off)
-    face = np.repeat(np.arange(len(sizes)), sizes)
-    nxt = np.arange(len(fv)) + 1
-    nxt[off[1:] - 1] = off[:-1]
-    cross = np.cross(V[fv], V[fv[nxt]])
-    area = np.zeros((len(sizes), 3))
-    np.add.at(area, face, cross)
-    np.add.at(n, fv, area[face])
+def _vertex_normals(poly) -> np.ndarray:
+    """Unit vertex normals: the sum of the area vectors of the faces around each vertex."""
+    area = poly.area_vectors()
+    n = np.zeros_like(poly.vertices)
+    np.add.at(n, poly.face_vertices, area[poly.corner_face()])
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 

@@ -33,14 +33,16 @@ import numpy as np
 from knitfab.geometry import SurfaceProjector
 from knitfab.knitmesh import Stitch, StitchMesh
 from knitfab.mesh import TriMesh
+from knitfab.topology import edge_topology
 
-_TARGETS = {
-    # corner positions of each stitch type in canonical role order (see knitfab.yarn.generate)
-    int(Stitch.KNIT): np.array([[0, 1], [0, 0], [1, 0], [1, 1]], dtype=np.float64),
-    int(Stitch.INCREASE): np.array([[-0.5, 1], [0, 0], [1, 0], [1.5, 1], [0.5, 1]], dtype=np.float64),
-    int(Stitch.DECREASE): np.array([[0, 1], [-0.5, 0], [0.5, 0], [1.5, 0], [1, 1]], dtype=np.float64),
-    int(Stitch.ROW_END): np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float64),
-}
+def _targets() -> dict:
+    """Each stitch type's target shape: the reference polygon the yarn layout uses for it, corners in
+    canonical role order (knitfab.yarn.generate)."""
+    from knitfab.yarn.generate import _CANONICAL, _ROW_END_SQUARE
+
+    out = {kind: poly for kind, (_, poly) in _CANONICAL.items()}
+    out[int(Stitch.ROW_END)] = _ROW_END_SQUARE
+    return out
 
 
 @dataclass(frozen=True)
@@ -67,20 +69,17 @@ class RelaxOptions:
 
 
 def edge_length_stats(sm: StitchMesh, bins: int = 20) -> dict:
-    """Edge lengths of a stitch mesh: mean, coefficient of variation and a histogram.
+    """Edge lengths of a stitch mesh: :func:`knitfab.metrics.edge_length_stats` (under ``edges`` the
+    count) and a histogram of ``bins`` bins over [0, 2] x the mean length (longer edges fall in the
+    last bin)."""
+    from knitfab.metrics import edge_length_stats as lengths_of
 
-    The histogram has ``bins`` bins over [0, 2] x the mean length (longer
-    edges fall in the last bin).
-    """
-    he = sm.mesh().halfedges().astype(np.int64)
-    lo, hi = np.minimum(he[:, 0], he[:, 1]), np.maximum(he[:, 0], he[:, 1])
-    key = np.unique(lo * len(sm.vertices) + hi)
-    a, b = key // len(sm.vertices), key % len(sm.vertices)
-    length = np.linalg.norm(sm.vertices[a] - sm.vertices[b], axis=1)
-    mean = float(length.mean())
-    counts, _ = np.histogram(np.minimum(length / mean, 2.0 - 1e-9), bins=bins, range=(0.0, 2.0))
-    return {"edges": int(len(length)), "mean": mean, "cv": float(length.std() / mean),
-            "min": float(length.min()), "max": float(length.max()),
+    poly = sm.mesh()
+    stats = lengths_of(poly)
+    edges = edge_topology(poly).edges
+    length = np.linalg.norm(poly.vertices[edges[:, 1]] - poly.vertices[edges[:, 0]], axis=1)
+    counts, _ = np.histogram(np.minimum(length / stats["mean"], 2.0 - 1e-9), bins=bins, range=(0.0, 2.0))
+    return {**stats, "edges": stats["n_edges"],
             "histogram": {"bin_edges_over_mean": np.linspace(0, 2, bins + 1).round(3).tolist(),
                           "counts": counts.tolist()}}
 
@@ -188,21 +187,17 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     groups = _canonical_corners(sm)
     length = before["mean"]
     n = len(V)
-    off = sm.face_offsets.astype(np.int64)
-    fv = sm.face_vertices.astype(np.int64)
-    corner_face = np.repeat(np.arange(sm.n_faces), np.diff(off))
-    nxt = np.arange(len(fv)) + 1
-    nxt[off[1:] - 1] = off[:-1]
-    # boundary vertices: on a half-edge without a twin
-    he = np.stack([fv, fv[nxt]], axis=1)
-    key = np.minimum(he[:, 0], he[:, 1]) * n + np.maximum(he[:, 0], he[:, 1])
-    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    poly = sm.mesh()
+    topo = edge_topology(poly)
+    fv = poly.face_vertices.astype(np.int64)
+    corner_face = poly.corner_face()
     on_boundary = np.zeros(n, dtype=bool)
-    on_boundary[he[cnt[inv] == 1].ravel()] = True
+    on_boundary[topo.edges[topo.edge_count == 1].ravel()] = True
     inner = np.flatnonzero(~on_boundary)
     rim = np.flatnonzero(on_boundary)
     V[inner] = closest.project(V[inner])
-    edges = np.unique(np.sort(he, axis=1), axis=0)
+    edges = topo.edges.astype(np.int64)
+    targets = _targets()
     rim_hint = None
     reverted = 0
     for _ in range(options.iterations):
@@ -210,7 +205,7 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
         weight = np.zeros(n)
         for kind, _faces, corners in groups:
             normal = closest.normals(V[corners].mean(axis=1))
-            fitted = _fit(V[corners], _TARGETS[kind] * length, normal)
+            fitted = _fit(V[corners], targets[kind] * length, normal)
             np.add.at(goal, corners.ravel(), fitted.reshape(-1, 3))
             np.add.at(weight, corners.ravel(), 1.0)
         if options.edge_weight > 0:
@@ -232,8 +227,8 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
             new[rim], rim_hint = projector.project_boundary(moved[rim], rim_hint)
         # take back the moves around faces that would fold (turn against the surface, where they
         # did not before)
-        normal_old = _face_normals(V, fv, nxt, corner_face, sm.n_faces)
-        normal_new = _face_normals(new, fv, nxt, corner_face, sm.n_faces)
+        normal_old = poly.area_vectors(V)
+        normal_new = poly.area_vectors(new)
         folded = np.einsum("ij,ij->i", normal_old, normal_new) <= 0
         if folded.any():
             back = np.unique(fv[np.isin(corner_face, np.flatnonzero(folded))])
@@ -244,10 +239,3 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     stats = {"before": before, "after": edge_length_stats(relaxed), "iterations": options.iterations,
              "reverted": reverted, "seconds": round(time.perf_counter() - t0, 3)}
     return relaxed, stats
-
-
-def _face_normals(V, fv, nxt, corner_face, m) -> np.ndarray:
-    cross = np.cross(V[fv], V[fv[nxt]])
-    out = np.zeros((m, 3))
-    np.add.at(out, corner_face, cross)
-    return out
