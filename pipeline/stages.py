@@ -240,12 +240,9 @@ def _run_yarn(context: StageContext) -> StageOutput:
 
     sm = context.results.get("stitchmesh")
     surface = context.loaded.mesh
-    if sm is None:
+    if sm is None:   # the stage on its own: the runner has made sure the input is a stitch mesh
         sm = context.loaded.stitch_mesh
         surface = None   # the stitch mesh is all there is of the surface
-        if sm is None:
-            raise InvalidInputError(f"{context.loaded.path}: knitfab yarn reads a stitch mesh (stitchmesh.json, "
-                                    f"from knitfab stitchmesh or knit --until stitchmesh)")
     result = _guarded("yarn", context, yarn_curves, sm, surface, context.options, progress=context.progress)
     model = result.model
     st = result.stats

@@ -309,6 +309,13 @@ class _Mesh:
         self._wale_bottom = self._wale_bottom_ends()
         self._cache: dict = {}
         self._crossing_tables()
+        # the loop head, in the frame of the bottom edge it enters by: (sigma, tau, depth) per key point
+        L = layout
+        mid = 0.5 * (L.head_widest + L.head_height) + 0.05
+        self.head = ((0.5 - L.head_half_width, 0.5 - 0.7 * L.head_half_width, 0.5,
+                      0.5 + 0.7 * L.head_half_width, 0.5 + L.head_half_width),
+                     (L.head_widest, mid, L.head_height, mid, L.head_widest),
+                     tuple(x * self.depth for x in (-0.6, 1.0, 1.0, 1.0, -0.6)))
 
     # corners in canonical order: canonical corner i of face f is corner rot + i
     def corner(self, f: int, i: int) -> int:
@@ -347,34 +354,24 @@ class _Mesh:
         out[idx] = p + w[:, None] * nrm
         return out
 
-    def _wale_bottom_ends(self) -> dict:
-        """Undirected wale edge -> its bottom vertex (shared with a bottom edge of a face beside it)."""
-        votes: dict = {}
-        role, off = self.role, self.off
-        for c in np.flatnonzero(role == _W).tolist():
-            f = int(self.corner_face[c])
-            if self.sm.stitch[f] == _END:
-                continue
-            n = off[f + 1] - off[f]
-            nxt = off[f] + (c - off[f] + 1) % n
-            prv = off[f] + (c - off[f] - 1) % n
-            if role[nxt] == _B:
-                v = int(self.fv[nxt])
-            elif role[prv] == _B:
-                v = int(self.fv[c])
-            else:
-                continue
-            votes.setdefault(int(self.edge_of[c]), set()).add(v)
-        return {e: next(iter(v)) for e, v in votes.items() if len(v) == 1}
-
-    def _wale_param(self, c: int) -> tuple[int, int, float]:
-        """(from vertex, to vertex, fraction) of the crossing on the wale edge of half-edge c."""
-        e = int(self.edge_of[c])
-        a, b = int(self.fv[c]), int(self.fv[self._next(c)])
-        bottom = self._wale_bottom.get(e)
-        if bottom is None:
-            return min(a, b), max(a, b), 0.5
-        return bottom, (b if bottom == a else a), self.layout.wale_height
+    def _wale_bottom_ends(self) -> np.ndarray:
+        """(e,) per undirected edge, the bottom vertex of a wale edge (shared with a bottom edge of a
+        face beside it), where the faces that have one agree; -1 elsewhere. Vectorised."""
+        c = np.arange(len(self.fv))
+        face = self.corner_face
+        size = np.diff(self.off)[face]
+        nxt = self.off[face] + (c - self.off[face] + 1) % size
+        prv = self.off[face] + (c - self.off[face] - 1) % size
+        votes = (self.role == _W) & (self.sm.stitch[face] != _END)
+        vote = np.where(self.role[nxt] == _B, self.fv[nxt], np.where(self.role[prv] == _B, self.fv, -1))
+        vote = np.where(votes, vote, -1)
+        n_e = int(self.edge_of.max()) + 1 if len(c) else 0
+        lo = np.full(n_e, np.iinfo(np.int64).max)
+        hi = np.full(n_e, -1)
+        cast = vote >= 0
+        np.minimum.at(lo, self.edge_of[cast], vote[cast])
+        np.maximum.at(hi, self.edge_of[cast], vote[cast])
+        return np.where(lo == hi, hi, -1)
 
     def _crossing_tables(self) -> None:
         """Every half-edge's crossing points at once: the wale crossing of wale half-edges, the left and
@@ -385,12 +382,14 @@ class _Mesh:
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         wale = self.role == _W
         # wale: from the bottom end when the faces beside it agree on one, else the middle
-        bottom = np.array([self._wale_bottom.get(int(e), -1) for e in self.edge_of.tolist()])
+        bottom = self._wale_bottom[self.edge_of]
         has = wale & (bottom >= 0)
         start = np.where(has, bottom, lo)
         end = np.where(has, np.where(bottom == a, b, a), hi)
         t = np.where(has, self.layout.wale_height, 0.5)
         self.wale_point = self._edge_points(start, end, t, self.depth)
+        # the same crossing as a fraction along each half-edge, from its own start vertex
+        self.wale_fraction = np.where(start == a, t, 1 - t)
         e = self.layout.edge_half_width
         near_lo = self._edge_points(lo, hi, np.full(len(c), 0.5 - e), -self.depth)
         near_hi = self._edge_points(lo, hi, np.full(len(c), 0.5 + e), -self.depth)
@@ -413,9 +412,7 @@ class _Mesh:
 
     def wale_ref(self, f: int, i: int) -> np.ndarray:
         """Reference point of the crossing on canonical wale edge i of face f."""
-        c = self.corner(f, i)
-        lo, _, t = self._wale_param(c)
-        return self.edge_ref(f, i, t if int(self.fv[c]) == lo else 1 - t)
+        return self.edge_ref(f, i, float(self.wale_fraction[self.corner(f, i)]))
 
     def course_crossings(self, c: int) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) 3D crossings of course half-edge c, left/right as seen from its face with the
@@ -488,12 +485,6 @@ class _Builder:
         self.m = mesh
         self.points: list[np.ndarray] = []
         self.marks: list = []   # per point: None, ("loop", bottom half-edge) or ("own", face)
-        L = mesh.layout
-        self.head_sigma = np.array([0.5 - L.head_half_width, 0.5 - 0.7 * L.head_half_width, 0.5,
-                                    0.5 + 0.7 * L.head_half_width, 0.5 + L.head_half_width])
-        mid = 0.5 * (L.head_widest + L.head_height) + 0.05
-        self.head_tau = np.array([L.head_widest, mid, L.head_height, mid, L.head_widest])
-        self.head_w = np.array([-0.6, 1, 1, 1, -0.6]) * mesh.depth
         self._last = None   # (face, reference point, depth) of the last key point laid out in the face
         self.own_ranges: list = []   # (face, first key point, last key point) of each face's own yarn
 
@@ -660,7 +651,7 @@ class _Builder:
         if int(m.sm.stitch[g]) == _END:
             self._through_row_end(g, i, visited, from_left=from_left)
             return
-        sigma, tau, w = self.head_sigma, self.head_tau, self.head_w
+        sigma, tau, w = m.head
         if not from_left:
             sigma, tau, w = sigma[::-1], tau[::-1], w[::-1]
         self.face_points(g, m.edge_frame(g, i, sigma, tau), w)
@@ -749,7 +740,6 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     m = _Mesh(sm, diameter, layout, normals)
     curves, closed = [], []
     visited: set = set()
-    twin = m.twin
     loops: list = []
     own = np.full((sm.n_faces, 3), np.nan)
     lengths: list = []
@@ -801,7 +791,6 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
         lengths.append(s_dense[-1] / (len(curve) if cyclic else max(len(curve) - 1, 1)))
         curves.append(curve)
         closed.append(cyclic)
-    del twin
     closed = np.asarray(closed, dtype=bool)
     stats = {"curves": len(curves), "closed": int(closed.sum()), "open": int((~closed).sum()),
              "control_points": int(sum(len(c) for c in curves)), "ends_inside": ends_inside,
