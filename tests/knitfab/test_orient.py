@@ -12,7 +12,8 @@ import pytest
 
 from knitfab.errors import InvalidInputError
 from knitfab.knitmesh import Label, LabelledMesh, Role
-from knitfab.orient import OrientOptions, OrientResult, assign_directions, best_row_flips
+from knitfab.orient import OrientOptions, OrientResult, assign_directions
+from meta_graph import best_row_flips
 
 W, C = int(Label.WALE), int(Label.COURSE)
 
