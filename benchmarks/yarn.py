@@ -8,7 +8,7 @@ and prints per model: stitches, yarn curves (closed / open), control points,
 stitch edge-length coefficient of variation before / after the relaxation,
 the smallest distance between non-neighbouring yarn parts / yarn diameter,
 the share of yarn length under 0.9 diameters, loops caught / received, and
-seconds for the relaxation and the generation. Writes the rows as JSON to
+seconds for the relaxation, the generation and the separation pass. Writes the rows as JSON to
 benchmarks/results/.
 
 The yarn diameter is the default printer profile's ratio to the stitch
@@ -41,7 +41,8 @@ COLUMNS = [  # header, width, key, format
     ("closed", 6, "closed", "d"), ("open", 5, "open", "d"), ("points", 8, "control_points", "d"),
     ("cv<", 6, "cv_before", ".3f"), ("cv>", 6, "cv_after", ".3f"), ("min/d", 6, "min_over_d", ".3f"),
     ("<0.9d%", 7, "percent_below", ".2f"), ("caught", 7, "caught", "d"), ("loops", 6, "loops", "d"),
-    ("topo", 5, "topology_ok", "b"), ("t rlx", 6, "t_relax", ".2f"), ("t gen", 6, "t_generate", ".2f"),
+    ("topo", 5, "topology_ok", "b"), ("sep", 4, "separated", "b"), ("t rlx", 6, "t_relax", ".2f"),
+    ("t gen", 6, "t_generate", ".2f"), ("t sep", 6, "t_separate", ".2f"),
 ]
 #: yarn diameter / stitch width of the default profile (fdm-pla: 2.0 mm, stitch 4 x (2.0 + 0.4))
 DIAMETER_PER_STITCH = 2.0 / 9.6
@@ -80,6 +81,8 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         "loops": top["loops"], "caught": top["caught"], "topology_ok": top["ok"],
         "layout": top["attempts"][-1]["layout"],
         "t_relax": st["seconds"]["relaxation"], "t_generate": yarn.stats["seconds"],
+        "separated": bool(st["separation_pass"] and st["separation_pass"]["used"]),
+        "t_separate": st["seconds"]["separation_pass"],
     })
     return row
 

@@ -104,6 +104,7 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
                                 f"stitchmesh or knit --until stitchmesh)")
     if any(s.name == "yarn" for s in stages):
         _check_yarn_fits(plan, source)
+        _check_device(config.stage_options.get("yarn"))
 
     info = {
         "format": "knitfab-run",
@@ -187,6 +188,18 @@ def _check_yarn_fits(plan: StitchPlan, source: str) -> None:
             f"{source}: stitches of {plan.stitch_size:.3g} mm ({plan.source}) are too small for a {d:g} mm yarn: "
             f"the yarn needs stitches of at least {need:.3g} mm; use a larger --stitch-size (the printer's "
             f"default is 4 x (diameter + gap)), fewer --stitches, a larger --scale-to or a thinner --yarn-diameter")
+
+
+def _check_device(options) -> None:
+    """Refuse, before any stage runs, a warp device this machine does not have."""
+    if options is None or not getattr(options, "separate", False):
+        return
+    from knitfab.kernels import device
+
+    try:
+        device(options.device)
+    except ValueError as exc:
+        raise InvalidInputError(f"--device: {exc}") from None
 
 
 def _check_output_dir(output_dir: Path, input_path: Path, names: list[str]) -> None:

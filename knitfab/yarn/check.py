@@ -156,7 +156,7 @@ class Topology:
     caught : int
         Of those, the ones the receiving stitch's own yarn passes through.
     not_caught : list of int
-        Faces (stitches) with a loop that nothing passes through (at most 20).
+        Faces (stitches) with a loop that nothing passes through.
     faces_without_yarn : int
         Faces the yarns do not visit.
     ends_inside : int
@@ -184,49 +184,45 @@ class Topology:
         return "yarn topology: " + "; ".join(parts)
 
 
-def _sub_curve(points: np.ndarray, s: np.ndarray, a: float, b: float) -> np.ndarray:
-    """The part of a polyline with arc lengths s between a and b (ends interpolated)."""
-    inside = np.flatnonzero((s > a) & (s < b))
-    ends = np.array([np.interp(a, s, points[:, k]) for k in range(3)]), \
-        np.array([np.interp(b, s, points[:, k]) for k in range(3)])
-    return np.vstack([ends[0], points[inside], ends[1]])
+def _refined(curves, closed, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """(points, starts): every curve's uniform Catmull-Rom curve at ``samples`` points per control-point
+    interval (a closed curve repeats its first point at the end), concatenated."""
+    parts = []
+    for c, cl in zip(curves, closed):
+        p = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
+        parts.append(np.concatenate([p, p[:1]]) if cl else p)
+    starts = np.concatenate([[0], np.cumsum([len(p) for p in parts])]).astype(np.int64)
+    return (np.concatenate(parts) if parts else np.zeros((0, 3))), starts
 
 
-def _pierces(disk_rim: np.ndarray, path: np.ndarray) -> int:
-    """Crossings of a polyline through the disk spanned (as a fan from its centroid) by a closed rim."""
-    c = disk_rim.mean(axis=0)
-    a = disk_rim
-    b = np.roll(disk_rim, -1, axis=0)
-    p, q = path[:-1], path[1:]
-    # Moller-Trumbore, every segment against every fan triangle (c, a_i, b_i)
-    e1, e2 = a - c, b - c                                  # (t, 3)
-    d = q - p                                              # (s, 3)
-    h = np.cross(d[:, None, :], e2[None, :, :])            # (s, t, 3)
-    det = np.einsum("tk,stk->st", e1, h)
-    ok = np.abs(det) > 1e-18
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    sv = p[:, None, :] - c[None, None, :]
-    u = np.einsum("stk,stk->st", sv, h) * inv
-    qv = np.cross(sv, e1[None, :, :])
-    v = np.einsum("sk,stk->st", d, qv) * inv
-    t = np.einsum("tk,stk->st", e2, qv) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t < 1)
-    return int(hit.sum())
+def _pieces(points: np.ndarray, starts: np.ndarray, spans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(points, offsets) of the pieces of the refined curves between fractional sample indices: spans
+    rows (curve, first, last); each piece is its inner samples with its two ends interpolated."""
+    curve = spans[:, 0].astype(np.int64)
+    fa, fb = spans[:, 1], spans[:, 2]
+    size = starts[curve + 1] - starts[curve]
+    fa = np.clip(fa, 0, size - 1)
+    fb = np.clip(fb, 0, size - 1)
+    first = np.floor(fa).astype(np.int64) + 1            # inner samples: fa < j < fb
+    last = np.ceil(fb).astype(np.int64) - 1
+    inner = np.maximum(last - first + 1, 0)
+    count = inner + 2
+    off = np.concatenate([[0], np.cumsum(count)]).astype(np.int64)
+    out = np.empty((int(off[-1]), 3))
 
+    def at(f):
+        i = np.minimum(np.floor(f).astype(np.int64), size - 2)
+        i = np.maximum(i, 0)
+        w = (f - i)[:, None]
+        base = starts[curve]
+        return (1 - w) * points[base + i] + w * points[base + np.minimum(i + 1, size - 1)]
 
-def _pierce_counts(rims: list, paths: list) -> np.ndarray:
-    """:func:`_pierces` for many (rim, path) pairs; path segments outside the rim's box are skipped."""
-    out = np.zeros(len(rims), dtype=np.int64)
-    for i, (r, p) in enumerate(zip(rims, paths)):
-        lo, hi = r.min(axis=0), r.max(axis=0)
-        s_lo = np.minimum(p[:-1], p[1:])
-        s_hi = np.maximum(p[:-1], p[1:])
-        near = np.flatnonzero(np.all(s_hi >= lo, axis=1) & np.all(s_lo <= hi, axis=1))
-        if len(near) == 0:
-            continue
-        runs = np.split(near, np.flatnonzero(np.diff(near) > 1) + 1)
-        out[i] = sum(_pierces(r, p[run[0]:run[-1] + 2]) for run in runs)
-    return out
+    out[off[:-1]] = at(fa)
+    out[off[1:] - 1] = at(fb)
+    k = np.repeat(np.arange(len(spans)), inner)
+    j = np.arange(int(inner.sum())) - np.repeat(np.cumsum(inner) - inner, inner)
+    out[np.repeat(off[:-1] + 1, inner) + j] = points[starts[curve][k] + first[k] + j]
+    return out, off
 
 
 def check_topology(model) -> Topology:
@@ -252,32 +248,30 @@ def check_topology(model) -> Topology:
     prov = model.provenance
     if prov is None:
         raise ValueError("the topology check needs the yarn model's provenance (a generated model)")
+    from knitfab.kernels.contact import pierce_counts
+
     samples = 2
-    refined = []
-    for c, cl, spacing in zip(model.curves, model.closed, prov.spacing):
-        p = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
-        if cl:
-            p = np.concatenate([p, p[:1]])
-        # refined point j is at curve parameter j / samples, i.e. arc length j * spacing / samples
-        refined.append((p, np.arange(len(p)) * (spacing / samples)))
     row_end = 3
-    loops = [tuple(x) for x in prov.loops.tolist() if prov.stitch[int(x[3])] != row_end]
-    heads, paths, faces, missing = [], [], [], []
-    for yarn, s0, s1, face, _corner in loops:
-        p, s = refined[int(yarn)]
-        oy, o0, o1 = prov.own[int(face)]
-        if np.isnan(oy):
-            missing.append(int(face))
-            continue
-        q, sq = refined[int(oy)]
-        heads.append(_sub_curve(p, s, s0, s1))
-        paths.append(_sub_curve(q, sq, o0, o1))
-        faces.append(int(face))
-    hits = _pierce_counts(heads, paths)
+    loops = prov.loops[prov.stitch[prov.loops[:, 3].astype(np.int64)] != row_end] if len(prov.loops) else prov.loops
+    face = loops[:, 3].astype(np.int64)
+    own = prov.own[face]
+    has = ~np.isnan(own[:, 0])
+    missing = face[~has].tolist()
+    loops, face, own = loops[has], face[has], own[has]
+    # arc length -> fractional sample index of the refined curve: s / spacing * samples
+    per = samples / prov.spacing
+    head_spans = np.stack([loops[:, 0], loops[:, 1] * per[loops[:, 0].astype(np.int64)],
+                           loops[:, 2] * per[loops[:, 0].astype(np.int64)]], axis=1)
+    path_spans = np.stack([own[:, 0], own[:, 1] * per[own[:, 0].astype(np.int64)],
+                           own[:, 2] * per[own[:, 0].astype(np.int64)]], axis=1)
+    points, starts = _refined(model.curves, model.closed, samples)
+    rims, rim_off = _pieces(points, starts, head_spans)
+    paths, path_off = _pieces(points, starts, path_spans)
+    hits = pierce_counts(rims, rim_off, paths, path_off)
     caught = int(np.sum(hits > 0))
-    missing += [f for f, h in zip(faces, hits.tolist()) if h == 0]
-    missing = missing[:20]
+    missing += face[hits == 0].tolist()
+    n_loops = len(missing) - len(face[hits == 0]) + len(face)
     no_yarn = int(np.isnan(prov.own[:, 0]).sum())
     ends_inside = int(model.stats.get("ends_inside", 0))
-    ok = caught == len(loops) and no_yarn == 0 and ends_inside == 0
-    return Topology(ok, len(loops), caught, missing, no_yarn, ends_inside)
+    ok = caught == n_loops and no_yarn == 0 and ends_inside == 0
+    return Topology(ok, n_loops, caught, missing, no_yarn, ends_inside)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from knitfab.errors import StageError
 from knitfab.knitmesh import StitchMesh
 from knitfab.mesh import TriMesh
@@ -26,10 +28,18 @@ class YarnOptions:
         Steps of the mesh-based relaxation of the stitch mesh (0: none).
     diameter : float
         Yarn diameter in mm; from the printer profile (``--yarn-diameter``).
+    separate : bool
+        Push apart the yarn parts the layout leaves closer than a diameter
+        (:func:`knitfab.yarn.separate.separate_yarns`), keeping every loop
+        caught.
+    device : str
+        warp device of the separation pass.
     """
 
     relax_iterations: int = 30
     diameter: float = 0.0
+    separate: bool = True
+    device: str = "cpu"
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,6 +96,13 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
 
     if not options.diameter > 0:
         raise StageError("yarn", f"the yarn diameter must be positive, got {options.diameter}")
+    if options.separate:
+        from knitfab.kernels import device
+
+        try:
+            device(options.device)
+        except ValueError as exc:
+            raise StageError("yarn", f"--device: {exc}") from None
 
     def say(fraction, message):
         if progress is not None:
@@ -117,9 +134,14 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         relaxed = sm
         relax_stats = dict(relax_stats, after=relax_stats["before"],
                            used="unrelaxed: the relaxed layout did not catch every loop")
+    separation_pass = None
+    if options.separate and top.ok:
+        say(0.55, "pushing apart yarn parts that come too close")
+        model, separation_pass = _separate(model, options, check_topology)
+    t3 = time.perf_counter()
     say(0.7, "measuring the clearance")
     sep = min_separation(model.curves, model.closed, options.diameter)
-    t3 = time.perf_counter()
+    t4 = time.perf_counter()
     say(1.0, "done")
     stats = {
         "relaxation": relax_stats,
@@ -129,8 +151,56 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
                        "at_least_over_diameter": 1.0 if sep.where is None else None,
                        "fraction_under_0.9_diameter": sep.fraction_below,
                        "where": sep.where},
+        "separation_pass": separation_pass,
         "topology": {"ok": top.ok, "loops": top.loops, "caught": top.caught, "attempts": tried},
         "seconds": {"relaxation": round(t1 - t0, 3), "generation_and_topology": round(t2 - t1, 3),
-                    "separation": round(t3 - t2, 3)},
+                    "separation_pass": round(t3 - t2, 3), "clearance": round(t4 - t3, 3)},
     }
     return YarnResult(model, relaxed, stats)
+
+
+def _separate(model, options: YarnOptions, check_topology):
+    """The separation pass on a layout that knits. Every 20 steps the topology is checked: the yarn
+    of a stitch whose loop slipped (its own yarn and the loops it receives) goes back to where it
+    was at the last check and stays there. Should a loop still not be caught at the end, the layout
+    is kept as it was."""
+    from dataclasses import replace
+
+    from knitfab.yarn.separate import separate_yarns
+
+    def guard(points):
+        top = check_topology(replace(model, curves=_split(points, model.curves)))
+        return None if top.ok else stitch_points(model, top.not_caught)
+
+    curves, stats = separate_yarns(model.curves, model.closed, options.diameter, device=options.device,
+                                   guard=guard)
+    moved = replace(model, curves=curves)
+    top = check_topology(moved)
+    if top.ok:
+        return moved, {"used": True, **stats}
+    return model, {"used": False, **stats, "why": f"after pushing the yarn apart, {top.summary()}; "
+                                                 f"the layout is kept as laid out"}
+
+
+def _split(points, curves) -> list:
+    sizes = np.cumsum([len(c) for c in curves])[:-1]
+    return np.split(points, sizes)
+
+
+def stitch_points(model, faces) -> np.ndarray:
+    """(n_points,) bool: the control points of the own yarn of ``faces`` and of the loops they receive
+    (by the model's provenance), over the flat array of all curves' points."""
+    prov = model.provenance
+    sizes = np.array([len(c) for c in model.curves], dtype=np.int64)
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    mask = np.zeros(int(starts[-1]), dtype=bool)
+    faces = set(int(f) for f in faces)
+    spans = [prov.own[f] for f in faces if not np.isnan(prov.own[f, 0])]
+    spans += [row[:3] for row in prov.loops if int(row[3]) in faces]
+    for curve, s0, s1 in spans:
+        c = int(curve)
+        lo = int(np.floor(s0 / prov.spacing[c])) - 1
+        hi = int(np.ceil(s1 / prov.spacing[c])) + 1
+        idx = np.arange(lo, hi + 1) % sizes[c] if model.closed[c] else np.arange(max(lo, 0), min(hi, sizes[c] - 1) + 1)
+        mask[starts[c] + idx] = True
+    return mask

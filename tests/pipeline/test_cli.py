@@ -621,6 +621,9 @@ def test_knit_until_yarn_then_the_yarn_stage_alone(capsys, tmp_path, shapes, obj
     stats = info["stats"]["yarn"]
     assert stats["relaxation"]["after"]["cv"] < stats["relaxation"]["before"]["cv"]
     assert len(stats["relaxation"]["before"]["histogram"]["counts"]) == 20
+    # the separation pass ran and left the yarn no closer than the layout had it
+    assert stats["separation_pass"]["used"]
+    assert counts["min_separation_over_diameter"] >= 0.95 * stats["separation_pass"]["closest_before"]
     assert info["parameters"]["yarn"]["diameter"] == 2.0
     obj = (out / "yarn.obj").read_text()
     assert obj.count("\nl ") == len(curves)
@@ -633,6 +636,13 @@ def test_knit_until_yarn_then_the_yarn_stage_alone(capsys, tmp_path, shapes, obj
     again = json.loads((alone / "run.json").read_text())
     assert again["parameters"]["stages"] == ["yarn"] and again["parameters"]["yarn"]["diameter"] == 1.8
     assert again["counts"]["yarn"]["curves"] == counts["curves"]
+
+
+def test_yarn_refuses_an_unknown_device_before_anything_runs(capsys, tmp_path, shapes, obj_file):
+    model = obj_file(shapes.sphere())
+    result = cli(capsys, "knit", model, "-o", tmp_path / "out", "--device", "cuda:9", "--scale-to", "300")
+    one_error_line(result, r"knitfab: error: --device: no warp device 'cuda:9' here; present: cpu")
+    assert not (tmp_path / "out").exists()
 
 
 def test_yarn_stage_needs_a_stitch_mesh(capsys, tmp_path, shapes, obj_file):

@@ -1,0 +1,396 @@
+"""Yarn contact kernels: close segment pairs with a hash grid, exact distances, projection apart.
+
+A yarn model here is a set of polylines (the control points, or a refined
+sampling of the Catmull-Rom curves), flattened into one point array with
+per-segment tables (:class:`Segments`). Two segments are *neighbours* when
+they lie on the same yarn less than ``exclude`` apart along it (around a
+closed yarn, the shorter way); only non-neighbouring pairs are contacts.
+
+:func:`close_pairs` finds every non-neighbouring pair of segments closer
+than a radius, exactly (segment-segment distance), with ``wp.HashGrid`` over
+the segment midpoints. :func:`push_apart` accumulates, for the pairs closer
+than a target, the displacements that would separate them (each side half
+the shortfall, shared by the segment's ends by where its closest point
+lies), for a Jacobi step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from knitfab.kernels import warp
+
+wp = warp()
+
+
+@wp.func
+def segment_closest(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3) -> wp.vec2:
+    """Parameters (s, t) of the closest points p0 + s (p1 - p0) and q0 + t (q1 - q0)."""
+    d1 = p1 - p0
+    d2 = q1 - q0
+    r = p0 - q0
+    a = wp.dot(d1, d1)
+    e = wp.dot(d2, d2)
+    f = wp.dot(d2, r)
+    c = wp.dot(d1, r)
+    b = wp.dot(d1, d2)
+    denom = a * e - b * b
+    s = float(0.0)
+    if denom > 1.0e-12 * a * e and denom > 0.0:
+        s = wp.clamp((b * f - c * e) / denom, 0.0, 1.0)
+    t = float(0.0)
+    if e > 0.0:
+        t = (b * s + f) / e
+    if t < 0.0:
+        t = 0.0
+        if a > 0.0:
+            s = wp.clamp(-c / a, 0.0, 1.0)
+    elif t > 1.0:
+        t = 1.0
+        if a > 0.0:
+            s = wp.clamp((b - c) / a, 0.0, 1.0)
+    return wp.vec2(s, t)
+
+
+@wp.func
+def neighbours_along(ci: int, cj: int, si: float, sj: float, loop_length: float, exclude: float) -> bool:
+    if ci != cj:
+        return False
+    along = wp.abs(si - sj)
+    if loop_length > 0.0:
+        along = wp.min(along, loop_length - along)
+    return along <= exclude
+
+
+@wp.kernel
+def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype=wp.vec3),
+                seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+                seg_curve: wp.array(dtype=wp.int32), seg_s: wp.array(dtype=float),
+                loop_length: wp.array(dtype=float), active: wp.array(dtype=wp.int32),
+                query_radius: float, radius: float, exclude: float, capacity: int,
+                count: wp.array(dtype=wp.int32), out_i: wp.array(dtype=wp.int32),
+                out_j: wp.array(dtype=wp.int32), out_d: wp.array(dtype=float)):
+    i = wp.tid()
+    if active[i] == 0:
+        return
+    p0 = X[seg_a[i]]
+    p1 = X[seg_b[i]]
+    ci = seg_curve[i]
+    query = wp.hash_grid_query(grid, mid[i], query_radius)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        # each pair once: by the lower index when both are active, else by the active one
+        if j == i or (j < i and active[j] != 0):
+            continue
+        if neighbours_along(ci, seg_curve[j], seg_s[i], seg_s[j], loop_length[ci], exclude):
+            continue
+        q0 = X[seg_a[j]]
+        q1 = X[seg_b[j]]
+        st = segment_closest(p0, p1, q0, q1)
+        dist = wp.length((p0 + st[0] * (p1 - p0)) - (q0 + st[1] * (q1 - q0)))
+        if dist < radius:
+            slot = wp.atomic_add(count, 0, 1)
+            if slot < capacity:
+                out_i[slot] = i
+                out_j[slot] = j
+                out_d[slot] = dist
+
+
+@wp.kernel
+def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+          pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), target: float,
+          disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float), worst: wp.array(dtype=float)):
+    k = wp.tid()
+    i = pair_i[k]
+    j = pair_j[k]
+    a0 = seg_a[i]
+    a1 = seg_b[i]
+    b0 = seg_a[j]
+    b1 = seg_b[j]
+    p0 = X[a0]
+    p1 = X[a1]
+    q0 = X[b0]
+    q1 = X[b1]
+    st = segment_closest(p0, p1, q0, q1)
+    cp = p0 + st[0] * (p1 - p0)
+    cq = q0 + st[1] * (q1 - q0)
+    delta = cp - cq
+    dist = wp.length(delta)
+    wp.atomic_min(worst, 0, dist)
+    if dist >= target:
+        return
+    n = wp.vec3(0.0, 0.0, 1.0)
+    if dist > 1.0e-9 * target:
+        n = delta / dist
+    else:
+        # touching: the direction across both segments
+        across = wp.cross(p1 - p0, q1 - q0)
+        if wp.length(across) > 0.0:
+            n = wp.normalize(across)
+    push = 0.5 * (target - dist) * n
+    s = st[0]
+    t = st[1]
+    wp.atomic_add(disp, a0, (1.0 - s) * push)
+    wp.atomic_add(disp, a1, s * push)
+    wp.atomic_add(disp, b0, -(1.0 - t) * push)
+    wp.atomic_add(disp, b1, -t * push)
+    wp.atomic_add(weight, a0, 1.0 - s)
+    wp.atomic_add(weight, a1, s)
+    wp.atomic_add(weight, b0, 1.0 - t)
+    wp.atomic_add(weight, b1, t)
+
+
+@wp.kernel
+def _apply(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
+           free: wp.array(dtype=wp.int32), touched: wp.array(dtype=wp.int32), max_step: float):
+    p = wp.tid()
+    w = weight[p]
+    if w <= 0.0:
+        return
+    touched[p] = 1
+    if free[p] == 0:
+        return
+    m = disp[p] / w
+    length = wp.length(m)
+    if length > max_step:
+        m = m * (max_step / length)
+    X[p] = X[p] + m
+
+
+@wp.kernel
+def _smooth(X: wp.array(dtype=wp.vec3), X0: wp.array(dtype=wp.vec3), prev: wp.array(dtype=wp.int32),
+            next: wp.array(dtype=wp.int32), free: wp.array(dtype=wp.int32), amount: float,
+            out: wp.array(dtype=wp.vec3)):
+    """out = X0 + the displacement X - X0 moved ``amount`` of the way to its mean along the curve."""
+    p = wp.tid()
+    D = X[p] - X0[p]
+    if free[p] == 0:
+        out[p] = X[p]
+        return
+    a = prev[p]
+    b = next[p]
+    mean = 0.5 * ((X[a] - X0[a]) + (X[b] - X0[b]))
+    out[p] = X0[p] + D + amount * (mean - D)
+
+
+@wp.kernel
+def _pierce_counts(rim: wp.array(dtype=wp.vec3), rim_off: wp.array(dtype=wp.int32),
+                   path: wp.array(dtype=wp.vec3), path_off: wp.array(dtype=wp.int32),
+                   out: wp.array(dtype=wp.int32)):
+    """Per k: crossings of polyline path k through the disk spanned, as a fan from its centroid, by
+    closed rim k (segment-triangle tests, half-open along the segment)."""
+    k = wp.tid()
+    r0 = rim_off[k]
+    r1 = rim_off[k + 1]
+    c = wp.vec3(0.0, 0.0, 0.0)
+    lo = rim[r0]
+    hi = rim[r0]
+    for t in range(r0, r1):
+        c = c + rim[t]
+        lo = wp.min(lo, rim[t])
+        hi = wp.max(hi, rim[t])
+    c = c / float(r1 - r0)
+    count = int(0)
+    for s in range(path_off[k], path_off[k + 1] - 1):
+        p = path[s]
+        q = path[s + 1]
+        s_lo = wp.min(p, q)
+        s_hi = wp.max(p, q)
+        if s_hi[0] < lo[0] or s_hi[1] < lo[1] or s_hi[2] < lo[2]:
+            continue
+        if s_lo[0] > hi[0] or s_lo[1] > hi[1] or s_lo[2] > hi[2]:
+            continue
+        d = q - p
+        for t in range(r0, r1):
+            a = rim[t]
+            b = rim[r0]
+            if t + 1 < r1:
+                b = rim[t + 1]
+            e1 = a - c
+            e2 = b - c
+            h = wp.cross(d, e2)
+            det = wp.dot(e1, h)
+            if wp.abs(det) <= 1.0e-18:
+                continue
+            inv = 1.0 / det
+            sv = p - c
+            u = wp.dot(sv, h) * inv
+            qv = wp.cross(sv, e1)
+            v = wp.dot(d, qv) * inv
+            tt = wp.dot(e2, qv) * inv
+            if u >= 0.0 and v >= 0.0 and u + v <= 1.0 and tt >= 0.0 and tt < 1.0:
+                count += 1
+    out[k] = count
+
+
+def pierce_counts(rims: np.ndarray, rim_off: np.ndarray, paths: np.ndarray, path_off: np.ndarray,
+                  device: str = "cpu") -> np.ndarray:
+    """Per k: crossings of path k (points paths[path_off[k]:path_off[k + 1]]) through the disk of rim k
+    (rims[rim_off[k]:rim_off[k + 1]], closed), spanned as a fan from the rim's centroid."""
+    n = len(rim_off) - 1
+    if n <= 0:
+        return np.zeros(0, np.int64)
+    out = wp.zeros(n, dtype=wp.int32, device=device)
+    wp.launch(_pierce_counts, dim=n, device=device,
+              inputs=[wp.array(np.asarray(rims, np.float32), dtype=wp.vec3, device=device),
+                      wp.array(np.asarray(rim_off, np.int32), dtype=wp.int32, device=device),
+                      wp.array(np.asarray(paths, np.float32), dtype=wp.vec3, device=device),
+                      wp.array(np.asarray(path_off, np.int32), dtype=wp.int32, device=device), out])
+    return out.numpy().astype(np.int64)
+
+
+@dataclass
+class Segments:
+    """Polylines as one point array with per-segment tables.
+
+    Attributes
+    ----------
+    starts : (n + 1,) int64
+        First point of each curve in the flat array.
+    seg_a, seg_b : (s,) int32
+        The two points of each segment.
+    seg_curve : (s,) int32
+    seg_s : (s,) float32
+        Arc length along its curve at the segment's start (at construction).
+    loop_length : (n,) float32
+        Length of each closed curve; 0 for open ones.
+    prev, next : (p,) int64
+        The neighbouring points along the curve (a point itself at an open end).
+    """
+
+    starts: np.ndarray
+    seg_a: np.ndarray
+    seg_b: np.ndarray
+    seg_curve: np.ndarray
+    seg_s: np.ndarray
+    loop_length: np.ndarray
+    prev: np.ndarray
+    next: np.ndarray
+
+    @classmethod
+    def of(cls, curves, closed) -> tuple[np.ndarray, "Segments"]:
+        """(points (p, 3) float64, segments) of polylines ``curves`` (closed where ``closed``)."""
+        X = np.concatenate([np.asarray(c, dtype=np.float64).reshape(-1, 3) for c in curves]) \
+            if len(curves) else np.zeros((0, 3))
+        sizes = np.array([len(c) for c in curves], dtype=np.int64)
+        starts = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        closed = np.asarray(closed, dtype=bool)
+        idx = np.arange(len(X), dtype=np.int64)
+        curve_of = np.repeat(np.arange(len(curves)), sizes)
+        first, last = starts[:-1][curve_of], starts[1:][curve_of] - 1
+        nxt = np.where(idx == last, np.where(closed[curve_of], first, idx), idx + 1)
+        prv = np.where(idx == first, np.where(closed[curve_of], last, idx), idx - 1)
+        # segments: from every point to the next, except from the last point of an open curve
+        has_seg = nxt != idx
+        seg_a = idx[has_seg]
+        seg_b = nxt[has_seg]
+        seg_curve = curve_of[has_seg]
+        step = np.linalg.norm(X[seg_b] - X[seg_a], axis=1)
+        cum = np.cumsum(step)
+        seg_first = np.searchsorted(seg_curve, np.arange(len(curves)))
+        base = np.where(seg_first > 0, cum[np.maximum(seg_first - 1, 0)], 0.0)
+        seg_s = cum - step - base[seg_curve]
+        length = np.bincount(seg_curve, weights=step, minlength=len(curves))
+        loop_length = np.where(closed, length, 0.0)
+        return X, cls(starts, seg_a.astype(np.int32), seg_b.astype(np.int32), seg_curve.astype(np.int32),
+                      seg_s.astype(np.float32), loop_length.astype(np.float32), prv, nxt)
+
+    def split(self, X: np.ndarray) -> list:
+        return [X[a:b].copy() for a, b in zip(self.starts[:-1].tolist(), self.starts[1:].tolist())]
+
+
+class ContactSolver:
+    """warp arrays of one yarn model's polylines, for pair searches and Jacobi separation steps.
+
+    Parameters
+    ----------
+    segments : Segments
+    device : str
+        warp device ("cpu", "cuda:0").
+    """
+
+    def __init__(self, segments: Segments, device: str = "cpu"):
+        self.S = segments
+        self.device = device
+        d = device
+        self.seg_a = wp.array(segments.seg_a, dtype=wp.int32, device=d)
+        self.seg_b = wp.array(segments.seg_b, dtype=wp.int32, device=d)
+        self.seg_curve = wp.array(segments.seg_curve, dtype=wp.int32, device=d)
+        self.seg_s = wp.array(segments.seg_s, dtype=float, device=d)
+        self.loop_length = wp.array(segments.loop_length, dtype=float, device=d)
+        self.prev = wp.array(segments.prev.astype(np.int32), dtype=wp.int32, device=d)
+        self.next = wp.array(segments.next.astype(np.int32), dtype=wp.int32, device=d)
+        self.n_seg = len(segments.seg_a)
+        self._capacity = max(1024, 16 * self.n_seg)
+
+    def points(self, X: np.ndarray):
+        return wp.array(np.asarray(X, dtype=np.float32), dtype=wp.vec3, device=self.device)
+
+    def close_pairs(self, X, radius: float, exclude: float,
+                    active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(i, j, distance) of the non-neighbouring segment pairs closer than ``radius``; with
+        ``active`` (a mask of segments), only pairs with at least one active segment. ``X``: points,
+        (p, 3) numpy or a warp vec3 array."""
+        if self.n_seg == 0:
+            z = np.zeros(0, np.int32)
+            return z, z, np.zeros(0, np.float32)
+        d = self.device
+        Xw = X if isinstance(X, wp.array) else self.points(X)
+        Xn = Xw.numpy()
+        a, b = Xn[self.S.seg_a], Xn[self.S.seg_b]
+        mid_np = 0.5 * (a + b)
+        longest = float(np.linalg.norm(b - a, axis=1).max(initial=0.0))
+        query = radius + longest
+        mid = wp.array(mid_np, dtype=wp.vec3, device=d)
+        extent = np.ptp(mid_np, axis=0) if len(mid_np) else np.ones(3)
+        dims = [int(max(1, min(128, np.ceil(e / max(query, 1e-12))))) for e in extent]
+        grid = wp.HashGrid(*dims, device=d)
+        grid.build(points=mid, radius=query)
+        act = np.ones(self.n_seg, np.int32) if active is None else np.asarray(active, dtype=np.int32)
+        act_w = wp.array(act, dtype=wp.int32, device=d)
+        while True:
+            count = wp.zeros(1, dtype=wp.int32, device=d)
+            out_i = wp.empty(self._capacity, dtype=wp.int32, device=d)
+            out_j = wp.empty(self._capacity, dtype=wp.int32, device=d)
+            out_d = wp.empty(self._capacity, dtype=float, device=d)
+            wp.launch(_find_pairs, dim=self.n_seg, device=d,
+                      inputs=[grid.id, mid, Xw, self.seg_a, self.seg_b, self.seg_curve, self.seg_s,
+                              self.loop_length, act_w, float(query), float(radius), float(exclude),
+                              int(self._capacity), count, out_i, out_j, out_d])
+            n = int(count.numpy()[0])
+            if n <= self._capacity:
+                break
+            self._capacity = int(1.5 * n) + 1024
+        return out_i.numpy()[:n].copy(), out_j.numpy()[:n].copy(), out_d.numpy()[:n].copy()
+
+    def push_apart(self, X, pair_i, pair_j, target: float):
+        """(displacement sums, weights, smallest pair distance): the Jacobi sums that separate the pairs
+        closer than ``target``, as warp arrays (the distance as a float)."""
+        d = self.device
+        n_pts = X.shape[0]
+        disp = wp.zeros(n_pts, dtype=wp.vec3, device=d)
+        weight = wp.zeros(n_pts, dtype=float, device=d)
+        worst = wp.array(np.array([np.inf], np.float32), dtype=float, device=d)
+        if len(pair_i):
+            pi = pair_i if isinstance(pair_i, wp.array) else wp.array(pair_i, dtype=wp.int32, device=d)
+            pj = pair_j if isinstance(pair_j, wp.array) else wp.array(pair_j, dtype=wp.int32, device=d)
+            Xw = X if isinstance(X, wp.array) else self.points(X)
+            wp.launch(_push, dim=len(pi), device=d,
+                      inputs=[Xw, self.seg_a, self.seg_b, pi, pj, float(target), disp, weight, worst])
+        return disp, weight, float(worst.numpy()[0])
+
+    def step(self, X, X0, pair_i, pair_j, target: float, max_step: float, free, touched,
+             smoothing: float, scratch) -> float:
+        """One Jacobi step in place on warp arrays: push the close pairs apart (each point by its mean
+        push, at most ``max_step``, where ``free``), mark ``touched`` points, then smooth the
+        displacement along the yarns by ``smoothing``. Returns the smallest pair distance before it."""
+        disp, weight, worst = self.push_apart(X, pair_i, pair_j, target)
+        n = X.shape[0]
+        wp.launch(_apply, dim=n, device=self.device, inputs=[X, disp, weight, free, touched, float(max_step)])
+        if smoothing > 0:
+            wp.launch(_smooth, dim=n, device=self.device,
+                      inputs=[X, X0, self.prev, self.next, free, float(smoothing), scratch])
+            wp.copy(X, scratch)
+        return worst

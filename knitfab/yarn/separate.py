@@ -1,0 +1,208 @@
+"""Pushing apart yarn parts that the layout put too close together.
+
+The stitch layouts keep crossing yarn parts on opposite sides of the
+surface, but on a curved, uneven stitch mesh parts of neighbouring stitches
+still come close, or even touch: the loops of a decrease whose bottom edges
+are short, the legs of an increase in a narrow pentagon, a knit in a folded
+face. :func:`separate_yarns` moves the control points, a little at a time,
+until every pair of yarn parts that are not neighbours along one yarn is
+``target`` diameters apart (warp kernels, :mod:`knitfab.kernels.contact`):
+
+- every step projects each close pair of segments apart along the line
+  between their closest points (each side half the shortfall, shared by the
+  segment's two ends by where the closest point lies), averaged over the
+  pairs that move a point (Jacobi);
+- in the first steps the displacement from the start is then smoothed along
+  the yarn, so a push spreads over a stretch of yarn instead of kinking it;
+  the last ``final`` steps project without smoothing;
+- no point moves more than ``max_step`` diameters in one step, so two parts
+  that are apart cannot pass through each other within a step;
+- only the yarn within ``spread`` points of a close pair moves; the rest
+  keeps its exact coordinates;
+- the pairs come from a hash-grid search within ``target + margin``, done
+  again only once some point may have moved ``margin / 2`` since the last
+  one, and only for the segments that have moved (a Verlet list);
+- a ``guard`` (the stage passes the knit topology check) is asked every
+  ``guard_every`` steps which points must go back: the yarn of a stitch whose
+  loop slipped returns to where it was at the last check and stays there.
+
+Pairs are the segments between consecutive control points (the uniform
+Catmull-Rom curve through them lies within a small fraction of a diameter of
+that polyline at half-diameter spacing); the result is measured on the
+curves themselves by :func:`knitfab.yarn.check.min_separation`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+
+
+@dataclass(frozen=True)
+class SeparationOptions:
+    """Options of :func:`separate_yarns`.
+
+    Attributes
+    ----------
+    target : float
+        Distance to reach between non-neighbouring parts, in diameters.
+    exclude : float
+        Parts closer than this along one yarn, in diameters, are neighbours.
+    iterations : int
+        Most projection steps.
+    max_step : float
+        Most a point moves in one step, in diameters.
+    smoothing : float
+        Weight of the displacement smoothing along the yarn (0: none).
+    final : int
+        Last steps without smoothing.
+    margin : float
+        Pairs are searched within ``target + margin`` diameters, again once
+        the points may have moved ``margin`` closer.
+    spread : int
+        Points either side of a close pair that move with it (the rest of
+        the yarn stays where the layout put it).
+    """
+
+    target: float = 1.0
+    exclude: float = 2.0
+    iterations: int = 120
+    max_step: float = 0.05
+    smoothing: float = 0.25
+    final: int = 60
+    margin: float = 0.5
+    spread: int = 8
+
+
+def separate_yarns(curves, closed, diameter: float, options: SeparationOptions | None = None,
+                   fixed: np.ndarray | None = None, device: str = "cpu", guard=None, guard_every: int = 20):
+    """Move yarn control points until non-neighbouring parts are ``target`` diameters apart.
+
+    Parameters
+    ----------
+    curves : list of (k, 3)
+        Control points.
+    closed : sequence of bool
+    diameter : float
+        Yarn diameter, mm.
+    options : SeparationOptions, optional
+    fixed : (n_points,) bool, optional
+        Points that must not move (the ends of open yarns on the boundary).
+    device : str
+        warp device.
+    guard : callable, optional
+        ``guard(points) -> mask``: given the flat (p, 3) points, the points
+        to put back (a boolean mask, or None when all is well), e.g. the
+        yarn of stitches whose loop is no longer caught. Called every
+        ``guard_every`` steps and at the end; the points it names go back to
+        where they were at its last call and stay there.
+
+    Returns
+    -------
+    curves : list of (k, 3) float64
+        The moved control points (same counts: point i is the same point).
+    stats : dict
+        ``steps``, ``closest_before`` / ``closest_after`` (on the
+        polylines, in diameters), ``moved_max`` (largest displacement, in
+        diameters), ``seconds``.
+    """
+    from knitfab.kernels import warp as solver_wp
+    from knitfab.kernels.contact import ContactSolver, Segments
+
+    o = options or SeparationOptions()
+    t0 = time.perf_counter()
+    if not curves:
+        return [], {"steps": 0, "seconds": 0.0}
+    X0, S = Segments.of(curves, closed)
+    solver = ContactSolver(S, device)
+    target = o.target * diameter
+    max_step = o.max_step * diameter
+    exclude = o.exclude * diameter
+    margin = o.margin * diameter
+    pinned = np.zeros(len(X0), dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
+    # only the yarn near close pairs moves: a stretch of ``spread`` points either side of them
+    movable = np.zeros(len(X0), dtype=bool)
+    spread = max(1, int(round(o.spread)))
+    wp = solver_wp()
+    X = solver.points(X0)
+    X0w = solver.points(X0)
+    scratch = wp.empty_like(X)
+    touched = wp.zeros(len(X0), dtype=wp.int32, device=solver.device)
+    free = wp.zeros(len(X0), dtype=wp.int32, device=solver.device)
+    pair_i, pair_j, dist = solver.close_pairs(X, target + margin, exclude)
+    before = float(dist.min()) if len(dist) else None
+    worst = np.inf
+    steps = searches = 0
+    # the host looks every ``check`` steps: it widens the moving region around newly touched points,
+    # and searches again once a point may have moved margin / 2 since the last search (a pair farther
+    # than target + margin then is still farther than the target); segments that have not moved at
+    # all keep their distance to each other, so only moved ones are searched
+    check = max(1, int(0.25 * o.margin / max(o.max_step, 1e-9)))
+    at_search = X0.astype(np.float32)
+    good = X0.astype(np.float32)
+    held = 0
+
+    def put_back(now):
+        """Ask the guard; put back and hold what it names, and ask again (putting points back can
+        upset their neighbours), a few times. Returns the (possibly corrected) points."""
+        nonlocal good, held, free
+        for _ in range(4):
+            bad = guard(now.astype(np.float64))
+            if bad is None or not np.any(bad):
+                break
+            bad = bad & ~pinned | bad & np.any(now != good, axis=1)
+            if not np.any(bad):
+                break
+            now[bad] = good[bad]
+            pinned[bad] = True
+            held += int(np.sum(bad))
+        wp.copy(X, solver.points(now))
+        free = wp.array((movable & ~pinned).astype(np.int32), dtype=wp.int32, device=solver.device)
+        good = now.copy()
+        return now
+
+    for step in range(o.iterations):
+        if step % check == 0 or (guard is not None and step % guard_every == 0):
+            now = X.numpy().copy()
+            if guard is not None and step > 0 and step % guard_every == 0:
+                now = put_back(now)
+            hit = touched.numpy().astype(bool)
+            grow = hit & ~movable
+            if grow.any():
+                for _ in range(spread):
+                    grow = grow | grow[S.prev] | grow[S.next]
+                movable |= grow
+                free = wp.array((movable & ~pinned).astype(np.int32), dtype=wp.int32, device=solver.device)
+            if step > 0 and np.max(np.linalg.norm(now - at_search, axis=1)) > 0.5 * margin - check * max_step:
+                moved = np.any(now != X0.astype(np.float32), axis=1)
+                pair_i, pair_j, _ = solver.close_pairs(X, target + margin, exclude, moved[S.seg_a] | moved[S.seg_b])
+                at_search = now
+                searches += 1
+            if len(pair_i) == 0:
+                break
+        smooth = o.smoothing if step < o.iterations - o.final else 0.0
+        worst = solver.step(X, X0w, pair_i, pair_j, target, max_step, free, touched, smooth, scratch)
+        steps += 1
+        if worst >= target:
+            break
+    if guard is not None and steps:
+        put_back(X.numpy().copy())
+    Xn = X.numpy().astype(np.float64)
+    moved = np.any(Xn != X0.astype(np.float32), axis=1)
+    if steps and moved.any():
+        _, _, dist = solver.close_pairs(X, target + margin, exclude, moved[S.seg_a] | moved[S.seg_b])
+        # unmoved pairs kept their distance; the closest of the moved ones, against the target
+        worst = float(dist.min()) if len(dist) else np.inf
+    # the points that did not move keep their exact input coordinates
+    Xn[~moved] = X0[~moved]
+    X = Xn
+    stats = {"steps": steps, "searches": searches + 1,
+             "closest_before": None if before is None else round(min(before, target) / diameter, 4),
+             "closest_after": None if not np.isfinite(worst) else round(min(worst, target) / diameter, 4),
+             "moved_points": int(moved.sum()), "held_back": held,
+             "moved_max": round(float(np.linalg.norm(X - X0, axis=1).max()) / diameter, 4),
+             "seconds": round(time.perf_counter() - t0, 3)}
+    return S.split(X), stats

@@ -1,0 +1,120 @@
+"""warp kernels (knitfab.kernels): contact pairs, disk piercing, and the separation pass built on them."""
+
+import numpy as np
+import pytest
+
+from knitfab.yarn.check import segment_distances
+
+
+def _brute_pairs(X, S, radius, exclude):
+    i, j = np.triu_indices(len(S.seg_a), k=1)
+    same = S.seg_curve[i] == S.seg_curve[j]
+    along = np.abs(S.seg_s[i].astype(np.float64) - S.seg_s[j])
+    loop = S.loop_length[S.seg_curve[i]].astype(np.float64)
+    along = np.where(loop > 0, np.minimum(along, loop - along), along)
+    keep = ~(same & (along <= exclude))
+    i, j = i[keep], j[keep]
+    d, _, _ = segment_distances(X[S.seg_a[i]], X[S.seg_b[i]], X[S.seg_a[j]], X[S.seg_b[j]])
+    near = d < radius
+    return set(zip(i[near].tolist(), j[near].tolist())), d[near]
+
+
+def test_close_pairs_match_brute_force():
+    from knitfab.kernels.contact import ContactSolver, Segments
+
+    rng = np.random.default_rng(3)
+    # random walks, one closed, two open: pairs both between and along curves
+    curves = [np.cumsum(rng.normal(scale=0.3, size=(n, 3)), axis=0) for n in (60, 45, 30)]
+    X, S = Segments.of(curves, [True, False, False])
+    assert len(S.seg_a) == 60 + 44 + 29
+    found_i, found_j, found_d = ContactSolver(S).close_pairs(X, 0.5, 1.0)
+    found = {(min(a, b), max(a, b)) for a, b in zip(found_i.tolist(), found_j.tolist())}
+    assert len(found) == len(found_i)                   # each pair once
+    expected, d = _brute_pairs(X, S, 0.5, 1.0)
+    assert found == expected and len(expected) > 20
+    np.testing.assert_allclose(np.sort(found_d), np.sort(d), atol=1e-5)
+    # only pairs touching an active segment
+    active = np.zeros(len(S.seg_a), bool)
+    active[:10] = True
+    ai, aj, _ = ContactSolver(S).close_pairs(X, 0.5, 1.0, active)
+    got = {(min(a, b), max(a, b)) for a, b in zip(ai.tolist(), aj.tolist())}
+    assert got == {p for p in expected if p[0] < 10 or p[1] < 10}
+
+
+def test_pierce_counts_ring_and_lines():
+    from knitfab.kernels.contact import pierce_counts
+
+    t = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    ring = np.c_[np.cos(t), np.sin(t), np.zeros_like(t)]
+    through = np.array([[0.2, 0.1, -1.0], [0.2, 0.1, 1.0]])
+    beside = np.array([[2.0, 0.0, -1.0], [2.0, 0.0, 1.0]])
+    back_again = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 1.0], [0.5, 0.0, 1.0], [0.5, 0.0, -1.0]])
+    rims = np.concatenate([ring, ring, ring])
+    paths = np.concatenate([through, beside, back_again])
+    hits = pierce_counts(rims, [0, 24, 48, 72], paths, [0, 2, 4, 8])
+    assert hits.tolist() == [1, 0, 2]
+
+
+def test_separation_pushes_parallel_yarns_apart_and_keeps_what_is_clear():
+    from knitfab.yarn.check import min_separation
+    from knitfab.yarn.separate import separate_yarns
+
+    d = 1.0
+    x = np.linspace(0, 20, 41)
+    close = np.c_[x, np.zeros_like(x), np.zeros_like(x)]
+    bumped = close + [0, 0.3, 0]
+    bumped[:, 1] += np.where(np.abs(x - 10) < 3, 0.0, 1.5)      # only the middle is too close
+    far = close + [0, 10, 0]
+    curves = [close, bumped, far]
+    out, stats = separate_yarns(curves, [False] * 3, d)
+    assert [len(c) for c in out] == [len(c) for c in curves]
+    assert stats["closest_before"] == pytest.approx(0.3, abs=1e-4)
+    sep = min_separation(out, [False] * 3, d, reach=2 * d)
+    assert sep.ratio > 0.9
+    np.testing.assert_array_equal(out[2], far)                   # nothing near it: untouched
+    # far from the contact, the yarns keep their exact coordinates
+    assert np.array_equal(out[0][:5], close[:5]) and np.array_equal(out[1][-5:], bumped[-5:])
+
+
+def test_separation_never_passes_a_yarn_through_another():
+    from knitfab.yarn.separate import separate_yarns
+
+    # two yarns crossing at a quarter diameter, one above the other: they part, in the same order
+    t = np.linspace(-5, 5, 21)
+    low = np.c_[t, np.zeros_like(t), np.zeros_like(t)]
+    high = np.c_[np.zeros_like(t), t, np.full_like(t, 0.25)]
+    out, _ = separate_yarns([low, high], [False, False], 1.0)
+    gap = out[1][10, 2] - out[0][10, 2]
+    assert gap > 0.9
+
+
+def test_separation_holds_what_the_guard_names():
+    from knitfab.yarn.separate import separate_yarns
+
+    x = np.linspace(0, 10, 21)
+    a = np.c_[x, np.zeros_like(x), np.zeros_like(x)]
+    b = a + [0, 0.5, 0]
+    calls = []
+
+    def guard(points):
+        calls.append(len(points))
+        return np.ones(len(points), bool)                       # everything slipped: put it all back
+
+    out, stats = separate_yarns([a, b], [False, False], 1.0, guard=guard)
+    assert calls and stats["held_back"] > 0
+    np.testing.assert_allclose(out[0], a, atol=1e-6)
+    np.testing.assert_allclose(out[1], b, atol=1e-6)
+    # a fixed point never moves
+    fixed = np.zeros(42, bool)
+    fixed[10] = True
+    out, _ = separate_yarns([a, b], [False, False], 1.0, fixed=fixed)
+    np.testing.assert_array_equal(out[0][10], a[10])
+    assert not np.array_equal(out[0][9], a[9])
+
+
+def test_device_names():
+    from knitfab.kernels import device
+
+    assert device() == "cpu" and device("cpu") == "cpu"
+    with pytest.raises(ValueError, match="no warp device"):
+        device("tpu:7")
