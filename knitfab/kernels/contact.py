@@ -241,6 +241,99 @@ def pierce_counts(rims: np.ndarray, rim_off: np.ndarray, paths: np.ndarray, path
     return out.numpy().astype(np.int64)
 
 
+@wp.kernel
+def _refine(X: wp.array(dtype=wp.vec3), idx: wp.array2d(dtype=wp.int32), w: wp.array2d(dtype=float),
+            out: wp.array(dtype=wp.vec3)):
+    r = wp.tid()
+    out[r] = w[r, 0] * X[idx[r, 0]] + w[r, 1] * X[idx[r, 1]] + w[r, 2] * X[idx[r, 2]] + w[r, 3] * X[idx[r, 3]]
+
+
+@wp.kernel
+def _gather(disp_r: wp.array(dtype=wp.vec3), weight_r: wp.array(dtype=float), owner: wp.array2d(dtype=wp.int32),
+            disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float)):
+    """A curve sample's push goes to the control points that own it (one, or the two around it)."""
+    r = wp.tid()
+    w = weight_r[r]
+    if w <= 0.0:
+        return
+    a = owner[r, 0]
+    b = owner[r, 1]
+    wp.atomic_add(disp, a, disp_r[r])
+    wp.atomic_add(weight, a, w)
+    if b != a:
+        wp.atomic_add(disp, b, disp_r[r])
+        wp.atomic_add(weight, b, w)
+
+
+@dataclass
+class Refinement:
+    """The uniform Catmull-Rom curves through control points, sampled twice per interval (at each
+    control point and halfway to the next), as fixed linear combinations of the control points.
+
+    Attributes
+    ----------
+    idx, w : (r, 4) int32, float32
+        Each sample is sum_k w[r, k] X[idx[r, k]].
+    owner : (r, 2) int32
+        The control points a sample's push moves: itself (twice) at a control point, the two around
+        it halfway.
+    sizes : list of int
+        Samples per curve.
+    """
+
+    idx: np.ndarray
+    w: np.ndarray
+    owner: np.ndarray
+    sizes: list
+
+    @classmethod
+    def of(cls, curves, closed) -> "Refinement":
+        idx, w, owner, sizes = [], [], [], []
+        base = 0
+        mid = np.array([-1.0, 9.0, 9.0, -1.0]) / 16
+        for c, cl in zip(curves, closed):
+            n = len(c)
+            k = np.arange(n)
+            if cl:
+                quad = np.stack([(k - 1) % n, k, (k + 1) % n, (k + 2) % n], axis=1)
+                wq = np.tile(mid, (n, 1))
+            else:
+                # open ends reflect the end points (knitfab.yarn.curves): P[-1] = 2 P[0] - P[1]
+                k = k[:-1]
+                quad = np.stack([np.maximum(k - 1, 0), k, k + 1, np.minimum(k + 2, n - 1)], axis=1)
+                wq = np.tile(mid, (len(k), 1))
+                first = k == 0
+                wq[first] = [0.0, 7 / 16, 10 / 16, -1 / 16]     # -(2 P0 - P1) + 9 P0 + 9 P1 - P2
+                last = k == n - 2
+                wq[last] = [-1 / 16, 10 / 16, 7 / 16, 0.0] if n > 2 else [0.0, 0.5, 0.5, 0.0]
+                if n == 2:
+                    wq[:] = [0.0, 0.5, 0.5, 0.0]
+            m = len(k)
+            at = np.stack([k, k, k, k], axis=1)
+            at_w = np.tile([0.0, 1.0, 0.0, 0.0], (m, 1))
+            rows_i = np.empty((2 * m, 4), np.int64)
+            rows_w = np.empty((2 * m, 4))
+            rows_i[0::2], rows_w[0::2] = at, at_w
+            rows_i[1::2], rows_w[1::2] = quad, wq
+            own = np.empty((2 * m, 2), np.int64)
+            own[0::2] = np.stack([k, k], axis=1)
+            own[1::2] = np.stack([k, (k + 1) % n], axis=1)
+            if not cl:
+                rows_i = np.vstack([rows_i, [[n - 1] * 4]])
+                rows_w = np.vstack([rows_w, [[0.0, 1.0, 0.0, 0.0]]])
+                own = np.vstack([own, [[n - 1, n - 1]]])
+            idx.append(rows_i + base)
+            w.append(rows_w)
+            owner.append(own + base)
+            sizes.append(len(rows_i))
+            base += n
+        cat = np.concatenate
+        return cls(cat(idx).astype(np.int32), cat(w).astype(np.float32), cat(owner).astype(np.int32), sizes)
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        return np.einsum("rk,rkj->rj", self.w.astype(np.float64), X[self.idx])
+
+
 @dataclass
 class Segments:
     """Polylines as one point array with per-segment tables.
@@ -258,6 +351,7 @@ class Segments:
         Length of each closed curve; 0 for open ones.
     prev, next : (p,) int64
         The neighbouring points along the curve (a point itself at an open end).
+    closed : (n,) bool
     """
 
     starts: np.ndarray
@@ -268,6 +362,7 @@ class Segments:
     loop_length: np.ndarray
     prev: np.ndarray
     next: np.ndarray
+    closed: np.ndarray | None = None
 
     @classmethod
     def of(cls, curves, closed) -> tuple[np.ndarray, "Segments"]:
@@ -287,31 +382,47 @@ class Segments:
         seg_a = idx[has_seg]
         seg_b = nxt[has_seg]
         seg_curve = curve_of[has_seg]
-        step = np.linalg.norm(X[seg_b] - X[seg_a], axis=1)
+        out = cls(starts, seg_a.astype(np.int32), seg_b.astype(np.int32), seg_curve.astype(np.int32),
+                  np.zeros(len(seg_a), np.float32), np.zeros(len(curves), np.float32), prv, nxt, closed)
+        out.seg_s, out.loop_length = out.arc_lengths(X)
+        return X, out
+
+    def arc_lengths(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(seg_s, loop_length) of points X: arc length at each segment's start along its curve, and
+        each closed curve's length (0 for open ones), float32."""
+        n = len(self.starts) - 1
+        step = np.linalg.norm(X[self.seg_b].astype(np.float64) - X[self.seg_a], axis=1)
         cum = np.cumsum(step)
-        seg_first = np.searchsorted(seg_curve, np.arange(len(curves)))
+        seg_first = np.searchsorted(self.seg_curve, np.arange(n))
         base = np.where(seg_first > 0, cum[np.maximum(seg_first - 1, 0)], 0.0)
-        seg_s = cum - step - base[seg_curve]
-        length = np.bincount(seg_curve, weights=step, minlength=len(curves))
-        loop_length = np.where(closed, length, 0.0)
-        return X, cls(starts, seg_a.astype(np.int32), seg_b.astype(np.int32), seg_curve.astype(np.int32),
-                      seg_s.astype(np.float32), loop_length.astype(np.float32), prv, nxt)
+        seg_s = cum - step - base[self.seg_curve]
+        length = np.bincount(self.seg_curve, weights=step, minlength=n)
+        return seg_s.astype(np.float32), np.where(self.closed, length, 0.0).astype(np.float32)
 
     def split(self, X: np.ndarray) -> list:
         return [X[a:b].copy() for a, b in zip(self.starts[:-1].tolist(), self.starts[1:].tolist())]
 
 
 class ContactSolver:
-    """warp arrays of one yarn model's polylines, for pair searches and Jacobi separation steps.
+    """warp arrays of one yarn model, for pair searches and Jacobi separation steps.
 
     Parameters
     ----------
     segments : Segments
+        The polylines the contacts are measured on: the control points
+        themselves, or the samples of a ``refinement``.
     device : str
         warp device ("cpu", "cuda:0").
+    refinement : Refinement, optional
+        Samples of the curves through the control points; pushes on the
+        samples move the control points that own them.
+    points : Segments, optional
+        With a refinement: the control points' own tables (for the smoothing
+        along the yarn).
     """
 
-    def __init__(self, segments: Segments, device: str = "cpu"):
+    def __init__(self, segments: Segments, device: str = "cpu", refinement: "Refinement | None" = None,
+                 points: "Segments | None" = None):
         self.S = segments
         self.device = device
         d = device
@@ -320,10 +431,26 @@ class ContactSolver:
         self.seg_curve = wp.array(segments.seg_curve, dtype=wp.int32, device=d)
         self.seg_s = wp.array(segments.seg_s, dtype=float, device=d)
         self.loop_length = wp.array(segments.loop_length, dtype=float, device=d)
-        self.prev = wp.array(segments.prev.astype(np.int32), dtype=wp.int32, device=d)
-        self.next = wp.array(segments.next.astype(np.int32), dtype=wp.int32, device=d)
+        along = points if points is not None else segments
+        self.prev = wp.array(along.prev.astype(np.int32), dtype=wp.int32, device=d)
+        self.next = wp.array(along.next.astype(np.int32), dtype=wp.int32, device=d)
+        self.refinement = refinement
+        if refinement is not None:
+            self.ref_idx = wp.array(refinement.idx, dtype=wp.int32, device=d)
+            self.ref_w = wp.array(refinement.w, dtype=float, device=d)
+            self.ref_owner = wp.array(refinement.owner, dtype=wp.int32, device=d)
+            self._samples = wp.empty(len(refinement.idx), dtype=wp.vec3, device=d)
         self.n_seg = len(segments.seg_a)
         self._capacity = max(1024, 16 * self.n_seg)
+
+    def samples(self, X):
+        """The positions contacts are measured at: the refinement's samples of control points X (warp),
+        or X itself."""
+        if self.refinement is None:
+            return X
+        wp.launch(_refine, dim=len(self.refinement.idx), device=self.device,
+                  inputs=[X, self.ref_idx, self.ref_w, self._samples])
+        return self._samples
 
     def points(self, X: np.ndarray):
         return wp.array(np.asarray(X, dtype=np.float32), dtype=wp.vec3, device=self.device)
@@ -341,6 +468,10 @@ class ContactSolver:
         Xn = Xw.numpy()
         a, b = Xn[self.S.seg_a], Xn[self.S.seg_b]
         mid_np = 0.5 * (a + b)
+        # neighbours along a yarn by its arc length now (as a check of the finished curves measures it)
+        seg_s, loop_length = self.S.arc_lengths(Xn)
+        self.seg_s = wp.array(seg_s, dtype=float, device=d)
+        self.loop_length = wp.array(loop_length, dtype=float, device=d)
         longest = float(np.linalg.norm(b - a, axis=1).max(initial=0.0))
         query = radius + longest
         mid = wp.array(mid_np, dtype=wp.vec3, device=d)
@@ -386,8 +517,14 @@ class ContactSolver:
         """One Jacobi step in place on warp arrays: push the close pairs apart (each point by its mean
         push, at most ``max_step``, where ``free``), mark ``touched`` points, then smooth the
         displacement along the yarns by ``smoothing``. Returns the smallest pair distance before it."""
-        disp, weight, worst = self.push_apart(X, pair_i, pair_j, target)
+        disp, weight, worst = self.push_apart(self.samples(X), pair_i, pair_j, target)
         n = X.shape[0]
+        if self.refinement is not None:
+            disp_r, weight_r = disp, weight
+            disp = wp.zeros(n, dtype=wp.vec3, device=self.device)
+            weight = wp.zeros(n, dtype=float, device=self.device)
+            wp.launch(_gather, dim=len(self.refinement.idx), device=self.device,
+                      inputs=[disp_r, weight_r, self.ref_owner, disp, weight])
         wp.launch(_apply, dim=n, device=self.device, inputs=[X, disp, weight, free, touched, float(max_step)])
         if smoothing > 0:
             wp.launch(_smooth, dim=n, device=self.device,

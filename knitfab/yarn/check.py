@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from knitfab.yarn.curves import arc_lengths, catmull_rom
+from knitfab.yarn.curves import catmull_rom
 
 
 @dataclass(frozen=True)
@@ -44,23 +44,6 @@ class Separation:
     fraction_below: float = 0.0
 
 
-def _segments(curves, closed, samples):
-    a, b, cid, s0, s1, total = [], [], [], [], [], []
-    for i, (c, cl) in enumerate(zip(curves, closed)):
-        p = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
-        if cl:
-            p = np.concatenate([p, p[:1]])
-        s = arc_lengths(p, False)
-        a.append(p[:-1])
-        b.append(p[1:])
-        cid.append(np.full(len(p) - 1, i))
-        s0.append(s[:-1])
-        s1.append(s[1:])
-        total.append(np.full(len(p) - 1, s[-1] if cl else np.inf))
-    cat = np.concatenate
-    return cat(a), cat(b), cat(cid), cat(s0), cat(s1), cat(total)
-
-
 def segment_distances(p0, p1, q0, q1):
     """Closest distances and points between segments p0-p1 and q0-q1 (rows), vectorised."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
@@ -82,7 +65,7 @@ def segment_distances(p0, p1, q0, q1):
 
 
 def min_separation(curves, closed, diameter: float, *, exclude: float = 2.0, samples: int = 2,
-                   reach: float | None = None, threshold: float = 0.9) -> Separation:
+                   reach: float | None = None, threshold: float = 0.9, device: str = "cpu") -> Separation:
     """Smallest distance between yarn parts that are not neighbours along one yarn.
 
     Parameters
@@ -102,45 +85,40 @@ def min_separation(curves, closed, diameter: float, *, exclude: float = 2.0, sam
         diameter); the result is exact whenever it is below ``reach``.
     threshold : float
         For ``fraction_below``, in diameters.
+    device : str
+        warp device of the pair search (:mod:`knitfab.kernels.contact`).
 
     Returns
     -------
     Separation
     """
-    from scipy.spatial import cKDTree
+    from knitfab.kernels.contact import ContactSolver, Segments
 
     reach = diameter if reach is None else reach
     if not curves:
         return Separation(float("inf"), float("inf"), None, 0)
-    a, b, cid, s0, s1, total = _segments(curves, closed, samples)
-    mid = 0.5 * (a + b)
-    half = 0.5 * np.linalg.norm(b - a, axis=1)
-    tree = cKDTree(mid)
-    pairs = tree.query_pairs(reach + 2 * float(half.max()), output_type="ndarray")
-    if len(pairs) == 0:
-        return Separation(float("inf"), float("inf"), None, 0)
-    i, j = pairs[:, 0], pairs[:, 1]
-    same = cid[i] == cid[j]
-    # distance along the yarn between the two segments (around a closed yarn, the shorter way)
-    gap = np.maximum(0.0, np.maximum(s0[i], s0[j]) - np.minimum(s1[i], s1[j]))
-    around = np.where(np.isfinite(total[i]), total[i] - (np.maximum(s1[i], s1[j]) - np.minimum(s0[i], s0[j])), np.inf)
-    along = np.minimum(gap, np.maximum(around, 0.0))
-    keep = ~same | (along > exclude * diameter)
-    i, j = i[keep], j[keep]
+    refined = [catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
+               for c, cl in zip(curves, closed)]
+    X, S = Segments.of(refined, closed)
+    # exact segment distances for every non-neighbouring pair within reach (or within the threshold,
+    # for the share of yarn under it)
+    radius = max(reach, threshold * diameter)
+    i, j, dist = ContactSolver(S, device).close_pairs(X, radius, exclude * diameter)
     if len(i) == 0:
         return Separation(float("inf"), float("inf"), None, 0)
-    dist, cp, cq = segment_distances(a[i], b[i], a[j], b[j])
-    k = int(np.argmin(dist))
-    where = ((int(cid[i[k]]), cp[k].tolist()), (int(cid[j[k]]), cq[k].tolist()))
+    seg_len = np.linalg.norm(X[S.seg_b] - X[S.seg_a], axis=1)
     close = dist < threshold * diameter
-    seg_len = np.linalg.norm(b - a, axis=1)
-    flagged = np.zeros(len(a), dtype=bool)
+    flagged = np.zeros(len(seg_len), dtype=bool)
     flagged[i[close]] = True
     flagged[j[close]] = True
     fraction = float(seg_len[flagged].sum() / max(seg_len.sum(), 1e-300))
+    k = int(np.argmin(dist))
     if dist[k] > reach:
         return Separation(float("inf"), float("inf"), None, int(len(i)), fraction)
-    return Separation(float(dist[k]), float(dist[k] / diameter), where, int(len(i)), fraction)
+    a0, a1, b0, b1 = (X[S.seg_a[i[k]]], X[S.seg_b[i[k]]], X[S.seg_a[j[k]]], X[S.seg_b[j[k]]])
+    d, cp, cq = segment_distances(a0[None], a1[None], b0[None], b1[None])
+    where = ((int(S.seg_curve[i[k]]), cp[0].tolist()), (int(S.seg_curve[j[k]]), cq[0].tolist()))
+    return Separation(float(d[0]), float(d[0] / diameter), where, int(len(i)), fraction)
 
 
 @dataclass(frozen=True)

@@ -58,7 +58,8 @@ class SeparationOptions:
     smoothing : float
         Weight of the displacement smoothing along the yarn (0: none).
     final : int
-        Last steps without smoothing.
+        Last steps, with ``final_smoothing`` instead of ``smoothing``.
+    final_smoothing : float
     margin : float
         Pairs are searched within ``target + margin`` diameters, again once
         the points may have moved ``margin`` closer.
@@ -73,6 +74,7 @@ class SeparationOptions:
     max_step: float = 0.05
     smoothing: float = 0.25
     final: int = 60
+    final_smoothing: float = 0.0
     margin: float = 0.5
     spread: int = 8
 
@@ -110,14 +112,22 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         diameters), ``seconds``.
     """
     from knitfab.kernels import warp as solver_wp
-    from knitfab.kernels.contact import ContactSolver, Segments
+    from knitfab.kernels.contact import ContactSolver, Refinement, Segments
 
     o = options or SeparationOptions()
     t0 = time.perf_counter()
     if not curves:
         return [], {"steps": 0, "seconds": 0.0}
-    X0, S = Segments.of(curves, closed)
-    solver = ContactSolver(S, device)
+    # contacts are measured on the curves (two samples per control interval), moved at the control points
+    X0, P = Segments.of(curves, closed)
+    R = Refinement.of(curves, closed)
+    _, S = Segments.of(np.split(R.apply(X0), np.cumsum(R.sizes)[:-1]), closed)
+    solver = ContactSolver(S, device, refinement=R, points=P)
+
+    def active(moved):
+        """Curve segments with a sample that depends on a moved control point."""
+        m = moved[R.idx].any(axis=1)
+        return m[S.seg_a] | m[S.seg_b]
     target = o.target * diameter
     max_step = o.max_step * diameter
     exclude = o.exclude * diameter
@@ -132,7 +142,7 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     scratch = wp.empty_like(X)
     touched = wp.zeros(len(X0), dtype=wp.int32, device=solver.device)
     free = wp.zeros(len(X0), dtype=wp.int32, device=solver.device)
-    pair_i, pair_j, dist = solver.close_pairs(X, target + margin, exclude)
+    pair_i, pair_j, dist = solver.close_pairs(solver.samples(X), target + margin, exclude)
     before = float(dist.min()) if len(dist) else None
     worst = np.inf
     steps = searches = 0
@@ -173,17 +183,17 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
             grow = hit & ~movable
             if grow.any():
                 for _ in range(spread):
-                    grow = grow | grow[S.prev] | grow[S.next]
+                    grow = grow | grow[P.prev] | grow[P.next]
                 movable |= grow
                 free = wp.array((movable & ~pinned).astype(np.int32), dtype=wp.int32, device=solver.device)
             if step > 0 and np.max(np.linalg.norm(now - at_search, axis=1)) > 0.5 * margin - check * max_step:
                 moved = np.any(now != X0.astype(np.float32), axis=1)
-                pair_i, pair_j, _ = solver.close_pairs(X, target + margin, exclude, moved[S.seg_a] | moved[S.seg_b])
+                pair_i, pair_j, _ = solver.close_pairs(solver.samples(X), target + margin, exclude, active(moved))
                 at_search = now
                 searches += 1
             if len(pair_i) == 0:
                 break
-        smooth = o.smoothing if step < o.iterations - o.final else 0.0
+        smooth = o.smoothing if step < o.iterations - o.final else o.final_smoothing
         worst = solver.step(X, X0w, pair_i, pair_j, target, max_step, free, touched, smooth, scratch)
         steps += 1
         if worst >= target:
@@ -193,7 +203,7 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     Xn = X.numpy().astype(np.float64)
     moved = np.any(Xn != X0.astype(np.float32), axis=1)
     if steps and moved.any():
-        _, _, dist = solver.close_pairs(X, target + margin, exclude, moved[S.seg_a] | moved[S.seg_b])
+        _, _, dist = solver.close_pairs(solver.samples(X), target + margin, exclude, active(moved))
         # unmoved pairs kept their distance; the closest of the moved ones, against the target
         worst = float(dist.min()) if len(dist) else np.inf
     # the points that did not move keep their exact input coordinates
@@ -205,4 +215,4 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
              "moved_points": int(moved.sum()), "held_back": held,
              "moved_max": round(float(np.linalg.norm(X - X0, axis=1).max()) / diameter, 4),
              "seconds": round(time.perf_counter() - t0, 3)}
-    return S.split(X), stats
+    return P.split(X), stats

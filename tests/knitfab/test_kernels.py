@@ -68,7 +68,9 @@ def test_separation_pushes_parallel_yarns_apart_and_keeps_what_is_clear():
     curves = [close, bumped, far]
     out, stats = separate_yarns(curves, [False] * 3, d)
     assert [len(c) for c in out] == [len(c) for c in curves]
-    assert stats["closest_before"] == pytest.approx(0.3, abs=1e-4)
+    # measured on the curves, where they overshoot the step from 0.3 to 1.8 apart
+    assert stats["closest_before"] == pytest.approx(min_separation(curves, [False] * 3, d).ratio, abs=1e-3)
+    assert stats["closest_before"] < 0.3
     sep = min_separation(out, [False] * 3, d, reach=2 * d)
     assert sep.ratio > 0.9
     np.testing.assert_array_equal(out[2], far)                   # nothing near it: untouched
