@@ -308,6 +308,7 @@ class _Mesh:
         self.ref = [self.ref_array[f, :n] for f, n in enumerate(sizes.tolist())]
         self._wale_bottom = self._wale_bottom_ends()
         self._cache: dict = {}
+        self._templates = None
         self._crossing_tables()
         # the loop head, in the frame of the bottom edge it enters by: (sigma, tau, depth) per key point
         L = layout
@@ -316,6 +317,30 @@ class _Mesh:
                       0.5 + 0.7 * L.head_half_width, 0.5 + L.head_half_width),
                      (L.head_widest, mid, L.head_height, mid, L.head_widest),
                      tuple(x * self.depth for x in (-0.6, 1.0, 1.0, 1.0, -0.6)))
+
+    def knit_templates(self) -> dict:
+        """Key points of a knit's own yarn in its reference square, as (x, y, depth): "loop" (before and
+        after the loop head above), "turn" (before and after the middle of a loop that turns inside),
+        and "head" (a loop head in a knit above, in that knit's square). Laid out once, by the general
+        builder on a knit face of this mesh."""
+        if self._templates is None:
+            knit = np.flatnonzero(self.sm.stitch == _KNIT)
+            self._templates = {}
+            if len(knit):
+                f = int(knit[0])
+                b = _Builder(self)
+                for case, loop in (("loop", True), ("turn", False)):
+                    b.points, b.marks, b._neck = [], [], None
+                    b._last = (f, self.wale_ref(f, 0), self.depth)
+                    b._pierce(f, 1, left=True)
+                    b._knit_top(f, loop)
+                    n1 = len(b.points)
+                    b._pierce(f, 1, left=False)
+                    rows = [(x, y, w) for _, x, y, w in b.points]
+                    self._templates[case] = (rows[:n1], rows[n1:])
+                sigma, tau, w = self.head
+                self._templates["head"] = [(x, y, d) for (x, y), d in zip(self.edge_frame(f, 1, sigma, tau), w)]
+        return self._templates
 
     # corners in canonical order: canonical corner i of face f is corner rot + i
     def corner(self, f: int, i: int) -> int:
@@ -534,14 +559,17 @@ class _Builder:
         else:
             reverse = exit_c is not None and m.canonical_index(f, exit_c) == left_wale
         sub = _Builder(m)
-        # the wale crossings, as reference points, so the legs next to them can aim at them
-        left_ref = m.wale_ref(f, left_wale)
-        sub._last = (f, left_ref, m.depth)
-        if stitch == _KNIT:
+        # the wale crossing, as a reference point, is where the legs next to it aim
+        fast = self._knit(f, visited) if stitch == _KNIT else None
+        if fast is not None:
+            sub.points, sub.marks = fast
+        elif stitch == _KNIT:
+            sub._last = (f, m.wale_ref(f, left_wale), m.depth)
             sub._pierce(f, 1, left=True)
             sub._up(f, 3, visited)
             sub._pierce(f, 1, left=False)
         elif stitch == _INC:
+            sub._last = (f, m.wale_ref(f, left_wale), m.depth)
             # one loop through the loop below with two heads: down between them to a valley
             # above the old crown, behind it
             sub._pierce(f, 1, left=True)
@@ -552,6 +580,7 @@ class _Builder:
             sub._up(f, 3, visited)
             sub._pierce(f, 1, left=False)
         else:
+            sub._last = (f, m.wale_ref(f, left_wale), m.depth)
             sub._pierce(f, 1, left=True)
             sub._up(f, 4, visited)
             sub._pierce(f, 2, left=False)
@@ -560,6 +589,58 @@ class _Builder:
         self.points.extend(pts)
         self.marks.extend(marks)
         self.own_ranges.append((f, start, len(self.points) - 1))
+
+    def _knit(self, f: int, visited: set):
+        """The own yarn of knit quad f as (points, marks), from templates: a knit's reference polygon is
+        the unit square, so its key points in it are the same for every knit, and so are those of the
+        loop head it lays into a knit above. None where the loop goes into a row-end quad (the general
+        path then lays it out)."""
+        m = self.m
+        c = m.corner(f, 3)
+        t = self._loop_target(c)
+        g = -1 if t is None else int(m.corner_face[t])
+        if g >= 0 and int(m.sm.stitch[g]) == _END:
+            return None
+        ff = float(f)
+        templates = m.knit_templates()
+        if t is None:
+            first, second = templates["turn"]
+            return ([(ff, x, y, w) for x, y, w in first + second], [None] * (len(first) + len(second)))
+        if t in visited:
+            raise StageError("yarn", f"the loop through face {g} runs in a circle through row ends "
+                                     f"(the stitch mesh is invalid; run knitfab check on it)")
+        visited.add(t)
+        if int(m.sm.stitch[g]) == _KNIT:
+            head = templates["head"]
+        else:
+            sigma, tau, w = m.head
+            head = [(x, y, d) for (x, y), d in zip(m.edge_frame(g, m.canonical_index(g, t), sigma, tau), w)]
+        first, second = templates["loop"]
+        left, right = m.course_crossings(c)
+        gg = float(g)
+        (lx, ly, lz), (rx, ry, rz) = left.tolist(), right.tolist()
+        pts = [(ff, x, y, w) for x, y, w in first]
+        pts.append((-1.0, lx, ly, lz))
+        pts.extend((gg, x, y, w) for x, y, w in head)
+        pts.append((-1.0, rx, ry, rz))
+        pts.extend((ff, x, y, w) for x, y, w in second)
+        mark = ("loop", t)
+        marks = [None] * len(first) + [mark] + [None] * len(head) + [mark] + [None] * len(second)
+        return pts, marks
+
+    def _knit_top(self, f: int, loop: bool) -> None:
+        """The reference key points :meth:`_up` lays out in knit f below its top edge (canonical edge 3),
+        without the crossings and the loop head: for a knit's templates."""
+        m, e = self.m, self.m.layout.edge_half_width
+        if not loop:
+            inside = m.edge_frame(f, 3, (0.5 - e, 0.5, 0.5 + e), (0.2, 0.14, 0.2), top=True)
+            self._rise(f, self._neck[1], self._neck[2], inside[0])
+            self.face_points(f, inside, -m.depth)
+        else:
+            legs = m.edge_frame(f, 3, (0.5 - e, 0.5 + e), (0.0, 0.0), top=True)
+            self._rise(f, self._neck[1], self._neck[2], legs[0])
+            self._last = (f, legs[1], -m.depth)
+        self._neck = None
 
     def _pierce(self, f: int, i: int, *, left: bool) -> None:
         """Over the side of the loop from below at canonical bottom edge i and behind it at the neck
