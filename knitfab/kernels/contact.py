@@ -84,6 +84,9 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
         # each pair once: by the lower index when both are active, else by the active one
         if j == i or (j < i and active[j] != 0):
             continue
+        # the grid returns whole cells: midpoints farther apart than the reach cannot be a pair
+        if wp.length(mid[j] - mid[i]) > query_radius:
+            continue
         if neighbours_along(ci, seg_curve[j], seg_s[i], seg_s[j], loop_length[ci], exclude):
             continue
         q0 = X[seg_a[j]]

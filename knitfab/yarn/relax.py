@@ -239,3 +239,55 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     stats = {"before": before, "after": edge_length_stats(relaxed), "iterations": options.iterations,
              "reverted": reverted, "seconds": round(time.perf_counter() - t0, 3)}
     return relaxed, stats
+
+
+def untangle(sm: StitchMesh, surface: TriMesh | None, faces, *, iterations: int = 5,
+             closest: "_Closest | None" = None) -> StitchMesh:
+    """Smooth the stitch mesh locally around ``faces``: their vertices and the vertices next to them
+    move halfway to the mean of their neighbours, ``iterations`` times, back onto the surface each
+    time (boundary vertices stay). Undoes folded and crushed faces that the shape matching leaves
+    where the surface bends sharply, at the price of the faces' shapes there.
+
+    Parameters
+    ----------
+    sm : StitchMesh
+    surface : TriMesh, optional
+        Default: the stitch mesh itself, triangulated.
+    faces : iterable of int
+    iterations : int
+    closest : optional
+        A ``_Closest`` of ``surface`` to reuse.
+
+    Returns
+    -------
+    StitchMesh
+        New vertex positions; faces, roles and yarns unchanged.
+    """
+    from scipy.sparse import coo_matrix
+
+    faces = np.unique(np.asarray(list(faces), dtype=np.int64))
+    if len(faces) == 0 or iterations <= 0:
+        return sm
+    if surface is None:
+        surface = sm.mesh().triangulate()
+    closest = closest or _Closest(surface)
+    poly = sm.mesh()
+    topo = edge_topology(poly)
+    edges = topo.edges.astype(np.int64)
+    n = len(sm.vertices)
+    adj = coo_matrix((np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
+                     shape=(n, n)).tocsr()
+    degree = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+    on_boundary = np.zeros(n, dtype=bool)
+    on_boundary[edges[topo.edge_count == 1].ravel()] = True
+    off = sm.face_offsets.astype(np.int64)
+    chosen = np.zeros(n, dtype=bool)
+    for f in faces.tolist():
+        chosen[sm.face_vertices[off[f]:off[f + 1]]] = True
+    ring = chosen | (adj @ chosen.astype(np.float64) > 0)
+    move = np.flatnonzero(ring & ~on_boundary)
+    V = sm.vertices.copy()
+    for _ in range(iterations):
+        mean = (adj @ V) / degree[:, None]
+        V[move] = closest.project(0.5 * (V[move] + mean[move]))
+    return replace(sm, vertices=V)

@@ -75,7 +75,7 @@ class SeparationOptions:
     smoothing: float = 0.25
     final: int = 60
     final_smoothing: float = 0.0
-    margin: float = 0.5
+    margin: float = 0.3
     spread: int = 8
 
 
@@ -142,14 +142,26 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     scratch = wp.empty_like(X)
     touched = wp.zeros(len(X0), dtype=wp.int32, device=solver.device)
     free = wp.zeros(len(X0), dtype=wp.int32, device=solver.device)
-    pair_i, pair_j, dist = solver.close_pairs(solver.samples(X), target + margin, exclude)
-    before = float(dist.min()) if len(dist) else None
+    found = solver.close_pairs(solver.samples(X), target + margin, exclude)
+    before = float(found[2].min()) if len(found[2]) else None
     worst = np.inf
     steps = searches = 0
+
+    def on_device(found):
+        """The pairs the steps work on: those that can move (a sample owned by a movable point) or are
+        too close; a pair of parts that stay where they are and are far enough apart stays so."""
+        i, j, d = found
+        m = movable[R.idx].any(axis=1)
+        seg = m[S.seg_a] | m[S.seg_b]
+        keep = seg[i] | seg[j] | (d < target)
+        return (wp.array(i[keep], dtype=wp.int32, device=solver.device),
+                wp.array(j[keep], dtype=wp.int32, device=solver.device))
+
+    pair_i, pair_j = on_device(found)
     # the host looks every ``check`` steps: it widens the moving region around newly touched points,
     # and searches again once a point may have moved margin / 2 since the last search (a pair farther
-    # than target + margin then is still farther than the target); segments that have not moved at
-    # all keep their distance to each other, so only moved ones are searched
+    # than target + margin then is still farther than the target); only the segments that can move
+    # are searched (the others keep their distances to each other)
     check = max(1, int(0.25 * o.margin / max(o.max_step, 1e-9)))
     at_search = X0.astype(np.float32)
     good = X0.astype(np.float32)
@@ -188,10 +200,13 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
                 free = wp.array((movable & ~pinned).astype(np.int32), dtype=wp.int32, device=solver.device)
             if step > 0 and np.max(np.linalg.norm(now - at_search, axis=1)) > 0.5 * margin - check * max_step:
                 moved = np.any(now != X0.astype(np.float32), axis=1)
-                pair_i, pair_j, _ = solver.close_pairs(solver.samples(X), target + margin, exclude, active(moved))
+                found = solver.close_pairs(solver.samples(X), target + margin, exclude, active(moved | movable))
                 at_search = now
                 searches += 1
-            if len(pair_i) == 0:
+                pair_i, pair_j = on_device(found)
+            elif grow.any():
+                pair_i, pair_j = on_device(found)
+            if len(found[0]) == 0:
                 break
         smooth = o.smoothing if step < o.iterations - o.final else o.final_smoothing
         worst = solver.step(X, X0w, pair_i, pair_j, target, max_step, free, touched, smooth, scratch)

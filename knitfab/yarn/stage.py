@@ -26,6 +26,9 @@ class YarnOptions:
     ----------
     relax_iterations : int
         Steps of the mesh-based relaxation of the stitch mesh (0: none).
+    untangle_rounds : int
+        Rounds of local smoothing around stitches that do not catch their
+        loop, each followed by a new layout (0: none).
     diameter : float
         Yarn diameter in mm; from the printer profile (``--yarn-diameter``).
     separate : bool
@@ -37,6 +40,7 @@ class YarnOptions:
     """
 
     relax_iterations: int = 30
+    untangle_rounds: int = 4
     diameter: float = 0.0
     separate: bool = True
     device: str = "cpu"
@@ -92,7 +96,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     """
     from knitfab.yarn.check import check_topology, min_separation
     from knitfab.yarn.generate import generate_yarns
-    from knitfab.yarn.relax import RelaxOptions, relax_stitch_mesh, surface_normals
+    from knitfab.yarn.relax import RelaxOptions, edge_length_stats, relax_stitch_mesh, surface_normals, untangle
 
     if not options.diameter > 0:
         raise StageError("yarn", f"the yarn diameter must be positive, got {options.diameter}")
@@ -114,26 +118,46 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     t1 = time.perf_counter()
     say(0.4, "laying out the yarns")
     # depth along the model's own normals where there is a model (a coarse stitch mesh's vertex
-    # normals can point the wrong way next to a folded face); should a stitch still not catch its
-    # loop, the stitch mesh's own normals, then the unrelaxed mesh, are tried
-    attempts = [(relaxed, None if surface is None else surface_normals(relaxed.vertices, surface), "relaxed")]
-    if surface is not None:
-        attempts.append((relaxed, None, "relaxed, stitch-mesh normals"))
-    attempts.append((sm, None if surface is None else surface_normals(sm.vertices, surface), "unrelaxed"))
+    # normals can point the wrong way next to a folded face). Should a stitch not catch its loop, the
+    # stitch mesh is smoothed locally around the stitches that fail (a few rounds), then the stitch
+    # mesh's own normals, then the unrelaxed mesh, are tried; without success, the layout that
+    # catches the most loops is kept
+    def normals_of(mesh):
+        return None if surface is None else surface_normals(mesh.vertices, surface)
+
     tried = []
-    for mesh, normals, name in attempts:
+    best = None
+
+    def attempt(mesh, normals, name):
+        nonlocal best
         model = generate_yarns(mesh, options.diameter, normals=normals)
         top = check_topology(model)
         tried.append({"layout": name, "loops": top.loops, "caught": top.caught})
+        if best is None or top.caught - top.loops > best[2].caught - best[2].loops:
+            best = (mesh, model, top, name)
+        return top
+
+    top = attempt(relaxed, normals_of(relaxed), "relaxed")
+    smoothed = relaxed
+    for round_ in range(options.untangle_rounds):
         if top.ok:
             break
+        smoothed = untangle(smoothed, surface, top.not_caught)
+        top = attempt(smoothed, normals_of(smoothed), f"relaxed, smoothed around failing stitches ({round_ + 1})")
+    if not top.ok and surface is not None:
+        top = attempt(relaxed, None, "relaxed, stitch-mesh normals")
+    if not top.ok:
+        top = attempt(sm, normals_of(sm), "unrelaxed")
+    mesh, model, top, used = best
     t2 = time.perf_counter()
     if not top.ok and strict:
         raise StageError("yarn", f"{top.summary()} (this is a bug; please report it with the output of --debug)")
     if mesh is sm:
-        relaxed = sm
         relax_stats = dict(relax_stats, after=relax_stats["before"],
                            used="unrelaxed: the relaxed layout did not catch every loop")
+    elif mesh is not relaxed:
+        relax_stats = dict(relax_stats, after=edge_length_stats(mesh), used=used)
+    relaxed = mesh
     separation_pass = None
     if options.separate and top.ok:
         say(0.55, "pushing apart yarn parts that come too close")

@@ -318,3 +318,38 @@ def test_relaxation_keeps_a_regular_knit():
     relaxed, stats = relax_stitch_mesh(sm)
     np.testing.assert_allclose(relaxed.vertices, sm.vertices, atol=1e-9)
     assert stats["after"]["cv"] == pytest.approx(0.0, abs=1e-9) and stats["reverted"] == 0
+
+
+def test_untangle_unfolds_a_folded_stitch_and_keeps_the_rim():
+    from dataclasses import replace
+
+    from knitfab.mesh import TriMesh
+    from knitfab.yarn.relax import untangle
+
+    sm = knit_grid(6, 6)
+    V = sm.vertices.copy()
+    v = 3 * 7 + 3                                    # an interior vertex, pulled across its neighbour
+    V[v] = [4.6, 3.0, 0.0]
+    folded = replace(sm, vertices=V)
+    poly = folded.mesh()
+
+    def flipped(m):
+        """Corners turning the wrong way (clockwise seen from +z): reflex or folded."""
+        off, fv, P = m.face_offsets, m.face_vertices, m.vertices
+        bad = 0
+        for f in range(m.n_faces):
+            q = P[fv[off[f]:off[f + 1]]]
+            e_in, e_out = q - np.roll(q, 1, axis=0), np.roll(q, -1, axis=0) - q
+            bad += int(np.sum(np.cross(e_in, e_out)[:, 2] < 0))
+        return bad
+    assert flipped(folded) > 0
+    plane = TriMesh(np.array([[0.0, 0, 0], [6, 0, 0], [6, 6, 0], [0, 6, 0]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    faces = np.unique(poly.corner_face()[poly.face_vertices == v])
+    fixed = untangle(folded, plane, faces)
+    assert flipped(fixed) == 0
+    rim = (sm.vertices[:, 0] % 6 == 0) | (sm.vertices[:, 1] % 6 == 0)
+    np.testing.assert_array_equal(fixed.vertices[rim], V[rim])
+    assert np.allclose(fixed.vertices[:, 2], 0.0)
+    # far from the faces named, nothing moves
+    far = np.linalg.norm(sm.vertices - sm.vertices[v], axis=1) > 2.5
+    np.testing.assert_array_equal(fixed.vertices[far], V[far])
