@@ -217,9 +217,9 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         put_back(X.numpy().copy())
     Xn = X.numpy().astype(np.float64)
     moved = np.any(Xn != X0.astype(np.float32), axis=1)
-    if steps and moved.any():
-        _, _, dist = solver.close_pairs(solver.samples(X), target + margin, exclude, active(moved))
-        # unmoved pairs kept their distance; the closest of the moved ones, against the target
+    if steps:
+        # the closest pair of the result, over all pairs (parts held back may not have moved)
+        _, _, dist = solver.close_pairs(solver.samples(X), target + margin, exclude)
         worst = float(dist.min()) if len(dist) else np.inf
     # the points that did not move keep their exact input coordinates
     Xn[~moved] = X0[~moved]

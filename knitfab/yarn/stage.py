@@ -126,42 +126,67 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         return None if surface is None else surface_normals(mesh.vertices, surface)
 
     tried = []
-    best = None
 
-    def attempt(mesh, normals, name):
-        nonlocal best
+    def attempt(mesh, normals, name, best):
         model = generate_yarns(mesh, options.diameter, normals=normals)
         top = check_topology(model)
         tried.append({"layout": name, "loops": top.loops, "caught": top.caught})
         if best is None or top.caught - top.loops > best[2].caught - best[2].loops:
             best = (mesh, model, top, name)
-        return top
+        return top, best
 
-    top = attempt(relaxed, normals_of(relaxed), "relaxed")
-    smoothed = relaxed
-    for round_ in range(options.untangle_rounds):
-        if top.ok:
-            break
-        smoothed = untangle(smoothed, surface, top.not_caught)
-        top = attempt(smoothed, normals_of(smoothed), f"relaxed, smoothed around failing stitches ({round_ + 1})")
-    if not top.ok and surface is not None:
-        top = attempt(relaxed, None, "relaxed, stitch-mesh normals")
-    if not top.ok:
-        top = attempt(sm, normals_of(sm), "unrelaxed")
-    mesh, model, top, used = best
+    def layout(start, smoothings, fallbacks):
+        """The best layout on ``start`` (already smoothed locally ``smoothings`` times), smoothing it
+        locally around failing stitches while that is needed."""
+        def name(k):
+            return "relaxed" if k == 0 else f"relaxed, smoothed locally {k} times"
+        top, best = attempt(start, normals_of(start), name(smoothings), None)
+        smoothed = start
+        for round_ in range(options.untangle_rounds):
+            if top.ok:
+                break
+            smoothed = untangle(smoothed, surface, top.not_caught)
+            smoothings += 1
+            top, best = attempt(smoothed, normals_of(smoothed), name(smoothings), best)
+        if fallbacks and not top.ok and surface is not None:
+            top, best = attempt(start, None, "relaxed, stitch-mesh normals", best)
+        if fallbacks and not top.ok:
+            top, best = attempt(sm, normals_of(sm), "unrelaxed", best)
+        return best, smoothings
+
+    (mesh, model, top, used), smoothings = layout(relaxed, 0, True)
     t2 = time.perf_counter()
     if not top.ok and strict:
         raise StageError("yarn", f"{top.summary()} (this is a bug; please report it with the output of --debug)")
+    separation_pass = None
+    if options.separate and top.ok:
+        # the pass holds back stitches whose loop would slip (jammed, distorted stitches): the stitch
+        # mesh is then smoothed around them and laid out and separated again, while that helps
+        say(0.55, "pushing apart yarn parts that come too close")
+        rounds = []
+        best = None
+        for round_ in range(1 + options.untangle_rounds // 2):
+            moved, stats, held = _separate(model, options, check_topology)
+            rounds.append({"layout": used, **stats})
+            score = (stats["used"], stats.get("closest_after") or 0.0)
+            if best is None or score > best[0]:
+                best = (score, mesh, moved, top, used)
+            if not held or round_ == options.untangle_rounds // 2:
+                break
+            (again, model_again, top_again, used_again), smoothings = layout(
+                untangle(mesh, surface, held), smoothings + 1, False)
+            if not top_again.ok:
+                break
+            mesh, model, top, used = again, model_again, top_again, used_again
+        _, mesh, model, top, used = best
+        separation_pass = {**rounds[-1], "rounds": rounds} if len(rounds) > 1 else rounds[0]
+        separation_pass = dict(separation_pass, layout=used)
     if mesh is sm:
         relax_stats = dict(relax_stats, after=relax_stats["before"],
                            used="unrelaxed: the relaxed layout did not catch every loop")
     elif mesh is not relaxed:
         relax_stats = dict(relax_stats, after=edge_length_stats(mesh), used=used)
     relaxed = mesh
-    separation_pass = None
-    if options.separate and top.ok:
-        say(0.55, "pushing apart yarn parts that come too close")
-        model, separation_pass = _separate(model, options, check_topology)
     t3 = time.perf_counter()
     say(0.7, "measuring the clearance")
     sep = min_separation(model.curves, model.closed, options.diameter)
@@ -187,23 +212,29 @@ def _separate(model, options: YarnOptions, check_topology):
     """The separation pass on a layout that knits. Every 20 steps the topology is checked: the yarn
     of a stitch whose loop slipped (its own yarn and the loops it receives) goes back to where it
     was at the last check and stays there. Should a loop still not be caught at the end, the layout
-    is kept as it was."""
+    is kept as it was. Returns (model, stats, the stitches held back)."""
     from dataclasses import replace
 
     from knitfab.yarn.separate import separate_yarns
 
+    held = set()
+
     def guard(points):
         top = check_topology(replace(model, curves=_split(points, model.curves)))
-        return None if top.ok else stitch_points(model, top.not_caught)
+        if top.ok:
+            return None
+        held.update(top.not_caught)
+        return stitch_points(model, top.not_caught)
 
     curves, stats = separate_yarns(model.curves, model.closed, options.diameter, device=options.device,
                                    guard=guard)
     moved = replace(model, curves=curves)
     top = check_topology(moved)
+    stats = {**stats, "held_stitches": sorted(held)[:50]}
     if top.ok:
-        return moved, {"used": True, **stats}
+        return moved, {"used": True, **stats}, sorted(held)
     return model, {"used": False, **stats, "why": f"after pushing the yarn apart, {top.summary()}; "
-                                                 f"the layout is kept as laid out"}
+                                                 f"the layout is kept as laid out"}, sorted(held)
 
 
 def _split(points, curves) -> list:
