@@ -70,10 +70,10 @@ class SeparationOptions:
 
     target: float = 1.0
     exclude: float = 2.0
-    iterations: int = 120
-    max_step: float = 0.05
+    iterations: int = 150
+    max_step: float = 0.08
     smoothing: float = 0.25
-    final: int = 60
+    final: int = 120
     final_smoothing: float = 0.0
     margin: float = 0.3
     spread: int = 8
