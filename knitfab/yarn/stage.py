@@ -157,7 +157,14 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     (mesh, model, top, used), smoothings = layout(relaxed, 0, True)
     t2 = time.perf_counter()
     if not top.ok and strict:
-        raise StageError("yarn", f"{top.summary()} (this is a bug; please report it with the output of --debug)")
+        where = ""
+        if top.not_caught:
+            f = top.not_caught[0]
+            corners = mesh.vertices[mesh.face_vertices[mesh.face_offsets[f]:mesh.face_offsets[f + 1]]]
+            where = " at ({:.4g}, {:.4g}, {:.4g})".format(*corners.mean(axis=0))
+        raise StageError("yarn", f"{top.summary()}{where}: stitches there are too distorted for their yarn "
+                                 f"(the surface has detail or sharp edges finer than the stitches); a smaller "
+                                 f"--stitch-size (or more --stitches) follows it better")
     separation_pass = None
     if options.separate and top.ok:
         # the pass holds back stitches whose loop would slip (jammed, distorted stitches): the stitch
@@ -170,7 +177,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
             rounds.append({"layout": used, **stats})
             score = (stats["used"], stats.get("closest_after") or 0.0)
             if best is None or score > best[0]:
-                best = (score, mesh, moved, top, used)
+                best = (score, mesh, moved, top, used, len(rounds) - 1)
             if not held or round_ == options.untangle_rounds // 2:
                 break
             (again, model_again, top_again, used_again), smoothings = layout(
@@ -178,9 +185,8 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
             if not top_again.ok:
                 break
             mesh, model, top, used = again, model_again, top_again, used_again
-        _, mesh, model, top, used = best
-        separation_pass = {**rounds[-1], "rounds": rounds} if len(rounds) > 1 else rounds[0]
-        separation_pass = dict(separation_pass, layout=used)
+        _, mesh, model, top, used, chosen = best
+        separation_pass = dict(rounds[chosen], rounds=rounds, chosen_round=chosen)
     if mesh is sm:
         relax_stats = dict(relax_stats, after=relax_stats["before"],
                            used="unrelaxed: the relaxed layout did not catch every loop")
