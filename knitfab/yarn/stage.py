@@ -162,9 +162,9 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
             f = top.not_caught[0]
             corners = mesh.vertices[mesh.face_vertices[mesh.face_offsets[f]:mesh.face_offsets[f + 1]]]
             where = " at ({:.4g}, {:.4g}, {:.4g})".format(*corners.mean(axis=0))
-        raise StageError("yarn", f"{top.summary()}{where}: stitches there are too distorted for their yarn "
-                                 f"(the surface has detail or sharp edges finer than the stitches); a smaller "
-                                 f"--stitch-size (or more --stitches) follows it better")
+        raise StageError("yarn", f"{top.summary()}{where}: the stitch mesh is too distorted there for the "
+                                 f"yarn (a crushed or folded stitch, where the surface has detail or sharp "
+                                 f"edges); another --stitch-size or --seed gives another stitch mesh")
     separation_pass = None
     if options.separate and top.ok:
         # the pass holds back stitches whose loop would slip (jammed, distorted stitches): the stitch
