@@ -268,6 +268,20 @@ def _gather(disp_r: wp.array(dtype=wp.vec3), weight_r: wp.array(dtype=float), ow
         wp.atomic_add(weight, b, w)
 
 
+@wp.kernel
+def _max_moved(X: wp.array(dtype=wp.vec3), ref: wp.array(dtype=wp.vec3), out: wp.array(dtype=float)):
+    p = wp.tid()
+    wp.atomic_max(out, 0, wp.length(X[p] - ref[p]))
+
+
+def max_moved(X, ref, device: str = "cpu") -> float:
+    """The largest distance between two warp point arrays, point by point."""
+    out = wp.zeros(1, dtype=float, device=device)
+    if X.shape[0]:
+        wp.launch(_max_moved, dim=X.shape[0], device=device, inputs=[X, ref, out])
+    return float(out.numpy()[0])
+
+
 @dataclass
 class Refinement:
     """The uniform Catmull-Rom curves through control points, sampled twice per interval (at each

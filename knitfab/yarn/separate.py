@@ -112,7 +112,7 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         diameters), ``seconds``.
     """
     from knitfab.kernels import warp as solver_wp
-    from knitfab.kernels.contact import ContactSolver, Refinement, Segments
+    from knitfab.kernels.contact import ContactSolver, Refinement, Segments, max_moved
 
     o = options or SeparationOptions()
     t0 = time.perf_counter()
@@ -163,7 +163,6 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     # than target + margin then is still farther than the target); only the segments that can move
     # are searched (the others keep their distances to each other)
     check = max(1, int(0.25 * o.margin / max(o.max_step, 1e-9)))
-    at_search = X0.astype(np.float32)
     good = X0.astype(np.float32)
     held = 0
 
@@ -186,11 +185,16 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         good = now.copy()
         return now
 
+    at_search = solver.points(X0)
+    stale = False              # the moving region grew since the pairs were last put on the device
     for step in range(o.iterations):
-        if step % check == 0 or (guard is not None and step % guard_every == 0):
-            now = X.numpy().copy()
-            if guard is not None and step > 0 and step % guard_every == 0:
-                now = put_back(now)
+        if len(found[0]) == 0:
+            break
+        if guard is not None and step > 0 and step % guard_every == 0:
+            put_back(X.numpy().copy())
+        if step % max(check, 4) == 0:
+            # newly touched points widen the moving region (looked at every few steps: a point
+            # touched in between just waits for its turn to move)
             hit = touched.numpy().astype(bool)
             grow = hit & ~movable
             if grow.any():
@@ -198,16 +202,18 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
                     grow = grow | grow[P.prev] | grow[P.next]
                 movable |= grow
                 free = wp.array((movable & ~pinned).astype(np.int32), dtype=wp.int32, device=solver.device)
-            if step > 0 and np.max(np.linalg.norm(now - at_search, axis=1)) > 0.5 * margin - check * max_step:
-                moved = np.any(now != X0.astype(np.float32), axis=1)
-                found = solver.close_pairs(solver.samples(X), target + margin, exclude, active(moved | movable))
-                at_search = now
-                searches += 1
-                pair_i, pair_j = on_device(found)
-            elif grow.any():
-                pair_i, pair_j = on_device(found)
-            if len(found[0]) == 0:
-                break
+                stale = True
+        if step > 0 and step % check == 0 and \
+                max_moved(X, at_search, solver.device) > 0.5 * margin - check * max_step:
+            now = X.numpy()
+            moved = np.any(now != X0.astype(np.float32), axis=1)
+            found = solver.close_pairs(solver.samples(X), target + margin, exclude, active(moved | movable))
+            wp.copy(at_search, X)
+            searches += 1
+            stale = True
+        if stale:
+            pair_i, pair_j = on_device(found)
+            stale = False
         smooth = o.smoothing if step < o.iterations - o.final else o.final_smoothing
         worst = solver.step(X, X0w, pair_i, pair_j, target, max_step, free, touched, smooth, scratch)
         steps += 1
