@@ -8,7 +8,9 @@ and prints per model: stitches, yarn curves (closed / open), control points,
 stitch edge-length coefficient of variation before / after the relaxation,
 the smallest distance between non-neighbouring yarn parts / yarn diameter,
 the share of yarn length under 0.9 diameters, loops caught / received, and
-seconds for the relaxation, the generation and the separation pass. Writes the rows as JSON to
+seconds for the relaxation, the generation and the separation pass, and
+how many crossings the pass turned over (of them, how many had their two
+parts touching in the layout, so that their side was not decided). Writes the rows as JSON to
 benchmarks/results/.
 
 The yarn diameter is the default printer profile's ratio to the stitch
@@ -41,7 +43,8 @@ COLUMNS = [  # header, width, key, format
     ("closed", 6, "closed", "d"), ("open", 5, "open", "d"), ("points", 8, "control_points", "d"),
     ("cv<", 6, "cv_before", ".3f"), ("cv>", 6, "cv_after", ".3f"), ("min/d", 6, "min_over_d", ".3f"),
     ("<0.9d%", 7, "percent_below", ".2f"), ("caught", 7, "caught", "d"), ("loops", 6, "loops", "d"),
-    ("topo", 5, "topology_ok", "b"), ("sep", 4, "separated", "b"), ("t rlx", 6, "t_relax", ".2f"),
+    ("topo", 5, "topology_ok", "b"), ("sep", 4, "separated", "b"), ("x flip", 6, "crossings_changed", "d"),
+    ("x touch", 7, "crossings_changed_touching", "d"), ("t rlx", 6, "t_relax", ".2f"),
     ("t gen", 6, "t_generate", ".2f"), ("t sep", 6, "t_separate", ".2f"),
 ]
 #: yarn diameter / stitch width of the default profile (fdm-pla: 2.0 mm, stitch 4 x (2.0 + 0.4))
@@ -64,7 +67,7 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         sm = stitchmesh_from_json(out / "stitchmesh.json")
         surface = load_mesh(model["path"]).mesh
         d = DIAMETER_PER_STITCH * edge_length_stats(sm)["mean"]
-        result = yarn_curves(sm, surface, YarnOptions(diameter=d), strict=False)
+        result = yarn_curves(sm, surface, YarnOptions(diameter=d), strict=False, crossings=True)
     except Exception as exc:  # a failed model is a row, not the end of the benchmark
         row["error"] = f"{type(exc).__name__}: {exc}"
         return row
@@ -82,6 +85,9 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         "layout": top["attempts"][-1]["layout"],
         "t_relax": st["seconds"]["relaxation"], "t_generate": yarn.stats["seconds"],
         "separated": bool(st["separation_pass"] and st["separation_pass"]["used"]),
+        "crossings": (st["separation_pass"] or {}).get("crossings", {}).get("crossings"),
+        "crossings_changed": (st["separation_pass"] or {}).get("crossings", {}).get("changed"),
+        "crossings_changed_touching": (st["separation_pass"] or {}).get("crossings", {}).get("changed_touching"),
         "t_separate": st["seconds"]["separation_pass"],
     })
     return row

@@ -1,8 +1,10 @@
 """Yarn curves from a stitch mesh (paper, Section 8): generation, files, checks.
 
-Work in progress (issue 4): the generator, the BCC/OBJ files and the
-clearance measurement are here; the mesh-based relaxation, the topology check
-and the ``yarn`` stage of the command line are not built yet.
+The generator (:mod:`knitfab.yarn.generate`), the mesh-based relaxation
+(:mod:`knitfab.yarn.relax`), the separation pass (:mod:`knitfab.yarn.separate`),
+the BCC/OBJ files, and the checks (:mod:`knitfab.yarn.check`: clearance,
+knit topology, crossing order); :mod:`knitfab.yarn.stage` runs them as the
+``yarn`` stage.
 """
 
 from knitfab.yarn.bcc import polylines_obj, read_bcc, write_bcc

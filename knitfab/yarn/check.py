@@ -122,6 +122,117 @@ def min_separation(curves, closed, diameter: float, *, exclude: float = 2.0, sam
 
 
 @dataclass(frozen=True)
+class Crossings:
+    """Where two yarn parts cross, and on which side of each other they pass.
+
+    Attributes
+    ----------
+    i, j : (k,) int
+        The two segments of each crossing (segments of the curves sampled
+        ``samples`` times per control interval, numbered over all curves).
+    sign : (k,) int8
+        +1 or -1: the side, sign((p_i - p_j) . n) for the closest points p
+        of the two segments and n = t_i x t_j of their directions t.
+    normal : (k, 3) float
+        n, unit: the direction across the crossing, kept for comparing the
+        same parts later (:func:`crossing_changes`).
+    distance : (k,) float
+        Between the two segments, mm.
+    samples : int
+    """
+
+    i: np.ndarray
+    j: np.ndarray
+    sign: np.ndarray
+    normal: np.ndarray
+    distance: np.ndarray
+    samples: int = 2
+
+    def __len__(self) -> int:
+        return len(self.i)
+
+
+def _crossing_geometry(X, S, i, j, normal=None):
+    """(sign, crossing-like mask, normal) of segment pairs: crossing-like where the closest points lie
+    inside both segments, the gap between them is mostly along ``normal`` (one passes over the other,
+    not beside it) and (without a given ``normal``) the segments are more than 30 degrees from
+    parallel; the sign of the gap along ``normal``, by default the unit t_i x t_j."""
+    p0, p1, q0, q1 = X[S.seg_a[i]], X[S.seg_b[i]], X[S.seg_a[j]], X[S.seg_b[j]]
+    _, cp, cq = segment_distances(p0, p1, q0, q1)
+    tp, tq = p1 - p0, q1 - q0
+    lp, lq = np.linalg.norm(tp, axis=1), np.linalg.norm(tq, axis=1)
+    s = np.einsum("ij,ij->i", cp - p0, tp) / np.maximum(lp * lp, 1e-300)
+    t = np.einsum("ij,ij->i", cq - q0, tq) / np.maximum(lq * lq, 1e-300)
+    like = (s > 0.0) & (s < 1.0) & (t > 0.0) & (t < 1.0)
+    if normal is None:
+        across = np.cross(tp, tq)
+        size = np.linalg.norm(across, axis=1)
+        like &= size / np.maximum(lp * lq, 1e-300) > 0.5
+        normal = across / np.maximum(size, 1e-300)[:, None]
+    gap = cp - cq
+    along = np.einsum("ij,ij->i", gap, normal)
+    # still one over the other: the gap between them mostly across (not beside each other)
+    like &= np.abs(along) > 0.5 * np.linalg.norm(gap, axis=1)
+    return np.sign(along).astype(np.int8), like, normal
+
+
+def crossings(curves, closed, diameter: float, *, reach: float = 1.5, exclude: float = 2.0, samples: int = 2,
+              device: str = "cpu") -> Crossings:
+    """The crossings of a yarn model: pairs of non-neighbouring parts within ``reach`` diameters whose
+    closest points lie inside both segments, at more than 30 degrees to each other."""
+    from knitfab.kernels.contact import ContactSolver, Segments
+
+    refined = [catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
+               for c, cl in zip(curves, closed)]
+    if not refined:
+        z = np.zeros(0, np.int64)
+        return Crossings(z, z, np.zeros(0, np.int8), np.zeros((0, 3)), np.zeros(0), samples)
+    X, S = Segments.of(refined, closed)
+    i, j, dist = ContactSolver(S, device).close_pairs(X, reach * diameter, exclude * diameter)
+    i, j = i.astype(np.int64), j.astype(np.int64)
+    sign, like, normal = _crossing_geometry(X, S, i, j)
+    keep = like & (sign != 0)
+    return Crossings(i[keep], j[keep], sign[keep], normal[keep], dist[keep].astype(np.float64), samples)
+
+
+def crossing_changes(curves, closed, before: Crossings, *, touching: float | None = None) -> dict:
+    """Compare the crossings of a model before (``before``, from :func:`crossings`) with the same
+    parts in ``curves`` (the same curves and point counts, moved).
+
+    Returns
+    -------
+    dict
+        ``crossings`` (how many before), ``kept`` (still crossing, on the same side along the
+        direction across the crossing before), ``changed`` (still crossing, on the other side: the
+        parts passed through each other), ``parted`` (no longer one over the other: they slid
+        apart, or turned), ``changed_touching`` (of the changed, those whose parts were closer
+        than ``touching`` mm before, where the side was not decided yet), ``first_changed``
+        ((curve, control point) of the first part of the first changed crossing that did not
+        touch, or None).
+    """
+    from knitfab.kernels.contact import Segments
+
+    refined = [catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=before.samples)
+               for c, cl in zip(curves, closed)]
+    out = {"crossings": len(before), "kept": 0, "changed": 0, "parted": 0, "changed_touching": 0,
+           "first_changed": None}
+    if not len(before):
+        return out
+    X, S = Segments.of(refined, closed)
+    sign, like, _ = _crossing_geometry(X, S, before.i, before.j, before.normal)
+    changed = like & (sign != before.sign)
+    touched = changed & (before.distance < (0.0 if touching is None else touching))
+    out.update(kept=int(np.sum(like & ~changed)), changed=int(changed.sum()), parted=int(np.sum(~like)),
+               changed_touching=int(touched.sum()))
+    real = changed & ~touched
+    if real.any():
+        k = int(before.i[np.flatnonzero(real)[0]])
+        curve = int(S.seg_curve[k])
+        out["first_changed"] = (curve, int((S.seg_a[k] - S.starts[curve]) // before.samples))
+    return out
+
+
+@dataclass(frozen=True)
 class Topology:
     """Result of :func:`check_topology`.
 

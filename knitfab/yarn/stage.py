@@ -66,7 +66,7 @@ class YarnResult:
 
 
 def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *, progress=None,
-                strict: bool = True) -> YarnResult:
+                strict: bool = True, crossings: bool = False) -> YarnResult:
     """Relax a stitch mesh and lay out its yarns; check them.
 
     Parameters
@@ -83,6 +83,10 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         Raise when the topology check fails (the stage does); False returns
         the last layout tried, with the check's figures in the stats (for
         benchmarks and diagnosis).
+    crossings : bool
+        Also check that the separation pass keeps every crossing's over /
+        under order (:func:`knitfab.yarn.check.crossing_changes`, in each
+        round's stats under ``crossings``; a few seconds more per round).
 
     Returns
     -------
@@ -174,6 +178,12 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         best = None
         for round_ in range(1 + options.untangle_rounds // 2):
             moved, stats, held = _separate(model, options, check_topology)
+            if crossings:
+                from knitfab.yarn.check import crossing_changes, crossings as find_crossings
+
+                before = find_crossings(model.curves, model.closed, options.diameter, device=options.device)
+                stats["crossings"] = crossing_changes(moved.curves, moved.closed, before,
+                                                      touching=0.1 * options.diameter)
             rounds.append({"layout": used, **stats})
             score = (stats["used"], stats.get("closest_after") or 0.0)
             if best is None or score > best[0]:

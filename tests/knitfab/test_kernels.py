@@ -120,3 +120,24 @@ def test_device_names():
     assert device() == "cpu" and device("cpu") == "cpu"
     with pytest.raises(ValueError, match="no warp device"):
         device("tpu:7")
+
+
+def test_crossings_keep_their_side_unless_a_yarn_passes_through():
+    from knitfab.yarn.check import crossing_changes, crossings
+    from knitfab.yarn.separate import separate_yarns
+
+    t = np.linspace(-5, 5, 40)          # no sample at the crossing itself
+    low = np.c_[t, np.zeros_like(t), np.zeros_like(t)]
+    high = np.c_[np.zeros_like(t), t, np.full_like(t, 0.6)]
+    cr = crossings([low, high], [False, False], 1.0)
+    assert len(cr) >= 1 and len(set(cr.sign.tolist())) == 1
+    # pushed apart: the same side
+    out, _ = separate_yarns([low, high], [False, False], 1.0)
+    kept = crossing_changes(out, [False, False], cr)
+    assert kept["changed"] == 0 and kept["kept"] >= 1
+    # the upper yarn moved through the lower one: every crossing turned over
+    through = crossing_changes([low, high - [0, 0, 1.2]], [False, False], cr)
+    assert through["changed"] == len(cr) and through["first_changed"] is not None
+    # slid aside: no longer one over the other
+    aside = crossing_changes([low, high + [8, 0, 0]], [False, False], cr)
+    assert aside["parted"] == len(cr) and aside["changed"] == 0
