@@ -192,9 +192,8 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
             break
         if guard is not None and step > 0 and step % guard_every == 0:
             put_back(X.numpy().copy())
-        if step % max(check, 4) == 0:
-            # newly touched points widen the moving region (looked at every few steps: a point
-            # touched in between just waits for its turn to move)
+        if step % check == 0:
+            # newly touched points widen the moving region
             hit = touched.numpy().astype(bool)
             grow = hit & ~movable
             if grow.any():
