@@ -79,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"yarn: {c['curves']} yarns ({c['closed']} closed), {c['control_points']} control points, "
                   f"yarn diameter {c['diameter_mm']:g} mm, stitch edge-length CV {c['cv_before']:.3f} -> "
                   f"{c['cv_after']:.3f} after relaxation, all {c['loops']} loops caught, closest non-neighbouring "
-                  f"yarn parts {'over 1' if sep is None else f'{sep:.2f}'} x the diameter (yarn-level "
-                  f"relaxation, to come, must push them apart)")
+                  f"yarn parts {'over 1' if sep is None else f'{sep:.2f}'} x the diameter (the printer needs "
+                  f"the diameter plus its gap: the yarn-level relaxation, not built yet)")
         if "stitchmesh" in counts:
             c = counts["stitchmesh"]
             print(f"stitchmesh: {c['faces']} stitches ({c['knit']} knit, {c['increase']} increase, "
