@@ -16,7 +16,10 @@ until every pair of yarn parts that are not neighbours along one yarn is
   the yarn, so a push spreads over a stretch of yarn instead of kinking it;
   the last ``final`` steps project without smoothing;
 - no point moves more than ``max_step`` diameters in one step, so two parts
-  that are apart cannot pass through each other within a step;
+  more than twice that apart cannot pass through each other within a step
+  (over several steps, averaged pushes can still carry two close parts
+  through each other: the yarn-level relaxation needs conservative
+  advancement);
 - only the yarn within ``spread`` points of a close pair moves; the rest
   keeps its exact coordinates;
 - the pairs come from a hash-grid search within ``target + margin``, done
@@ -60,6 +63,7 @@ class SeparationOptions:
     final : int
         Last steps, with ``final_smoothing`` instead of ``smoothing``.
     final_smoothing : float
+        Smoothing weight of the last steps.
     margin : float
         Pairs are searched within ``target + margin`` diameters, again once
         the points may have moved ``margin`` closer.
@@ -107,8 +111,10 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     curves : list of (k, 3) float64
         The moved control points (same counts: point i is the same point).
     stats : dict
-        ``steps``, ``closest_before`` / ``closest_after`` (on the
-        polylines, in diameters), ``moved_max`` (largest displacement, in
+        ``steps``, ``searches`` (pair searches), ``closest_before`` /
+        ``closest_after`` (closest non-neighbouring pair on the curves, in
+        diameters, at most ``target``), ``moved_points``, ``held_back``
+        (points the guard put back), ``moved_max`` (largest displacement, in
         diameters), ``seconds``.
     """
     from knitfab.kernels import warp as solver_wp
