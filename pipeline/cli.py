@@ -193,12 +193,7 @@ def build_parser() -> argparse.ArgumentParser:
                                             "code 0 when valid, 3 when not. Checking solids comes with the "
                                             "print stage.")
     check.add_argument("input", metavar="FILE", help="stitchmesh.json or a yarn file (.bcc)")
-    check.add_argument("--printer", choices=list(PRINTERS), default=DEFAULT_PRINTER,
-                       help="printer profile for a yarn file (default: %(default)s)")
-    check.add_argument("--yarn-diameter", metavar="MM", type=_positive(float),
-                       help="yarn diameter in mm (default: the printer's)")
-    check.add_argument("--gap", metavar="MM", type=_positive(float),
-                       help="clear gap between yarns in mm (default: the printer's)")
+    _printer_flags(check, profile="printer profile for a yarn file", limits="")
     check.add_argument("--debug", action="store_true", help="show tracebacks of errors")
 
     demo = commands.add_parser("demo", parents=[common], help="knit the built-in model (Spot the cow)",
@@ -209,6 +204,16 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
                       help="last stage to run (default: %(default)s)")
     return parser
+
+
+def _printer_flags(parser, *, profile: str, limits: str) -> None:
+    """--printer, --yarn-diameter and --gap (``limits``: what the help adds about the profile's minimums)."""
+    parser.add_argument("--printer", choices=list(PRINTERS), default=DEFAULT_PRINTER,
+                        help=f"{profile} (default: %(default)s)")
+    parser.add_argument("--yarn-diameter", metavar="MM", type=_positive(float),
+                        help=f"yarn diameter in mm (default: the printer's{limits})")
+    parser.add_argument("--gap", metavar="MM", type=_positive(float),
+                        help=f"clear gap between yarns in mm (default: the printer's{limits})")
 
 
 def _common_options() -> argparse.ArgumentParser:
@@ -224,13 +229,8 @@ def _common_options() -> argparse.ArgumentParser:
     size.add_argument("--scale-to", metavar="MM", type=_positive(float),
                       help="scale about the origin so that the longest bounding-box side is MM")
 
-    printer = common.add_argument_group("printer")
-    printer.add_argument("--printer", choices=list(PRINTERS), default=DEFAULT_PRINTER,
-                         help="printer profile (default: %(default)s)")
-    printer.add_argument("--yarn-diameter", metavar="MM", type=_positive(float),
-                         help="yarn diameter in mm (default: the printer's; not under its minimum)")
-    printer.add_argument("--gap", metavar="MM", type=_positive(float),
-                         help="clear gap between yarns in mm (default: the printer's; not under its minimum)")
+    _printer_flags(common.add_argument_group("printer"), profile="printer profile",
+                   limits="; not under its minimum")
 
     for stage in STAGES:
         group = common.add_argument_group(f"{stage.name} stage")

@@ -44,6 +44,15 @@ class Separation:
     fraction_below: float = 0.0
 
 
+def _curve_segments(curves, closed, samples: int):
+    """(points, :class:`knitfab.kernels.contact.Segments`) of the uniform Catmull-Rom curves through
+    ``curves``, sampled ``samples`` times per control interval."""
+    from knitfab.kernels.contact import Segments
+
+    return Segments.of([catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
+                        for c, cl in zip(curves, closed)], closed)
+
+
 def segment_distances(p0, p1, q0, q1):
     """Closest distances and points between segments p0-p1 and q0-q1 (rows), vectorised."""
     d1, d2, r = p1 - p0, q1 - q0, p0 - q0
@@ -92,14 +101,12 @@ def min_separation(curves, closed, diameter: float, *, exclude: float = 2.0, sam
     -------
     Separation
     """
-    from knitfab.kernels.contact import ContactSolver, Segments
+    from knitfab.kernels.contact import ContactSolver
 
     reach = diameter if reach is None else reach
     if not curves:
         return Separation(float("inf"), float("inf"), None, 0)
-    refined = [catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
-               for c, cl in zip(curves, closed)]
-    X, S = Segments.of(refined, closed)
+    X, S = _curve_segments(curves, closed, samples)
     # exact segment distances for every non-neighbouring pair within reach (or within the threshold,
     # for the share of yarn under it)
     radius = max(reach, threshold * diameter)
@@ -180,14 +187,12 @@ def crossings(curves, closed, diameter: float, *, reach: float = 1.5, exclude: f
               device: str = "cpu") -> Crossings:
     """The crossings of a yarn model: pairs of non-neighbouring parts within ``reach`` diameters whose
     closest points lie inside both segments, at more than 30 degrees to each other."""
-    from knitfab.kernels.contact import ContactSolver, Segments
+    from knitfab.kernels.contact import ContactSolver
 
-    refined = [catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=samples)
-               for c, cl in zip(curves, closed)]
-    if not refined:
+    if not len(curves):
         z = np.zeros(0, np.int64)
         return Crossings(z, z, np.zeros(0, np.int8), np.zeros((0, 3)), np.zeros(0), samples)
-    X, S = Segments.of(refined, closed)
+    X, S = _curve_segments(curves, closed, samples)
     i, j, dist = ContactSolver(S, device).close_pairs(X, reach * diameter, exclude * diameter)
     i, j = i.astype(np.int64), j.astype(np.int64)
     sign, like, normal = _crossing_geometry(X, S, i, j)
@@ -210,15 +215,11 @@ def crossing_changes(curves, closed, before: Crossings, *, touching: float | Non
         ((curve, control point) of the first part of the first changed crossing that did not
         touch, or None).
     """
-    from knitfab.kernels.contact import Segments
-
-    refined = [catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=before.samples)
-               for c, cl in zip(curves, closed)]
     out = {"crossings": len(before), "kept": 0, "changed": 0, "parted": 0, "changed_touching": 0,
            "first_changed": None}
     if not len(before):
         return out
-    X, S = Segments.of(refined, closed)
+    X, S = _curve_segments(curves, closed, before.samples)
     sign, like, _ = _crossing_geometry(X, S, before.i, before.j, before.normal)
     changed = like & (sign != before.sign)
     touched = changed & (before.distance < (0.0 if touching is None else touching))

@@ -606,10 +606,7 @@ class _Builder:
         if t is None:
             first, second = templates["turn"]
             return ([(ff, x, y, w) for x, y, w in first + second], [None] * (len(first) + len(second)))
-        if t in visited:
-            raise StageError("yarn", f"the loop through face {g} runs in a circle through row ends "
-                                     f"(the stitch mesh is invalid; run knitfab check on it)")
-        visited.add(t)
+        _visit(visited, t, g)
         if int(m.sm.stitch[g]) == _KNIT:
             head = templates["head"]
         else:
@@ -724,10 +721,7 @@ class _Builder:
         m = self.m
         t = int(m.twin[c])
         g = int(m.corner_face[t])
-        if t in visited:
-            raise StageError("yarn", f"the loop through face {g} runs in a circle through row ends "
-                                     f"(the stitch mesh is invalid; run knitfab check on it)")
-        visited.add(t)
+        _visit(visited, t, g)
         i = m.canonical_index(g, t)
         if int(m.sm.stitch[g]) == _END:
             self._through_row_end(g, i, visited, from_left=from_left)
@@ -777,6 +771,14 @@ class _Builder:
         w0 = next(k for k in range(4) if roles[k] == _W and roles[(k + 1) % 4] == _W)
         C = m.ref[f][(w0 + 1) % 4]
         self.face_points(f, _arc(C, m.wale_ref(f, w0), m.wale_ref(f, (w0 + 1) % 4)), m.depth)
+
+
+def _visit(visited: set, t: int, g: int) -> None:
+    """Mark bottom half-edge t (of face g) as having received its loop; twice means a cycle."""
+    if t in visited:
+        raise StageError("yarn", f"the loop through face {g} runs in a circle through row ends "
+                                 f"(the stitch mesh is invalid; run knitfab check on it)")
+    visited.add(t)
 
 
 def _arc(C: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:

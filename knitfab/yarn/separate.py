@@ -130,9 +130,9 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     _, S = Segments.of(np.split(R.apply(X0), np.cumsum(R.sizes)[:-1]), closed)
     solver = ContactSolver(S, device, refinement=R, points=P)
 
-    def active(moved):
-        """Curve segments with a sample that depends on a moved control point."""
-        m = moved[R.idx].any(axis=1)
+    def segments_of(points):
+        """Curve segments with a sample that depends on one of the control points in the mask."""
+        m = points[R.idx].any(axis=1)
         return m[S.seg_a] | m[S.seg_b]
     target = o.target * diameter
     max_step = o.max_step * diameter
@@ -143,6 +143,7 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     movable = np.zeros(len(X0), dtype=bool)
     spread = max(1, int(round(o.spread)))
     wp = solver_wp()
+    X0f = X0.astype(np.float32)
     X = solver.points(X0)
     X0w = solver.points(X0)
     scratch = wp.empty_like(X)
@@ -157,8 +158,7 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         """The pairs the steps work on: those that can move (a sample owned by a movable point) or are
         too close; a pair of parts that stay where they are and are far enough apart stays so."""
         i, j, d = found
-        m = movable[R.idx].any(axis=1)
-        seg = m[S.seg_a] | m[S.seg_b]
+        seg = segments_of(movable)
         keep = seg[i] | seg[j] | (d < target)
         return (wp.array(i[keep], dtype=wp.int32, device=solver.device),
                 wp.array(j[keep], dtype=wp.int32, device=solver.device))
@@ -169,12 +169,15 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     # than target + margin then is still farther than the target); only the segments that can move
     # are searched (the others keep their distances to each other)
     check = max(1, int(0.25 * o.margin / max(o.max_step, 1e-9)))
-    good = X0.astype(np.float32)
+    good = X0f.copy()
     held = 0
+
+    def free_points():
+        return wp.array((movable & ~pinned).astype(np.int32), dtype=wp.int32, device=solver.device)
 
     def put_back(now):
         """Ask the guard; put back and hold what it names, and ask again (putting points back can
-        upset their neighbours), a few times. Returns the (possibly corrected) points."""
+        upset their neighbours), a few times."""
         nonlocal good, held, free
         for _ in range(4):
             bad = guard(now.astype(np.float64))
@@ -187,9 +190,8 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
             pinned[bad] = True
             held += int(np.sum(bad))
         wp.copy(X, solver.points(now))
-        free = wp.array((movable & ~pinned).astype(np.int32), dtype=wp.int32, device=solver.device)
+        free = free_points()
         good = now.copy()
-        return now
 
     at_search = solver.points(X0)
     stale = False              # the moving region grew since the pairs were last put on the device
@@ -206,13 +208,13 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
                 for _ in range(spread):
                     grow = grow | grow[P.prev] | grow[P.next]
                 movable |= grow
-                free = wp.array((movable & ~pinned).astype(np.int32), dtype=wp.int32, device=solver.device)
+                free = free_points()
                 stale = True
         if step > 0 and step % check == 0 and \
                 max_moved(X, at_search, solver.device) > 0.5 * margin - check * max_step:
-            now = X.numpy()
-            moved = np.any(now != X0.astype(np.float32), axis=1)
-            found = solver.close_pairs(solver.samples(X), target + margin, exclude, active(moved | movable))
+            moved = np.any(X.numpy() != X0f, axis=1)
+            found = solver.close_pairs(solver.samples(X), target + margin, exclude,
+                                       segments_of(moved | movable))
             wp.copy(at_search, X)
             searches += 1
             stale = True
@@ -227,7 +229,7 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     if guard is not None and steps:
         put_back(X.numpy().copy())
     Xn = X.numpy().astype(np.float64)
-    moved = np.any(Xn != X0.astype(np.float32), axis=1)
+    moved = np.any(Xn != X0f, axis=1)
     if steps:
         # the closest pair of the result, over all pairs (parts held back may not have moved)
         _, _, dist = solver.close_pairs(solver.samples(X), target + margin, exclude)
