@@ -27,7 +27,7 @@ UNITS = ("mm", "cm", "m", "in")
 DEMO_OUTPUT = "knitfab-demo"
 DEMO_SCALE_TO = 150.0
 
-EXIT_OK, EXIT_ERROR, EXIT_USAGE = 0, 1, 2
+EXIT_OK, EXIT_ERROR, EXIT_USAGE, EXIT_CHECK_FAILED = 0, 1, 2, 3
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,14 +73,22 @@ def main(argv: list[str] | None = None) -> int:
         for path in summary.outputs:
             print(f"wrote {path}")
         counts = summary.info["counts"]
+        if "relax" in counts:
+            c = counts["relax"]
+            sep = c["min_separation_over_contact"]
+            top = {None: "topology not checked (a yarn file on its own)", True: "every loop still caught",
+                   False: "SOME LOOPS LOST"}[c["topology_ok"]]
+            print(f"relax: {c['iterations']} iterations ({c['stopped']}), closest non-neighbouring yarn parts "
+                  f"{'at least' if sep is None else f'{sep:.3f} x'} the contact distance {c['contact_distance_mm']:g} "
+                  f"mm (diameter + gap), {top}, {c['crossings_changed']} of {c['crossings_checked']} tight "
+                  f"crossings turned over, yarn length {c['length_change_percent']:+.2f}%")
         if "yarn" in counts:
             c = counts["yarn"]
             sep = c["min_separation_over_diameter"]
             print(f"yarn: {c['curves']} yarns ({c['closed']} closed), {c['control_points']} control points, "
                   f"yarn diameter {c['diameter_mm']:g} mm, stitch edge-length CV {c['cv_before']:.3f} -> "
                   f"{c['cv_after']:.3f} after relaxation, all {c['loops']} loops caught, closest non-neighbouring "
-                  f"yarn parts {'over 1' if sep is None else f'{sep:.2f}'} x the diameter (the printer needs "
-                  f"the diameter plus its gap: the yarn-level relaxation, not built yet)")
+                  f"yarn parts {'over 1' if sep is None else f'{sep:.2f}'} x the diameter")
         if "stitchmesh" in counts:
             c = counts["stitchmesh"]
             print(f"stitchmesh: {c['faces']} stitches ({c['knit']} knit, {c['increase']} increase, "
@@ -92,10 +100,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"remesh: {c['faces']} faces ({c['quads']} quads, {c['triangles']} triangles), "
                   f"stitch size {summary.info['parameters']['stitch_size']:.3g} mm, "
                   f"{summary.info['seconds']['total']:.1f} s")
+    relax = summary.info["counts"].get("relax")
+    if relax is not None and not relax["clearance_ok"]:
+        sep = summary.info["stats"]["relax"]["separation"]
+        (ca, pa), (cb, _) = sep["where"]
+        print(f"knitfab: {summary.output_dir / 'yarn.bcc'}: the clearance check fails: yarns {ca} and {cb} come "
+              f"{sep['min_mm']:.3g} mm apart at ({', '.join(f'{v:.4g}' for v in pa)}), under the contact distance "
+              f"{relax['contact_distance_mm']:g} mm (diameter + gap); held stitches or a crushed stitch mesh there "
+              f"(another --stitch-size or --seed gives another one)", file=sys.stderr)
+        return EXIT_CHECK_FAILED
     return EXIT_OK
-
-
-EXIT_CHECK_FAILED = 3
 
 
 def _check_yarn(args, path: Path) -> int:
@@ -111,18 +125,23 @@ def _check_yarn(args, path: Path) -> int:
             traceback.print_exc()
         print(f"knitfab: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
+    from knitfab.yarn.simulate import CONTACT_TOLERANCE, EXCLUDE_CONTACT
+
     d, gap = printer.yarn_diameter, printer.gap
     need = d + gap
-    sep = min_separation(curves, closed, d, reach=need, threshold=need / d)
+    least = (1 - CONTACT_TOLERANCE) * need
+    sep = min_separation(curves, closed, d, exclude=EXCLUDE_CONTACT * need / d, reach=need, threshold=least / d)
     print(f"{path}: {len(curves)} yarns, {sum(len(c) for c in curves)} control points; yarn diameter {d:g} mm, "
-          f"gap {gap:g} mm ({printer.name}): centrelines must stay {need:g} mm apart")
-    if sep.where is None:
-        print(f"  clearance ok: no two non-neighbouring yarn parts closer than {need:g} mm")
+          f"gap {gap:g} mm ({printer.name}): centrelines must stay {need:g} mm apart (parts less than "
+          f"{EXCLUDE_CONTACT * need:g} mm apart along a yarn are neighbours)")
+    if sep.where is None or sep.distance >= least:
+        closest = "" if sep.where is None else f" (closest {sep.distance:.4g} mm, within {CONTACT_TOLERANCE:.0%})"
+        print(f"  clearance ok: no two non-neighbouring yarn parts closer than {need:g} mm{closest}")
         return EXIT_OK
     (ca, pa), (cb, pb) = sep.where
     where = ", ".join(f"{v:.4g}" for v in pa)
     print(f"  clearance FAILS: closest non-neighbouring parts {sep.distance:.3g} mm apart (yarns {ca} and {cb}, "
-          f"at ({where})); {100 * sep.fraction_below:.1f}% of the yarn length is closer than {need:g} mm")
+          f"at ({where})); {100 * sep.fraction_below:.1f}% of the yarn length is closer than {least:.4g} mm")
     return EXIT_CHECK_FAILED
 
 
@@ -232,9 +251,11 @@ def _common_options() -> argparse.ArgumentParser:
     _printer_flags(common.add_argument_group("printer"), profile="printer profile",
                    limits="; not under its minimum")
 
+    added: set = set()
     for stage in STAGES:
         group = common.add_argument_group(f"{stage.name} stage")
-        add_option_flags(group, stage.options_type, dest_prefix=f"{stage.name}_", exclude=stage.derived)
+        add_option_flags(group, stage.options_type, dest_prefix=f"{stage.name}_", exclude=stage.derived,
+                         shared=stage.shared, added=added)
 
     run = common.add_argument_group("run")
     run.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
@@ -256,7 +277,7 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
         scale_to = args.scale_to
     printer = get_printer(args.printer, yarn_diameter=args.yarn_diameter, gap=args.gap)
     stage_options = {
-        stage.name: options_from_args(stage.options_type, args, dest_prefix=f"{stage.name}_")
+        stage.name: options_from_args(stage.options_type, args, dest_prefix=f"{stage.name}_", shared=stage.shared)
         for stage in STAGES
     }
     return RunConfig(input_path=input_path, output_dir=Path(args.output), until=args.until,

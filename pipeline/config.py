@@ -164,7 +164,10 @@ def _round_down(x: float) -> float:
 
 # --------------------------------------------------------------------------- options dataclass <-> flags
 
-def add_option_flags(parser, options_type, *, dest_prefix: str, exclude=()) -> None:
+SHARED_PREFIX = "shared_"
+
+
+def add_option_flags(parser, options_type, *, dest_prefix: str, exclude=(), shared=(), added=None) -> None:
     """Add one flag per field of an options dataclass.
 
     ``--field-name`` for each field (booleans get ``--name/--no-name``; Enums
@@ -180,6 +183,10 @@ def add_option_flags(parser, options_type, *, dest_prefix: str, exclude=()) -> N
         can share field names.
     exclude : iterable of str
         Fields the run sets itself.
+    shared : iterable of str
+        Fields that are one flag for all stages (destination ``shared_<name>``).
+    added : set, optional
+        Shared fields already added (by an earlier stage); updated.
     """
     docs = _field_docs(options_type)
     hints = typing.get_type_hints(options_type)
@@ -188,7 +195,14 @@ def add_option_flags(parser, options_type, *, dest_prefix: str, exclude=()) -> N
             continue
         kind = hints[f.name]
         flag = "--" + f.name.replace("_", "-")
-        kwargs = dict(dest=dest_prefix + f.name, default=f.default, help=docs.get(f.name, ""))
+        dest = dest_prefix + f.name
+        if f.name in shared:
+            if added is not None and f.name in added:
+                continue
+            if added is not None:
+                added.add(f.name)
+            dest = SHARED_PREFIX + f.name
+        kwargs = dict(dest=dest, default=f.default, help=docs.get(f.name, ""))
         if kind is bool:
             kwargs["help"] += f" (default: {flag if f.default else '--no-' + flag[2:]})"
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, **kwargs)
@@ -204,7 +218,7 @@ def add_option_flags(parser, options_type, *, dest_prefix: str, exclude=()) -> N
             raise TypeError(f"{options_type.__name__}.{f.name}: no command-line flag for type {kind}")
 
 
-def options_from_args(options_type, args: argparse.Namespace, *, dest_prefix: str, **fixed):
+def options_from_args(options_type, args: argparse.Namespace, *, dest_prefix: str, shared=(), **fixed):
     """Build an options dataclass from parsed flags (see :func:`add_option_flags`).
 
     Fields absent from ``args`` (excluded from the flags) take ``fixed`` values
@@ -214,6 +228,8 @@ def options_from_args(options_type, args: argparse.Namespace, *, dest_prefix: st
     for f in dataclasses.fields(options_type):
         if f.name in fixed:
             values[f.name] = fixed[f.name]
+        elif f.name in shared and hasattr(args, SHARED_PREFIX + f.name):
+            values[f.name] = getattr(args, SHARED_PREFIX + f.name)
         elif hasattr(args, dest_prefix + f.name):
             values[f.name] = getattr(args, dest_prefix + f.name)
     return options_type(**values)

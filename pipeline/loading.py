@@ -44,6 +44,7 @@ class MeshFormat(Enum):
     STL = "stl"
     GLB = "glb"
     JSON = "json"   # a stitch mesh (stitchmesh.json), for the stages after it
+    BCC = "bcc"     # yarn curves (yarn_initial.bcc), for the relax stage
 
     @classmethod
     def from_path(cls, path: Path) -> "MeshFormat":
@@ -90,6 +91,9 @@ class LoadedInput:
         run on its own, such as ``knitfab stitchmesh remesh.obj``, needs them).
     stitch_mesh : StitchMesh or None
         For a stitchmesh.json input: the stitch mesh, scaled like ``mesh``.
+    yarn : YarnModel or None
+        For a .bcc input: its curves (scaled like ``mesh``, without
+        provenance); ``mesh`` then holds their control points and no faces.
     """
 
     path: Path
@@ -106,6 +110,7 @@ class LoadedInput:
     warnings: tuple[str, ...]
     polygons: PolyMesh
     stitch_mesh: object = None
+    yarn: object = None
 
 
 def load_mesh(path, *, units: Units | str = Units.MM, scale_to: float | None = None) -> LoadedInput:
@@ -143,6 +148,8 @@ def load_mesh(path, *, units: Units | str = Units.MM, scale_to: float | None = N
     if not data.strip():
         raise InvalidInputError(f"{source}: the file is empty")
     stitch_mesh = None
+    if fmt is MeshFormat.BCC:
+        return _load_yarn(path, data, units, scale_to)
     if fmt is MeshFormat.JSON:
         from knitfab.stitchmesh import stitchmesh_from_json
 
@@ -174,6 +181,38 @@ def load_mesh(path, *, units: Units | str = Units.MM, scale_to: float | None = N
         file_vertices=raw.n_vertices, file_faces=raw.n_faces, units=units, scale_to=scale_to,
         scale=scale, mesh=mesh, components=tuple(split_components(mesh)), warnings=tuple(warnings),
         polygons=PolyMesh(raw.vertices * scale, raw.face_offsets, raw.face_vertices), stitch_mesh=stitch_mesh)
+
+
+def _load_yarn(path: Path, data: bytes, units: Units, scale_to: float | None) -> LoadedInput:
+    """A BCC yarn file as a LoadedInput: its curves, and their control points as a mesh without faces."""
+    from knitfab.yarn import read_bcc
+    from knitfab.yarn.generate import YarnModel
+
+    source = str(path)
+    curves, closed, _ = read_bcc(data, source=source)
+    if not curves:
+        raise InvalidInputError(f"{source}: the yarn file holds no curves")
+    points = np.concatenate(curves)
+    if not np.all(np.isfinite(points)):
+        raise InvalidInputError(f"{source}: the yarn file has NaN or infinite coordinates")
+    warnings = []
+    if scale_to is not None:
+        extent = float(np.max(points.max(axis=0) - points.min(axis=0)))
+        if not extent > 0:
+            raise InvalidInputError(f"{source}: the yarns have no extent to scale (--scale-to)")
+        scale = scale_to / extent
+        if units is not Units.MM:
+            warnings.append(f"units '{units.value}' have no effect: scale_to sets the size")
+    else:
+        scale = units.mm_per_unit
+    curves = [c * scale for c in curves]
+    model = YarnModel(curves, np.asarray(closed, dtype=bool), diameter=0.0)   # the diameter comes from the printer
+    mesh = TriMesh(points * scale, np.zeros((0, 3), np.int32))
+    return LoadedInput(
+        path=path, format=MeshFormat.BCC, file_size=len(data), sha256=hashlib.sha256(data).hexdigest(),
+        file_vertices=len(points), file_faces=0, units=units, scale_to=scale_to, scale=scale, mesh=mesh,
+        components=(), warnings=tuple(warnings),
+        polygons=PolyMesh(mesh.vertices, np.zeros(1, np.int64), np.zeros(0, np.int64)), yarn=model)
 
 
 def _units(units: Units | str) -> Units:

@@ -87,7 +87,10 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     for warning in loaded.warnings:
         log.warning("%s: %s", source, warning)
     lo, hi = loaded.mesh.vertices.min(axis=0), loaded.mesh.vertices.max(axis=0)
-    if stages[0].name == STAGE_NAMES[0]:
+    _check_input_kind(stages[0].name, loaded, source)
+    if loaded.yarn is not None:  # a yarn file: no stitches to size
+        plan = StitchPlan(0.0, "the yarn file")
+    elif stages[0].name == STAGE_NAMES[0]:
         plan = plan_stitches(config, loaded.components, source=source, extent=float(np.max(hi - lo)))
     elif loaded.stitch_mesh is not None:  # a stitch mesh: its edges are one stitch
         from knitfab.metrics import edge_length_stats
@@ -99,12 +102,10 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
-    if stages[0].name == "yarn" and loaded.stitch_mesh is None:
-        raise InvalidInputError(f"{source}: knitfab yarn reads a stitch mesh (stitchmesh.json, from knitfab "
-                                f"stitchmesh or knit --until stitchmesh)")
     if any(s.name == "yarn" for s in stages):
         _check_yarn_fits(plan, source)
-        _check_device(config.stage_options.get("yarn"))
+    for stage in stages:
+        _check_device(stage.name, config.stage_options.get(stage.name))
 
     info = {
         "format": "knitfab-run",
@@ -190,9 +191,24 @@ def _check_yarn_fits(plan: StitchPlan, source: str) -> None:
             f"default is 4 x (diameter + gap)), fewer --stitches, a larger --scale-to or a thinner --yarn-diameter")
 
 
-def _check_device(options) -> None:
+def _check_input_kind(first: str, loaded, source: str) -> None:
+    """Refuse, before any stage runs, an input that is not what the first stage reads."""
+    if first == "yarn" and loaded.stitch_mesh is None:
+        raise InvalidInputError(f"{source}: knitfab yarn reads a stitch mesh (stitchmesh.json, from knitfab "
+                                f"stitchmesh or knit --until stitchmesh)")
+    if first == "relax" and loaded.yarn is None:
+        raise InvalidInputError(f"{source}: knitfab relax reads a yarn file (yarn_initial.bcc, from knitfab yarn "
+                                f"or knit --until yarn)")
+    if first != "relax" and loaded.yarn is not None:
+        raise InvalidInputError(f"{source}: a yarn file is the relax stage's input (knitfab relax {source}); "
+                                f"knitfab {first if first != STAGE_NAMES[0] else 'knit'} reads a mesh")
+
+
+def _check_device(stage: str, options) -> None:
     """Refuse, before any stage runs, a warp device this machine does not have."""
-    if options is None or not getattr(options, "separate", False):
+    if options is None or not hasattr(options, "device"):
+        return
+    if stage == "yarn" and not getattr(options, "separate", False):
         return
     from knitfab.kernels import device
 

@@ -18,6 +18,7 @@ from knitfab.errors import InvalidInputError, KnitfabError, StageError
 from knitfab.mesh import PolyMesh
 from knitfab.remesh.options import RemeshOptions
 from knitfab.stitchmesh.stage import StitchMeshOptions
+from knitfab.yarn.simulate import RelaxYarnOptions
 from knitfab.yarn.stage import YarnOptions
 from pipeline.artifacts import format_obj
 from pipeline.config import StitchPlan
@@ -93,6 +94,9 @@ class Stage:
         ``derive(options, plan) -> options`` fills in the derived fields.
     run : callable
         ``run(context) -> StageOutput``.
+    shared : tuple of str
+        Option fields that are one flag for every stage that has them
+        (``--device``).
     """
 
     name: str
@@ -102,6 +106,7 @@ class Stage:
     outputs: tuple[str, ...]
     derive: Callable[[object, StitchPlan], object]
     run: Callable[[StageContext], StageOutput]
+    shared: tuple[str, ...] = ()
 
 
 def _remesh_target(options: RemeshOptions, plan: StitchPlan) -> RemeshOptions:
@@ -255,12 +260,41 @@ def _run_yarn(context: StageContext) -> StageOutput:
               "min_separation_over_diameter": sep["min_over_diameter"],
               "loops_caught": st["topology"]["caught"], "loops": st["topology"]["loops"]}
     text = f"knitfab {context.version}"[:40]
-    header = [f"knitfab {context.version} yarn.obj: yarn centrelines before yarn-level relaxation, units mm",
-              f"{model.n_curves} curves ({counts['closed']} closed), {model.n_points} control points, "
-              f"yarn diameter {context.options.diameter:g} mm"]
-    files = {"yarn_initial.bcc": write_bcc(model.curves, model.closed, text=text),
-             "yarn.obj": polylines_obj(model.curves, model.closed, header)}
+    files = {"yarn_initial.bcc": write_bcc(model.curves, model.closed, text=text)}
     return StageOutput(model, files, counts, st)
+
+
+def _printer_yarn(options: RelaxYarnOptions, plan: StitchPlan) -> RelaxYarnOptions:
+    return replace(options, diameter=plan.yarn_diameter, gap=plan.gap)
+
+
+def _run_relax(context: StageContext) -> StageOutput:
+    from knitfab.yarn import polylines_obj, write_bcc
+    from knitfab.yarn.simulate import relax_model
+
+    model = context.results.get("yarn")
+    if model is None:   # the stage on its own: the runner has made sure the input is a yarn file
+        model = context.loaded.yarn
+    o = context.options
+    relaxed, st = _guarded("relax", context, relax_model, model, o, progress=context.progress)
+    sep, solver = st["separation"], st["solver"]
+    top, cross = st["topology"], st["crossings"]
+    counts = {"curves": relaxed.n_curves, "control_points": relaxed.n_points, "diameter_mm": o.diameter,
+              "gap_mm": o.gap, "contact_distance_mm": st["contact_distance_mm"],
+              "iterations": solver["iterations"], "converged": solver["converged"], "stopped": solver["stopped"],
+              "min_separation_over_contact": sep["min_over_contact"],
+              "clearance_ok": sep["ok"],
+              "held_points": solver["held_points"], "length_change_percent": solver["length_change_percent"],
+              "topology_ok": None if top is None else top["ok"],
+              "crossings_checked": None if cross is None else cross["crossings"],
+              "crossings_changed": None if cross is None else cross["changed"]}
+    text = f"knitfab {context.version} relaxed"[:40]
+    header = [f"knitfab {context.version} yarn.obj: yarn centrelines after yarn-level relaxation, units mm",
+              f"{relaxed.n_curves} curves ({int(relaxed.closed.sum())} closed), {relaxed.n_points} control "
+              f"points, yarn diameter {o.diameter:g} mm, contact distance {st['contact_distance_mm']:g} mm"]
+    files = {"yarn.bcc": write_bcc(relaxed.curves, relaxed.closed, text=text),
+             "yarn.obj": polylines_obj(relaxed.curves, relaxed.closed, header)}
+    return StageOutput(relaxed, files, counts, st)
 
 
 STAGES: tuple[Stage, ...] = (
@@ -273,9 +307,13 @@ STAGES: tuple[Stage, ...] = (
           options_type=StitchMeshOptions, derived=(), outputs=("stitchmesh.json", "stitchmesh.obj"),
           derive=_keep, run=_run_stitchmesh),
     Stage(name="yarn",
-          summary="mesh-based relaxation and yarn curves of every stitch (yarn_initial.bcc, yarn.obj)",
-          options_type=YarnOptions, derived=("diameter",), outputs=("yarn_initial.bcc", "yarn.obj"),
-          derive=_yarn_diameter, run=_run_yarn),
+          summary="mesh-based relaxation and yarn curves of every stitch (yarn_initial.bcc)",
+          options_type=YarnOptions, derived=("diameter",), outputs=("yarn_initial.bcc",),
+          derive=_yarn_diameter, run=_run_yarn, shared=("device",)),
+    Stage(name="relax",
+          summary="yarn-level relaxation to the printer's clearance, keeping the knit (yarn.bcc, yarn.obj)",
+          options_type=RelaxYarnOptions, derived=("diameter", "gap"), outputs=("yarn.bcc", "yarn.obj"),
+          derive=_printer_yarn, run=_run_relax, shared=("device",)),
 )
 
 STAGE_NAMES: tuple[str, ...] = tuple(s.name for s in STAGES)

@@ -146,6 +146,9 @@ class Crossings:
     distance : (k,) float
         Between the two segments, mm.
     samples : int
+    diameter, reach, exclude : float
+        The yarn diameter (mm) and the search's reach and exclusion along a
+        yarn (diameters) they were found with.
     """
 
     i: np.ndarray
@@ -154,12 +157,15 @@ class Crossings:
     normal: np.ndarray
     distance: np.ndarray
     samples: int = 2
+    diameter: float = 1.0
+    reach: float = 1.5
+    exclude: float = 2.0
 
     def __len__(self) -> int:
         return len(self.i)
 
 
-def _crossing_geometry(X, S, i, j, normal=None):
+def _crossing_geometry(X, S, i, j, normal=None, angle: float = 0.5, over: float = 0.5):
     """(sign, crossing-like mask, normal) of segment pairs: crossing-like where the closest points lie
     inside both segments, the gap between them is mostly along ``normal`` (one passes over the other,
     not beside it) and (without a given ``normal``) the segments are more than 30 degrees from
@@ -174,63 +180,106 @@ def _crossing_geometry(X, S, i, j, normal=None):
     if normal is None:
         across = np.cross(tp, tq)
         size = np.linalg.norm(across, axis=1)
-        like &= size / np.maximum(lp * lq, 1e-300) > 0.5
+        like &= size / np.maximum(lp * lq, 1e-300) > angle
         normal = across / np.maximum(size, 1e-300)[:, None]
     gap = cp - cq
     along = np.einsum("ij,ij->i", gap, normal)
     # still one over the other: the gap between them mostly across (not beside each other)
-    like &= np.abs(along) > 0.5 * np.linalg.norm(gap, axis=1)
+    like &= np.abs(along) > over * np.linalg.norm(gap, axis=1)
     return np.sign(along).astype(np.int8), like, normal
 
 
 def crossings(curves, closed, diameter: float, *, reach: float = 1.5, exclude: float = 2.0, samples: int = 2,
-              device: str = "cpu") -> Crossings:
+              angle: float = 0.5, over: float = 0.5, device: str = "cpu") -> Crossings:
     """The crossings of a yarn model: pairs of non-neighbouring parts within ``reach`` diameters whose
-    closest points lie inside both segments, at more than 30 degrees to each other."""
+    closest points lie inside both segments, at an angle whose sine is over ``angle`` (0.5: 30
+    degrees), the line between them making a cosine over ``over`` with the normal of the two."""
     from knitfab.kernels.contact import ContactSolver
 
     if not len(curves):
         z = np.zeros(0, np.int64)
-        return Crossings(z, z, np.zeros(0, np.int8), np.zeros((0, 3)), np.zeros(0), samples)
+        return Crossings(z, z, np.zeros(0, np.int8), np.zeros((0, 3)), np.zeros(0), samples, diameter, reach, exclude)
     X, S = _curve_segments(curves, closed, samples)
     i, j, dist = ContactSolver(S, device).close_pairs(X, reach * diameter, exclude * diameter)
     i, j = i.astype(np.int64), j.astype(np.int64)
-    sign, like, normal = _crossing_geometry(X, S, i, j)
+    sign, like, normal = _crossing_geometry(X, S, i, j, angle=angle, over=over)
     keep = like & (sign != 0)
-    return Crossings(i[keep], j[keep], sign[keep], normal[keep], dist[keep].astype(np.float64), samples)
+    return Crossings(i[keep], j[keep], sign[keep], normal[keep], dist[keep].astype(np.float64), samples,
+                     diameter, reach, exclude)
 
 
-def crossing_changes(curves, closed, before: Crossings, *, touching: float | None = None) -> dict:
+def crossing_changes(curves, closed, before: Crossings, *, touching: float | None = None,
+                     window: int = 6, device: str = "cpu") -> dict:
     """Compare the crossings of a model before (``before``, from :func:`crossings`) with the same
     parts in ``curves`` (the same curves and point counts, moved).
+
+    The two parts of a crossing may slide along each other: a crossing before is matched with the
+    crossing of the moved model between the segments nearest to its own (at most ``window``
+    samples along either part away), and their sides compared: the sign of the gap between the two
+    parts along the cross product of their directions, the crossing sign of a knot diagram, which
+    only a pass-through turns over while the parts cross at more than 30 degrees.
 
     Returns
     -------
     dict
-        ``crossings`` (how many before), ``kept`` (still crossing, on the same side along the
-        direction across the crossing before), ``changed`` (still crossing, on the other side: the
-        parts passed through each other), ``parted`` (no longer one over the other: they slid
-        apart, or turned), ``changed_touching`` (of the changed, those whose parts were closer
-        than ``touching`` mm before, where the side was not decided yet), ``first_changed``
-        ((curve, control point) of the first part of the first changed crossing that did not
-        touch, or None).
+        ``crossings`` (how many before), ``kept`` (still crossing, on the same side), ``changed``
+        (still crossing, on the other side: the parts passed through each other), ``parted`` (no
+        longer one over the other: they slid apart, or turned parallel), ``changed_touching`` (of the
+        changed, those whose parts were closer than ``touching`` mm before, where the side was not
+        decided yet), ``first_changed`` ((curve, control point) of the first part of the first
+        changed crossing that did not touch, or None).
     """
     out = {"crossings": len(before), "kept": 0, "changed": 0, "parted": 0, "changed_touching": 0,
            "first_changed": None}
     if not len(before):
         return out
+    after = crossings(curves, closed, before.diameter, reach=before.reach + 0.5, exclude=before.exclude,
+                      samples=before.samples, device=device)
     X, S = _curve_segments(curves, closed, before.samples)
-    sign, like, _ = _crossing_geometry(X, S, before.i, before.j, before.normal)
-    changed = like & (sign != before.sign)
+    n_seg = np.int64(len(S.seg_a))
+    # both orders of each crossing after, keyed by (i, j)
+    key = np.concatenate([after.i * n_seg + after.j, after.j * n_seg + after.i])
+    sign_after = np.concatenate([after.sign, after.sign])
+    order = np.argsort(key)
+    key, sign_after = key[order], sign_after[order]
+    found = np.zeros(len(before), dtype=np.int8)
+    best = np.full(len(before), np.iinfo(np.int64).max)
+    offsets = np.arange(-window, window + 1)
+    for oi in offsets:
+        i = _along(S, before.i, np.array([oi]))[:, 0]
+        for oj in offsets:
+            j = _along(S, before.j, np.array([oj]))[:, 0]
+            k = i * n_seg + j
+            at = np.minimum(np.searchsorted(key, k), max(len(key) - 1, 0))
+            hit = (key[at] == k) if len(key) else np.zeros(len(k), bool)
+            # (the sign does not depend on the order of the two parts)
+            cost = abs(int(oi)) + abs(int(oj))
+            take = hit & (cost < best)
+            found[take] = sign_after[at[take]]
+            best[take] = cost
+    like = found != 0
+    changed = like & (found != before.sign)
     touched = changed & (before.distance < (0.0 if touching is None else touching))
     out.update(kept=int(np.sum(like & ~changed)), changed=int(changed.sum()), parted=int(np.sum(~like)),
                changed_touching=int(touched.sum()))
     real = changed & ~touched
     if real.any():
-        k = int(before.i[np.flatnonzero(real)[0]])
-        curve = int(S.seg_curve[k])
-        out["first_changed"] = (curve, int((S.seg_a[k] - S.starts[curve]) // before.samples))
+        seg = int(before.i[np.flatnonzero(real)[0]])
+        curve = int(S.seg_curve[seg])
+        out["first_changed"] = (curve, int((S.seg_a[seg] - S.starts[curve]) // before.samples))
     return out
+
+
+def _along(S, seg: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(m, k) segment indices ``offsets`` steps along their curves from segments ``seg`` (around a
+    closed curve; held at the ends of an open one)."""
+    curve = S.seg_curve[seg].astype(np.int64)
+    first = np.searchsorted(S.seg_curve, np.arange(len(S.starts) - 1))
+    count = np.bincount(S.seg_curve, minlength=len(S.starts) - 1)
+    base, size = first[curve][:, None], count[curve][:, None]
+    at = seg.astype(np.int64)[:, None] - base + offsets[None, :]
+    at = np.where(S.closed[curve][:, None], at % size, np.clip(at, 0, size - 1))
+    return at + base
 
 
 @dataclass(frozen=True)

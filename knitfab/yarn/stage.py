@@ -36,7 +36,8 @@ class YarnOptions:
         (:func:`knitfab.yarn.separate.separate_yarns`), keeping every loop
         caught.
     device : str
-        warp device of the separation pass.
+        warp device of the yarn kernels (the separation pass and the
+        yarn-level relaxation): cpu, cuda or cuda:N.
     """
 
     relax_iterations: int = 30

@@ -56,16 +56,17 @@ def test_help_lists_exactly_the_existing_commands(capsys):
     result = cli(capsys, "--help")
     assert result.code == 0
     commands = re.findall(r"^    (\w+)(?: |$)", result.out, re.M)
-    assert commands == ["knit", "remesh", "stitchmesh", "yarn", "check", "demo"]
+    assert commands == ["knit", "remesh", "stitchmesh", "yarn", "relax", "check", "demo"]
     assert list(build_parser()._subparsers._group_actions[0].choices) == commands
-    for absent in ("print", "glove", "batch", "relax"):
+    for absent in ("print", "glove", "batch"):
         assert cli(capsys, absent, "x.obj", "-o", "out").code == 2
 
 
 def test_until_accepts_only_existing_stages(capsys, tmp_path):
-    result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "relax")
+    result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "print")
     assert result.code == 2
-    assert re.search(r"invalid choice: 'relax' \(choose from '?remesh'?, '?stitchmesh'?, '?yarn'?\)", result.err)
+    assert re.search(r"invalid choice: 'print' \(choose from '?remesh'?, '?stitchmesh'?, '?yarn'?, '?relax'?\)",
+                     result.err)
 
 
 def test_no_command_is_a_usage_error(capsys):
@@ -315,16 +316,16 @@ def test_quads_and_triangles_are_counted_and_written(capsys, tmp_path, shapes, o
 def test_warnings_go_to_stderr_and_run_json(capsys, tmp_path, shapes, obj_file, fake_remesh):
     vertices, faces = shapes.sphere(2, radius=40)
     path = obj_file((vertices, faces[:, ::-1]))
-    result = cli(capsys, "knit", path, "-o", tmp_path)
+    result = cli(capsys, "knit", path, "-o", tmp_path, "--until", "yarn")
     assert result.code == 0
     assert result.err == f"knitfab: warning: {path}: turned the surface outside-out (closed, normals pointed inward)\n"
     assert json.loads((tmp_path / "run.json").read_text())["warnings"] == [
         "turned the surface outside-out (closed, normals pointed inward)"]
-    assert cli(capsys, "knit", path, "-o", tmp_path, "-q").err == ""
+    assert cli(capsys, "knit", path, "-o", tmp_path, "-q", "--until", "yarn").err == ""
 
 
 def test_quiet_prints_nothing(capsys, tmp_path, shapes, obj_file, fake_remesh):
-    result = cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", tmp_path, "-q")
+    result = cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", tmp_path, "-q", "--until", "yarn")
     assert (result.code, result.out, result.err) == (0, "", "")
 
 
@@ -339,7 +340,7 @@ def test_input_file_is_not_modified(capsys, tmp_path, shapes, obj_file, fake_rem
     vertices, faces = shapes.sphere(2, radius=40)
     path = obj_file((vertices, faces[:, ::-1]))
     before = hashlib.sha256(path.read_bytes()).hexdigest()
-    assert cli(capsys, "knit", path, "-o", path.parent).code == 0
+    assert cli(capsys, "knit", path, "-o", path.parent, "--until", "yarn").code == 0
     assert hashlib.sha256(path.read_bytes()).hexdigest() == before
 
 
@@ -374,7 +375,7 @@ def test_terminal_progress_draws_and_clears_one_line():
 
 
 def test_no_progress_when_stderr_is_not_a_terminal(capsys, tmp_path, shapes, obj_file, fake_remesh):
-    result = cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", tmp_path)
+    result = cli(capsys, "knit", obj_file(shapes.sphere(2, radius=40)), "-o", tmp_path, "--until", "yarn")
     assert result.err == ""
 
 
@@ -426,7 +427,7 @@ def test_interrupted_write_leaves_no_file_under_an_output_name(capsys, tmp_path,
 
 def test_earlier_outputs_survive_a_failed_run(capsys, tmp_path, shapes, obj_file, fake_remesh, monkeypatch):
     path = obj_file(shapes.sphere(2, radius=40))
-    assert cli(capsys, "knit", path, "-o", tmp_path / "out").code == 0
+    assert cli(capsys, "knit", path, "-o", tmp_path / "out", "--until", "yarn").code == 0
     before = {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()}
     monkeypatch.setattr(knitfab.remesh, "remesh", lambda *a, **k: (_ for _ in ()).throw(StageError("remesh", "x")))
     assert cli(capsys, "knit", path, "-o", tmp_path / "out", "--seed", "3").code == 1
@@ -625,17 +626,85 @@ def test_knit_until_yarn_then_the_yarn_stage_alone(capsys, tmp_path, shapes, obj
     assert stats["separation_pass"]["used"]
     assert counts["min_separation_over_diameter"] >= 0.95 * stats["separation_pass"]["closest_before"]
     assert info["parameters"]["yarn"]["diameter"] == 2.0
-    obj = (out / "yarn.obj").read_text()
-    assert obj.count("\nl ") == len(curves)
+    assert not (out / "yarn.obj").exists()    # the relax stage writes the yarns it relaxed
 
     # the stage on its own, from the stitch mesh file, with another diameter
     alone = tmp_path / "alone"
     result = cli(capsys, "yarn", out / "stitchmesh.json", "-o", alone, "--yarn-diameter", "1.8", "-q")
     assert result.code == 0, result.err
-    assert sorted(p.name for p in alone.iterdir()) == ["run.json", "yarn.obj", "yarn_initial.bcc"]
+    assert sorted(p.name for p in alone.iterdir()) == ["run.json", "yarn_initial.bcc"]
     again = json.loads((alone / "run.json").read_text())
     assert again["parameters"]["stages"] == ["yarn"] and again["parameters"]["yarn"]["diameter"] == 1.8
     assert again["counts"]["yarn"]["curves"] == counts["curves"]
+
+
+def test_knit_until_relax_then_the_relax_stage_alone_then_check(capsys, tmp_path, shapes, obj_file):
+    from knitfab.yarn import read_bcc
+
+    model = obj_file(shapes.sphere())
+    out = tmp_path / "out"
+    result = cli(capsys, "knit", model, "-o", out, "--stitches", "400", "--scale-to", "250")
+    assert result.code == 0, result.err
+    assert re.search(r"^relax: \d+ iterations \(\w[\w ]*\), closest non-neighbouring yarn parts (at least|1\.\d+ x) "
+                     r"the contact distance 2\.4 mm \(diameter \+ gap\), every loop still caught, 0 of \d+ tight "
+                     r"crossings turned over", result.out, re.M), result.out
+    info = json.loads((out / "run.json").read_text())
+    assert info["parameters"]["stages"] == ["remesh", "stitchmesh", "yarn", "relax"]
+    assert info["parameters"]["relax"]["diameter"] == 2.0 and info["parameters"]["relax"]["gap"] == 0.4
+    first, first_closed, _ = read_bcc((out / "yarn_initial.bcc").read_bytes())
+    relaxed, closed, _ = read_bcc((out / "yarn.bcc").read_bytes())
+    # same curves, same point counts, and the points moved
+    assert [len(c) for c in relaxed] == [len(c) for c in first] and (closed == first_closed).all()
+    assert max(np.abs(a - b).max() for a, b in zip(relaxed, first)) > 0.1
+    c = info["counts"]["relax"]
+    assert c["clearance_ok"] and c["topology_ok"] and c["crossings_changed"] == 0
+    assert (out / "yarn.obj").read_text().count("\nl ") == len(relaxed)
+    # the printer's clearance holds on the file, and fails for a wider gap
+    assert cli(capsys, "check", out / "yarn.bcc").code == 0
+    assert cli(capsys, "check", out / "yarn.bcc", "--gap", "1.0").code == 3
+
+    # the stage on its own, from the yarn file: no provenance, so clearance and crossings only
+    alone = tmp_path / "alone"
+    result = cli(capsys, "relax", out / "yarn_initial.bcc", "-o", alone, "--yarn-iterations", "300")
+    assert result.code in (0, 3), result.err
+    assert "topology not checked" in result.out
+    assert sorted(p.name for p in alone.iterdir()) == ["run.json", "yarn.bcc", "yarn.obj"]
+    again = json.loads((alone / "run.json").read_text())
+    assert again["parameters"]["stages"] == ["relax"] and again["counts"]["relax"]["iterations"] <= 300
+    assert again["counts"]["relax"]["topology_ok"] is None
+
+
+def test_relax_reads_yarn_files_and_only_relax_does(capsys, tmp_path, shapes, obj_file):
+    from knitfab.yarn import write_bcc
+
+    model = obj_file(shapes.sphere())
+    one_error_line(cli(capsys, "relax", model, "-o", tmp_path / "a", "-q"),
+                   r"knitfab: error: .*: knitfab relax reads a yarn file \(yarn_initial\.bcc")
+    yarn = tmp_path / "y.bcc"
+    yarn.write_bytes(write_bcc([np.c_[np.arange(10.0), np.zeros(10), np.zeros(10)]], [False]))
+    one_error_line(cli(capsys, "knit", yarn, "-o", tmp_path / "b", "-q"),
+                   r"knitfab: error: .*y\.bcc: a yarn file is the relax stage's input")
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_a_failed_clearance_exits_3_with_the_place(capsys, tmp_path, monkeypatch):
+    import knitfab.yarn.simulate as simulate
+    from knitfab.yarn import write_bcc
+
+    # two yarns crossing 0.5 mm apart
+    t = np.linspace(-20, 20, 81)
+    a = np.c_[t, np.zeros_like(t), np.zeros_like(t)]
+    b = np.c_[np.zeros_like(t), t, np.full_like(t, 0.5)]
+    path = tmp_path / "y.bcc"
+    path.write_bytes(write_bcc([a, b], [False, False]))
+    ok = cli(capsys, "relax", path, "-o", tmp_path / "ok")
+    assert ok.code == 0, ok.err
+    # one step and no final projection cannot part them: the files are written, the exit code says it fails
+    monkeypatch.setitem(simulate._SOLVER, "final_steps", 0)
+    result = cli(capsys, "relax", path, "-o", tmp_path / "stuck", "--yarn-iterations", "1")
+    assert result.code == 3
+    assert re.search(r"yarn\.bcc: the clearance check fails: yarns 0 and 1 come [\d.]+ mm apart", result.err)
+    assert (tmp_path / "stuck" / "yarn.bcc").exists()
 
 
 def test_yarn_refuses_an_unknown_device_before_anything_runs(capsys, tmp_path, shapes, obj_file):

@@ -227,7 +227,7 @@ def test_unknown_format(tmp_path):
     path = tmp_path / "model.dae"
     path.write_text("<COLLADA/>")
     with pytest.raises(InvalidInputError, match=r"model\.dae: unknown mesh format '\.dae'; knitfab reads "
-                                                r"\.obj, \.off, \.ply, \.stl, \.glb, \.json$"):
+                                                r"\.obj, \.off, \.ply, \.stl, \.glb, \.json, \.bcc$"):
         load_mesh(path)
     bare = tmp_path / "model"
     bare.write_text("v 0 0 0\n")

@@ -1,0 +1,281 @@
+"""Yarn-level relaxation kernels: forces of the yarn model, a conservative step, a limited projection.
+
+The yarn model (in the spirit of Kaldor, James and Marschner 2008) acts on
+the control points ``X`` of every yarn, flattened into one array:
+
+- stretching, per segment between consecutive points:
+  ``E = k_s / 2 (l - L)^2 / L`` with rest length ``L``;
+- bending, per point with two neighbours along its yarn:
+  ``E = w / 2 |x_prev - 2 x + x_next|^2`` with ``w = k_b / L^3`` (the
+  discrete ``k_b / 2 * integral of curvature^2``);
+- contact, per pair of segments that are not neighbours along one yarn,
+  at centreline distance ``r`` under the contact distance ``D``:
+  ``E = k_c (1 / q^2 - 2 + q^2)``, ``q = r / D``, which is 0 with zero
+  slope at ``D`` and grows without bound as the centrelines meet (Kaldor et
+  al.'s contact energy);
+- anchoring, per point: ``E = k_a / 2 (|x - x0| - rho)^2`` beyond ``rho``
+  of its starting point ``x0``.
+
+Each kernel adds its forces to ``F``, an estimate of the diagonal of the
+energy's Hessian to ``H`` (a Jacobi preconditioner) and its energy to
+``energy[0]``. The contact kernel also records, per point, the distance of
+the closest pair it belongs to (``near``), from which :func:`_step` limits
+each point's displacement so that no pair can close more than a fixed
+share of its distance in one step: every segment-segment distance changes
+by at most the sum of its two segments' largest end-point displacements,
+so a pair at distance ``r`` whose points move at most ``c r`` each stays at
+least ``(1 - 2 c) r`` apart all along the step (the motion is linear), and
+two yarns never pass through each other.
+"""
+
+from __future__ import annotations
+
+from knitfab.kernels import warp
+from knitfab.kernels.contact import segment_closest
+
+wp = warp()
+
+
+@wp.kernel
+def _stretch(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+             rest: wp.array(dtype=float), k: float, F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float),
+             energy: wp.array(dtype=float)):
+    s = wp.tid()
+    a = seg_a[s]
+    b = seg_b[s]
+    e = X[b] - X[a]
+    length = wp.length(e)
+    L = rest[s]
+    if length <= 0.0 or L <= 0.0:
+        return
+    strain = (length - L) / L
+    f = (k * strain / length) * e
+    wp.atomic_add(F, a, f)
+    wp.atomic_add(F, b, -f)
+    wp.atomic_add(H, a, k / L)
+    wp.atomic_add(H, b, k / L)
+    wp.atomic_add(energy, 0, 0.5 * k * strain * strain * L)
+
+
+@wp.kernel
+def _bend(X: wp.array(dtype=wp.vec3), prev: wp.array(dtype=wp.int32), next: wp.array(dtype=wp.int32),
+          w: wp.array(dtype=float), F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float),
+          energy: wp.array(dtype=float)):
+    i = wp.tid()
+    p = prev[i]
+    n = next[i]
+    if p == i or n == i:
+        return
+    c = w[i]
+    u = X[p] - 2.0 * X[i] + X[n]
+    wp.atomic_add(F, p, -c * u)
+    wp.atomic_add(F, i, 2.0 * c * u)
+    wp.atomic_add(F, n, -c * u)
+    wp.atomic_add(H, p, c)
+    wp.atomic_add(H, i, 4.0 * c)
+    wp.atomic_add(H, n, c)
+    wp.atomic_add(energy, 0, 0.5 * c * wp.dot(u, u))
+
+
+@wp.kernel
+def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+             pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), D: float, k: float,
+             F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float), energy: wp.array(dtype=float),
+             near: wp.array(dtype=float), closest: wp.array(dtype=float)):
+    m = wp.tid()
+    i = pair_i[m]
+    j = pair_j[m]
+    a0 = seg_a[i]
+    a1 = seg_b[i]
+    b0 = seg_a[j]
+    b1 = seg_b[j]
+    p0 = X[a0]
+    p1 = X[a1]
+    q0 = X[b0]
+    q1 = X[b1]
+    st = segment_closest(p0, p1, q0, q1)
+    s = st[0]
+    t = st[1]
+    delta = (p0 + s * (p1 - p0)) - (q0 + t * (q1 - q0))
+    r = wp.length(delta)
+    wp.atomic_min(near, a0, r)
+    wp.atomic_min(near, a1, r)
+    wp.atomic_min(near, b0, r)
+    wp.atomic_min(near, b1, r)
+    wp.atomic_min(closest, 0, r)
+    if r >= D:
+        return
+    n = wp.vec3(0.0, 0.0, 1.0)
+    if r > 1.0e-9 * D:
+        n = delta / r
+    else:
+        across = wp.cross(p1 - p0, q1 - q0)
+        if wp.length(across) > 0.0:
+            n = wp.normalize(across)
+    q = wp.max(r / D, 1.0e-3)
+    q2 = q * q
+    # E = k (1/q^2 - 2 + q^2): -dE/dr and d2E/dr2
+    push = k * (2.0 / (q2 * q) - 2.0 * q) / D
+    stiff = k * (6.0 / (q2 * q2) + 2.0) / (D * D)
+    g = push * n
+    wp.atomic_add(F, a0, (1.0 - s) * g)
+    wp.atomic_add(F, a1, s * g)
+    wp.atomic_add(F, b0, -(1.0 - t) * g)
+    wp.atomic_add(F, b1, -t * g)
+    wp.atomic_add(H, a0, (1.0 - s) * stiff)
+    wp.atomic_add(H, a1, s * stiff)
+    wp.atomic_add(H, b0, (1.0 - t) * stiff)
+    wp.atomic_add(H, b1, t * stiff)
+    wp.atomic_add(energy, 0, k * (1.0 / q2 - 2.0 + q2))
+
+
+@wp.kernel
+def _gather_forces(F_r: wp.array(dtype=wp.vec3), H_r: wp.array(dtype=float), near_r: wp.array(dtype=float),
+                   idx: wp.array2d(dtype=wp.int32), w: wp.array2d(dtype=float), F: wp.array(dtype=wp.vec3),
+                   H: wp.array(dtype=float), near: wp.array(dtype=float)):
+    """Forces on curve samples (each a fixed combination sum_k w_k X_k of control points) carried to
+    the control points by the chain rule; a sample's closest pair distance limits each point it
+    depends on."""
+    r = wp.tid()
+    f = F_r[r]
+    h = H_r[r]
+    for k in range(4):
+        c = idx[r, k]
+        wk = w[r, k]
+        if wk != 0.0:
+            wp.atomic_min(near, c, near_r[r])
+            if h > 0.0:
+                wp.atomic_add(F, c, wk * f)
+                wp.atomic_add(H, c, wk * wk * h)
+
+
+@wp.kernel
+def _anchor(X: wp.array(dtype=wp.vec3), X0: wp.array(dtype=wp.vec3), rho: float, k: float,
+            F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float), energy: wp.array(dtype=float)):
+    i = wp.tid()
+    u = X[i] - X0[i]
+    length = wp.length(u)
+    wp.atomic_add(H, i, k)
+    if length <= rho:
+        return
+    over = length - rho
+    wp.atomic_add(F, i, (-k * over / length) * u)
+    wp.atomic_add(energy, 0, 0.5 * k * over * over)
+
+
+@wp.kernel
+def _step(X: wp.array(dtype=wp.vec3), V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.vec3),
+          H: wp.array(dtype=float), near: wp.array(dtype=float), free: wp.array(dtype=wp.int32),
+          rate: float, momentum: float, max_step: float, share: float, tolerance: float,
+          moved: wp.array(dtype=float), residual: wp.array(dtype=float), moving: wp.array(dtype=wp.int32)):
+    """Preconditioned gradient step with momentum, limited to ``min(max_step, share * near)``; counts
+    the points that move more than ``tolerance``."""
+    i = wp.tid()
+    if free[i] == 0:
+        V[i] = wp.vec3(0.0, 0.0, 0.0)
+        return
+    h = H[i]
+    if h <= 0.0:
+        return
+    g = F[i] / h
+    wp.atomic_max(residual, 0, wp.length(g))
+    v = momentum * V[i] + rate * g
+    limit = wp.min(max_step, share * near[i])
+    length = wp.length(v)
+    if length > limit:
+        v = v * (limit / length)
+    V[i] = v
+    X[i] = X[i] + v
+    step = wp.length(v)
+    wp.atomic_max(moved, 0, step)
+    if step > tolerance:
+        wp.atomic_add(moving, 0, 1)
+
+
+@wp.kernel
+def _push_near(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+               pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), target: float,
+               disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float), near: wp.array(dtype=float),
+               closest: wp.array(dtype=float)):
+    """Jacobi sums that push the pairs closer than ``target`` apart (each side half the shortfall,
+    shared by a segment's ends by where its closest point lies), and per point the distance of the
+    closest pair it belongs to."""
+    m = wp.tid()
+    i = pair_i[m]
+    j = pair_j[m]
+    a0 = seg_a[i]
+    a1 = seg_b[i]
+    b0 = seg_a[j]
+    b1 = seg_b[j]
+    p0 = X[a0]
+    p1 = X[a1]
+    q0 = X[b0]
+    q1 = X[b1]
+    st = segment_closest(p0, p1, q0, q1)
+    s = st[0]
+    t = st[1]
+    delta = (p0 + s * (p1 - p0)) - (q0 + t * (q1 - q0))
+    r = wp.length(delta)
+    wp.atomic_min(near, a0, r)
+    wp.atomic_min(near, a1, r)
+    wp.atomic_min(near, b0, r)
+    wp.atomic_min(near, b1, r)
+    wp.atomic_min(closest, 0, r)
+    if r >= target:
+        return
+    n = wp.vec3(0.0, 0.0, 1.0)
+    if r > 1.0e-9 * target:
+        n = delta / r
+    else:
+        across = wp.cross(p1 - p0, q1 - q0)
+        if wp.length(across) > 0.0:
+            n = wp.normalize(across)
+    push = 0.5 * (target - r) * n
+    wp.atomic_add(disp, a0, (1.0 - s) * push)
+    wp.atomic_add(disp, a1, s * push)
+    wp.atomic_add(disp, b0, -(1.0 - t) * push)
+    wp.atomic_add(disp, b1, -t * push)
+    wp.atomic_add(weight, a0, 1.0 - s)
+    wp.atomic_add(weight, a1, s)
+    wp.atomic_add(weight, b0, 1.0 - t)
+    wp.atomic_add(weight, b1, t)
+
+
+@wp.kernel
+def _gather_limited(disp_r: wp.array(dtype=wp.vec3), weight_r: wp.array(dtype=float),
+                    near_r: wp.array(dtype=float), owner: wp.array2d(dtype=wp.int32),
+                    idx: wp.array2d(dtype=wp.int32), w: wp.array2d(dtype=float),
+                    disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float), near: wp.array(dtype=float)):
+    """Curve samples to control points: a sample's push goes to the points that own it; its closest
+    pair distance limits every control point it depends on."""
+    r = wp.tid()
+    for k in range(4):
+        if w[r, k] != 0.0:
+            wp.atomic_min(near, idx[r, k], near_r[r])
+    ws = weight_r[r]
+    if ws <= 0.0:
+        return
+    a = owner[r, 0]
+    b = owner[r, 1]
+    wp.atomic_add(disp, a, disp_r[r])
+    wp.atomic_add(weight, a, ws)
+    if b != a:
+        wp.atomic_add(disp, b, disp_r[r])
+        wp.atomic_add(weight, b, ws)
+
+
+@wp.kernel
+def _apply_limited(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
+                   near: wp.array(dtype=float), free: wp.array(dtype=wp.int32), max_step: float, share: float,
+                   moved: wp.array(dtype=float)):
+    p = wp.tid()
+    wgt = weight[p]
+    if wgt <= 0.0 or free[p] == 0:
+        return
+    m = disp[p] / wgt
+    limit = wp.min(max_step, share * near[p])
+    length = wp.length(m)
+    if length > limit:
+        m = m * (limit / length)
+    X[p] = X[p] + m
+    wp.atomic_max(moved, 0, wp.length(m))

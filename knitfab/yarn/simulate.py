@@ -1,0 +1,512 @@
+"""Yarn-level relaxation (paper, Section 8, second half): the generated yarns settle into a
+contact-free knit that keeps its topology.
+
+:func:`relax_yarns` minimises the energy of the yarn model of
+:mod:`knitfab.kernels.yarn` (stretching, bending, contact at the contact
+distance ``D = diameter + gap``, anchoring to the start) over the control
+points, with warp kernels (CPU by default):
+
+- contacts are measured on the yarn curves themselves (the uniform
+  Catmull-Rom curves through the control points, sampled twice per
+  interval, as :func:`knitfab.yarn.check.min_separation` measures them);
+  their forces reach the control points by the chain rule;
+- pairs come from a hash-grid search within ``D`` plus a skin (a Verlet
+  list), searched again once some point may have moved half the skin;
+- every iteration is a Jacobi-preconditioned gradient step with momentum
+  (heavy ball), each point's step limited to ``max_step`` and to a share of
+  the distance of the closest pair it belongs to, so that no two parts of
+  the curves can pass through each other within a step (conservative
+  advancement; :mod:`knitfab.kernels.yarn` gives the bound);
+- it stops at equilibrium (the largest step and the largest preconditioned
+  force both under ``tolerance`` diameters), after ``iterations`` steps, or
+  when ``time_budget`` runs out (then with the lowest-energy state seen);
+- a final projection pushes every pair still closer than ``D`` apart,
+  under the same conservative step limit, until all are at ``D``.
+
+Positions keep their order: point i of a curve is the same material point
+before and after (the BCC files of the stage rely on it).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RelaxYarnOptions:
+    """Options of the yarn-level relaxation (the ``relax`` stage).
+
+    Attributes
+    ----------
+    yarn_iterations : int
+        Most relaxation steps.
+    time_budget : float
+        Seconds the relaxation may take before it stops with the best state
+        so far (0: no limit); the final projection comes on top.
+    tolerance : float
+        Equilibrium: the largest step and the largest preconditioned force
+        under this many yarn diameters.
+    shrink : float
+        Rest length of the yarn as a share shorter than laid out (0.03
+        tightens the loops by 3%).
+    bending : float
+        Bending stiffness / (stretching stiffness x diameter^2).
+    contact : float
+        Contact stiffness / (stretching stiffness x diameter).
+    anchor_radius : float
+        A point moves freely within this many contact distances of where it
+        started; beyond, a spring pulls it back (keeps the shape).
+    diameter : float
+        Yarn diameter in mm (from the printer profile).
+    gap : float
+        Clear gap between yarn surfaces in mm (from the printer profile):
+        the contact distance is diameter + gap.
+    device : str
+        warp device of the yarn kernels.
+    """
+
+    yarn_iterations: int = 2000
+    time_budget: float = 0.0
+    tolerance: float = 1e-3
+    shrink: float = 0.0
+    bending: float = 0.02
+    contact: float = 0.05
+    anchor_radius: float = 0.5
+    diameter: float = 0.0
+    gap: float = 0.0
+    device: str = "cpu"
+
+
+#: fixed parameters of the solver (see relax_yarns)
+_SOLVER = dict(
+    margin=0.05,        # the dynamics' contact distance is D (1 + margin)
+    skin=0.4,           # Verlet skin, contact distances
+    max_step=0.02,      # most a point moves in one step, contact distances
+    polygon_share=0.3,  # and at most this share of its closest pair's distance
+    share=0.3 / 1.25,   # the same on the curve samples (a sample moves at most 1.25 x its points' most)
+    rate=0.5,           # step = rate x preconditioned force (+ momentum)
+    momentum=0.9,
+    anchor=0.05,        # anchoring stiffness / (stretching stiffness / diameter)
+    final_target=1.003,  # the projection's target, contact distances
+    final_steps=400,
+    settle=1e-3,        # the energy has settled: it fell by less than this share over settle_window steps
+    settle_window=100,
+    still_share=1e-3,   # and at most this share of the points moves more than the tolerance
+)
+
+
+def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnOptions | None = None,
+                progress=None, fixed: np.ndarray | None = None, guard=None, guard_every: int = 25):
+    """Relax yarn curves into a contact-free equilibrium.
+
+    Parameters
+    ----------
+    curves : list of (k, 3)
+        Control points, mm.
+    closed : sequence of bool
+    diameter, gap : float
+        Yarn diameter and printer gap, mm; the contact distance is their sum.
+    options : RelaxYarnOptions, optional
+    progress : callable, optional
+        ``progress(fraction, message)``: iteration, energy and closest pair.
+    fixed : (n_points,) bool, optional
+        Points that must not move.
+    guard : callable, optional
+        ``guard(points) -> mask or None``: given the flat (p, 3) points, the
+        points whose part of the knit broke (the stage passes the knit
+        topology check: the yarn of a stitch that lost its loop). Asked every
+        ``guard_every`` steps and at the end; when it names points, the
+        whole state goes back to the last one it passed, and those points
+        stay there from then on.
+
+    Returns
+    -------
+    curves : list of (k, 3) float64
+        Same counts; point i is the same material point.
+    stats : dict
+        ``iterations``, ``converged``, ``stopped`` (why), ``searches``,
+        ``energy`` (first / last), ``closest_before`` / ``closest_after``
+        (closest pair on the curves / contact distance, after the dynamics and
+        after the projection), ``projection_steps``, ``moved_max`` (largest
+        displacement, contact distances), ``length_change_percent``,
+        ``seconds``.
+    """
+    from knitfab.kernels import warp
+    from knitfab.kernels import yarn as K
+    from knitfab.kernels.contact import ContactSolver, Refinement, Segments, max_moved
+
+    o = options or RelaxYarnOptions()
+    c = _SOLVER
+    t0 = time.perf_counter()
+    if not curves:
+        return [], {"iterations": 0, "seconds": 0.0}
+    wp = warp()
+    dev = o.device
+    D = float(diameter + gap)
+    Dd = D * (1.0 + c["margin"])
+    X0, P = Segments.of(curves, closed)
+    R = Refinement.of(curves, closed)
+    _, S = Segments.of(np.split(R.apply(X0), np.cumsum(R.sizes)[:-1]), closed)
+    samples = ContactSolver(S, dev, refinement=R, points=P)
+    polygon = ContactSolver(P, dev)
+    n, n_r = len(X0), len(R.idx)
+    exclude = EXCLUDE_CONTACT * D
+    skin = c["skin"] * D
+    max_step = c["max_step"] * D
+
+    rest = np.linalg.norm(X0[P.seg_b] - X0[P.seg_a], axis=1) * (1.0 - o.shrink)
+    k_s = 1.0
+    k_b = o.bending * k_s * diameter**2
+    k_c = o.contact * k_s * diameter
+    k_a = c["anchor"] * k_s / diameter
+    # per point: bending weight k_b / L^3 with L the mean rest length of its two segments
+    seg_len = np.zeros(n)
+    np.add.at(seg_len, P.seg_a, 0.5 * rest)
+    np.add.at(seg_len, P.seg_b, 0.5 * rest)
+    ends = (P.prev == np.arange(n)) | (P.next == np.arange(n))
+    bend_w = np.where(ends, 0.0, k_b / np.maximum(seg_len, 1e-12) ** 3)
+
+    def arr(a, dtype):
+        return wp.array(a, dtype=dtype, device=dev)
+
+    X = arr(X0.astype(np.float32), wp.vec3)
+    X_start = arr(X0.astype(np.float32), wp.vec3)
+    X_build = wp.clone(X)
+    V = wp.zeros(n, dtype=wp.vec3, device=dev)
+    F = wp.zeros(n, dtype=wp.vec3, device=dev)
+    H = wp.zeros(n, dtype=float, device=dev)
+    near = wp.zeros(n, dtype=float, device=dev)
+    F_r = wp.zeros(n_r, dtype=wp.vec3, device=dev)
+    H_r = wp.zeros(n_r, dtype=float, device=dev)
+    near_r = wp.zeros(n_r, dtype=float, device=dev)
+    energy = wp.zeros(1, dtype=float, device=dev)
+    closest = wp.zeros(1, dtype=float, device=dev)
+    moved = wp.zeros(1, dtype=float, device=dev)
+    residual = wp.zeros(1, dtype=float, device=dev)
+    moving = wp.zeros(1, dtype=wp.int32, device=dev)
+    seg_a, seg_b = arr(P.seg_a, wp.int32), arr(P.seg_b, wp.int32)
+    rest_w = arr(rest.astype(np.float32), float)
+    prev_w, next_w = arr(P.prev.astype(np.int32), wp.int32), arr(P.next.astype(np.int32), wp.int32)
+    bend_ww = arr(bend_w.astype(np.float32), float)
+    pinned = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
+    free = arr((~pinned).astype(np.int32), wp.int32)
+    big = 1.0e30
+
+    def search():
+        """Pairs of the control polygon within Dd + skin (the dynamics)."""
+        i, j, _ = polygon.close_pairs(X, Dd + skin, exclude)
+        return arr(i, wp.int32), arr(j, wp.int32)
+
+    def search_samples():
+        """Pairs of curve samples within D + skin (the projection)."""
+        i, j, _ = samples.close_pairs(samples.samples(X), D + skin, exclude)
+        return arr(i, wp.int32), arr(j, wp.int32)
+
+    def closest_now(pairs) -> float:
+        """Closest listed pair on the curves (the listed pairs hold every pair within the skin)."""
+        near_r.fill_(big)
+        closest.fill_(big)
+        if len(pairs[0]):
+            wp.launch(K._push_near, dim=len(pairs[0]), device=dev,
+                      inputs=[samples.samples(X), samples.seg_a, samples.seg_b, pairs[0], pairs[1], 0.0,
+                              F_r, H_r, near_r, closest])
+        return float(closest.numpy()[0])
+
+    first = closest_now(search_samples())
+    searches = 1
+    # the guard: every guard_every steps the state is checked; when it names points (a stitch that
+    # lost its loop), the whole state goes back to the last state that passed, where those points
+    # then stay (a state reached by conservative steps: going back to it cannot pass one yarn
+    # through another, as moving only some points back could)
+    good = wp.clone(X)
+    held = 0
+    reverts = 0
+
+    def checked() -> bool:
+        """Ask the guard about the state now; False when it went back (the pairs are then stale)."""
+        nonlocal held, reverts, free
+        if guard is None:
+            return True
+        bad = guard(X.numpy().astype(np.float64))
+        if bad is None or not np.any(bad & ~pinned):
+            wp.copy(good, X)
+            return True
+        wp.copy(X, good)
+        V.zero_()
+        held += int(np.sum(bad & ~pinned))
+        pinned[bad] = True
+        free = arr((~pinned).astype(np.int32), wp.int32)
+        reverts += 1
+        return False
+
+    last_revert = [-1]
+
+    def calm_guard() -> bool:
+        return last_revert[0] < len(energies) - c["settle_window"]
+
+    energies = []
+    best = (np.inf, None)
+    stopped = "iterations"
+    converged = False
+    iterations = 0
+    calm = 0
+    step_max = force_max = 0.0
+    closest_ever = big
+    pairs = search()
+    searches += 1
+    for it in range(o.yarn_iterations):
+        if o.time_budget > 0 and time.perf_counter() - t0 > o.time_budget:
+            stopped = "time budget"
+            break
+        if it and it % guard_every == 0 and not checked():
+            last_revert[0] = len(energies)
+            pairs = search()
+            wp.copy(X_build, X)
+            searches += 1
+            calm = 0
+        F.zero_()
+        H.zero_()
+        energy.zero_()
+        near.fill_(big)
+        closest.fill_(big)
+        moved.zero_()
+        residual.zero_()
+        moving.zero_()
+        wp.launch(K._stretch, dim=len(P.seg_a), device=dev, inputs=[X, seg_a, seg_b, rest_w, k_s, F, H, energy])
+        wp.launch(K._bend, dim=n, device=dev, inputs=[X, prev_w, next_w, bend_ww, F, H, energy])
+        if len(pairs[0]):
+            wp.launch(K._contact, dim=len(pairs[0]), device=dev,
+                      inputs=[X, seg_a, seg_b, pairs[0], pairs[1], Dd, k_c, F, H, energy, near, closest])
+        wp.launch(K._anchor, dim=n, device=dev, inputs=[X, X_start, o.anchor_radius * D, k_a, F, H, energy])
+        wp.launch(K._step, dim=n, device=dev,
+                  inputs=[X, V, F, H, near, free, c["rate"], c["momentum"], max_step, c["polygon_share"],
+                          o.tolerance * diameter, moved, residual, moving])
+        iterations = it + 1
+        e = float(energy.numpy()[0])
+        energies.append(e)
+        closest_ever = min(closest_ever, float(closest.numpy()[0]))
+        if it % 10 == 0 and e < best[0]:
+            best = (e, wp.clone(X))
+        step_max = float(moved.numpy()[0])
+        force_max = float(residual.numpy()[0])
+        if progress is not None and it % 50 == 0:
+            progress(min(0.9, 0.9 * it / max(o.yarn_iterations, 1)),
+                     f"iteration {it}: energy {e:.4g}, closest pair {float(closest.numpy()[0]) / D:.3f} x "
+                     f"the contact distance")
+        if step_max < o.tolerance * diameter and force_max < o.tolerance * diameter:
+            calm += 1
+            if calm >= 5:
+                converged = True
+                stopped = "equilibrium"
+                break
+        else:
+            calm = 0
+        # or: the energy has settled and all but a few points are still (those few creep, or push
+        # against held stitches that must stay where they are)
+        window = c["settle_window"]
+        still = int(moving.numpy()[0]) <= c["still_share"] * n
+        if it >= window and still and energies[-window - 1] - e < c["settle"] * abs(energies[-window - 1]) \
+                and calm_guard():
+            converged = True
+            stopped = "energy settled"
+            break
+        # a pair outside the list was farther than Dd + skin at the search; it stays beyond Dd while
+        # no point has moved skin / 2
+        if max_moved(X, X_build, dev) > 0.5 * skin - max_step:
+            pairs = search()
+            wp.copy(X_build, X)
+            searches += 1
+    if stopped == "time budget" and best[1] is not None:
+        wp.copy(X, best[1])
+        V.zero_()
+    checked()
+
+    # the projection: every pair closer than D apart, with the same step limit (on the curve samples)
+    target = c["final_target"] * D
+    disp = wp.zeros(n, dtype=wp.vec3, device=dev)
+    weight = wp.zeros(n, dtype=float, device=dev)
+    if progress is not None:
+        progress(0.9, "projecting every pair to the contact distance")
+    pairs = search_samples()
+    searches += 1
+    after_dynamics = closest_now(pairs)
+    wp.copy(X_build, X)
+    projection_steps = 0
+    worst = after_dynamics
+    X_prev = wp.clone(X)
+    stalled = None
+    last_gain = 0
+    for step in range(c["final_steps"]):
+        if len(pairs[0]) == 0:
+            worst = big
+            break
+        if step and step % guard_every == 0 and not checked():
+            pairs = search_samples()
+            wp.copy(X_build, X)
+            searches += 1
+            worst = closest_now(pairs)
+        F_r.zero_()
+        H_r.zero_()
+        near_r.fill_(big)
+        closest.fill_(big)
+        wp.launch(K._push_near, dim=len(pairs[0]), device=dev,
+                  inputs=[samples.samples(X), samples.seg_a, samples.seg_b, pairs[0], pairs[1], target,
+                          F_r, H_r, near_r, closest])
+        now = float(closest.numpy()[0])
+        if step and now < min(worst, target) * 0.999:
+            # the averaged pushes brought some pair closer: take the step back and stop
+            wp.copy(X, X_prev)
+            stalled = "a step brought a pair closer"
+            break
+        if now > worst * 1.0001 or step == 0:
+            last_gain = step
+        elif step - last_gain > 50:
+            stalled = "no progress in 50 steps"
+            break
+        worst = now
+        if worst >= D:
+            break
+        wp.copy(X_prev, X)
+        disp.zero_()
+        weight.zero_()
+        near.fill_(big)
+        moved.zero_()
+        wp.launch(K._gather_limited, dim=n_r, device=dev,
+                  inputs=[F_r, H_r, near_r, samples.ref_owner, samples.ref_idx, samples.ref_w, disp, weight, near])
+        wp.launch(K._apply_limited, dim=n, device=dev,
+                  inputs=[X, disp, weight, near, free, max_step, c["share"], moved])
+        projection_steps += 1
+        if max_moved(X, X_build, dev) > 0.5 * skin - 1.25 * max_step:
+            pairs = search_samples()
+            wp.copy(X_build, X)
+            searches += 1
+    if not checked():
+        worst = closest_now(search_samples())
+    Xn = X.numpy().astype(np.float64)
+    still = ~np.any(Xn != X0.astype(np.float32), axis=1)
+    Xn[still] = X0[still]
+    length0 = float(np.linalg.norm(X0[P.seg_b] - X0[P.seg_a], axis=1).sum())
+    length1 = float(np.linalg.norm(Xn[P.seg_b] - Xn[P.seg_a], axis=1).sum())
+    stats = {
+        "iterations": iterations, "converged": converged, "stopped": stopped, "searches": searches,
+        "energy": {"first": energies[0] if energies else None, "last": energies[-1] if energies else None},
+        "closest_before": _ratio(first, D), "closest_after_dynamics": _ratio(after_dynamics, D),
+        "closest_after": _ratio(worst, D), "projection_steps": projection_steps,
+        "projection_stopped": stalled,
+        "held_points": held, "reverts": reverts,
+        "closest_polygon_ever": _ratio(closest_ever, D),
+        "curve_off_polygon": round(max(_off_polygon(X0, R, P), _off_polygon(Xn, R, P)) / D, 4),
+        "last_step": round(step_max / diameter, 6), "last_force": round(force_max / diameter, 6),
+        "moved_max": round(float(np.linalg.norm(Xn - X0, axis=1).max()) / D, 4),
+        "length_change_percent": round(100.0 * (length1 - length0) / max(length0, 1e-300), 3),
+        "contact_distance_mm": D,
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
+    return P.split(Xn), stats
+
+
+def _off_polygon(X: np.ndarray, R, P) -> float:
+    """The farthest the curves stray from their control polygon: the largest distance of a curve sample
+    halfway between two control points from the midpoint of the segment between them."""
+    samples = R.apply(X)
+    mid = R.owner[:, 0] != R.owner[:, 1]
+    halfway = 0.5 * (X[R.owner[mid, 0]] + X[R.owner[mid, 1]])
+    return float(np.linalg.norm(samples[mid] - halfway, axis=1).max(initial=0.0))
+
+
+def _ratio(distance: float, D: float):
+    return None if not np.isfinite(distance) or distance > 1e29 else round(distance / D, 4)
+
+
+def relax_model(model, options: RelaxYarnOptions, *, progress=None, crossings: bool = True):
+    """The ``relax`` stage's work on a yarn model: relax it, then check it.
+
+    With the model's provenance (a model the yarn stage generated in the same run), the knit
+    topology check guards the relaxation (a stitch whose loop would slip is held where it last
+    caught it) and is run on the result; without it (a yarn file read on its own), only the
+    clearance and the crossing order are checked.
+
+    Parameters
+    ----------
+    model : YarnModel
+        ``curves`` and ``closed``; ``provenance`` when known.
+    options : RelaxYarnOptions
+        ``diameter`` must be positive.
+    progress : callable, optional
+    crossings : bool
+        Compare the over / under side of every tight crossing before and after
+        (:func:`knitfab.yarn.check.crossing_changes`; a few seconds).
+
+    Returns
+    -------
+    (YarnModel, dict)
+        The relaxed model (same curves, same point counts) and its stats: ``solver`` (of
+        :func:`relax_yarns`), ``separation`` (closest non-neighbouring parts / contact distance on
+        the curves, pairs closer than 99% of it), ``topology``, ``crossings``, ``seconds``.
+    """
+    from dataclasses import replace
+
+    from knitfab.errors import StageError
+    from knitfab.yarn.check import check_topology, crossing_changes, min_separation
+    from knitfab.yarn.check import crossings as find_crossings
+    from knitfab.yarn.stage import _split, stitch_points
+
+    d, gap = options.diameter, options.gap
+    if not d > 0:
+        raise StageError("relax", f"the yarn diameter must be positive, got {d}")
+    if not gap >= 0:
+        raise StageError("relax", f"the gap must be 0 or more, got {gap}")
+    D = d + gap
+    t0 = time.perf_counter()
+    guard = None
+    if model.provenance is not None:
+        def guard(points):
+            top = check_topology(replace(model, curves=_split(points, model.curves)))
+            return None if top.ok else stitch_points(model, top.not_caught)
+    before = None
+    if crossings:
+        before = find_crossings(model.curves, model.closed, d, reach=TIGHT_REACH, angle=TIGHT_ANGLE,
+                                over=TIGHT_OVER, device=options.device)
+    t1 = time.perf_counter()
+    curves, solver = relax_yarns(model.curves, model.closed, d, gap, options, progress=progress, guard=guard)
+    t2 = time.perf_counter()
+    relaxed = replace(model, curves=curves)
+    if progress is not None:
+        progress(0.95, "checking clearance, topology and crossings")
+    exclude = EXCLUDE_CONTACT * D / d
+    sep = min_separation(curves, model.closed, d, exclude=exclude, reach=D, threshold=(1 - CONTACT_TOLERANCE) * D / d,
+                         device=options.device)
+    top = check_topology(relaxed) if model.provenance is not None else None
+    changes = crossing_changes(curves, model.closed, before, touching=0.1 * d, window=TIGHT_WINDOW,
+                               device=options.device) if before is not None else None
+    t3 = time.perf_counter()
+    stats = {
+        "contact_distance_mm": D,
+        "solver": solver,
+        "separation": {"min_mm": None if sep.where is None else sep.distance,
+                       "min_over_contact": None if sep.where is None else round(sep.distance / D, 4),
+                       "at_least_contact": sep.where is None,
+                       "fraction_under_0.99_contact": sep.fraction_below, "where": sep.where,
+                       "ok": sep.where is None or sep.distance >= (1 - CONTACT_TOLERANCE) * D},
+        "topology": None if top is None else {"ok": top.ok, "loops": top.loops, "caught": top.caught,
+                                              "not_caught": top.not_caught[:20]},
+        "crossings": changes,
+        "seconds": {"crossings_before": round(t1 - t0, 3), "relaxation": round(t2 - t1, 3),
+                    "checks": round(t3 - t2, 3)},
+    }
+    return relaxed, stats
+
+
+#: the clearance holds when no pair is closer than the contact distance less this share
+CONTACT_TOLERANCE = 0.01
+#: neighbours along a yarn: parts closer than this many contact distances along it (a yarn turning
+#: back on itself at the tightest radius that keeps its own gap, half the contact distance, comes
+#: back to the contact distance after pi / 2 of them)
+EXCLUDE_CONTACT = 2.0
+#: the crossings whose side the stage compares: parts within 1.3 diameters of each other, more than
+#: 45 degrees apart, one over the other (the line between them within 37 degrees of the normal),
+#: followed for 2 samples (half a diameter) along either part
+TIGHT_REACH, TIGHT_ANGLE, TIGHT_OVER, TIGHT_WINDOW = 1.3, 0.7, 0.8, 2

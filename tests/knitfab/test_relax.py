@@ -1,0 +1,142 @@
+"""The yarn-level relaxation (knitfab.yarn.simulate): contact distance reached, nothing passes through."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from knitfab.yarn.check import crossing_changes, crossings, min_separation
+from knitfab.yarn.simulate import RelaxYarnOptions, relax_yarns
+
+
+def ring(centre, axis_a, axis_b, radius=3.0, n=48):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)[:, None]
+    return np.asarray(centre) + radius * (np.cos(t) * np.asarray(axis_a) + np.sin(t) * np.asarray(axis_b))
+
+
+def linked_rings(offset=0.6):
+    """Two rings of radius 3 through each other (a Hopf link), in perpendicular planes, each passing
+    0.6 from the other: half the contact distance of a 1.0 yarn with a 0.2 gap."""
+    a = ring([0, 0, 0], [1, 0, 0], [0, 1, 0])
+    b = ring([offset, 0, 0], [1, 0, 0], [0, 0, 1])
+    return [a, b], [True, True]
+
+
+def linking_number(a, b) -> float:
+    """Gauss linking integral of two closed polylines (midpoint rule)."""
+    da, db = np.roll(a, -1, axis=0) - a, np.roll(b, -1, axis=0) - b
+    ma, mb = a + 0.5 * da, b + 0.5 * db
+    r = ma[:, None, :] - mb[None, :, :]
+    cross = np.cross(da[:, None, :], db[None, :, :])
+    return float(np.sum(np.einsum("ijk,ijk->ij", cross, r) / np.linalg.norm(r, axis=2) ** 3) / (4 * np.pi))
+
+
+def test_linked_rings_reach_the_contact_distance_and_stay_linked():
+    curves, closed = linked_rings()
+    d, gap = 1.0, 0.2
+    start = min_separation(curves, closed, d, exclude=2.4, reach=1.2)
+    assert start.distance < 0.6 * 1.2          # they start well inside the contact distance
+    out, stats = relax_yarns(curves, closed, d, gap, RelaxYarnOptions(yarn_iterations=1500))
+    assert [len(c) for c in out] == [len(c) for c in curves]
+    sep = min_separation(out, closed, d, exclude=2.4, reach=1.2)
+    assert sep.where is None or sep.distance >= 0.99 * 1.2, sep
+    assert abs(abs(linking_number(*out)) - 1.0) < 0.05
+    assert stats["closest_after"] >= 0.99 and stats["closest_polygon_ever"] > 2 * stats["curve_off_polygon"]
+    # the shape is kept: no point went far from where it started
+    assert max(np.linalg.norm(o - c, axis=1).max() for o, c in zip(out, curves)) < 2.0
+
+
+def test_crossing_parts_nearly_touching_separate_on_their_own_sides():
+    t = np.linspace(-6, 6, 48)          # no sample at the crossing itself
+    low = np.c_[t, np.zeros_like(t), np.zeros_like(t)]
+    high = np.c_[np.zeros_like(t), t, np.full_like(t, 0.05)]     # 0.05 above: barely apart
+    before = crossings([low, high], [False, False], 1.0, reach=1.3, angle=0.7, over=0.8)
+    assert len(before) >= 1
+    out, stats = relax_yarns([low, high], [False, False], 1.0, 0.2)
+    changes = crossing_changes(out, [False, False], before, window=2)
+    assert changes["changed"] == 0 and changes["kept"] == len(before)
+    assert out[1][:, 2].max() > out[0][:, 2].max()                # the upper yarn is still the upper one
+    assert min_separation(out, [False, False], 1.0, exclude=2.4, reach=1.2).where is None or \
+        stats["closest_after"] >= 0.99
+
+
+def test_far_apart_yarns_settle_at_once_and_do_not_move():
+    t = np.linspace(0, 20, 41)
+    a = np.c_[t, np.zeros_like(t), np.zeros_like(t)]
+    b = a + [0, 5.0, 0]
+    out, stats = relax_yarns([a, b], [False, False], 1.0, 0.2)
+    assert stats["converged"] and stats["stopped"] == "equilibrium"
+    assert np.allclose(out[0], a) and np.allclose(out[1], b)
+
+
+def test_a_guard_sends_the_state_back_and_holds_what_it_names():
+    curves, closed = linked_rings()
+    flat0 = np.concatenate(curves)
+    calls = []
+
+    def guard(points):
+        # refuse any state in which the first ring's first point has moved
+        calls.append(points.copy())
+        moved = np.linalg.norm(points[0] - flat0[0]) > 1e-6
+        if not moved:
+            return None
+        mask = np.zeros(len(points), dtype=bool)
+        mask[:3] = True
+        return mask
+
+    out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=300), guard=guard,
+                             guard_every=25)
+    assert calls and stats["reverts"] >= 1 and stats["held_points"] >= 1
+    assert np.allclose(out[0][0], curves[0][0], atol=1e-5)
+
+
+def test_time_budget_stops_with_a_state_that_keeps_its_point_counts():
+    curves, closed = linked_rings()
+    out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=100000, time_budget=1e-3))
+    assert stats["stopped"] == "time budget" and not stats["converged"]
+    assert [len(c) for c in out] == [len(c) for c in curves]
+    assert stats["seconds"] < 30
+
+
+@pytest.mark.parametrize("bad", [dict(diameter=0.0, gap=0.2), dict(diameter=1.0, gap=-0.1)])
+def test_relax_model_refuses_a_bad_diameter_or_gap(bad):
+    from knitfab.errors import StageError
+    from knitfab.yarn.generate import YarnModel
+    from knitfab.yarn.simulate import relax_model
+
+    curves, closed = linked_rings()
+    with pytest.raises(StageError, match="diameter|gap"):
+        relax_model(YarnModel(curves, np.array(closed), 1.0), RelaxYarnOptions(**bad))
+
+
+def pierces(rim, path) -> int:
+    from knitfab.kernels.contact import pierce_counts
+
+    return int(pierce_counts(rim, np.array([0, len(rim)]), path, np.array([0, len(path)]))[0])
+
+
+@pytest.mark.parametrize("limited", [True, False])
+def test_a_tightening_loop_never_slips_through_the_yarn_it_holds(limited, monkeypatch):
+    """A ring whose rest length is 40% of its length tightens around a straight yarn through it. Its
+    pull is far stronger than anything else: without the step limit of the conservative advancement
+    it jumps through the yarn; with it, it closes round the yarn at the contact distance."""
+    import knitfab.yarn.simulate as sim
+
+    if not limited:
+        monkeypatch.setitem(sim._SOLVER, "max_step", 5.0)
+        monkeypatch.setitem(sim._SOLVER, "polygon_share", 50.0)
+        monkeypatch.setitem(sim._SOLVER, "share", 50.0)
+        monkeypatch.setitem(sim._SOLVER, "rate", 1.0)
+        monkeypatch.setitem(sim._SOLVER, "momentum", 0.0)
+    loop = ring([0, 0, 0], [1, 0, 0], [0, 1, 0])
+    z = np.linspace(-8, 8, 65)
+    line = np.c_[np.full_like(z, 2.2), np.zeros_like(z), z]
+    assert pierces(loop, line) == 1
+    (loop2, line2), stats = relax_yarns([loop, line], [True, False], 1.0, 0.2,
+                                        RelaxYarnOptions(shrink=0.6, anchor_radius=100.0, yarn_iterations=3000))
+    if limited:
+        assert pierces(loop2, line2) == 1
+        assert stats["closest_polygon_ever"] > 0.3 and stats["closest_after"] >= 0.99
+        assert np.linalg.norm(loop2 - loop2.mean(axis=0), axis=1).mean() < 1.5    # it did tighten
+    else:   # the check above can fail: unlimited steps pass one yarn through the other
+        assert pierces(loop2, line2) == 0
