@@ -80,8 +80,10 @@ def _bend(X: wp.array(dtype=wp.vec3), prev: wp.array(dtype=wp.int32), next: wp.a
 @wp.kernel
 def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
              pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), D: float, k: float,
-             F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float), energy: wp.array(dtype=float),
-             near: wp.array(dtype=float), closest: wp.array(dtype=float)):
+             near_reach: float, F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float),
+             energy: wp.array(dtype=float), near: wp.array(dtype=float), closest: wp.array(dtype=float)):
+    """Contact forces of the listed pairs closer than ``D``; ``near`` (per point) and ``closest`` get
+    the distances under ``near_reach`` (only those can limit a step) and under ``D``."""
     m = wp.tid()
     i = pair_i[m]
     j = pair_j[m]
@@ -93,18 +95,24 @@ def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b:
     p1 = X[a1]
     q0 = X[b0]
     q1 = X[b1]
+    # the midpoints' distance less the half lengths is at most the segments' distance
+    reach = wp.max(D, near_reach)
+    apart = wp.length(0.5 * (p0 + p1) - 0.5 * (q0 + q1)) - 0.5 * wp.length(p1 - p0) - 0.5 * wp.length(q1 - q0)
+    if apart >= reach:
+        return
     st = segment_closest(p0, p1, q0, q1)
     s = st[0]
     t = st[1]
     delta = (p0 + s * (p1 - p0)) - (q0 + t * (q1 - q0))
     r = wp.length(delta)
-    wp.atomic_min(near, a0, r)
-    wp.atomic_min(near, a1, r)
-    wp.atomic_min(near, b0, r)
-    wp.atomic_min(near, b1, r)
-    wp.atomic_min(closest, 0, r)
+    if r < near_reach:
+        wp.atomic_min(near, a0, r)
+        wp.atomic_min(near, a1, r)
+        wp.atomic_min(near, b0, r)
+        wp.atomic_min(near, b1, r)
     if r >= D:
         return
+    wp.atomic_min(closest, 0, r)
     n = wp.vec3(0.0, 0.0, 1.0)
     if r > 1.0e-9 * D:
         n = delta / r
@@ -279,3 +287,30 @@ def _apply_limited(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3), we
         m = m * (limit / length)
     X[p] = X[p] + m
     wp.atomic_max(moved, 0, wp.length(m))
+
+
+@wp.kernel
+def _surface_distance(mesh: wp.uint64, points: wp.array(dtype=wp.vec3), reach: float,
+                      out: wp.array(dtype=float)):
+    i = wp.tid()
+    p = points[i]
+    q = wp.mesh_query_point_no_sign(mesh, p, reach)
+    if q.result:
+        out[i] = wp.length(p - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
+    else:
+        out[i] = reach
+
+
+def surface_distances(points, vertices, triangles, reach: float, device: str = "cpu"):
+    """Distance of each point to the triangle surface (vertices, triangles), at most ``reach``."""
+    import numpy as np
+
+    points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    if not len(points):
+        return np.zeros(0)
+    mesh = wp.Mesh(points=wp.array(np.asarray(vertices, np.float32), dtype=wp.vec3, device=device),
+                   indices=wp.array(np.asarray(triangles, np.int32).ravel(), dtype=wp.int32, device=device))
+    out = wp.zeros(len(points), dtype=float, device=device)
+    wp.launch(_surface_distance, dim=len(points), device=device,
+              inputs=[mesh.id, wp.array(points, dtype=wp.vec3, device=device), float(reach), out])
+    return out.numpy().astype(np.float64)

@@ -92,7 +92,7 @@ _SOLVER = dict(
     anchor=0.05,        # anchoring stiffness / (stretching stiffness / diameter)
     final_target=1.003,  # the projection's target, contact distances
     final_steps=400,
-    settle=1e-3,        # the energy has settled: it fell by less than this share over settle_window steps
+    settle=3e-3,        # the energy has settled: it fell by less than this share over settle_window steps
     settle_window=100,
     still_share=1e-3,   # and at most this share of the points moves more than the tolerance
 )
@@ -156,6 +156,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     exclude = EXCLUDE_CONTACT * D
     skin = c["skin"] * D
     max_step = c["max_step"] * D
+    # a pair limits a point's step only when share x its distance is under max_step
+    near_reach = max_step / c["polygon_share"]
 
     rest = np.linalg.norm(X0[P.seg_b] - X0[P.seg_a], axis=1) * (1.0 - o.shrink)
     k_s = 1.0
@@ -279,7 +281,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         wp.launch(K._bend, dim=n, device=dev, inputs=[X, prev_w, next_w, bend_ww, F, H, energy])
         if len(pairs[0]):
             wp.launch(K._contact, dim=len(pairs[0]), device=dev,
-                      inputs=[X, seg_a, seg_b, pairs[0], pairs[1], Dd, k_c, F, H, energy, near, closest])
+                      inputs=[X, seg_a, seg_b, pairs[0], pairs[1], Dd, k_c, near_reach, F, H, energy, near,
+                              closest])
         wp.launch(K._anchor, dim=n, device=dev, inputs=[X, X_start, o.anchor_radius * D, k_a, F, H, energy])
         wp.launch(K._step, dim=n, device=dev,
                   inputs=[X, V, F, H, near, free, c["rate"], c["momentum"], max_step, c["polygon_share"],
@@ -294,7 +297,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         force_max = float(residual.numpy()[0])
         if progress is not None and it % 50 == 0:
             progress(min(0.9, 0.9 * it / max(o.yarn_iterations, 1)),
-                     f"iteration {it}: energy {e:.4g}, closest pair {float(closest.numpy()[0]) / D:.3f} x "
+                     f"iteration {it}: energy {e:.4g}, closest pair {min(float(closest.numpy()[0]), Dd) / D:.3f} x "
                      f"the contact distance")
         if step_max < o.tolerance * diameter and force_max < o.tolerance * diameter:
             calm += 1
@@ -397,7 +400,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         "closest_after": _ratio(worst, D), "projection_steps": projection_steps,
         "projection_stopped": stalled,
         "held_points": held, "reverts": reverts,
-        "closest_polygon_ever": _ratio(closest_ever, D),
+        "closest_polygon_ever": _ratio(min(closest_ever, Dd), D),
         "curve_off_polygon": round(max(_off_polygon(X0, R, P), _off_polygon(Xn, R, P)) / D, 4),
         "last_step": round(step_max / diameter, 6), "last_force": round(force_max / diameter, 6),
         "moved_max": round(float(np.linalg.norm(Xn - X0, axis=1).max()) / D, 4),
@@ -480,6 +483,7 @@ def relax_model(model, options: RelaxYarnOptions, *, progress=None, crossings: b
     sep = min_separation(curves, model.closed, d, exclude=exclude, reach=D, threshold=(1 - CONTACT_TOLERANCE) * D / d,
                          device=options.device)
     top = check_topology(relaxed) if model.provenance is not None else None
+    violating = _pairs_closer(curves, model.closed, (1 - CONTACT_TOLERANCE) * D, exclude * d, options.device)
     changes = crossing_changes(curves, model.closed, before, touching=0.1 * d, window=TIGHT_WINDOW,
                                device=options.device) if before is not None else None
     t3 = time.perf_counter()
@@ -490,7 +494,8 @@ def relax_model(model, options: RelaxYarnOptions, *, progress=None, crossings: b
                        "min_over_contact": None if sep.where is None else round(sep.distance / D, 4),
                        "at_least_contact": sep.where is None,
                        "fraction_under_0.99_contact": sep.fraction_below, "where": sep.where,
-                       "ok": sep.where is None or sep.distance >= (1 - CONTACT_TOLERANCE) * D},
+                       "ok": sep.where is None or sep.distance >= (1 - CONTACT_TOLERANCE) * D,
+                       "violating_pairs": violating},
         "topology": None if top is None else {"ok": top.ok, "loops": top.loops, "caught": top.caught,
                                               "not_caught": top.not_caught[:20]},
         "crossings": changes,
@@ -498,6 +503,17 @@ def relax_model(model, options: RelaxYarnOptions, *, progress=None, crossings: b
                     "checks": round(t3 - t2, 3)},
     }
     return relaxed, stats
+
+
+def _pairs_closer(curves, closed, distance: float, exclude: float, device: str) -> int:
+    """How many pairs of non-neighbouring curve segments (two samples per control interval) are closer
+    than ``distance``."""
+    from knitfab.kernels.contact import ContactSolver
+    from knitfab.yarn.check import _curve_segments
+
+    X, S = _curve_segments(curves, closed, 2)
+    i, _, _ = ContactSolver(S, device).close_pairs(X, distance, exclude)
+    return int(len(i))
 
 
 #: the clearance holds when no pair is closer than the contact distance less this share
