@@ -23,7 +23,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 import tempfile
@@ -35,7 +34,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from remesh import DEFAULT_MODELS, STITCHES_PER_FACE, select_models  # noqa: E402
-from table import format_table as _format_table  # noqa: E402
+from table import format_table as _format_table, save_results  # noqa: E402
 
 COLUMNS = [  # header, width, key, format
     ("model", 20, "model", "s"), ("stitches", 8, "stitches", "d"), ("points", 8, "control_points", "d"),
@@ -150,11 +149,7 @@ def main(argv=None) -> int:
           f"before), no crossing turned over on {summary['no_crossing_flips']}, no pass-through possible on "
           f"{summary['no_pass_through']}, within half a stitch of the stitch mesh on {summary['within_half_stitch']}, "
           f"relax stage under 2 minutes on {summary['under_2_minutes']} (longest {summary['seconds_max']:.0f} s)")
-    results = REPO / "benchmarks" / "results"
-    results.mkdir(parents=True, exist_ok=True)
-    path = results / f"relax-{time.strftime('%Y%m%d-%H%M%S')}.json"
-    path.write_text(json.dumps({"rows": rows, "summary": summary}, indent=1, default=float))
-    print(f"wrote {path}")
+    save_results("relax", rows, summary)
     return 0
 
 

@@ -17,7 +17,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time
@@ -28,7 +27,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from remesh import DEFAULT_MODELS, STITCHES_PER_FACE, select_models  # noqa: E402
-from table import format_table as _format_table  # noqa: E402
+from table import format_table as _format_table, save_results  # noqa: E402
 
 COLUMNS = [  # header, width, key, format
     ("model", 20, "model", "s"), ("F", 5, "target_faces", "d"), ("F rm", 6, "remesh_faces", "d"),
@@ -104,11 +103,7 @@ def main(argv=None) -> int:
     }
     print(f"\n{summary['runs']} runs, {summary['failed']} failed, {summary['valid']} valid stitch meshes, "
           f"{summary['optimal']} labellings proven optimal, worst mismatch {summary['mismatch_percent_max']}%")
-    results = REPO / "benchmarks" / "results"
-    results.mkdir(parents=True, exist_ok=True)
-    path = results / f"stitchmesh-{time.strftime('%Y%m%d-%H%M%S')}.json"
-    path.write_text(json.dumps({"rows": rows, "summary": summary}, indent=1))
-    print(f"wrote {path}")
+    save_results("stitchmesh", rows, summary)
     return 0
 
 

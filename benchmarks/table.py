@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import time
+from pathlib import Path
+
 
 def cell(row: dict, key: str, fmt: str) -> str:
     """One value: ``-`` when missing, yes/NO for booleans (``fmt == "b"``), else ``format(value, fmt)``."""
@@ -24,3 +28,13 @@ def format_table(rows: list[dict], columns: list[tuple], error_prefix=lambda row
         lines.append(" ".join(cell(row, k, f).rjust(w) if i else cell(row, k, f).ljust(w)
                               for i, (_, w, k, f) in enumerate(columns)))
     return "\n".join(lines)
+
+
+def save_results(kind: str, rows: list[dict], summary: dict) -> Path:
+    """Write ``{"rows", "summary"}`` to benchmarks/results/<kind>-<date>-<time>.json; print and return the path."""
+    results = Path(__file__).resolve().parent / "results"
+    results.mkdir(parents=True, exist_ok=True)
+    path = results / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}.json"
+    path.write_text(json.dumps({"rows": rows, "summary": summary}, indent=1, default=float))
+    print(f"wrote {path}")
+    return path

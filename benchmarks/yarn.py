@@ -24,10 +24,8 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 
@@ -36,7 +34,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from remesh import DEFAULT_MODELS, STITCHES_PER_FACE, select_models  # noqa: E402
-from table import format_table as _format_table  # noqa: E402
+from table import format_table as _format_table, save_results  # noqa: E402
 
 COLUMNS = [  # header, width, key, format
     ("model", 20, "model", "s"), ("stitches", 8, "stitches", "d"), ("curves", 6, "curves", "d"),
@@ -121,11 +119,7 @@ def main(argv=None) -> int:
     print(f"\n{summary['runs']} models, {summary['failed']} failed, topology passes on {summary['topology_ok']}, "
           f"clearance >= 0.9 d on {summary['clearance_ok']}, relaxation lowers the CV on "
           f"{summary['relaxation_lowers_cv']}")
-    results = REPO / "benchmarks" / "results"
-    results.mkdir(parents=True, exist_ok=True)
-    path = results / f"yarn-{time.strftime('%Y%m%d-%H%M%S')}.json"
-    path.write_text(json.dumps({"rows": rows, "summary": summary}, indent=1, default=float))
-    print(f"wrote {path}")
+    save_results("yarn", rows, summary)
     return 0
 
 

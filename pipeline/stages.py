@@ -240,7 +240,7 @@ def _yarn_diameter(options: YarnOptions, plan: StitchPlan) -> YarnOptions:
 
 
 def _run_yarn(context: StageContext) -> StageOutput:
-    from knitfab.yarn import polylines_obj, write_bcc
+    from knitfab.yarn import write_bcc
     from knitfab.yarn.stage import yarn_curves
 
     sm = context.results.get("stitchmesh")

@@ -104,10 +104,14 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
 @wp.kernel
 def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
           pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), target: float,
-          disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float), worst: wp.array(dtype=float)):
-    k = wp.tid()
-    i = pair_i[k]
-    j = pair_j[k]
+          disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float), near: wp.array(dtype=float),
+          closest: wp.array(dtype=float)):
+    """Jacobi sums that push the pairs closer than ``target`` apart (each side half the shortfall,
+    shared by a segment's ends by where its closest point lies), and per point the distance of the
+    closest pair it belongs to."""
+    m = wp.tid()
+    i = pair_i[m]
+    j = pair_j[m]
     a0 = seg_a[i]
     a1 = seg_b[i]
     b0 = seg_a[j]
@@ -117,24 +121,25 @@ def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp
     q0 = X[b0]
     q1 = X[b1]
     st = segment_closest(p0, p1, q0, q1)
-    cp = p0 + st[0] * (p1 - p0)
-    cq = q0 + st[1] * (q1 - q0)
-    delta = cp - cq
-    dist = wp.length(delta)
-    wp.atomic_min(worst, 0, dist)
-    if dist >= target:
+    s = st[0]
+    t = st[1]
+    delta = (p0 + s * (p1 - p0)) - (q0 + t * (q1 - q0))
+    r = wp.length(delta)
+    wp.atomic_min(near, a0, r)
+    wp.atomic_min(near, a1, r)
+    wp.atomic_min(near, b0, r)
+    wp.atomic_min(near, b1, r)
+    wp.atomic_min(closest, 0, r)
+    if r >= target:
         return
     n = wp.vec3(0.0, 0.0, 1.0)
-    if dist > 1.0e-9 * target:
-        n = delta / dist
+    if r > 1.0e-9 * target:
+        n = delta / r
     else:
-        # touching: the direction across both segments
         across = wp.cross(p1 - p0, q1 - q0)
         if wp.length(across) > 0.0:
             n = wp.normalize(across)
-    push = 0.5 * (target - dist) * n
-    s = st[0]
-    t = st[1]
+    push = 0.5 * (target - r) * n
     wp.atomic_add(disp, a0, (1.0 - s) * push)
     wp.atomic_add(disp, a1, s * push)
     wp.atomic_add(disp, b0, -(1.0 - t) * push)
@@ -143,6 +148,7 @@ def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp
     wp.atomic_add(weight, a1, s)
     wp.atomic_add(weight, b0, 1.0 - t)
     wp.atomic_add(weight, b1, t)
+
 
 
 @wp.kernel
@@ -252,20 +258,26 @@ def _refine(X: wp.array(dtype=wp.vec3), idx: wp.array2d(dtype=wp.int32), w: wp.a
 
 
 @wp.kernel
-def _gather(disp_r: wp.array(dtype=wp.vec3), weight_r: wp.array(dtype=float), owner: wp.array2d(dtype=wp.int32),
-            disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float)):
-    """A curve sample's push goes to the control points that own it (one, or the two around it)."""
+def _gather(disp_r: wp.array(dtype=wp.vec3), weight_r: wp.array(dtype=float), near_r: wp.array(dtype=float),
+            owner: wp.array2d(dtype=wp.int32), idx: wp.array2d(dtype=wp.int32), w: wp.array2d(dtype=float),
+            disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float), near: wp.array(dtype=float)):
+    """Curve samples to control points: a sample's push goes to the points that own it; its closest
+    pair distance limits every control point it depends on."""
     r = wp.tid()
-    w = weight_r[r]
-    if w <= 0.0:
+    for k in range(4):
+        if w[r, k] != 0.0:
+            wp.atomic_min(near, idx[r, k], near_r[r])
+    ws = weight_r[r]
+    if ws <= 0.0:
         return
     a = owner[r, 0]
     b = owner[r, 1]
     wp.atomic_add(disp, a, disp_r[r])
-    wp.atomic_add(weight, a, w)
+    wp.atomic_add(weight, a, ws)
     if b != a:
         wp.atomic_add(disp, b, disp_r[r])
-        wp.atomic_add(weight, b, w)
+        wp.atomic_add(weight, b, ws)
+
 
 
 @wp.kernel
@@ -520,13 +532,15 @@ class ContactSolver:
         n_pts = X.shape[0]
         disp = wp.zeros(n_pts, dtype=wp.vec3, device=d)
         weight = wp.zeros(n_pts, dtype=float, device=d)
+        self._near = wp.empty(n_pts, dtype=float, device=d)
+        self._near.fill_(1.0e30)
         worst = wp.array(np.array([np.inf], np.float32), dtype=float, device=d)
         if len(pair_i):
             pi = pair_i if isinstance(pair_i, wp.array) else wp.array(pair_i, dtype=wp.int32, device=d)
             pj = pair_j if isinstance(pair_j, wp.array) else wp.array(pair_j, dtype=wp.int32, device=d)
             Xw = X if isinstance(X, wp.array) else self.points(X)
             wp.launch(_push, dim=len(pi), device=d,
-                      inputs=[Xw, self.seg_a, self.seg_b, pi, pj, float(target), disp, weight, worst])
+                      inputs=[Xw, self.seg_a, self.seg_b, pi, pj, float(target), disp, weight, self._near, worst])
         return disp, weight, float(worst.numpy()[0])
 
     def step(self, X, X0, pair_i, pair_j, target: float, max_step: float, free, touched,
@@ -540,8 +554,11 @@ class ContactSolver:
             disp_r, weight_r = disp, weight
             disp = wp.zeros(n, dtype=wp.vec3, device=self.device)
             weight = wp.zeros(n, dtype=float, device=self.device)
+            near = wp.empty(n, dtype=float, device=self.device)   # (the separation pass does not use it)
+            near.fill_(1.0e30)
             wp.launch(_gather, dim=len(self.refinement.idx), device=self.device,
-                      inputs=[disp_r, weight_r, self.ref_owner, disp, weight])
+                      inputs=[disp_r, weight_r, self._near, self.ref_owner, self.ref_idx, self.ref_w, disp, weight,
+                              near])
         wp.launch(_apply, dim=n, device=self.device, inputs=[X, disp, weight, free, touched, float(max_step)])
         if smoothing > 0:
             wp.launch(_smooth, dim=n, device=self.device,

@@ -146,9 +146,11 @@ class Crossings:
     distance : (k,) float
         Between the two segments, mm.
     samples : int
-    diameter, reach, exclude : float
-        The yarn diameter (mm) and the search's reach and exclusion along a
-        yarn (diameters) they were found with.
+    diameter, reach, exclude, angle, over : float
+        The yarn diameter (mm), the search's reach and exclusion along a
+        yarn (diameters) and the geometry thresholds they were found with
+        (:func:`crossings`); :func:`crossing_changes` looks for the same
+        parts' crossings afterwards with the same thresholds.
     """
 
     i: np.ndarray
@@ -160,6 +162,8 @@ class Crossings:
     diameter: float = 1.0
     reach: float = 1.5
     exclude: float = 2.0
+    angle: float = 0.5
+    over: float = 0.5
 
     def __len__(self) -> int:
         return len(self.i)
@@ -198,14 +202,14 @@ def crossings(curves, closed, diameter: float, *, reach: float = 1.5, exclude: f
 
     if not len(curves):
         z = np.zeros(0, np.int64)
-        return Crossings(z, z, np.zeros(0, np.int8), np.zeros((0, 3)), np.zeros(0), samples, diameter, reach, exclude)
+        return Crossings(z, z, np.zeros(0, np.int8), np.zeros((0, 3)), np.zeros(0), samples, diameter, reach, exclude, angle, over)
     X, S = _curve_segments(curves, closed, samples)
     i, j, dist = ContactSolver(S, device).close_pairs(X, reach * diameter, exclude * diameter)
     i, j = i.astype(np.int64), j.astype(np.int64)
     sign, like, normal = _crossing_geometry(X, S, i, j, angle=angle, over=over)
     keep = like & (sign != 0)
     return Crossings(i[keep], j[keep], sign[keep], normal[keep], dist[keep].astype(np.float64), samples,
-                     diameter, reach, exclude)
+                     diameter, reach, exclude, angle, over)
 
 
 def crossing_changes(curves, closed, before: Crossings, *, touching: float | None = None,
@@ -214,10 +218,12 @@ def crossing_changes(curves, closed, before: Crossings, *, touching: float | Non
     parts in ``curves`` (the same curves and point counts, moved).
 
     The two parts of a crossing may slide along each other: a crossing before is matched with the
-    crossing of the moved model between the segments nearest to its own (at most ``window``
+    crossing of the moved model (within ``before.reach`` + 0.5 diameters, with the same angle and
+    over thresholds as ``before``) between the segments nearest to its own (at most ``window``
     samples along either part away), and their sides compared: the sign of the gap between the two
-    parts along the cross product of their directions, the crossing sign of a knot diagram, which
-    only a pass-through turns over while the parts cross at more than 30 degrees.
+    parts along the cross product of their directions, the crossing sign of a knot diagram. It
+    turns over when the parts pass through each other, or when they roll round each other
+    (through side by side or parallel, which the thresholds exclude on both sides).
 
     Returns
     -------
@@ -234,7 +240,7 @@ def crossing_changes(curves, closed, before: Crossings, *, touching: float | Non
     if not len(before):
         return out
     after = crossings(curves, closed, before.diameter, reach=before.reach + 0.5, exclude=before.exclude,
-                      samples=before.samples, device=device)
+                      samples=before.samples, angle=before.angle, over=before.over, device=device)
     X, S = _curve_segments(curves, closed, before.samples)
     n_seg = np.int64(len(S.seg_a))
     # both orders of each crossing after, keyed by (i, j)

@@ -18,8 +18,8 @@ until every pair of yarn parts that are not neighbours along one yarn is
 - no point moves more than ``max_step`` diameters in one step, so two parts
   more than twice that apart cannot pass through each other within a step
   (over several steps, averaged pushes can still carry two close parts
-  through each other: the yarn-level relaxation needs conservative
-  advancement);
+  through each other; the yarn-level relaxation, :mod:`knitfab.yarn.simulate`,
+  limits each step by the pair distances instead);
 - only the yarn within ``spread`` points of a close pair moves; the rest
   keeps its exact coordinates;
 - the pairs come from a hash-grid search within ``target + margin``, done

@@ -6,22 +6,27 @@ contact-free knit that keeps its topology.
 distance ``D = diameter + gap``, anchoring to the start) over the control
 points, with warp kernels (CPU by default):
 
-- contacts are measured on the yarn curves themselves (the uniform
-  Catmull-Rom curves through the control points, sampled twice per
-  interval, as :func:`knitfab.yarn.check.min_separation` measures them);
-  their forces reach the control points by the chain rule;
-- pairs come from a hash-grid search within ``D`` plus a skin (a Verlet
+- contacts are pairs of segments of the control polygon (within a small
+  fraction of a diameter of the Catmull-Rom curves through it, at
+  half-diameter spacing) at a contact distance 5% over ``D``;
+- pairs come from a hash-grid search within that plus a skin (a Verlet
   list), searched again once some point may have moved half the skin;
 - every iteration is a Jacobi-preconditioned gradient step with momentum
   (heavy ball), each point's step limited to ``max_step`` and to a share of
-  the distance of the closest pair it belongs to, so that no two parts of
-  the curves can pass through each other within a step (conservative
-  advancement; :mod:`knitfab.kernels.yarn` gives the bound);
+  the distance of the closest pair it belongs to, so that no two polygons
+  can pass through each other within a step (conservative advancement;
+  :mod:`knitfab.kernels.yarn` gives the bound);
+- a ``guard`` (the knit topology check) is asked every 25 steps; a stitch
+  that lost its loop sends the state back to the last one that passed and
+  is held there;
 - it stops at equilibrium (the largest step and the largest preconditioned
-  force both under ``tolerance`` diameters), after ``iterations`` steps, or
-  when ``time_budget`` runs out (then with the lowest-energy state seen);
-- a final projection pushes every pair still closer than ``D`` apart,
-  under the same conservative step limit, until all are at ``D``.
+  force both under ``tolerance`` diameters), when the energy has settled,
+  after ``yarn_iterations`` steps, or when ``time_budget`` runs out (then
+  with the lowest-energy state seen);
+- a final projection pushes the pairs of the curves themselves (two
+  samples per control interval, as :func:`knitfab.yarn.check.min_separation`
+  measures them) still closer than ``D`` apart, under the same kind of step
+  limit.
 
 Positions keep their order: point i of a curve is the same material point
 before and after (the BCC files of the stage rely on it).
@@ -74,7 +79,7 @@ class RelaxYarnOptions:
     shrink: float = 0.0
     bending: float = 0.02
     contact: float = 0.05
-    anchor_radius: float = 0.5
+    anchor_radius: float = 0.4
     diameter: float = 0.0
     gap: float = 0.0
     device: str = "cpu"
@@ -89,7 +94,7 @@ _SOLVER = dict(
     share=0.3 / 1.25,   # the same on the curve samples (a sample moves at most 1.25 x its points' most)
     rate=0.5,           # step = rate x preconditioned force (+ momentum)
     momentum=0.9,
-    anchor=0.05,        # anchoring stiffness / (stretching stiffness / diameter)
+    anchor=0.2,         # anchoring stiffness / (stretching stiffness / diameter)
     final_target=1.003,  # the projection's target, contact distances
     final_steps=400,
     settle=3e-3,        # the energy has settled: it fell by less than this share over settle_window steps
@@ -136,7 +141,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     """
     from knitfab.kernels import warp
     from knitfab.kernels import yarn as K
-    from knitfab.kernels.contact import ContactSolver, Refinement, Segments, max_moved
+    from knitfab.kernels.contact import ContactSolver, Refinement, Segments, _gather, _push, max_moved
 
     o = options or RelaxYarnOptions()
     c = _SOLVER
@@ -193,7 +198,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     rest_w = arr(rest.astype(np.float32), float)
     prev_w, next_w = arr(P.prev.astype(np.int32), wp.int32), arr(P.next.astype(np.int32), wp.int32)
     bend_ww = arr(bend_w.astype(np.float32), float)
-    pinned = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
+    pinned = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool).copy()
+    user_fixed = pinned.copy()
     free = arr((~pinned).astype(np.int32), wp.int32)
     big = 1.0e30
 
@@ -212,7 +218,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         near_r.fill_(big)
         closest.fill_(big)
         if len(pairs[0]):
-            wp.launch(K._push_near, dim=len(pairs[0]), device=dev,
+            wp.launch(_push, dim=len(pairs[0]), device=dev,
                       inputs=[samples.samples(X), samples.seg_a, samples.seg_b, pairs[0], pairs[1], 0.0,
                               F_r, H_r, near_r, closest])
         return float(closest.numpy()[0])
@@ -327,7 +333,12 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         V.zero_()
     checked()
 
-    # the projection: every pair closer than D apart, with the same step limit (on the curve samples)
+    # the projection: every pair closer than D apart, with the same step limit (on the curve samples).
+    # Held stitches may move again: the projection's small moves may part their close pairs without
+    # losing the loop; the guard holds them again where they do not
+    held_in_dynamics = int(np.sum(pinned & ~user_fixed))
+    pinned[:] = user_fixed
+    free = arr((~pinned).astype(np.int32), wp.int32)
     target = c["final_target"] * D
     disp = wp.zeros(n, dtype=wp.vec3, device=dev)
     weight = wp.zeros(n, dtype=float, device=dev)
@@ -355,7 +366,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         H_r.zero_()
         near_r.fill_(big)
         closest.fill_(big)
-        wp.launch(K._push_near, dim=len(pairs[0]), device=dev,
+        wp.launch(_push, dim=len(pairs[0]), device=dev,
                   inputs=[samples.samples(X), samples.seg_a, samples.seg_b, pairs[0], pairs[1], target,
                           F_r, H_r, near_r, closest])
         now = float(closest.numpy()[0])
@@ -377,7 +388,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         weight.zero_()
         near.fill_(big)
         moved.zero_()
-        wp.launch(K._gather_limited, dim=n_r, device=dev,
+        wp.launch(_gather, dim=n_r, device=dev,
                   inputs=[F_r, H_r, near_r, samples.ref_owner, samples.ref_idx, samples.ref_w, disp, weight, near])
         wp.launch(K._apply_limited, dim=n, device=dev,
                   inputs=[X, disp, weight, near, free, max_step, c["share"], moved])
@@ -399,7 +410,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         "closest_before": _ratio(first, D), "closest_after_dynamics": _ratio(after_dynamics, D),
         "closest_after": _ratio(worst, D), "projection_steps": projection_steps,
         "projection_stopped": stalled,
-        "held_points": held, "reverts": reverts,
+        "held_points": held, "held_in_dynamics": held_in_dynamics, "held_at_end": int(np.sum(pinned & ~user_fixed)),
+        "reverts": reverts,
         "closest_polygon_ever": _ratio(min(closest_ever, Dd), D),
         "curve_off_polygon": round(max(_off_polygon(X0, R, P), _off_polygon(Xn, R, P)) / D, 4),
         "last_step": round(step_max / diameter, 6), "last_force": round(force_max / diameter, 6),
@@ -464,17 +476,17 @@ def relax_model(model, options: RelaxYarnOptions, *, progress=None, crossings: b
         raise StageError("relax", f"the gap must be 0 or more, got {gap}")
     D = d + gap
     t0 = time.perf_counter()
-    guard = None
-    if model.provenance is not None:
-        def guard(points):
-            top = check_topology(replace(model, curves=_split(points, model.curves)))
-            return None if top.ok else stitch_points(model, top.not_caught)
+
+    def guard(points):
+        top = check_topology(replace(model, curves=_split(points, model.curves)))
+        return None if top.ok else stitch_points(model, top.not_caught)
     before = None
     if crossings:
         before = find_crossings(model.curves, model.closed, d, reach=TIGHT_REACH, angle=TIGHT_ANGLE,
                                 over=TIGHT_OVER, device=options.device)
     t1 = time.perf_counter()
-    curves, solver = relax_yarns(model.curves, model.closed, d, gap, options, progress=progress, guard=guard)
+    curves, solver = relax_yarns(model.curves, model.closed, d, gap, options, progress=progress,
+                                 guard=guard if model.provenance is not None else None)
     t2 = time.perf_counter()
     relaxed = replace(model, curves=curves)
     if progress is not None:

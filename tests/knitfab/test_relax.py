@@ -122,6 +122,7 @@ def test_a_tightening_loop_never_slips_through_the_yarn_it_holds(limited, monkey
     it jumps through the yarn; with it, it closes round the yarn at the contact distance."""
     import knitfab.yarn.simulate as sim
 
+    monkeypatch.setitem(sim._SOLVER, "anchor", 0.0)     # nothing but the ring's pull and the contact
     if not limited:
         monkeypatch.setitem(sim._SOLVER, "max_step", 5.0)
         monkeypatch.setitem(sim._SOLVER, "polygon_share", 50.0)
