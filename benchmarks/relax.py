@@ -9,8 +9,9 @@ stopped, seconds, the closest non-neighbouring pair / contact distance before an
 pairs closer than 99% of it after, points held by the guard, the largest distance of the relaxed yarn to
 the stitch mesh it was laid on (in stitches), the yarn length change (%), whether the topology check
 still passes, tight crossings checked and turned over, and the closest the control polygons ever came
-(contact distances) against how far the curves stray from them: while the first is more than twice the
-second, no two curves can have passed through each other. Writes the rows as JSON to benchmarks/results/.
+(contact distances) against how far the curves stray from them: within a step a pair keeps 0.4 of its
+distance, so while 0.4 x the first is more than twice the second, no two curves can have passed
+through each other. Writes the rows as JSON to benchmarks/results/.
 
 The yarn diameter is the default printer profile's ratio to the stitch size (fdm-pla: 2.0 mm yarn,
 0.4 mm gap, stitch 9.6 mm), so the contact distance is 1.2 diameters.
@@ -110,6 +111,13 @@ def run_one(model: dict, target_faces: int, work: Path) -> dict:
     return row
 
 
+def no_pass_through(row: dict) -> bool:
+    """The bound of the conservative steps: within a step a polygon pair keeps 0.4 of its distance, and
+    a curve lies within ``curve_off_polygon`` of its polygon, so no curves can have touched while
+    0.4 x the closest the polygons came exceeds twice that."""
+    return 0.4 * (row["closest_polygon_ever"] or 0.0) > 2 * row["curve_off_polygon"]
+
+
 def format_table(rows: list[dict]) -> str:
     return _format_table(rows, COLUMNS)
 
@@ -139,7 +147,7 @@ def main(argv=None) -> int:
         "topology_ok": sum(1 for r in ok if r["topology_ok"]),
         "topology_ok_before": sum(1 for r in ok if r["yarn_topology_ok"]),
         "no_crossing_flips": sum(1 for r in ok if r["crossings_changed"] == 0),
-        "no_pass_through": sum(1 for r in ok if (r["closest_polygon_ever"] or 0) > 2 * r["curve_off_polygon"]),
+        "no_pass_through": sum(1 for r in ok if no_pass_through(r)),
         "within_half_stitch": sum(1 for r in ok if r["surface_stitches"] <= 0.5),
         "under_2_minutes": sum(1 for r in ok if r["t_stage"] <= 120),
         "seconds_max": max((r["t_stage"] for r in ok), default=None),

@@ -80,8 +80,10 @@ def main(argv: list[str] | None = None) -> int:
                    False: "SOME LOOPS LOST"}[c["topology_ok"]]
             print(f"relax: {c['iterations']} iterations ({c['stopped']}), closest non-neighbouring yarn parts "
                   f"{'at least' if sep is None else f'{sep:.3f} x'} the contact distance {c['contact_distance_mm']:g} "
-                  f"mm (diameter + gap), {top}, {c['crossings_changed']} of {c['crossings_checked']} tight "
-                  f"crossings turned over, yarn length {c['length_change_percent']:+.2f}%")
+                  f"mm (diameter + gap), {top}, "
+                  f"{'no pass-through (by the step bound)' if c['no_pass_through'] else 'pass-through not ruled out'}, "
+                  f"{c['crossings_changed']} of {c['crossings_checked']} tight crossings turned over, yarn length "
+                  f"{c['length_change_percent']:+.2f}%")
         if "yarn" in counts:
             c = counts["yarn"]
             sep = c["min_separation_over_diameter"]

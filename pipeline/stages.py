@@ -286,6 +286,7 @@ def _run_relax(context: StageContext) -> StageOutput:
               "clearance_ok": sep["ok"],
               "held_points": solver["held_points"], "length_change_percent": solver["length_change_percent"],
               "topology_ok": None if top is None else top["ok"],
+              "no_pass_through": solver["no_pass_through"],
               "crossings_checked": None if cross is None else cross["crossings"],
               "crossings_changed": None if cross is None else cross["changed"]}
     text = f"knitfab {context.version} relaxed"[:40]

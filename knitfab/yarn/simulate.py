@@ -402,6 +402,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     Xn = X.numpy().astype(np.float64)
     still = ~np.any(Xn != X0.astype(np.float32), axis=1)
     Xn[still] = X0[still]
+    off = max(_off_polygon(X0, R, P), _off_polygon(Xn, R, P))
     length0 = float(np.linalg.norm(X0[P.seg_b] - X0[P.seg_a], axis=1).sum())
     length1 = float(np.linalg.norm(Xn[P.seg_b] - Xn[P.seg_a], axis=1).sum())
     stats = {
@@ -413,7 +414,10 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         "held_points": held, "held_in_dynamics": held_in_dynamics, "held_at_end": int(np.sum(pinned & ~user_fixed)),
         "reverts": reverts,
         "closest_polygon_ever": _ratio(min(closest_ever, Dd), D),
-        "curve_off_polygon": round(max(_off_polygon(X0, R, P), _off_polygon(Xn, R, P)) / D, 4),
+        "curve_off_polygon": round(off / D, 4),
+        # within a step a polygon pair keeps (1 - 2 share) of its distance; a curve lies within `off`
+        # of its polygon: while the first bound exceeds twice the second, no two curves touched
+        "no_pass_through": bool((1 - 2 * c["polygon_share"]) * min(closest_ever, Dd) > 2 * off),
         "last_step": round(step_max / diameter, 6), "last_force": round(force_max / diameter, 6),
         "moved_max": round(float(np.linalg.norm(Xn - X0, axis=1).max()) / D, 4),
         "length_change_percent": round(100.0 * (length1 - length0) / max(length0, 1e-300), 3),

@@ -41,7 +41,7 @@ def test_linked_rings_reach_the_contact_distance_and_stay_linked():
     sep = min_separation(out, closed, d, exclude=2.4, reach=1.2)
     assert sep.where is None or sep.distance >= 0.99 * 1.2, sep
     assert abs(abs(linking_number(*out)) - 1.0) < 0.05
-    assert stats["closest_after"] >= 0.99 and stats["closest_polygon_ever"] > 2 * stats["curve_off_polygon"]
+    assert stats["closest_after"] >= 0.99 and stats["no_pass_through"]
     # the shape is kept: no point went far from where it started
     assert max(np.linalg.norm(o - c, axis=1).max() for o, c in zip(out, curves)) < 2.0
 
@@ -137,7 +137,7 @@ def test_a_tightening_loop_never_slips_through_the_yarn_it_holds(limited, monkey
                                         RelaxYarnOptions(shrink=0.6, anchor_radius=100.0, yarn_iterations=3000))
     if limited:
         assert pierces(loop2, line2) == 1
-        assert stats["closest_polygon_ever"] > 0.3 and stats["closest_after"] >= 0.99
+        assert stats["closest_polygon_ever"] > 0.3 and stats["closest_after"] >= 0.99 and stats["no_pass_through"]
         assert np.linalg.norm(loop2 - loop2.mean(axis=0), axis=1).mean() < 1.5    # it did tighten
     else:   # the check above can fail: unlimited steps pass one yarn through the other
         assert pierces(loop2, line2) == 0

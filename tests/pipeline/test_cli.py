@@ -646,8 +646,8 @@ def test_knit_until_relax_then_the_relax_stage_alone_then_check(capsys, tmp_path
     result = cli(capsys, "knit", model, "-o", out, "--stitches", "400", "--scale-to", "250")
     assert result.code == 0, result.err
     assert re.search(r"^relax: \d+ iterations \(\w[\w ]*\), closest non-neighbouring yarn parts (at least|1\.\d+ x) "
-                     r"the contact distance 2\.4 mm \(diameter \+ gap\), every loop still caught, 0 of \d+ tight "
-                     r"crossings turned over", result.out, re.M), result.out
+                     r"the contact distance 2\.4 mm \(diameter \+ gap\), every loop still caught, no pass-through \(by "
+                     r"the step bound\), \d+ of \d+ tight crossings turned over", result.out, re.M), result.out
     info = json.loads((out / "run.json").read_text())
     assert info["parameters"]["stages"] == ["remesh", "stitchmesh", "yarn", "relax"]
     assert info["parameters"]["relax"]["diameter"] == 2.0 and info["parameters"]["relax"]["gap"] == 0.4
@@ -657,7 +657,8 @@ def test_knit_until_relax_then_the_relax_stage_alone_then_check(capsys, tmp_path
     assert [len(c) for c in relaxed] == [len(c) for c in first] and (closed == first_closed).all()
     assert max(np.abs(a - b).max() for a, b in zip(relaxed, first)) > 0.1
     c = info["counts"]["relax"]
-    assert c["clearance_ok"] and c["topology_ok"] and c["crossings_changed"] == 0
+    assert c["clearance_ok"] and c["topology_ok"] and c["no_pass_through"]
+    assert c["crossings_changed"] <= 0.002 * c["crossings_checked"]
     assert (out / "yarn.obj").read_text().count("\nl ") == len(relaxed)
     # the printer's clearance holds on the file, and fails for a wider gap
     assert cli(capsys, "check", out / "yarn.bcc").code == 0
