@@ -97,6 +97,7 @@ _SOLVER = dict(
     anchor=0.2,         # anchoring stiffness / (stretching stiffness / diameter)
     final_target=1.003,  # the projection's target, contact distances
     final_steps=400,
+    final_reach=0.25,   # the projection moves no point farther than this, contact distances
     settle=3e-3,        # the energy has settled: it fell by less than this share over settle_window steps
     settle_window=100,
     still_share=1e-3,   # and at most this share of the points moves more than the tolerance
@@ -351,6 +352,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     projection_steps = 0
     worst = after_dynamics
     X_prev = wp.clone(X)
+    X_projected_from = wp.clone(X)
     stalled = None
     last_gain = 0
     for step in range(c["final_steps"]):
@@ -393,6 +395,11 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         wp.launch(K._apply_limited, dim=n, device=dev,
                   inputs=[X, disp, weight, near, free, max_step, c["share"], moved])
         projection_steps += 1
+        if max_moved(X, X_projected_from, dev) > c["final_reach"] * D:
+            # the projection is to finish what the forces did, not to carry yarn away from its shape
+            wp.copy(X, X_prev)
+            stalled = f"a point would move over {c['final_reach']:g} contact distances"
+            break
         if max_moved(X, X_build, dev) > 0.5 * skin - 1.25 * max_step:
             pairs = search_samples()
             wp.copy(X_build, X)
