@@ -202,7 +202,8 @@ def add_option_flags(parser, options_type, *, dest_prefix: str, exclude=(), shar
             if added is not None:
                 added.add(f.name)
             dest = SHARED_PREFIX + f.name
-        kwargs = dict(dest=dest, default=f.default, help=docs.get(f.name, ""))
+        # argparse formats help with %: a literal percent sign in a docstring must be doubled
+        kwargs = dict(dest=dest, default=f.default, help=docs.get(f.name, "").replace("%", "%%"))
         if kind is bool:
             kwargs["help"] += f" (default: {flag if f.default else '--no-' + flag[2:]})"
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, **kwargs)

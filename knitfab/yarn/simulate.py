@@ -485,6 +485,17 @@ def relax_model(model, options: RelaxYarnOptions, *, progress=None, crossings: b
         raise StageError("relax", f"the yarn diameter must be positive, got {d}")
     if not gap >= 0:
         raise StageError("relax", f"the gap must be 0 or more, got {gap}")
+    checks = [("--yarn-iterations", options.yarn_iterations >= 0, "0 or more"),
+              ("--time-budget", options.time_budget >= 0, "0 (none) or more seconds"),
+              ("--tolerance", options.tolerance > 0, "positive"),
+              ("--shrink", 0 <= options.shrink < 0.5, "from 0 to under 0.5"),
+              ("--bending", options.bending >= 0, "0 or more"),
+              ("--contact", options.contact > 0, "positive"),
+              ("--anchor-radius", options.anchor_radius >= 0, "0 or more")]
+    for flag, ok, what in checks:
+        if not ok:
+            value = getattr(options, flag[2:].replace("-", "_"))
+            raise StageError("relax", f"{flag} must be {what}, got {value:g}")
     D = d + gap
     t0 = time.perf_counter()
 

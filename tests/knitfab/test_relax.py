@@ -98,14 +98,16 @@ def test_time_budget_stops_with_a_state_that_keeps_its_point_counts():
     assert stats["seconds"] < 30
 
 
-@pytest.mark.parametrize("bad", [dict(diameter=0.0, gap=0.2), dict(diameter=1.0, gap=-0.1)])
-def test_relax_model_refuses_a_bad_diameter_or_gap(bad):
+@pytest.mark.parametrize("bad", [dict(diameter=0.0, gap=0.2), dict(diameter=1.0, gap=-0.1),
+                                 dict(diameter=1.0, gap=0.2, shrink=0.7), dict(diameter=1.0, gap=0.2, contact=0.0),
+                                 dict(diameter=1.0, gap=0.2, yarn_iterations=-1)])
+def test_relax_model_refuses_a_bad_diameter_gap_or_option(bad):
     from knitfab.errors import StageError
     from knitfab.yarn.generate import YarnModel
     from knitfab.yarn.simulate import relax_model
 
     curves, closed = linked_rings()
-    with pytest.raises(StageError, match="diameter|gap"):
+    with pytest.raises(StageError, match="diameter|gap|--shrink|--contact|--yarn-iterations"):
         relax_model(YarnModel(curves, np.array(closed), 1.0), RelaxYarnOptions(**bad))
 
 

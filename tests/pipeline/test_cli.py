@@ -62,6 +62,12 @@ def test_help_lists_exactly_the_existing_commands(capsys):
         assert cli(capsys, absent, "x.obj", "-o", "out").code == 2
 
 
+@pytest.mark.parametrize("command", ["knit", "remesh", "stitchmesh", "yarn", "relax", "check", "demo"])
+def test_every_commands_help_prints(capsys, command):
+    result = cli(capsys, command, "--help")
+    assert result.code == 0 and "usage: knitfab" in result.out
+
+
 def test_until_accepts_only_existing_stages(capsys, tmp_path):
     result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "print")
     assert result.code == 2
