@@ -55,6 +55,18 @@ def segment_closest(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3) -> wp.ve
 
 
 @wp.func
+def pair_normal(delta: wp.vec3, r: float, scale: float, d1: wp.vec3, d2: wp.vec3) -> wp.vec3:
+    """Unit direction from the second segment's closest point to the first's (``delta``, of length
+    ``r``); for segments touching (under 1e-9 ``scale``), across both (directions d1, d2)."""
+    if r > 1.0e-9 * scale:
+        return delta / r
+    across = wp.cross(d1, d2)
+    if wp.length(across) > 0.0:
+        return wp.normalize(across)
+    return wp.vec3(0.0, 0.0, 1.0)
+
+
+@wp.func
 def neighbours_along(ci: int, cj: int, si: float, sj: float, loop_length: float, exclude: float) -> bool:
     if ci != cj:
         return False
@@ -132,13 +144,7 @@ def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp
     wp.atomic_min(closest, 0, r)
     if r >= target:
         return
-    n = wp.vec3(0.0, 0.0, 1.0)
-    if r > 1.0e-9 * target:
-        n = delta / r
-    else:
-        across = wp.cross(p1 - p0, q1 - q0)
-        if wp.length(across) > 0.0:
-            n = wp.normalize(across)
+    n = pair_normal(delta, r, target, p1 - p0, q1 - q0)
     push = 0.5 * (target - r) * n
     wp.atomic_add(disp, a0, (1.0 - s) * push)
     wp.atomic_add(disp, a1, s * push)

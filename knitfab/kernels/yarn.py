@@ -31,7 +31,7 @@ two yarns never pass through each other.
 from __future__ import annotations
 
 from knitfab.kernels import warp
-from knitfab.kernels.contact import segment_closest
+from knitfab.kernels.contact import pair_normal, segment_closest
 
 wp = warp()
 
@@ -113,13 +113,7 @@ def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b:
     if r >= D:
         return
     wp.atomic_min(closest, 0, r)
-    n = wp.vec3(0.0, 0.0, 1.0)
-    if r > 1.0e-9 * D:
-        n = delta / r
-    else:
-        across = wp.cross(p1 - p0, q1 - q0)
-        if wp.length(across) > 0.0:
-            n = wp.normalize(across)
+    n = pair_normal(delta, r, D, p1 - p0, q1 - q0)
     q = wp.max(r / D, 1.0e-3)
     q2 = q * q
     # E = k (1/q^2 - 2 + q^2): -dE/dr and d2E/dr2
@@ -135,26 +129,6 @@ def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b:
     wp.atomic_add(H, b0, (1.0 - t) * stiff)
     wp.atomic_add(H, b1, t * stiff)
     wp.atomic_add(energy, 0, k * (1.0 / q2 - 2.0 + q2))
-
-
-@wp.kernel
-def _gather_forces(F_r: wp.array(dtype=wp.vec3), H_r: wp.array(dtype=float), near_r: wp.array(dtype=float),
-                   idx: wp.array2d(dtype=wp.int32), w: wp.array2d(dtype=float), F: wp.array(dtype=wp.vec3),
-                   H: wp.array(dtype=float), near: wp.array(dtype=float)):
-    """Forces on curve samples (each a fixed combination sum_k w_k X_k of control points) carried to
-    the control points by the chain rule; a sample's closest pair distance limits each point it
-    depends on."""
-    r = wp.tid()
-    f = F_r[r]
-    h = H_r[r]
-    for k in range(4):
-        c = idx[r, k]
-        wk = w[r, k]
-        if wk != 0.0:
-            wp.atomic_min(near, c, near_r[r])
-            if h > 0.0:
-                wp.atomic_add(F, c, wk * f)
-                wp.atomic_add(H, c, wk * wk * h)
 
 
 @wp.kernel

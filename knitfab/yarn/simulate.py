@@ -257,7 +257,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         return last_revert[0] < len(energies) - c["settle_window"]
 
     energies = []
-    best = (np.inf, None)
+    best_energy, best_X = np.inf, None   # the lowest-energy state seen (for the time budget)
     stopped = "iterations"
     converged = False
     iterations = 0
@@ -298,8 +298,12 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         e = float(energy.numpy()[0])
         energies.append(e)
         closest_ever = min(closest_ever, float(closest.numpy()[0]))
-        if it % 10 == 0 and e < best[0]:
-            best = (e, wp.clone(X))
+        if it % 10 == 0 and e < best_energy:
+            best_energy = e
+            if best_X is None:
+                best_X = wp.clone(X)
+            else:
+                wp.copy(best_X, X)
         step_max = float(moved.numpy()[0])
         force_max = float(residual.numpy()[0])
         if progress is not None and it % 50 == 0:
@@ -329,8 +333,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             pairs = search()
             wp.copy(X_build, X)
             searches += 1
-    if stopped == "time budget" and best[1] is not None:
-        wp.copy(X, best[1])
+    if stopped == "time budget" and best_X is not None:
+        wp.copy(X, best_X)
         V.zero_()
     checked()
 
