@@ -106,6 +106,12 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         _check_yarn_fits(plan, source)
     for stage in stages:
         _check_device(stage.name, config.stage_options.get(stage.name))
+    if any(s.name == "relax" for s in stages) and config.stage_options.get("relax") is not None:
+        from knitfab.yarn.simulate import option_problem
+
+        problem = option_problem(config.stage_options["relax"])
+        if problem:
+            raise InvalidInputError(problem)
 
     info = {
         "format": "knitfab-run",

@@ -489,17 +489,9 @@ def relax_model(model, options: RelaxYarnOptions, *, progress=None, crossings: b
         raise StageError("relax", f"the yarn diameter must be positive, got {d}")
     if not gap >= 0:
         raise StageError("relax", f"the gap must be 0 or more, got {gap}")
-    checks = [("--yarn-iterations", options.yarn_iterations >= 0, "0 or more"),
-              ("--time-budget", options.time_budget >= 0, "0 (none) or more seconds"),
-              ("--tolerance", options.tolerance > 0, "positive"),
-              ("--shrink", 0 <= options.shrink < 0.5, "from 0 to under 0.5"),
-              ("--bending", options.bending >= 0, "0 or more"),
-              ("--contact", options.contact > 0, "positive"),
-              ("--anchor-radius", options.anchor_radius >= 0, "0 or more")]
-    for flag, ok, what in checks:
-        if not ok:
-            value = getattr(options, flag[2:].replace("-", "_"))
-            raise StageError("relax", f"{flag} must be {what}, got {value:g}")
+    problem = option_problem(options)
+    if problem:
+        raise StageError("relax", problem)
     D = d + gap
     t0 = time.perf_counter()
 
@@ -541,6 +533,22 @@ def relax_model(model, options: RelaxYarnOptions, *, progress=None, crossings: b
                     "checks": round(t3 - t2, 3)},
     }
     return relaxed, stats
+
+
+def option_problem(options: RelaxYarnOptions) -> str | None:
+    """What is wrong with the relaxation's own options (flag, range, value), or None."""
+    checks = [("--yarn-iterations", options.yarn_iterations >= 0, "0 or more"),
+              ("--time-budget", options.time_budget >= 0, "0 (none) or more seconds"),
+              ("--tolerance", options.tolerance > 0, "positive"),
+              ("--shrink", 0 <= options.shrink < 0.5, "from 0 to under 0.5"),
+              ("--bending", options.bending >= 0, "0 or more"),
+              ("--contact", options.contact > 0, "positive"),
+              ("--anchor-radius", options.anchor_radius >= 0, "0 or more")]
+    for flag, ok, what in checks:
+        if not ok:
+            value = getattr(options, flag[2:].replace("-", "_"))
+            return f"{flag} must be {what}, got {value:g}"
+    return None
 
 
 def _pairs_closer(curves, closed, distance: float, exclude: float, device: str) -> int:

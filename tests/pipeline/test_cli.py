@@ -694,6 +694,13 @@ def test_relax_reads_yarn_files_and_only_relax_does(capsys, tmp_path, shapes, ob
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
+def test_relax_options_out_of_range_are_refused_before_anything_runs(capsys, tmp_path, shapes, obj_file):
+    model = obj_file(shapes.sphere())
+    result = cli(capsys, "knit", model, "-o", tmp_path / "out", "--shrink", "0.8", "--scale-to", "300")
+    one_error_line(result, r"knitfab: error: --shrink must be from 0 to under 0\.5, got 0\.8")
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_failed_clearance_exits_3_with_the_place(capsys, tmp_path, monkeypatch):
     import knitfab.yarn.simulate as simulate
     from knitfab.yarn import write_bcc
