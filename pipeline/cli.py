@@ -1,9 +1,10 @@
 """The ``knitfab`` command line (../shared/SPEC.md).
 
-Subcommands: ``knit`` (the chain, up to ``--until``), one per existing stage
-(``remesh``), and ``demo`` (``knit`` on the built-in model). Exit codes: 0
-done, 1 error (one line on stderr naming the file and the problem; the
-traceback with ``--debug``), 2 usage.
+Subcommands: ``knit`` (the chain, up to ``--until``), one per stage
+(``remesh`` ... ``print``), ``check`` and ``demo`` (``knit`` on the built-in
+model). Exit codes: 0 done, 1 error (one line on stderr naming the file and
+the problem; the traceback with ``--debug``), 2 usage, 3 the result fails its
+clearance check.
 
 Only light modules are imported here; heavy ones (trimesh for PLY/STL/GLB,
 the remesher's own) load when a run needs them.
@@ -73,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
         for path in summary.outputs:
             print(f"wrote {path}")
         counts = summary.info["counts"]
+        if "print" in counts:
+            print(_print_line(counts["print"]))
         if "relax" in counts:
             c = counts["relax"]
             sep = c["min_separation_over_contact"]
@@ -102,6 +105,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"remesh: {c['faces']} faces ({c['quads']} quads, {c['triangles']} triangles), "
                   f"stitch size {summary.info['parameters']['stitch_size']:.3g} mm, "
                   f"{summary.info['seconds']['total']:.1f} s")
+    printed = summary.info["counts"].get("print")
+    if printed is not None and not printed["pass"]:
+        failures = summary.info["stats"]["print"]["failures"]
+        print(f"knitfab: {summary.output_dir / 'report.json'}: the print fails its clearance check: {failures[0]}"
+              f"{f' (and {len(failures) - 1} more findings)' if len(failures) > 1 else ''}; see report.html",
+              file=sys.stderr)
+        return EXIT_CHECK_FAILED
     relax = summary.info["counts"].get("relax")
     if relax is not None and not relax["clearance_ok"]:
         sep = summary.info["stats"]["relax"]["separation"]
@@ -114,47 +124,94 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_OK
 
 
-def _check_yarn(args, path: Path) -> int:
-    """``knitfab check yarn.bcc``: the clearance between yarn parts against the printer's; 0 pass, 3 fail."""
+def _print_line(c: dict) -> str:
+    def gap(x):
+        return "none within reach" if x is None else f"{x:.3f} mm"
+
+    fusion = ("fusion not checked" if c["fusion_bodies"] is None else
+              f"{'no two yarns fuse' if c['fusion_bodies'] == c['yarns'] else 'YARNS FUSE'} ({c['fusion_bodies']} "
+              f"bodies after the union)")
+    return (f"print: {c['yarns']} yarns, {c['triangles']:,} triangles ({c['sides']}-sided tubes, chord error "
+            f"{c['chord_error_mm']:g} mm), {'every yarn one watertight solid' if c['watertight'] else 'NOT WATERTIGHT'}, "
+            f"{fusion}; smallest gap {gap(c['min_gap_centreline_mm'])} on the centrelines, "
+            f"{gap(c['min_gap_mesh_mm'])} on the mesh (required {c['required_gap_mm']:g} mm): "
+            f"{'PASS' if c['pass'] else 'FAIL'}")
+
+
+def _write_reports(out: Path | None, report: dict, html_text: str | None) -> list:
+    """report.json (and report.html) into ``out`` when given; returns the paths written."""
+    if out is None:
+        return []
+    from pipeline.artifacts import atomic_write, format_json
+
+    if out.exists() and not out.is_dir():
+        raise KnitfabError(f"{out}: the output folder is a file; choose another -o")
+    out.mkdir(parents=True, exist_ok=True)
+    written = [atomic_write(out / "report.json", format_json(report))]
+    if html_text is not None:
+        written.append(atomic_write(out / "report.html", html_text))
+    return written
+
+
+def _check_print(args, path: Path) -> int:
+    """``knitfab check yarn.bcc|print.3mf|print.stl``: the print's clearance report; 0 pass, 3 fail."""
+    out = Path(args.output) if args.output else None
     try:
-        from knitfab.yarn import min_separation, read_bcc
         if not path.is_file():
             raise KnitfabError(f"{path}: no such file")
         printer = get_printer(args.printer, yarn_diameter=args.yarn_diameter, gap=args.gap)
-        curves, closed, _ = read_bcc(path.read_bytes(), source=str(path))
+        if path.suffix.lower() == ".bcc":
+            from knitfab.yarn import read_bcc
+            from printprep.stage import PrintOptions, print_yarns
+
+            curves, closed, _ = read_bcc(path.read_bytes(), source=str(path))
+            options = PrintOptions(printer=printer.name, diameter=printer.yarn_diameter, gap=printer.gap)
+            result = print_yarns(curves, closed, options, version=knitfab.__version__, source=str(path))
+            report, html_text = result.report, result.html
+        else:
+            from printprep.validate import check_solid, read_solid
+
+            report = check_solid(read_solid(path), printer, source=str(path), version=knitfab.__version__)
+            html_text = None
+        written = _write_reports(out, report, html_text)
     except KnitfabError as exc:
         if args.debug:
             traceback.print_exc()
         print(f"knitfab: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-    from knitfab.yarn.simulate import CONTACT_TOLERANCE, EXCLUDE_CONTACT
+    m = report["measured_min_gap_mm"]
 
-    d, gap = printer.yarn_diameter, printer.gap
-    need = d + gap
-    least = (1 - CONTACT_TOLERANCE) * need
-    sep = min_separation(curves, closed, d, exclude=EXCLUDE_CONTACT * need / d, reach=need, threshold=least / d)
-    print(f"{path}: {len(curves)} yarns, {sum(len(c) for c in curves)} control points; yarn diameter {d:g} mm, "
-          f"gap {gap:g} mm ({printer.name}): centrelines must stay {need:g} mm apart (parts less than "
-          f"{EXCLUDE_CONTACT * need:g} mm apart along a yarn are neighbours)")
-    if sep.where is None or sep.distance >= least:
-        closest = "" if sep.where is None else f" (closest {sep.distance:.4g} mm, within {CONTACT_TOLERANCE:.0%})"
-        print(f"  clearance ok: no two non-neighbouring yarn parts closer than {need:g} mm{closest}")
-        return EXIT_OK
-    (ca, pa), (cb, pb) = sep.where
-    where = ", ".join(f"{v:.4g}" for v in pa)
-    print(f"  clearance FAILS: closest non-neighbouring parts {sep.distance:.3g} mm apart (yarns {ca} and {cb}, "
-          f"at ({where})); {100 * sep.fraction_below:.1f}% of the yarn length is closer than {least:.4g} mm")
-    return EXIT_CHECK_FAILED
+    def gap(x):
+        return "none within reach" if x is None else f"{x:.3f} mm"
+
+    kind = "yarn file" if path.suffix.lower() == ".bcc" else "solid"
+    print(f"{path}: {kind}, {report['yarns']} yarns, {report['triangles']:,} triangles; {printer.name}: yarn "
+          f"{printer.yarn_diameter:g} mm, required gap {report['required_gap_mm']:g} mm")
+    if "centreline" in m:
+        print(f"  smallest gap {gap(m['centreline'])} on the centrelines, {gap(m['mesh'])} on the mesh, "
+              f"{gap(m['manifold_between_yarns'])} between yarns (manifold3d)")
+    else:
+        print(f"  smallest gap between yarns {gap(m['mesh'])} on the mesh, {gap(m['manifold_between_yarns'])} "
+              f"(manifold3d); gaps within one yarn need its centreline (check the .bcc file)")
+    for line in report["failures"]:
+        print(f"  FAIL: {line}")
+    if report["pass"]:
+        print(f"  clearance ok: {'every yarn one watertight solid, ' if report['watertight'] else ''}no two yarns fuse, "
+              f"every gap at least {report['required_gap_mm']:g} mm (within "
+              f"{report['tolerance_mm'].get('mesh', 0):.3g} mm on the mesh)")
+    for p in written:
+        print(f"wrote {p}")
+    return EXIT_OK if report["pass"] else EXIT_CHECK_FAILED
 
 
 def _check(args) -> int:
     """``knitfab check FILE``: validate a stitchmesh.json, or a yarn file's clearance; 0 valid, 3 not, 1 unreadable."""
     path = Path(args.input)
-    if path.suffix.lower() == ".bcc":
-        return _check_yarn(args, path)
+    if path.suffix.lower() in (".bcc", ".stl", ".3mf"):
+        return _check_print(args, path)
     if path.suffix.lower() != ".json":
-        print(f"knitfab: error: {path}: knitfab check reads stitchmesh.json and yarn (.bcc) files so far; "
-              f"checking solids (.stl, .3mf) comes with the print stage", file=sys.stderr)
+        print(f"knitfab: error: {path}: knitfab check reads stitchmesh.json, yarn files (.bcc) and solids (.stl, "
+              f".3mf), not {path.suffix or 'files without an extension'}", file=sys.stderr)
         return EXIT_ERROR
     try:
         from knitfab.stitchmesh import stitchmesh_from_json, validate_stitchmesh
@@ -180,7 +237,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="knitfab",
         description="Turn a 3D surface into a knitted yarn model (Stitch Meshing, Wu et al. 2018). "
                     f"Stages so far: {', '.join(STAGE_NAMES)}.",
-        epilog="exit codes: 0 done, 1 error (one line on stderr), 2 usage")
+        epilog="exit codes: 0 done, 1 error (one line on stderr), 2 usage, 3 the result fails its clearance check")
     parser.add_argument("--version", action="version", version=f"knitfab {knitfab.__version__}")
     common = _common_options()
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -206,15 +263,17 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
         sub.set_defaults(until=stage.name, start=stage.name if i else None)
 
-    check = commands.add_parser("check", help="validate a stitchmesh.json, or the clearance of a yarn file",
+    check = commands.add_parser("check", help="validate a stitchmesh.json, or the clearance of yarns or a solid",
                                 description="Check a stitch mesh (stitchmesh.json) against every rule of "
-                                            "SPEC.md and name each face or edge that breaks one; or check "
-                                            "that no two non-neighbouring parts of the yarns of a .bcc file "
-                                            "come closer than the yarn diameter plus the printer's gap. Exit "
-                                            "code 0 when valid, 3 when not. Checking solids comes with the "
-                                            "print stage.")
-    check.add_argument("input", metavar="FILE", help="stitchmesh.json or a yarn file (.bcc)")
-    _printer_flags(check, profile="printer profile for a yarn file", limits="")
+                                            "SPEC.md and name each face or edge that breaks one; or validate "
+                                            "the clearance of a yarn file (.bcc: swept at the yarn diameter, "
+                                            "the same checks as the print stage) or of a solid (.3mf, .stl: "
+                                            "watertight yarns, no fusion, the gap between every two yarns). "
+                                            "Exit code 0 when valid, 3 when not.")
+    check.add_argument("input", metavar="FILE", help="stitchmesh.json, a yarn file (.bcc) or a solid (.3mf, .stl)")
+    check.add_argument("-o", "--output", metavar="DIR",
+                       help="write report.json (and, for a yarn file, report.html) into this folder")
+    _printer_flags(check, profile="printer profile for yarns and solids", limits="")
     check.add_argument("--debug", action="store_true", help="show tracebacks of errors")
 
     demo = commands.add_parser("demo", parents=[common], help="knit the built-in model (Spot the cow)",

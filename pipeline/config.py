@@ -83,12 +83,15 @@ class StitchPlan:
         ``"--stitch-size"``, ``"--stitches"`` or ``"printer <name>"``.
     yarn_diameter, gap : float
         The printer profile's (overrides applied), mm; 0 where unknown.
+    printer : str
+        The printer profile's name.
     """
 
     stitch_size: float
     source: str
     yarn_diameter: float = 0.0
     gap: float = 0.0
+    printer: str = "fdm-pla"
 
 
 def plan_stitches(config: RunConfig, components, *, source: str, extent: float) -> StitchPlan:

@@ -98,7 +98,8 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     else:  # a later stage on its own: the input is the previous stage's mesh, its edges are two stitches
         from knitfab.metrics import edge_length_stats
         plan = StitchPlan(0.5 * edge_length_stats(loaded.mesh)["mean"], "half the input's mean edge length")
-    plan = dataclasses.replace(plan, yarn_diameter=config.printer.yarn_diameter, gap=config.printer.gap)
+    plan = dataclasses.replace(plan, yarn_diameter=config.printer.yarn_diameter, gap=config.printer.gap,
+                               printer=config.printer.name)
     log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
@@ -151,7 +152,7 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
                     progress(fraction, f"{_name}: {message}")
             t = time.perf_counter()
             output = stage.run(StageContext(loaded, options, config.seed, stage_progress, results,
-                                            knitfab.__version__))
+                                            knitfab.__version__, info["stats"], dict(seconds)))
             seconds[stage.name] = time.perf_counter() - t
             results[stage.name] = output.value
             info["counts"][stage.name] = output.counts
@@ -205,9 +206,13 @@ def _check_input_kind(first: str, loaded, source: str) -> None:
     if first == "relax" and loaded.yarn is None:
         raise InvalidInputError(f"{source}: knitfab relax reads a yarn file (yarn_initial.bcc, from knitfab yarn "
                                 f"or knit --until yarn)")
-    if first != "relax" and loaded.yarn is not None:
-        raise InvalidInputError(f"{source}: a yarn file is the relax stage's input (knitfab relax {source}); "
-                                f"knitfab {first if first != STAGE_NAMES[0] else 'knit'} reads a mesh")
+    if first == "print" and loaded.yarn is None:
+        raise InvalidInputError(f"{source}: knitfab print reads a yarn file (yarn.bcc, from knitfab relax or knit "
+                                f"--until relax)")
+    if first not in ("relax", "print") and loaded.yarn is not None:
+        raise InvalidInputError(f"{source}: a yarn file is the input of the relax and print stages (knitfab relax "
+                                f"{source}, knitfab print {source}); knitfab "
+                                f"{first if first != STAGE_NAMES[0] else 'knit'} reads a mesh")
 
 
 def _check_device(stage: str, options) -> None:

@@ -9,7 +9,7 @@ stages listed here can be asked for (``--until``) or get a subcommand.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -20,8 +20,9 @@ from knitfab.remesh.options import RemeshOptions
 from knitfab.stitchmesh.stage import StitchMeshOptions
 from knitfab.yarn.simulate import RelaxYarnOptions
 from knitfab.yarn.stage import YarnOptions
-from pipeline.artifacts import format_obj
+from pipeline.artifacts import format_json, format_obj
 from pipeline.config import StitchPlan
+from printprep.stage import PrintOptions
 
 
 @dataclass
@@ -42,6 +43,10 @@ class StageContext:
         Values of the stages that ran before, by stage name.
     version : str
         knitfab's version, for file headers.
+    stats : dict
+        run.json statistics of the stages before, by stage name.
+    seconds : dict
+        Seconds of the steps before (``load`` and each stage).
     """
 
     loaded: object
@@ -50,6 +55,8 @@ class StageContext:
     progress: Callable[[float, str], None] | None
     results: dict
     version: str
+    stats: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
 
 
 @dataclass
@@ -298,6 +305,37 @@ def _run_relax(context: StageContext) -> StageOutput:
     return StageOutput(relaxed, files, counts, st)
 
 
+def _printer_print(options: PrintOptions, plan: StitchPlan) -> PrintOptions:
+    return replace(options, printer=plan.printer, diameter=plan.yarn_diameter, gap=plan.gap)
+
+
+def _run_print(context: StageContext) -> StageOutput:
+    from printprep.stage import print_yarns
+
+    model = context.results.get("relax")
+    if model is None:   # the stage on its own: the runner has made sure the input is a yarn file
+        model = context.loaded.yarn
+    relaxation = (context.stats.get("yarn") or {}).get("relaxation")
+    edges = None if not relaxation else {k: relaxation[k] for k in ("before", "after") if k in relaxation}
+    result = _guarded("print", context, print_yarns, model.curves, model.closed, context.options,
+                      progress=context.progress, version=context.version, source=str(context.loaded.path),
+                      stitch_edges=edges, stage_seconds=context.seconds)
+    r = result.report
+    m = r["measured_min_gap_mm"]
+    counts = {"yarns": r["yarns"], "triangles": r["triangles"], "pass": r["pass"], "watertight": r["watertight"],
+              "fusion_bodies": r["fusion"]["bodies"], "required_gap_mm": r["required_gap_mm"],
+              "min_gap_centreline_mm": m["centreline"], "min_gap_mesh_mm": m["mesh"],
+              "min_gap_manifold_mm": m["manifold_between_yarns"],
+              "violations_centreline": r["violations"]["centreline"]["count"],
+              "violations_mesh": r["violations"]["mesh"]["count"],
+              "volume_mm3": r["volume_mm3"], "stl_bytes": len(result.stl), "threemf_bytes": len(result.threemf),
+              "sides": r["sweep"]["sides"], "chord_error_mm": r["sweep"]["chord_error_mm"]}
+    files = {"print.stl": result.stl, "print.3mf": result.threemf, "report.json": format_json(r),
+             "report.html": result.html}
+    stats = {"seconds": r["seconds"], "sweep": r["sweep"], "failures": r["failures"], "fusion": r["fusion"]}
+    return StageOutput(result, files, counts, stats)
+
+
 STAGES: tuple[Stage, ...] = (
     Stage(name="remesh",
           summary="field-aligned quad-dominant remesh of the input (remesh.obj)",
@@ -315,6 +353,12 @@ STAGES: tuple[Stage, ...] = (
           summary="yarn-level relaxation to the printer's clearance, keeping the knit (yarn.bcc, yarn.obj)",
           options_type=RelaxYarnOptions, derived=("diameter", "gap"), outputs=("yarn.bcc", "yarn.obj"),
           derive=_printer_yarn, run=_run_relax, shared=("device",)),
+    Stage(name="print",
+          summary="tubes, watertight yarn solids, gap checks, print files and a clearance report (print.stl, "
+                  "print.3mf, report.json, report.html)",
+          options_type=PrintOptions, derived=("printer", "diameter", "gap"),
+          outputs=("print.stl", "print.3mf", "report.json", "report.html"),
+          derive=_printer_print, run=_run_print, shared=("device",)),
 )
 
 STAGE_NAMES: tuple[str, ...] = tuple(s.name for s in STAGES)

@@ -48,9 +48,15 @@ class PrinterProfile:
         Thinnest yarn the process prints reliably, in mm.
     gap : float
         Clear distance in mm between the tube surfaces of any two yarn parts
-        that are not neighbours along the same yarn.
+        that are not neighbours along the same yarn: the relaxation holds the
+        yarns this far apart and the print's gap check requires it.
     min_gap : float
-        Smallest gap the process keeps open (unfused), in mm.
+        Smallest gap the process keeps open (unfused), in mm: ``--gap``
+        cannot go under it.
+    resolution : float
+        Chord error in mm the print files are written at: the tube meshes
+        stay within half of it inside the exact tubes, so gaps measured on
+        them differ from the exact ones by at most this.
     """
 
     name: str
@@ -60,6 +66,7 @@ class PrinterProfile:
     min_yarn_diameter: float
     gap: float
     min_gap: float
+    resolution: float = 0.1
 
     @property
     def default_stitch_size(self) -> float:

@@ -56,23 +56,23 @@ def test_help_lists_exactly_the_existing_commands(capsys):
     result = cli(capsys, "--help")
     assert result.code == 0
     commands = re.findall(r"^    (\w+)(?: |$)", result.out, re.M)
-    assert commands == ["knit", "remesh", "stitchmesh", "yarn", "relax", "check", "demo"]
+    assert commands == ["knit", "remesh", "stitchmesh", "yarn", "relax", "print", "check", "demo"]
     assert list(build_parser()._subparsers._group_actions[0].choices) == commands
-    for absent in ("print", "glove", "batch"):
+    for absent in ("glove", "batch"):
         assert cli(capsys, absent, "x.obj", "-o", "out").code == 2
 
 
-@pytest.mark.parametrize("command", ["knit", "remesh", "stitchmesh", "yarn", "relax", "check", "demo"])
+@pytest.mark.parametrize("command", ["knit", "remesh", "stitchmesh", "yarn", "relax", "print", "check", "demo"])
 def test_every_commands_help_prints(capsys, command):
     result = cli(capsys, command, "--help")
     assert result.code == 0 and "usage: knitfab" in result.out
 
 
 def test_until_accepts_only_existing_stages(capsys, tmp_path):
-    result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "print")
+    result = cli(capsys, "knit", "x.obj", "-o", tmp_path, "--until", "glove")
     assert result.code == 2
-    assert re.search(r"invalid choice: 'print' \(choose from '?remesh'?, '?stitchmesh'?, '?yarn'?, '?relax'?\)",
-                     result.err)
+    assert re.search(r"invalid choice: 'glove' \(choose from '?remesh'?, '?stitchmesh'?, '?yarn'?, '?relax'?, "
+                     r"'?print'?\)", result.err)
 
 
 def test_no_command_is_a_usage_error(capsys):
@@ -592,7 +592,11 @@ def test_check_names_a_broken_rule_with_exit_code_3(capsys, tmp_path, shapes, ob
 
 def test_check_refuses_other_files_with_one_line(capsys, tmp_path):
     one_error_line(cli(capsys, "check", tmp_path / "missing.json"), r"knitfab: error: .*missing\.json: ")
-    one_error_line(cli(capsys, "check", tmp_path / "print.stl"), r"knitfab: error: .*print\.stl: knitfab check reads")
+    one_error_line(cli(capsys, "check", tmp_path / "print.stl"), r"knitfab: error: .*print\.stl: no such file")
+    one_error_line(cli(capsys, "check", tmp_path / "print.gcode"), r"knitfab: error: .*print\.gcode: knitfab check "
+                                                                   r"reads stitchmesh\.json, yarn files")
+    (tmp_path / "bad.3mf").write_bytes(b"PK nonsense")
+    one_error_line(cli(capsys, "check", tmp_path / "bad.3mf"), r"knitfab: error: .*bad\.3mf: not a readable 3MF")
     one_error_line(cli(capsys, "check", tmp_path / "yarn.bcc"), r"knitfab: error: .*yarn\.bcc: no such file")
     (tmp_path / "bad.bcc").write_bytes(b"BCC nonsense")
     one_error_line(cli(capsys, "check", tmp_path / "bad.bcc"), r"knitfab: error: .*bad\.bcc: too short for a BCC file")
@@ -644,19 +648,36 @@ def test_knit_until_yarn_then_the_yarn_stage_alone(capsys, tmp_path, shapes, obj
     assert again["counts"]["yarn"]["curves"] == counts["curves"]
 
 
-def test_knit_until_relax_then_the_relax_stage_alone_then_check(capsys, tmp_path, shapes, obj_file):
+def test_knit_runs_the_whole_chain_then_relax_and_print_alone_then_check(capsys, tmp_path, shapes, obj_file):
     from knitfab.yarn import read_bcc
 
     model = obj_file(shapes.sphere())
     out = tmp_path / "out"
     result = cli(capsys, "knit", model, "-o", out, "--stitches", "400", "--scale-to", "250")
     assert result.code == 0, result.err
+    assert re.search(r"^print: \d+ yarns, [\d,]+ triangles \(10-sided tubes, chord error 0\.1 mm\), every yarn one "
+                     r"watertight solid, no two yarns fuse \(\d+ bodies after the union\); smallest gap .* \(required "
+                     r"0\.4 mm\): PASS$", result.out, re.M), result.out
     assert re.search(r"^relax: \d+ iterations \(\w[\w ]*\), closest non-neighbouring yarn parts (at least|1\.\d+ x) "
                      r"the contact distance 2\.4 mm \(diameter \+ gap\), every loop still caught, no pass-through \(by "
                      r"the step bound\), \d+ of \d+ tight crossings turned over", result.out, re.M), result.out
     info = json.loads((out / "run.json").read_text())
-    assert info["parameters"]["stages"] == ["remesh", "stitchmesh", "yarn", "relax"]
+    assert info["parameters"]["stages"] == ["remesh", "stitchmesh", "yarn", "relax", "print"]
     assert info["parameters"]["relax"]["diameter"] == 2.0 and info["parameters"]["relax"]["gap"] == 0.4
+    assert info["parameters"]["print"]["printer"] == "fdm-pla" and info["parameters"]["print"]["diameter"] == 2.0
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["remesh.obj", "stitchmesh.json", "stitchmesh.obj", "yarn_initial.bcc", "yarn.bcc", "yarn.obj",
+         "print.stl", "print.3mf", "report.json", "report.html", "run.json"])
+    report = json.loads((out / "report.json").read_text())
+    p = info["counts"]["print"]
+    assert report["pass"] and p["pass"] and report["yarns"] == info["counts"]["relax"]["curves"]
+    assert report["fusion"]["bodies"] == report["yarns"] and report["watertight"]
+    assert set(report["stage_seconds"]) >= {"load", "remesh", "stitchmesh", "yarn", "relax"}
+    assert report["stitch_edges"]["after"]["cv"] < report["stitch_edges"]["before"]["cv"]
+    assert (out / "report.html").read_text().count("<img") == 4
+    # the solids the stage wrote pass the solid check; the yarns, checked for a wider gap, do not
+    assert cli(capsys, "check", out / "print.3mf").code == 0
+    assert cli(capsys, "check", out / "print.stl").code == 0
     first, first_closed, _ = read_bcc((out / "yarn_initial.bcc").read_bytes())
     relaxed, closed, _ = read_bcc((out / "yarn.bcc").read_bytes())
     # same curves, same point counts, and the points moved
@@ -680,6 +701,16 @@ def test_knit_until_relax_then_the_relax_stage_alone_then_check(capsys, tmp_path
     assert again["parameters"]["stages"] == ["relax"] and again["counts"]["relax"]["iterations"] <= 300
     assert again["counts"]["relax"]["topology_ok"] is None
 
+    # the print stage on its own, from the relaxed yarns: the same solids, without the stitch mesh's figures
+    printed = tmp_path / "printed"
+    result = cli(capsys, "print", out / "yarn.bcc", "-o", printed, "--chord-error", "0.2")
+    assert result.code == 0, result.err
+    assert sorted(p.name for p in printed.iterdir()) == ["print.3mf", "print.stl", "report.html", "report.json",
+                                                          "run.json"]
+    alone_report = json.loads((printed / "report.json").read_text())
+    assert alone_report["yarns"] == report["yarns"] and alone_report["stitch_edges"] is None
+    assert alone_report["sweep"]["sides"] < report["sweep"]["sides"]          # a coarser chord error, fewer sides
+
 
 def test_relax_reads_yarn_files_and_only_relax_does(capsys, tmp_path, shapes, obj_file):
     from knitfab.yarn import write_bcc
@@ -690,8 +721,10 @@ def test_relax_reads_yarn_files_and_only_relax_does(capsys, tmp_path, shapes, ob
     yarn = tmp_path / "y.bcc"
     yarn.write_bytes(write_bcc([np.c_[np.arange(10.0), np.zeros(10), np.zeros(10)]], [False]))
     one_error_line(cli(capsys, "knit", yarn, "-o", tmp_path / "b", "-q"),
-                   r"knitfab: error: .*y\.bcc: a yarn file is the relax stage's input")
-    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+                   r"knitfab: error: .*y\.bcc: a yarn file is the input of the relax and print stages")
+    one_error_line(cli(capsys, "print", model, "-o", tmp_path / "c", "-q"),
+                   r"knitfab: error: .*: knitfab print reads a yarn file \(yarn\.bcc")
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists() and not (tmp_path / "c").exists()
 
 
 def test_relax_options_out_of_range_are_refused_before_anything_runs(capsys, tmp_path, shapes, obj_file):
@@ -756,7 +789,11 @@ def test_check_a_yarn_files_clearance(capsys, tmp_path):
     near.write_bytes(write_bcc([line, line + [0, 2.0, 0]], [False, False]))
     ok = cli(capsys, "check", far)            # fdm-pla: 2 mm yarn + 0.4 mm gap
     assert ok.code == 0 and "clearance ok" in ok.out
-    bad = cli(capsys, "check", near)
-    assert bad.code == 3 and re.search(r"clearance FAILS: closest non-neighbouring parts 2 mm apart", bad.out)
+    bad = cli(capsys, "check", near, "-o", tmp_path / "report")
+    assert bad.code == 3 and re.search(r"smallest gap 0\.000 mm on the centrelines", bad.out)
+    assert re.search(r"FAIL: 1 place closer than 0\.376 mm on the centrelines .* yarns 1 and 2", bad.out)
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert not report["pass"] and report["violations"]["centreline"]["listed"][0]["yarns"] == [1, 2]
+    assert (tmp_path / "report" / "report.html").read_text().count("<img") >= 3
     # a thinner yarn and gap from the options
     assert cli(capsys, "check", near, "--printer", "sls-pa12", "--yarn-diameter", "1.2", "--gap", "0.6").code == 0

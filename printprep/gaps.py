@@ -1,0 +1,292 @@
+"""Gap checks between yarn parts, two independent ways.
+
+* :func:`centreline_gaps`: on the swept centrelines, the exact distance
+  between every pair of segments that are not neighbours along one yarn,
+  minus the yarn diameter (``wp.HashGrid`` pair search,
+  :mod:`knitfab.kernels.contact`).
+* :func:`mesh_gaps`: on the triangles of the yarn solids, the exact
+  triangle-triangle distance for every pair of triangles from different yarn
+  parts (``wp.Mesh`` BVH, :mod:`knitfab.kernels.meshgap`), and manifold3d's
+  ``min_gap`` between every two yarn solids whose bounding boxes come within
+  reach.
+
+Both decide "neighbours along one yarn" the same way, and the same way as
+the relaxation and ``knitfab check``: closer along the yarn's centreline
+than ``EXCLUDE_CONTACT`` (2) contact distances (diameter + gap). Every place closer than the
+printer's minimum gap is a :class:`Violation`; violating pairs within a
+diameter of each other are one place (listed at the closest of them), so a
+long contact is one violation, not hundreds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from printprep.sweep import Sweep
+
+#: violating pairs within this many diameters of each other (in chains) are the same place
+PLACE_DIAMETERS = 1.0
+#: at most this many places are listed (the count of places is always complete)
+MAX_LISTED = 200
+
+
+@dataclass(frozen=True)
+class Violation:
+    """A place where two yarn parts come closer than the required gap.
+
+    Attributes
+    ----------
+    position : (3,) float
+        Midpoint between the two closest points, mm.
+    yarns : (int, int)
+        The two yarns (0-based; the same one twice for two parts of one yarn).
+    gap : float
+        Measured clear distance, mm (0 where the solids touch or overlap).
+    """
+
+    position: tuple
+    yarns: tuple
+    gap: float
+
+    def as_dict(self) -> dict:
+        return {"position_mm": [round(float(x), 4) for x in self.position],
+                "yarns": [int(self.yarns[0]) + 1, int(self.yarns[1]) + 1], "gap_mm": round(float(self.gap), 4)}
+
+
+@dataclass(frozen=True)
+class GapCheck:
+    """Result of one gap measure.
+
+    Attributes
+    ----------
+    method : str
+        ``"centreline"`` or ``"mesh"``.
+    min_gap : float
+        Smallest clear distance found between non-neighbouring yarn parts,
+        mm; ``inf`` when none comes within ``search``.
+    where : tuple or None
+        Its position (mm).
+    yarns : tuple or None
+        Its two yarns (0-based).
+    required : float
+        The gap the printer needs, mm.
+    search : float
+        Gaps up to this are measured exactly.
+    violations : list of Violation
+        Places closer than ``required`` (the closest first, at most
+        :data:`MAX_LISTED`).
+    n_places : int
+        All such places.
+    gaps : (k,) float
+        For the histogram: each segment's (or triangle's) nearest gap, where
+        within ``search``.
+    per_yarn : (n,) float
+        Each yarn's smallest gap to any other yarn part.
+    extra : dict
+        Method-specific figures.
+    """
+
+    method: str
+    min_gap: float
+    where: tuple | None
+    yarns: tuple | None
+    required: float
+    search: float
+    violations: list
+    n_places: int
+    gaps: np.ndarray
+    per_yarn: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.n_places == 0
+
+
+def places(points: np.ndarray, gaps: np.ndarray, yarn_a: np.ndarray, yarn_b: np.ndarray,
+           radius: float) -> tuple[list, int]:
+    """Merge violating pairs into places: pairs within ``radius`` of each other (in chains) are one
+    place, listed at its closest pair. Returns (the first :data:`MAX_LISTED` places, closest first; the
+    number of places)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(gaps)
+    if n == 0:
+        return [], 0
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else \
+        coo_matrix((n, n))
+    count, label = connected_components(graph, directed=False)
+    order = np.lexsort((gaps, label))                  # by place, closest first within each
+    first = order[np.r_[True, label[order][1:] != label[order][:-1]]]
+    first = first[np.argsort(gaps[first], kind="stable")][:MAX_LISTED]
+    listed = [Violation(tuple(points[i].tolist()), (int(yarn_a[i]), int(yarn_b[i])), float(gaps[i])) for i in first]
+    return listed, int(count)
+
+
+#: control intervals are measured in this many segments, as the relaxation and ``knitfab check`` measure them
+CHECK_SAMPLES = 2
+
+
+def centreline_gaps(curves, closed, diameter: float, required: float, exclude: float, *,
+                    search: float | None = None, device: str = "cpu") -> GapCheck:
+    """Gaps between the tubes measured on the centrelines: segment distance minus the diameter.
+
+    The centrelines are the yarns' Catmull-Rom curves in :data:`CHECK_SAMPLES` segments per control
+    interval, and "along the yarn" is measured on them: the same as the relaxation's own check.
+
+    Parameters
+    ----------
+    curves : list of (k, 3) float
+        Control points of the yarns.
+    closed : (n,) bool
+    diameter : float
+        Yarn diameter, mm.
+    required : float
+        Gaps under this are violations, mm.
+    exclude : float
+        Parts of one yarn closer than this along it are neighbours, mm.
+    search : float, optional
+        Gaps up to this are measured (default: twice ``required``).
+    device : str
+
+    Returns
+    -------
+    GapCheck
+    """
+    from knitfab.kernels.contact import ContactSolver, Segments
+    from knitfab.yarn.check import segment_distances
+    from knitfab.yarn.curves import catmull_rom
+
+    D = diameter
+    search = 2.0 * required if search is None else search
+    lines = [catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=CHECK_SAMPLES)
+             for c, cl in zip(curves, closed)]
+    X, S = Segments.of(lines, closed)
+    i, j, dist = ContactSolver(S, device).close_pairs(X, D + search, exclude)
+    gap = dist.astype(np.float64) - D
+    nearest = np.full(len(S.seg_a), np.inf)
+    np.minimum.at(nearest, i, gap)
+    np.minimum.at(nearest, j, gap)
+    per_yarn = np.full(len(lines), np.inf)
+    np.minimum.at(per_yarn, S.seg_curve, nearest)
+    bad = gap < required
+    _, cp, cq = segment_distances(X[S.seg_a[i[bad]]], X[S.seg_b[i[bad]]], X[S.seg_a[j[bad]]], X[S.seg_b[j[bad]]])
+    listed, n_places = places(0.5 * (cp + cq), gap[bad], S.seg_curve[i[bad]], S.seg_curve[j[bad]], PLACE_DIAMETERS * D)
+    if len(gap):
+        k = int(np.argmin(gap))
+        _, p, q = segment_distances(X[S.seg_a[i[k]]][None], X[S.seg_b[i[k]]][None], X[S.seg_a[j[k]]][None],
+                                    X[S.seg_b[j[k]]][None])
+        where, yarns, low = tuple((0.5 * (p[0] + q[0])).tolist()), (int(S.seg_curve[i[k]]), int(S.seg_curve[j[k]])), \
+            float(gap[k])
+    else:
+        where, yarns, low = None, None, float("inf")
+    return GapCheck("centreline", low, where, yarns, float(required), float(search), listed, n_places,
+                    nearest[np.isfinite(nearest)], per_yarn, {"segments": int(len(S.seg_a)),
+                                                              "pairs": int(len(i))})
+
+
+def sample_arc_lengths(curves, closed, sweep: Sweep) -> tuple[np.ndarray, np.ndarray]:
+    """(s, loop_length): arc length along its yarn at every sweep sample (p,), measured as
+    :func:`centreline_gaps` measures it, and each closed yarn's length (n,), 0 for open ones."""
+    from knitfab.yarn.curves import catmull_rom
+
+    s = np.zeros(len(sweep.points))
+    loop = np.zeros(sweep.n_yarns)
+    for k, (c, cl) in enumerate(zip(curves, closed)):
+        a, b = int(sweep.curve_offsets[k]), int(sweep.curve_offsets[k + 1])
+        line = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=CHECK_SAMPLES)
+        if cl:
+            line = np.vstack([line, line[:1]])
+        step = np.linalg.norm(np.diff(line, axis=0), axis=1)
+        cum = np.r_[0.0, np.cumsum(step)]
+        u = np.arange(len(cum)) / CHECK_SAMPLES
+        s[a:b] = np.interp(sweep.params[a:b], u, cum)
+        if cl:
+            loop[k] = cum[-1]
+    return s, loop
+
+
+def mesh_gaps(solids: list, sweep: Sweep, curves, required: float, exclude: float, *,
+              search: float | None = None, manifolds: list | None = None, device: str = "cpu") -> GapCheck:
+    """Gaps between the yarn solids measured on their triangles.
+
+    Parameters
+    ----------
+    solids : list of YarnSolid
+        With each triangle's centreline sample (``samples``).
+    sweep : Sweep
+    curves : list of (k, 3) float
+        The yarns' control points (to measure along them as :func:`centreline_gaps` does).
+    required : float
+        Gaps under this are violations, mm.
+    exclude : float
+        Parts of one yarn closer than this along it are neighbours, mm.
+    search : float, optional
+        Gaps up to this are measured (default: 1.5 x ``required``).
+    manifolds : list, optional
+        The solids as manifold3d objects: then ``min_gap`` is also measured between every two yarns
+        whose bounding boxes come within ``search`` (``extra["manifold_min_gap"]``).
+    device : str
+
+    Returns
+    -------
+    GapCheck
+    """
+    from knitfab.kernels.meshgap import mesh_gaps as triangle_gaps
+
+    D = sweep.diameter
+    search = 1.5 * required if search is None else search
+    s, loop = sample_arc_lengths(curves, sweep.closed, sweep)
+    offsets = np.concatenate([[0], np.cumsum([len(x.vertices) for x in solids])])
+    V = np.concatenate([x.vertices for x in solids]) if solids else np.zeros((0, 3))
+    F = np.concatenate([x.triangles + offsets[k] for k, x in enumerate(solids)]) if solids else np.zeros((0, 3), int)
+    tri_yarn = np.concatenate([np.full(len(x.triangles), x.yarn) for x in solids]) if solids else np.zeros(0, int)
+    tri_sample = np.concatenate([x.samples for x in solids]) if solids else np.zeros(0, int)
+    tri_s = s[tri_sample]
+    nearest, ta, tb, td = triangle_gaps(V, F, tri_yarn, tri_s, loop, exclude=exclude, search=search,
+                                        report=required, device=device)
+    nearest = nearest.astype(np.float64)
+    per_yarn = np.full(len(solids), np.inf)
+    np.minimum.at(per_yarn, tri_yarn, nearest)
+    centroid = V[F].mean(axis=1) if len(F) else np.zeros((0, 3))
+    mid = 0.5 * (centroid[ta] + centroid[tb]) if len(ta) else np.zeros((0, 3))
+    listed, n_places = places(mid, td.astype(np.float64), tri_yarn[ta], tri_yarn[tb], PLACE_DIAMETERS * D)
+    finite = np.isfinite(nearest)
+    if finite.any():
+        t = int(np.argmin(np.where(finite, nearest, np.inf)))
+        low = float(nearest[t])
+        where = tuple(centroid[t].tolist())
+        yarns = (int(tri_yarn[t]), int(tri_yarn[t]))
+        if len(ta) and float(td.min()) <= low:
+            k = int(np.argmin(td))
+            where, yarns = tuple(mid[k].tolist()), (int(tri_yarn[ta[k]]), int(tri_yarn[tb[k]]))
+    else:
+        low, where, yarns = float("inf"), None, None
+    extra = {"triangles": int(len(F))}
+    if manifolds is not None:
+        extra.update(_manifold_min_gaps(solids, manifolds, search))
+    return GapCheck("mesh", low, where, yarns, float(required), float(search), listed, n_places,
+                    nearest[finite], per_yarn, extra)
+
+
+def _manifold_min_gaps(solids: list, manifolds: list, search: float) -> dict:
+    """manifold3d ``min_gap`` between every two yarn solids whose bounding boxes come within ``search``."""
+    if len(solids) < 2:
+        return {"manifold_pairs": 0, "manifold_min_gap": float("inf"), "manifold_yarns": None}
+    B = np.array([x.bounds for x in solids])
+    lo, hi = B[:, 0] - 0.5 * search, B[:, 1] + 0.5 * search
+    near = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=2)
+    ia, ib = np.triu_indices(len(solids), 1)
+    keep = near[ia, ib]
+    ia, ib = ia[keep], ib[keep]
+    best, pair = float("inf"), None
+    for a, b in zip(ia.tolist(), ib.tolist()):
+        g = float(manifolds[a].min_gap(manifolds[b], search))
+        if g < search and g < best:
+            best, pair = g, (a, b)
+    return {"manifold_pairs": int(len(ia)), "manifold_min_gap": best, "manifold_yarns": pair}

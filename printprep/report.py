@@ -1,0 +1,293 @@
+"""The clearance validation report: report.json (figures) and a self-contained report.html (pictures).
+
+:func:`build_report` gathers what the print stage measured; :func:`report_html`
+draws it with matplotlib (Agg, no display needed): the print with every
+violation marked, the histogram of gaps (both measures), the stitch mesh's
+edge lengths when the run made one, and the seconds per stage. The pictures
+are embedded as PNG data, so the page is one file.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+
+import numpy as np
+
+REPORT_FORMAT = "knitfab-print-report"
+
+
+def _finite(x):
+    """JSON has no infinity: None for a value not measured (nothing within reach)."""
+    if x is None:
+        return None
+    x = float(x)
+    return round(x, 5) if math.isfinite(x) else None
+
+
+def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, tolerance: float, seconds: dict,
+                 stage_seconds: dict | None = None, source: str = "", version: str = "",
+                 stitch_edges: dict | None = None, file_sizes: dict | None = None) -> dict:
+    """The report.json of a print (docs/formats.md)."""
+    n = len(solids)
+    fusion_ok = fused is None or fused == n
+    all_ok = all(s.ok for s in solids)
+    from printprep.solids import self_contact
+
+    failures = []
+    leaky = [s.yarn + 1 for s in solids if not (s.watertight and s.components == 1 and s.volume > 0)]
+    if leaky:
+        failures.append(f"{len(leaky)} yarn solids are not one watertight body (yarns "
+                        f"{', '.join(map(str, leaky[:10]))}{' ...' if len(leaky) > 10 else ''})")
+    touching = {}
+    for s in solids:
+        if s.watertight and s.components == 1 and not s.ok:
+            touching[s.yarn] = self_contact(sweep, s.yarn)
+    if touching:
+        k, where = next(iter(touching.items()))
+        place = "" if where is None else (f"; yarn {k + 1}'s centreline comes {where[1]:.3g} mm from itself at "
+                                          f"({', '.join(f'{x:.4g}' for x in where[0])}) mm")
+        failures.append(f"{len(touching)} yarn{'s' if len(touching) != 1 else ''} touch{'' if len(touching) != 1 else 'es'} themselves (a fold tighter than the yarn, closer along it "
+                        f"than the gap check looks: their solids have a handle too many){place}")
+    if not fusion_ok:
+        failures.append(f"the union of all yarns has {fused} bodies instead of {n}: yarns fuse")
+    for check, what in ((centre, "centrelines"), (mesh, "mesh triangles")):
+        if check.n_places:
+            v = check.violations[0]
+            failures.append(f"{check.n_places} place{'s' if check.n_places != 1 else ''} closer than "
+                            f"{check.required:.3g} mm on the {what} (the printer's minimum gap "
+                            f"{profile.gap:g} mm less the tolerance) "
+                            f"(closest {v.gap:.3f} mm, yarns {v.yarns[0] + 1} and {v.yarns[1] + 1}, at "
+                            f"({', '.join(f'{x:.4g}' for x in v.position)}) mm)")
+    lo = np.min([s.bounds[0] for s in solids], axis=0)
+    hi = np.max([s.bounds[1] for s in solids], axis=0)
+    bins = np.linspace(0.0, max(2.0 * profile.gap, 1e-3), 41)
+    manifold_gap = mesh.extra.get("manifold_min_gap")
+    return {
+        "format": REPORT_FORMAT, "version": 1, "knitfab": version, "source": source,
+        "pass": bool(not failures), "failures": failures,
+        "printer": {"name": profile.name, "process": profile.process.value, "description": profile.description,
+                    "yarn_diameter_mm": profile.yarn_diameter, "gap_mm": profile.gap,
+                    "min_gap_mm": profile.min_gap, "resolution_mm": profile.resolution},
+        "required_gap_mm": profile.gap,
+        "tolerance_mm": {"centreline": round(tolerance, 5), "mesh": round(tolerance + chord, 5)},
+        "measured_min_gap_mm": {"centreline": _finite(centre.min_gap), "mesh": _finite(mesh.min_gap),
+                                "manifold_between_yarns": _finite(manifold_gap),
+                                "searched_up_to": {"centreline": centre.search, "mesh": mesh.search}},
+        "closest": {"centreline": {"position_mm": centre.where, "yarns": _yarns(centre.yarns)},
+                    "mesh": {"position_mm": mesh.where, "yarns": _yarns(mesh.yarns)}},
+        "measures_agree_within_mm": chord,
+        "measures_differ_mm": (None if not (math.isfinite(centre.min_gap) and math.isfinite(mesh.min_gap))
+                               else round(abs(mesh.min_gap - centre.min_gap), 5)),
+        "sweep": {"sides": sweep.sides, "chord_error_mm": chord, "samples_per_interval_max": sweep.samples,
+                  "centreline_samples": int(len(sweep.points)), "pieces": int(sweep.n_pieces),
+                  "straight_segments": int(np.sum(sweep.piece_kind == 1))},
+        "yarns": n,
+        "watertight": all(s.watertight for s in solids),
+        "yarns_clean": all_ok,
+        "fusion": {"checked": fused is not None, "bodies": fused, "yarns": n, "ok": fusion_ok},
+        "violations": {c.method: {"count": c.n_places, "listed": [v.as_dict() for v in c.violations]}
+                       for c in (centre, mesh)},
+        "triangles": int(sum(len(s.triangles) for s in solids)),
+        "volume_mm3": round(float(sum(s.volume for s in solids)), 3),
+        "bounding_box_mm": {"min": lo.round(4).tolist(), "max": hi.round(4).tolist(),
+                            "size": (hi - lo).round(4).tolist()},
+        "per_yarn": [{"yarn": s.yarn + 1, "closed": s.closed, "triangles": int(len(s.triangles)),
+                      "volume_mm3": round(s.volume, 3), "genus": s.genus, "bodies": s.components,
+                      "watertight": s.watertight, "ok": s.ok,
+                      "touches_itself_at_mm": (None if s.yarn not in touching or touching[s.yarn] is None
+                                               else [round(x, 4) for x in touching[s.yarn][0]]),
+                      "min_gap_mm": {"centreline": _finite(centre.per_yarn[k]), "mesh": _finite(mesh.per_yarn[k])}}
+                     for k, s in enumerate(solids)],
+        "gap_histogram": {"bin_edges_mm": bins.round(5).tolist(),
+                          "centreline_segments": np.histogram(centre.gaps, bins)[0].tolist(),
+                          "mesh_triangles": np.histogram(mesh.gaps, bins)[0].tolist()},
+        "stitch_edges": stitch_edges,
+        "files": file_sizes or {},
+        "seconds": {k: round(v, 3) for k, v in seconds.items()},
+        "stage_seconds": {k: round(v, 3) for k, v in (stage_seconds or {}).items()},
+    }
+
+
+def _yarns(pair):
+    return None if pair is None else [int(pair[0]) + 1, int(pair[1]) + 1]
+
+
+def _png(fig) -> str:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return base64.b64encode(buffer.getvalue()).decode("ascii")
+
+
+def render_print(sweep, violations: list, *, size=(8.0, 6.0), elevation: float = 20.0, azimuth: float = -60.0):
+    """A picture of the yarns (centrelines drawn at the yarn's width, far ones first, shaded by depth)
+    with the violations ringed in red. Returns a matplotlib figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    P = sweep.points
+    el, az = math.radians(elevation), math.radians(azimuth)
+    right = np.array([-math.sin(az), math.cos(az), 0.0])
+    view = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])   # towards the eye
+    up = np.cross(view, right)
+    centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
+    Q = P - centre
+    x, y, z = Q @ right, Q @ up, Q @ view
+    seg_a, seg_b, seg_yarn = [], [], []
+    for k in range(sweep.n_yarns):
+        a, b = int(sweep.curve_offsets[k]), int(sweep.curve_offsets[k + 1])
+        idx = np.arange(a, b)
+        nxt = np.r_[idx[1:], idx[:1]] if sweep.closed[k] else idx[1:]
+        seg_a.append(idx[:len(nxt)])
+        seg_b.append(nxt)
+        seg_yarn.append(np.full(len(nxt), k))
+    A, B, Y = np.concatenate(seg_a), np.concatenate(seg_b), np.concatenate(seg_yarn)
+    depth = 0.5 * (z[A] + z[B])
+    order = np.argsort(depth)
+    fig, ax = plt.subplots(figsize=size)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    span = max(np.ptp(x), np.ptp(y), 1e-9)
+    ax.set_xlim(x.min() - 0.05 * span, x.max() + 0.05 * span)
+    ax.set_ylim(y.min() - 0.05 * span, y.max() + 0.05 * span)
+    fig.tight_layout()
+    # the yarn's width in points: data units to inches on the axes, 72 points per inch
+    bbox = ax.get_window_extent().transformed(fig.dpi_scale_trans.inverted())
+    per_mm = min(bbox.width / (1.1 * np.ptp(x) + 1e-9), bbox.height / (1.1 * np.ptp(y) + 1e-9)) * 72.0
+    width = max(0.3, sweep.diameter * per_mm)
+    palette = plt.get_cmap("tab20")(np.arange(20) % 20)[:, :3]
+    shade = 0.45 + 0.55 * (depth - depth.min()) / max(np.ptp(depth), 1e-9)
+    colours = palette[Y % 20] * shade[:, None]
+    lines = np.stack([np.stack([x[A], y[A]], -1), np.stack([x[B], y[B]], -1)], 1)
+    ax.add_collection(LineCollection(lines[order], colors=colours[order], linewidths=width, capstyle="round"))
+    if violations:
+        V = np.array([v.position for v in violations]) - centre
+        ax.scatter(V @ right, V @ up, s=220, facecolors="none", edgecolors="red", linewidths=2.0, zorder=3)
+    return fig
+
+
+def _histogram_figure(report: dict):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h = report["gap_histogram"]
+    edges = np.array(h["bin_edges_mm"])
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    w = np.diff(edges)
+    ax.bar(centres - w / 4, h["centreline_segments"], width=w / 2, label="centreline (per segment)")
+    ax.bar(centres + w / 4, h["mesh_triangles"], width=w / 2, label="mesh (per triangle)")
+    ax.axvline(report["required_gap_mm"], color="red", linestyle="--", label="printer's minimum gap")
+    ax.set_xlabel("gap to the nearest other yarn part (mm)")
+    ax.set_ylabel("count")
+    if max(h["centreline_segments"] + h["mesh_triangles"], default=0) > 0:
+        ax.set_yscale("log")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _edges_figure(stitch_edges: dict):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 3.0))
+    for key, label in (("before", "stitch mesh as built"), ("after", "after mesh-based relaxation")):
+        part = stitch_edges.get(key)
+        if not part or "histogram" not in part:
+            continue
+        edges = np.array(part["histogram"]["bin_edges_over_mean"]) * part["mean"]
+        ax.stairs(part["histogram"]["counts"], edges, label=f"{label} (CV {part['cv']:.3f})")
+    ax.set_xlabel("stitch edge length (mm)")
+    ax.set_ylabel("edges")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def _seconds_figure(report: dict):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    items = [(k, v) for k, v in report["stage_seconds"].items() if k not in ("total", "print")]
+    items += [(f"print: {k}", v) for k, v in report["seconds"].items()]
+    fig, ax = plt.subplots(figsize=(7, 0.35 * len(items) + 1.0))
+    ax.barh([k for k, _ in items][::-1], [v for _, v in items][::-1], color="#4c72b0")
+    ax.set_xlabel("seconds")
+    fig.tight_layout()
+    return fig
+
+
+def report_html(report: dict, sweep, solids, centre, mesh) -> str:
+    """report.html: the figures of ``report`` and its pictures, in one self-contained page."""
+    e = html.escape
+    listed = centre.violations or mesh.violations
+    pictures = [("The print", "violations ringed in red" if listed else "no violations",
+                 _png(render_print(sweep, listed))),
+                ("Gaps", "nearest other yarn part of every centreline segment and mesh triangle, up to the "
+                         "measured range", _png(_histogram_figure(report)))]
+    if report.get("stitch_edges"):
+        pictures.append(("Stitch edge lengths", "", _png(_edges_figure(report["stitch_edges"]))))
+    pictures.append(("Seconds per stage", "", _png(_seconds_figure(report))))
+    verdict = "PASS" if report["pass"] else "FAIL"
+    colour = "#1a7f37" if report["pass"] else "#cf222e"
+    p = report["printer"]
+    m = report["measured_min_gap_mm"]
+
+    def mm(x):
+        return "not within reach" if x is None else f"{x:.3f} mm"
+
+    rows = [("Printer", f"{p['name']}: {p['description']}"),
+            ("Yarn diameter", f"{p['yarn_diameter_mm']:g} mm"),
+            ("Required gap", f"{report['required_gap_mm']:g} mm (the printer's minimum; tolerance "
+                             f"{report['tolerance_mm']['centreline']:.3g} mm on the centrelines, "
+                             f"{report['tolerance_mm']['mesh']:.3g} mm on the mesh)"),
+            ("Smallest gap, centrelines", mm(m["centreline"])),
+            ("Smallest gap, mesh triangles", mm(m["mesh"])),
+            ("Smallest gap between yarns, manifold3d", mm(m["manifold_between_yarns"])),
+            ("Yarns", f"{report['yarns']} ({'all' if report['watertight'] else 'NOT all'} watertight, one body each)"),
+            ("Fusion check", "not run" if not report["fusion"]["checked"] else
+             f"union of all yarns: {report['fusion']['bodies']} bodies for {report['yarns']} yarns"),
+            ("Triangles", f"{report['triangles']:,}"),
+            ("Volume", f"{report['volume_mm3']:,.1f} mm³"),
+            ("Bounding box", " x ".join(f"{v:.1f}" for v in report["bounding_box_mm"]["size"]) + " mm"),
+            ("Cross-section", f"{report['sweep']['sides']} sides, chord error {report['sweep']['chord_error_mm']:g} mm")]
+    table = "".join(f"<tr><th>{e(k)}</th><td>{e(str(v))}</td></tr>" for k, v in rows)
+    vrows = []
+    for method, part in report["violations"].items():
+        for v in part["listed"][:50]:
+            vrows.append(f"<tr><td>{e(method)}</td><td>{v['yarns'][0]} / {v['yarns'][1]}</td>"
+                         f"<td>{v['gap_mm']:.3f}</td><td>{', '.join(f'{x:.2f}' for x in v['position_mm'])}</td></tr>")
+    violations = ("<p>None: every gap holds the printer's minimum.</p>" if not vrows else
+                  "<table><tr><th>measure</th><th>yarns</th><th>gap (mm)</th><th>position (mm)</th></tr>"
+                  + "".join(vrows) + "</table>")
+    failures = "".join(f"<li>{e(f)}</li>" for f in report["failures"])
+    figs = "".join(f"<h2>{e(t)}</h2><p>{e(c)}</p><img alt='{e(t)}' src='data:image/png;base64,{d}'>"
+                   for t, c, d in pictures)
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>knitfab clearance report</title>
+<style>body{{font-family:sans-serif;max-width:60em;margin:2em auto;padding:0 1em}}
+table{{border-collapse:collapse}}th,td{{text-align:left;padding:.2em .8em;border-bottom:1px solid #ddd}}
+img{{max-width:100%}}.verdict{{color:{colour};font-size:1.6em;font-weight:bold}}</style></head><body>
+<h1>Clearance validation</h1>
+<p class="verdict">{verdict}</p><ul>{failures}</ul>
+<p>{e(report['source'])}, knitfab {e(report['knitfab'])}</p>
+<table>{table}</table>
+<h2>Violations</h2>{violations}
+{figs}
+</body></html>
+"""

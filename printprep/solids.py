@@ -1,0 +1,221 @@
+"""Yarn solids with manifold3d: the union of each yarn's swept pieces.
+
+Each piece of :class:`printprep.sweep.Sweep` is a closed mesh that does not
+overlap itself, so manifold3d can take it as it is; a whole yarn is the
+batch union of its pieces. manifold3d does not reject every bad mesh (NOTES:
+an inside-out or self-intersecting mesh gets status ``NoError``), so
+:func:`build_solids` checks, besides ``status()`` after every operation,
+that every piece has a positive volume and that every yarn comes out as one
+body of the genus its curve has (1 for a closed yarn, 0 for an open one).
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from knitfab.errors import StageError
+from printprep.sweep import Sweep
+
+
+@dataclass(frozen=True)
+class YarnSolid:
+    """One yarn's solid.
+
+    Attributes
+    ----------
+    yarn : int
+    vertices : (v, 3) float64
+        mm.
+    triangles : (t, 3) int64
+        Counter-clockwise from outside.
+    samples : (t,) int64
+        The centreline sample (index into ``Sweep.points``) each triangle was swept from.
+    volume : float
+        mm^3.
+    genus : int
+    components : int
+        Bodies in the solid (1 for a good yarn).
+    watertight : bool
+        Every edge shared by exactly two triangles, consistently oriented.
+    closed : bool
+        The yarn's curve is closed.
+    """
+
+    yarn: int
+    vertices: np.ndarray
+    triangles: np.ndarray
+    samples: np.ndarray
+    volume: float
+    genus: int
+    components: int
+    watertight: bool
+    closed: bool
+
+    @property
+    def ok(self) -> bool:
+        """Watertight, one body, the genus of its curve, a positive volume."""
+        return (self.watertight and self.components == 1 and self.volume > 0
+                and self.genus == (1 if self.closed else 0))
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, 3) lower and upper corner."""
+        return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
+
+
+def _check(manifold, what: str):
+    import manifold3d
+
+    status = manifold.status()
+    if status != manifold3d.Error.NoError:
+        raise StageError("print", f"manifold3d refused {what}: {status.name}")
+    return manifold
+
+
+def to_manifold(vertices: np.ndarray, triangles: np.ndarray, what: str, face_id: np.ndarray | None = None):
+    """A ``manifold3d.Manifold`` of a closed triangle mesh, its status checked; ``face_id`` (t,) is
+    carried by every triangle through later booleans."""
+    import manifold3d
+
+    extra = {} if face_id is None else {"face_id": np.ascontiguousarray(face_id, dtype=np.uint32)}
+    mesh = manifold3d.Mesh(vert_properties=np.ascontiguousarray(vertices, dtype=np.float32),
+                           tri_verts=np.ascontiguousarray(triangles, dtype=np.uint32), **extra)
+    return _check(manifold3d.Manifold(mesh), what)
+
+
+def mesh_of(manifold) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices (v, 3) float64, triangles (t, 3) int64, face_id (t,) int64) of a manifold."""
+    mesh = manifold.to_mesh()
+    return (np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3], np.asarray(mesh.tri_verts, dtype=np.int64),
+            np.asarray(mesh.face_id, dtype=np.int64))
+
+
+def watertight(triangles: np.ndarray) -> bool:
+    """Every directed edge appears once and its reverse once: closed and consistently oriented."""
+    if len(triangles) == 0:
+        return False
+    t = np.asarray(triangles, dtype=np.int64)
+    e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+    n = int(t.max()) + 1
+    key = np.sort(e[:, 0] * n + e[:, 1])
+    rev = np.sort(e[:, 1] * n + e[:, 0])
+    return bool(np.all(key[1:] != key[:-1]) and np.array_equal(key, rev))
+
+
+def piece_manifolds(sweep: Sweep, yarn: int) -> list:
+    """The checked manifolds of yarn ``yarn``'s pieces, in order along it."""
+    out = []
+    for q in np.flatnonzero(sweep.piece_yarn == yarn):
+        v, t, samples = sweep.piece_mesh(int(q))
+        m = to_manifold(v, t, f"yarn {yarn + 1}, piece {int(q) + 1}", face_id=samples)
+        if not m.volume() > 0:
+            raise StageError("print", f"yarn {yarn + 1}, piece {int(q) + 1}: the swept mesh is inside out "
+                                      f"(volume {m.volume():.3g} mm^3); this is a bug, please report it")
+        out.append(m)
+    return out
+
+
+def yarn_solid(sweep: Sweep, yarn: int) -> tuple[YarnSolid, object]:
+    """(YarnSolid, manifold) of one yarn: the batch union of its pieces."""
+    import manifold3d
+
+    pieces = piece_manifolds(sweep, yarn)
+    if not pieces:
+        raise StageError("print", f"yarn {yarn + 1} has no samples to sweep")
+    solid = _check(manifold3d.Manifold.batch_boolean(pieces, manifold3d.OpType.Add),
+                   f"the union of yarn {yarn + 1}'s {len(pieces)} pieces")
+    v, t, samples = mesh_of(solid)
+    parts = bodies(t, len(v))
+    return YarnSolid(yarn, v, t, samples, float(solid.volume()), int(solid.genus()), parts, watertight(t),
+                     bool(sweep.closed[yarn])), solid
+
+
+def build_solids(sweep: Sweep, *, progress=None, threads: int = 2) -> tuple[list[YarnSolid], list]:
+    """The solid of every yarn.
+
+    Parameters
+    ----------
+    sweep : Sweep
+    progress : callable, optional
+        ``progress(fraction, message)``.
+    threads : int
+        Yarns built at once (manifold3d releases the GIL).
+
+    Returns
+    -------
+    solids : list of YarnSolid
+    manifolds : list of manifold3d.Manifold
+        The same solids, for the checks.
+
+    Raises
+    ------
+    StageError
+        manifold3d refused a mesh or a union, or a piece came out inside out.
+    """
+    n = sweep.n_yarns
+    results = [None] * n
+    done = 0
+    with ThreadPoolExecutor(max_workers=max(1, threads)) as pool:
+        futures = {pool.submit(yarn_solid, sweep, k): k for k in range(n)}
+        for future in futures:
+            k = futures[future]
+            results[k] = future.result()
+            done += 1
+            if progress is not None:
+                progress(done / max(n, 1), f"yarn {done} of {n}")
+    return [r[0] for r in results], [r[1] for r in results]
+
+
+def bodies(triangles: np.ndarray, n_vertices: int | None = None) -> int:
+    """Connected bodies of a triangle mesh (triangles sharing a vertex are one body)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    t = np.asarray(triangles, dtype=np.int64)
+    if len(t) == 0:
+        return 0
+    n = int(t.max()) + 1 if n_vertices is None else n_vertices
+    rows = np.concatenate([t[:, 0], t[:, 1]])
+    cols = np.concatenate([t[:, 1], t[:, 2]])
+    graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
+    count, label = connected_components(graph, directed=False)
+    return int(len(np.unique(label[np.unique(t)])))
+
+
+def self_contact(sweep: Sweep, yarn: int) -> tuple | None:
+    """Where yarn ``yarn``'s tube touches itself (two samples closer than the diameter though more than
+    half a turn of the radius apart along it): the midpoint (3,) and the distance, or None."""
+    from scipy.spatial import cKDTree
+
+    P = sweep.centreline(yarn)
+    if len(P) < 3:
+        return None
+    step = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(step)]
+    pairs = cKDTree(P).query_pairs(sweep.diameter, output_type="ndarray")
+    if len(pairs) == 0:
+        return None
+    along = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]])
+    if sweep.closed[yarn]:
+        along = np.minimum(along, s[-1] + np.linalg.norm(P[0] - P[-1]) - along)
+    pairs = pairs[along > 0.5 * np.pi * sweep.diameter]
+    if len(pairs) == 0:
+        return None
+    d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
+    k = int(np.argmin(d))
+    return tuple((0.5 * (P[pairs[k, 0]] + P[pairs[k, 1]])).tolist()), float(d[k])
+
+
+def fused_components(manifolds: list) -> int:
+    """Bodies in the union of all yarn solids: as many as there are yarns when none fuses with another."""
+    import manifold3d
+
+    if not manifolds:
+        return 0
+    union = _check(manifold3d.Manifold.batch_boolean(list(manifolds), manifold3d.OpType.Add),
+                   "the union of all yarns")
+    _, triangles, _ = mesh_of(union)
+    return bodies(triangles)

@@ -1,0 +1,443 @@
+"""Tube sweeping: a circular cross-section of the yarn diameter along every yarn.
+
+:func:`sweep` samples each yarn's centreline (the uniform Catmull-Rom curve
+through its control points) finely enough for the printer's resolution,
+carries a rotation-minimising frame along it (closed yarns close without a
+twist seam, :mod:`knitfab.kernels.frames`) and cuts it into *pieces* that
+cannot overlap themselves, so that each piece's swept mesh is a valid solid
+and the union of the pieces is the yarn's solid (:mod:`printprep.solids`).
+
+The resolution is a chord error bound ``e`` (mm): the gap between two tube
+meshes may differ from the gap between the exact tubes by at most ``e``. The
+cross-section is a regular polygon inscribed in the yarn's circle, with the
+fewest sides that keep it within ``e / 2`` of the circle; the centreline is
+sampled so that its chords stay within ``e / 2`` of the curve. The printed
+surface is thus never outside the exact tube, and gaps on the mesh are never
+smaller than on the centrelines.
+
+Two parts of a piece must never come closer than the tube's diameter (plus a
+margin) unless they are neighbours along the curve (closer than half a turn
+of the tube's own radius), and no ring may fold into the next on the inside
+of a bend; a piece ends before either would happen.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+#: pieces are cut so that parts of one piece that are not neighbours along it keep
+#: (1 + SELF_MARGIN) x diameter apart
+SELF_MARGIN = 0.05
+MIN_SIDES, MAX_SIDES = 6, 64
+#: kinds of piece: a tube swept along samples a..b; one straight segment a..a+1 (ends perpendicular to
+#: it); the convex hull of the rings that meet at sample a
+TUBE, SEGMENT, JOINT = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class SweepOptions:
+    """How the tubes are swept.
+
+    Attributes
+    ----------
+    diameter : float
+        Tube diameter in mm (the printer's yarn diameter).
+    chord_error : float
+        The printer's resolution in mm: the swept mesh stays within half of
+        it inside the exact tube.
+    device : str
+        warp device for the frames.
+    """
+
+    diameter: float
+    chord_error: float
+    device: str = "cpu"
+
+
+def sides_for(diameter: float, chord_error: float) -> int:
+    """Fewest sides of a regular polygon inscribed in a circle of ``diameter`` whose edges stay within
+    ``chord_error / 2`` of the circle (at least 6, at most 64)."""
+    r = 0.5 * diameter
+    sagitta = min(0.5 * chord_error, r)
+    n = math.ceil(math.pi / math.acos(1.0 - sagitta / r)) if sagitta < r else MIN_SIDES
+    return int(min(max(n, MIN_SIDES), MAX_SIDES))
+
+
+def interval_samples(points: np.ndarray, closed: bool, chord_error: float) -> np.ndarray:
+    """Samples per control interval of a uniform Catmull-Rom curve so that its chords stay within
+    ``chord_error / 2`` of the curve: a chord of length h whose curve turns by angle a deviates about
+    h a / 8 from it, and k samples divide that by k squared.
+
+    Returns
+    -------
+    (k,) int64 for a closed curve of k control points, (k - 1,) for an open one; 1 to 8 each.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    n_int = len(P) if closed else len(P) - 1
+    if len(P) < 3:
+        return np.ones(max(n_int, 0), dtype=np.int64)
+    Q = np.vstack([P[-1:], P, P[:2]]) if closed else np.vstack([P[:1], P, P[-1:]])
+    u, w = Q[1:-1] - Q[:-2], Q[2:] - Q[1:-1]          # into and out of each control point
+    nu, nw = np.linalg.norm(u, axis=1), np.linalg.norm(w, axis=1)
+    turn = np.arccos(np.clip(np.einsum("ij,ij->i", u, w) / np.maximum(nu * nw, 1e-300), -1.0, 1.0))
+    turn[(nu == 0) | (nw == 0)] = 0.0
+    # interval i runs from control point i to i + 1: its turning is about the mean of its two ends'
+    ends = turn[:len(P)] if closed else turn[:len(P)]
+    across = 0.5 * (ends + np.roll(ends, -1))[:n_int]
+    h = np.linalg.norm((np.roll(P, -1, axis=0) - P)[:n_int], axis=1)
+    deviation = h * across / 8.0
+    k = np.ceil(np.sqrt(deviation / max(0.5 * chord_error, 1e-12)))
+    return np.clip(k, 1, 8).astype(np.int64)
+
+
+def centreline(points: np.ndarray, closed: bool, chord_error: float) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of the uniform Catmull-Rom curve through ``points`` (k, 3), as many per interval as
+    :func:`interval_samples` says: (m, 3), a closed curve's first sample not repeated at its end, an
+    open curve's last control point its last sample; and each sample's curve parameter (m,) (control
+    point i at i)."""
+    P = np.asarray(points, dtype=np.float64)
+    if len(P) < 2:
+        return P.copy(), np.arange(len(P), dtype=np.float64)
+    k = interval_samples(P, closed, chord_error)
+    n_int = len(k)
+    Q = np.vstack([P[-1:], P, P[:2]]) if closed else np.vstack([2 * P[:1] - P[1:2], P, 2 * P[-1:] - P[-2:-1]])
+    p0, p1, p2, p3 = Q[:n_int], Q[1:n_int + 1], Q[2:n_int + 2], Q[3:n_int + 3]
+    owner = np.repeat(np.arange(n_int), k)
+    first = np.concatenate([[0], np.cumsum(k)[:-1]])
+    t = ((np.arange(len(owner)) - first[owner]) / k[owner])[:, None]
+    m1, m2 = 0.5 * (p2 - p0)[owner], 0.5 * (p3 - p1)[owner]
+    out = ((2 * t**3 - 3 * t**2 + 1) * p1[owner] + (t**3 - 2 * t**2 + t) * m1
+           + (-2 * t**3 + 3 * t**2) * p2[owner] + (t**3 - t**2) * m2)
+    param = owner + t[:, 0]
+    if closed:
+        return out, param
+    return np.vstack([out, P[-1:]]), np.r_[param, float(len(P) - 1)]
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """Swept centrelines, their frames and their pieces.
+
+    Attributes
+    ----------
+    points : (p, 3) float64
+        Centreline samples of all yarns, one yarn after another (a closed
+        yarn's first sample is not repeated at its end).
+    params : (p,) float64
+        Each sample's parameter on its yarn's curve (control point i at i).
+    tangents, normals : (p, 3) float64
+        Unit tangent and rotation-minimising normal per sample.
+    curve_offsets : (n + 1,) int64
+        Yarn k's samples are ``points[curve_offsets[k]:curve_offsets[k + 1]]``.
+    closed : (n,) bool
+    piece_yarn : (q,) int32
+        The yarn of each piece.
+    piece_range : (q, 2) int64
+        First and last sample of each piece along its yarn, as indices into
+        the yarn's samples; for closed yarns the last may reach ``len``
+        (the first sample again). A piece covering a whole closed yarn is
+        ``(0, len)`` and is swept as a ring without caps.
+    piece_kind : (q,) int8
+        :data:`TUBE`, :data:`SEGMENT` or :data:`JOINT` (then both ends of
+        the range are the joint's sample).
+    sides : int
+        Sides of the cross-section.
+    diameter : float
+    chord_error : float
+    samples : int
+        Most samples in one control interval of the Catmull-Rom curves
+        (:func:`interval_samples`).
+    """
+
+    points: np.ndarray
+    params: np.ndarray
+    tangents: np.ndarray
+    normals: np.ndarray
+    curve_offsets: np.ndarray
+    closed: np.ndarray
+    piece_yarn: np.ndarray
+    piece_range: np.ndarray
+    piece_kind: np.ndarray
+    sides: int
+    diameter: float
+    chord_error: float
+    samples: int
+
+    @property
+    def n_yarns(self) -> int:
+        return len(self.curve_offsets) - 1
+
+    @property
+    def n_pieces(self) -> int:
+        return len(self.piece_yarn)
+
+    def centreline(self, k: int) -> np.ndarray:
+        """(m, 3) samples of yarn k."""
+        return self.points[self.curve_offsets[k]:self.curve_offsets[k + 1]]
+
+    def piece_mesh(self, q: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(vertices (v, 3) float64, triangles (t, 3) int64, samples (t,) int64) of piece q: a closed,
+        outward-facing triangle mesh (a capped tube, a ring for a whole closed yarn, or a joint's
+        convex hull), and for each triangle the sample (index into ``points``) it starts at."""
+        k = int(self.piece_yarn[q])
+        a, b = (int(x) for x in self.piece_range[q])
+        kind = int(self.piece_kind[q])
+        o = int(self.curve_offsets[k])
+        m = int(self.curve_offsets[k + 1]) - o
+        r = 0.5 * self.diameter
+        if kind == TUBE:
+            ring_whole = bool(self.closed[k]) and a == 0 and b == m
+            idx = o + (np.arange(a, b if ring_whole else b + 1) % m)
+            v, t, ring = tube_mesh(self.points[idx], self.tangents[idx], self.normals[idx], r, self.sides,
+                                   ring=ring_whole)
+            return v, t, idx[ring]
+        if kind == SEGMENT:
+            idx = o + np.array([a, a + 1]) % m
+            P = self.points[idx]
+            T, N = self._segment_frame(idx[0], idx[1])
+            v, t, ring = tube_mesh(P, np.stack([T, T]), np.stack([N, N]), r, self.sides)
+            return v, t, idx[ring]
+        j = o + a % m
+        v, t = convex_hull_mesh(np.concatenate([ring_points(self.points[j], T, N, r, self.sides)
+                                                for T, N in self.joint_frames(q)]))
+        return v, t, np.full(len(t), j, dtype=np.int64)
+
+    def joint_frames(self, q: int) -> list:
+        """(tangent, normal) of each ring that can meet at joint q: the sample's own, and those of the
+        straight segments before and after it."""
+        k = int(self.piece_yarn[q])
+        a = int(self.piece_range[q, 0])
+        o = int(self.curve_offsets[k])
+        m = int(self.curve_offsets[k + 1]) - o
+        j = o + a % m
+        frames = [(self.tangents[j], self.normals[j])]
+        for i0, i1 in ((a - 1, a), (a, a + 1)):
+            if bool(self.closed[k]) or (0 <= i0 and i1 < m):
+                frames.append(self._segment_frame(o + i0 % m, o + i1 % m))
+        return frames
+
+    def _segment_frame(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """Unit direction of the segment from sample i to sample j, and sample i's normal made
+        perpendicular to it."""
+        T = self.points[j] - self.points[i]
+        T = T / max(np.linalg.norm(T), 1e-300)
+        N = self.normals[i] - np.dot(self.normals[i], T) * T
+        n = np.linalg.norm(N)
+        if n < 1e-9:
+            N = np.cross(T, self.tangents[i])
+            n = np.linalg.norm(N)
+        return T, N / max(n, 1e-300)
+
+
+def convex_hull_mesh(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, triangles) of the convex hull of ``points`` (m, 3), counter-clockwise from outside."""
+    from scipy.spatial import ConvexHull
+
+    hull = ConvexHull(points, qhull_options="Qt QJ")
+    tri = hull.simplices.astype(np.int64)
+    P = hull.points
+    n = np.cross(P[tri[:, 1]] - P[tri[:, 0]], P[tri[:, 2]] - P[tri[:, 0]])
+    flip = np.einsum("ij,ij->i", n, hull.equations[:, :3]) < 0
+    tri[flip] = tri[flip][:, ::-1]
+    used = np.unique(tri)
+    remap = np.full(len(P), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return P[used].astype(np.float64), remap[tri]
+
+
+def ring_points(centre: np.ndarray, tangent: np.ndarray, normal: np.ndarray, radius: float,
+                sides: int) -> np.ndarray:
+    """(sides, 3) corners of the cross-section at ``centre`` in the frame (tangent, normal)."""
+    theta = 2.0 * np.pi * np.arange(sides) / sides
+    binormal = np.cross(tangent, normal)
+    return centre + radius * (np.cos(theta)[:, None] * normal + np.sin(theta)[:, None] * binormal)
+
+
+def tube_mesh(points: np.ndarray, tangents: np.ndarray, normals: np.ndarray, radius: float, sides: int,
+              *, ring: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A regular ``sides``-gon of circumradius ``radius`` swept along ``points``.
+
+    Parameters
+    ----------
+    points, tangents, normals : (m, 3) float
+        Centreline samples with unit tangents and normals (frames).
+    radius : float
+    sides : int
+    ring : bool
+        Join the last ring to the first (a closed tube, no caps); otherwise
+        both ends are capped by a fan around the end point.
+
+    Returns
+    -------
+    vertices : (v, 3) float64
+    triangles : (t, 3) int64
+        Counter-clockwise seen from outside.
+    rings : (t,) int64
+        The sample each triangle starts at (a cap: its end's sample).
+    """
+    m = len(points)
+    theta = 2.0 * np.pi * np.arange(sides) / sides
+    binormals = np.cross(tangents, normals)
+    ring_v = (points[:, None, :] + radius * (np.cos(theta)[None, :, None] * normals[:, None, :]
+                                             + np.sin(theta)[None, :, None] * binormals[:, None, :]))
+    vertices = ring_v.reshape(-1, 3)
+    rings = m if ring else m - 1
+    j = np.arange(rings)[:, None]
+    k = np.arange(sides)[None, :]
+    v00 = j * sides + k
+    v01 = j * sides + (k + 1) % sides
+    v10 = ((j + 1) % m) * sides + k
+    v11 = ((j + 1) % m) * sides + (k + 1) % sides
+    tris = [np.stack([v00, v11, v10], -1).reshape(-1, 3), np.stack([v00, v01, v11], -1).reshape(-1, 3)]
+    owner = [np.repeat(np.arange(rings), sides)] * 2
+    if not ring:
+        c0, c1 = m * sides, m * sides + 1
+        vertices = np.vstack([vertices, points[0], points[-1]])
+        kk = np.arange(sides)
+        tris.append(np.stack([np.full(sides, c0), (kk + 1) % sides, kk], -1))
+        tris.append(np.stack([np.full(sides, c1), (m - 1) * sides + kk, (m - 1) * sides + (kk + 1) % sides], -1))
+        owner += [np.zeros(sides, np.int64), np.full(sides, m - 1)]
+    return vertices, np.concatenate(tris).astype(np.int64), np.concatenate(owner).astype(np.int64)
+
+
+def _tangents(P: np.ndarray, closed: bool) -> np.ndarray:
+    if closed:
+        d = np.roll(P, -1, axis=0) - np.roll(P, 1, axis=0)
+    else:
+        d = np.empty_like(P)
+        d[1:-1] = P[2:] - P[:-2]
+        d[0] = P[1] - P[0]
+        d[-1] = P[-1] - P[-2]
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    return d / np.maximum(n, 1e-300)
+
+
+def _cuts(P: np.ndarray, T: np.ndarray, closed: bool, radius: float) -> list[tuple[int, int, int]]:
+    """(a, b, kind) of the pieces of one centreline (b may be len(P) on a closed curve)."""
+    m = len(P)
+    end = m if closed else m - 1
+    seg = np.linalg.norm((np.roll(P, -1, axis=0) - P) if closed else np.diff(P, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])          # arc length at sample i (i = 0..end)
+    length = s[-1] if closed else 0.0
+    # pairs that must not share a piece: closer than the diameter (with margin) though more than half
+    # a turn of the tube radius apart along the curve
+    tree = cKDTree(P)
+    pairs = tree.query_pairs(2.0 * radius * (1.0 + SELF_MARGIN), output_type="ndarray")
+    latest = np.full(end + 1, -1, dtype=np.int64)   # for each sample, the latest sample before it it clashes with
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        i, j = np.minimum(i, j), np.maximum(i, j)
+        along = s[j] - s[i]
+        if closed:
+            along = np.minimum(along, length - along)
+        far = along > math.pi * radius
+        i, j = i[far], j[far]
+        np.maximum.at(latest, j, i)
+        if closed:   # sample 0 is also sample m, the end of the unrolled loop
+            zero = i == 0
+            np.maximum.at(latest, np.full(int(zero.sum()), m), j[zero])
+    # a segment whose end rings would fold into each other on the inside of a bend sharper than the
+    # radius: swept on its own as a straight cylinder, with the convex hull of the two rings at each of
+    # its ends filling the wedge to the next piece
+    nxt = np.arange(end) + 1
+    v = (P[nxt % m] - P[:end]) / np.maximum(seg[:end, None], 1e-300)
+    tan_a = np.tan(np.arccos(np.clip(np.einsum("ij,ij->i", T[:end], v), -1, 1)))
+    tan_b = np.tan(np.arccos(np.clip(np.einsum("ij,ij->i", T[nxt % m], v), -1, 1)))
+    folds = radius * (tan_a + tan_b) >= seg[:end]
+    if closed and not folds.any() and latest[1:].max(initial=-1) < 0:
+        return [(0, m, TUBE)]
+    pieces = []
+    fold_at = np.flatnonzero(folds)
+    a = 0
+    while a < end:
+        ahead = latest[a + 1:end + 1] >= a
+        stop = a + 1 + int(np.argmax(ahead)) if ahead.any() else end + 1   # first sample that clashes
+        b = min(stop - 1, end)
+        k = np.searchsorted(fold_at, a)
+        if k < len(fold_at) and fold_at[k] < b:   # a fold before b: the tube ends where the folding segment starts
+            b = int(fold_at[k])
+        if b == a and k < len(fold_at) and fold_at[k] == a:
+            # the folding segment on its own, a straight cylinder; joints where its ends meet the next pieces
+            pieces.append((a, a, JOINT))
+            pieces.append((a, a + 1, SEGMENT))
+            pieces.append((a + 1, a + 1, JOINT))
+            a += 1
+            continue
+        b = max(b, a + 1)   # two consecutive samples never clash (they are within half a turn)
+        pieces.append((a, b, TUBE))
+        a = b
+    return _without_idle_joints(pieces)
+
+
+def _without_idle_joints(pieces: list) -> list:
+    """Drop the joints between two straight segments that are the same cylinder's ends (never), and merge
+    consecutive joints at one sample (two folding segments in a row)."""
+    out = []
+    for piece in pieces:
+        if piece[2] == JOINT and out and out[-1][2] == JOINT and out[-1][0] == piece[0]:
+            continue
+        out.append(piece)
+    return out
+
+
+def sweep(curves, closed, options: SweepOptions) -> Sweep:
+    """Sample, frame and cut the yarns ``curves`` (control points of uniform Catmull-Rom curves, mm).
+
+    Parameters
+    ----------
+    curves : list of (k, 3) float
+    closed : (n,) bool
+    options : SweepOptions
+
+    Returns
+    -------
+    Sweep
+
+    Raises
+    ------
+    StageError
+        A yarn bends more sharply than the tube's radius (the tube would fold).
+    """
+    from knitfab.kernels.frames import rotation_minimising_frames
+
+    closed = np.asarray(closed, dtype=bool)
+    radius = 0.5 * options.diameter
+    samples = 1
+    lines, tangents, params = [], [], []
+    for c, cl in zip(curves, closed):
+        P, u = centreline(c, bool(cl), options.chord_error)
+        params.append(u)
+        samples = max(samples, int(interval_samples(np.asarray(c, dtype=np.float64), bool(cl),
+                                                    options.chord_error).max(initial=1)))
+        lines.append(P)
+        tangents.append(_tangents(P, bool(cl)))
+    offsets = np.concatenate([[0], np.cumsum([len(p) for p in lines])]).astype(np.int64)
+    points = np.concatenate(lines) if lines else np.zeros((0, 3))
+    T = np.concatenate(tangents) if tangents else np.zeros((0, 3))
+    N = rotation_minimising_frames(points, T, offsets, closed, device=options.device)
+    piece_yarn, piece_range, piece_kind = [], [], []
+    for k, (P, Tk) in enumerate(zip(lines, tangents)):
+        for a, b, kind in _cuts(P, Tk, bool(closed[k]), radius):
+            piece_yarn.append(k)
+            piece_range.append((a, b))
+            piece_kind.append(kind)
+    out = Sweep(points, np.concatenate(params) if params else np.zeros(0), T, N, offsets, closed,
+                np.asarray(piece_yarn, dtype=np.int32),
+                np.asarray(piece_range, dtype=np.int64).reshape(-1, 2), np.asarray(piece_kind, dtype=np.int8),
+                sides_for(options.diameter, options.chord_error), float(options.diameter),
+                float(options.chord_error), samples)
+    # a joint whose rings all lie in one plane fills no wedge: drop it
+    keep = np.ones(out.n_pieces, dtype=bool)
+    for q in np.flatnonzero(out.piece_kind == JOINT):
+        tangents = np.array([t for t, _ in out.joint_frames(int(q))])
+        keep[q] = np.abs(tangents @ tangents[0]).min() < 1.0 - 1e-9
+    if not keep.all():
+        out = dataclasses.replace(out, piece_yarn=out.piece_yarn[keep], piece_range=out.piece_range[keep],
+                                  piece_kind=out.piece_kind[keep])
+    return out
