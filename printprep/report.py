@@ -79,8 +79,9 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
         "closest": {"centreline": {"position_mm": centre.where, "yarns": _yarns(centre.yarns)},
                     "mesh": {"position_mm": mesh.where, "yarns": _yarns(mesh.yarns)}},
         "measures_agree_within_mm": chord,
+        # overlapping tubes: a negative gap on the centrelines, 0 (triangles that cross) on the mesh
         "measures_differ_mm": (None if not (math.isfinite(centre.min_gap) and math.isfinite(mesh.min_gap))
-                               else round(abs(mesh.min_gap - centre.min_gap), 5)),
+                               else round(abs(mesh.min_gap - max(centre.min_gap, 0.0)), 5)),
         "sweep": {"sides": sweep.sides, "chord_error_mm": chord, "samples_per_interval_max": sweep.samples,
                   "centreline_samples": int(len(sweep.points)), "pieces": int(sweep.n_pieces),
                   "straight_segments": int(np.sum(sweep.piece_kind == 1))},
@@ -124,9 +125,10 @@ def _png(fig) -> str:
     return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
-def render_print(sweep, violations: list, *, size=(8.0, 6.0), elevation: float = 20.0, azimuth: float = -60.0):
+def render_print(sweep, violations: list, *, size=(8.0, 6.0), elevation: float = 15.0, azimuth: float = 25.0):
     """A picture of the yarns (centrelines drawn at the yarn's width, far ones first, shaded by depth)
-    with the violations ringed in red. Returns a matplotlib figure."""
+    with the violations ringed in red, seen across the model's thinnest extent (turned by ``azimuth``
+    and ``elevation`` degrees so that it does not look flat). Returns a matplotlib figure."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -134,10 +136,14 @@ def render_print(sweep, violations: list, *, size=(8.0, 6.0), elevation: float =
     from matplotlib.collections import LineCollection
 
     P = sweep.points
+    order = np.argsort(-np.ptp(P, axis=0))          # widest, then tallest, then thinnest axis of the model
+    axes = np.eye(3)[order]
+    if np.linalg.det(axes) < 0:
+        axes[2] = -axes[2]
     el, az = math.radians(elevation), math.radians(azimuth)
-    right = np.array([-math.sin(az), math.cos(az), 0.0])
-    view = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])   # towards the eye
-    up = np.cross(view, right)
+    turn_y = np.array([[math.cos(az), 0, math.sin(az)], [0, 1, 0], [-math.sin(az), 0, math.cos(az)]])
+    turn_x = np.array([[1, 0, 0], [0, math.cos(el), -math.sin(el)], [0, math.sin(el), math.cos(el)]])
+    right, up, view = (turn_x @ turn_y) @ axes       # view points towards the eye
     centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
     Q = P - centre
     x, y, z = Q @ right, Q @ up, Q @ view
@@ -187,7 +193,7 @@ def _histogram_figure(report: dict):
     w = np.diff(edges)
     ax.bar(centres - w / 4, h["centreline_segments"], width=w / 2, label="centreline (per segment)")
     ax.bar(centres + w / 4, h["mesh_triangles"], width=w / 2, label="mesh (per triangle)")
-    ax.axvline(report["required_gap_mm"], color="red", linestyle="--", label="printer's minimum gap")
+    ax.axvline(report["required_gap_mm"], color="red", linestyle="--", label="required gap")
     ax.set_xlabel("gap to the nearest other yarn part (mm)")
     ax.set_ylabel("count")
     if max(h["centreline_segments"] + h["mesh_triangles"], default=0) > 0:
