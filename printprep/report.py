@@ -75,6 +75,8 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
         "tolerance_mm": {"centreline": round(tolerance, 5), "mesh": round(tolerance + chord, 5)},
         "measured_min_gap_mm": {"centreline": _finite(centre.min_gap), "mesh": _finite(mesh.min_gap),
                                 "manifold_between_yarns": _finite(manifold_gap),
+                                "manifold_pairs": mesh.extra.get("manifold_pairs"),
+                                "manifold_differs_from_mesh_mm": mesh.extra.get("manifold_differs_mm"),
                                 "searched_up_to": {"centreline": centre.search, "mesh": mesh.search}},
         "closest": {"centreline": {"position_mm": centre.where, "yarns": _yarns(centre.yarns)},
                     "mesh": {"position_mm": mesh.where, "yarns": _yarns(mesh.yarns)}},

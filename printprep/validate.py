@@ -130,7 +130,7 @@ def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", vers
     F = np.concatenate([T + offsets[k] for k, (_, _, T) in enumerate(meshes)])
     tri_yarn = np.concatenate([np.full(len(T), k) for k, (_, _, T) in enumerate(meshes)])
     # no centrelines: two triangles of one yarn are always neighbours
-    nearest, ta, tb, td = mesh_gaps(V, F, tri_yarn, np.zeros(len(F)), np.zeros(len(meshes)), exclude=np.inf,
+    nearest, ta, tb, td, _ = mesh_gaps(V, F, tri_yarn, np.zeros(len(F)), np.zeros(len(meshes)), exclude=np.inf,
                                     search=1.5 * required, report=least, device=device)
     finite = np.isfinite(nearest)
     centroid = V[F].mean(axis=1)

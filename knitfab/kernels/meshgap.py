@@ -89,8 +89,8 @@ def triangle_triangle(a0: wp.vec3, a1: wp.vec3, a2: wp.vec3, b0: wp.vec3, b1: wp
 @wp.kernel
 def _gaps(mesh: wp.uint64, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int32),
           tri_yarn: wp.array(dtype=wp.int32), tri_s: wp.array(dtype=float), loop_length: wp.array(dtype=float),
-          exclude: float, search: float, report: float, capacity: int, first: int, stride: int,
-          nearest: wp.array(dtype=float), count: wp.array(dtype=wp.int32),
+          exclude: float, search: float, report: float, capacity: int, first: int, stride: int, n_yarns: int,
+          nearest: wp.array(dtype=float), yarn_pair: wp.array(dtype=float), count: wp.array(dtype=wp.int32),
           out_a: wp.array(dtype=wp.int32), out_b: wp.array(dtype=wp.int32), out_d: wp.array(dtype=float)):
     t = first + stride * wp.tid()
     a0 = V[F[3 * t]]
@@ -112,6 +112,7 @@ def _gaps(mesh: wp.uint64, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int3
         if d < search:
             wp.atomic_min(nearest, t, d)
             wp.atomic_min(nearest, u, d)
+            wp.atomic_min(yarn_pair, wp.min(yt, yu) * n_yarns + wp.max(yt, yu), d)
             if d < report:
                 k = wp.atomic_add(count, 0, 1)
                 if k < capacity:
@@ -122,7 +123,8 @@ def _gaps(mesh: wp.uint64, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int3
 
 def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray, tri_s: np.ndarray,
               loop_length: np.ndarray, *, exclude: float, search: float, report: float,
-              device: str = "cpu", threads: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+              device: str = "cpu", threads: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                                              np.ndarray]:
     """Triangle gaps of a set of yarn meshes.
 
     Parameters
@@ -153,13 +155,18 @@ def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray,
     pair_a, pair_b : (k,) int32
         The triangle pairs closer than ``report``.
     pair_distance : (k,) float32
+    yarn_pairs : (n, n) float32
+        Smallest distance between each two yarns (a, b), a <= b (``inf`` beyond ``search``; the
+        diagonal: between parts of one yarn).
     """
     d = device
     n_tri = len(triangles)
+    n_yarns = len(loop_length)
     nearest = wp.full(n_tri, float("inf"), dtype=float, device=d)
+    yarn_pair = wp.full(n_yarns * n_yarns, float("inf"), dtype=float, device=d)
     if n_tri == 0:
         z = np.zeros(0, np.int32)
-        return nearest.numpy(), z, z, np.zeros(0, np.float32)
+        return nearest.numpy(), z, z, np.zeros(0, np.float32), yarn_pair.numpy().reshape(n_yarns, n_yarns)
     V = wp.array(np.asarray(vertices, dtype=np.float32), dtype=wp.vec3, device=d)
     F = wp.array(np.asarray(triangles, dtype=np.int32).reshape(-1), dtype=wp.int32, device=d)
     mesh = wp.Mesh(points=V, indices=F)
@@ -170,6 +177,7 @@ def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray,
     parts = max(1, int(threads)) if str(d).startswith("cpu") else 1
     while True:
         nearest.fill_(float("inf"))
+        yarn_pair.fill_(float("inf"))
         count = wp.zeros(1, dtype=wp.int32, device=d)
         out_a = wp.empty(capacity, dtype=wp.int32, device=d)
         out_b = wp.empty(capacity, dtype=wp.int32, device=d)
@@ -179,7 +187,8 @@ def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray,
             # triangles first, first + parts, ...: interleaved, so that each thread gets as much work
             wp.launch(_gaps, dim=(n_tri - first + parts - 1) // parts, device=d,
                       inputs=[mesh.id, V, F, ty, ts, ll, float(exclude), float(search), float(report),
-                              int(_capacity), int(first), int(parts), nearest, _count, _a, _b, _d])
+                              int(_capacity), int(first), int(parts), int(n_yarns), nearest, yarn_pair, _count,
+                              _a, _b, _d])
 
         if parts == 1:
             launch(0)
@@ -192,4 +201,5 @@ def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray,
         if n <= capacity:
             break
         capacity = int(1.5 * n) + 1024
-    return nearest.numpy(), out_a.numpy()[:n].copy(), out_b.numpy()[:n].copy(), out_d.numpy()[:n].copy()
+    return (nearest.numpy(), out_a.numpy()[:n].copy(), out_b.numpy()[:n].copy(), out_d.numpy()[:n].copy(),
+            yarn_pair.numpy().reshape(n_yarns, n_yarns))

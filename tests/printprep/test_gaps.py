@@ -27,6 +27,7 @@ def test_two_parallel_yarns_the_measures_agree_within_the_chord_error(gap):
     # the mesh is inscribed in the exact tubes: its gap is a little larger, by less than the chord error
     assert gap - 1e-5 <= m.min_gap <= gap + CHORD
     assert m.extra["manifold_min_gap"] == pytest.approx(m.min_gap, abs=1e-3)
+    assert m.extra["manifold_pairs"] == 1 and m.extra["manifold_differs_mm"] < 1e-3
     assert c.per_yarn == pytest.approx([gap, gap], abs=1e-4)
     if gap >= 0.4:
         assert c.ok and m.ok and c.n_places == 0
@@ -53,9 +54,10 @@ def test_the_triangle_distance_kernel_is_exact():
                   [0.2, 0.2, 0.3], [1.2, 0.2, 0.3], [0.2, 1.2, 0.3],   # one 0.3 above it
                   [2, 2, -1], [2, 3, 1], [2, 2, 1]], float)   # one upright in x = 2
     F = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
-    nearest, a, b, d = triangle_gaps(V, F, np.array([0, 1, 2]), np.zeros(3), np.zeros(3), exclude=0.0,
+    nearest, a, b, d, pairs_by_yarn = triangle_gaps(V, F, np.array([0, 1, 2]), np.zeros(3), np.zeros(3), exclude=0.0,
                                      search=5.0, report=5.0)
     assert nearest[0] == pytest.approx(0.3, abs=1e-6)
+    assert pairs_by_yarn[0, 1] == pytest.approx(0.3, abs=1e-6) and pairs_by_yarn[1, 0] == np.inf
     pairs = {(int(i), int(j)): float(x) for i, j, x in zip(a, b, d)}
     # from the middle of the edge (1,0,0)-(0,1,0) to the edge x = 2, y = 2 of the third
     assert pairs[(0, 2)] == pytest.approx(np.hypot(1.5, 1.5), abs=1e-6)
