@@ -169,10 +169,12 @@ def _check_print(args, path: Path) -> int:
             result = print_yarns(curves, closed, options, version=knitfab.__version__, source=str(path))
             report, html_text = result.report, result.html
         else:
+            from printprep.report import solid_report_html
             from printprep.validate import check_solid, read_solid
 
-            report = check_solid(read_solid(path), printer, source=str(path), version=knitfab.__version__)
-            html_text = None
+            meshes = read_solid(path)
+            report, listed = check_solid(meshes, printer, source=str(path), version=knitfab.__version__)
+            html_text = solid_report_html(report, meshes, listed) if out is not None else None
         written = _write_reports(out, report, html_text)
     except KnitfabError as exc:
         if args.debug:
@@ -272,7 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
                                             "Exit code 0 when valid, 3 when not.")
     check.add_argument("input", metavar="FILE", help="stitchmesh.json, a yarn file (.bcc) or a solid (.3mf, .stl)")
     check.add_argument("-o", "--output", metavar="DIR",
-                       help="write report.json (and, for a yarn file, report.html) into this folder")
+                       help="write report.json and report.html into this folder")
     _printer_flags(check, profile="printer profile for yarns and solids", limits="")
     check.add_argument("--debug", action="store_true", help="show tracebacks of errors")
 

@@ -127,17 +127,33 @@ def _png(fig) -> str:
     return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
-def render_print(sweep, violations: list, *, size=(8.0, 6.0), elevation: float = 15.0, azimuth: float = 25.0):
+def render_print(sweep, violations: list, **kwargs):
     """A picture of the yarns (centrelines drawn at the yarn's width, far ones first, shaded by depth)
-    with the violations ringed in red, seen across the model's thinnest extent (turned by ``azimuth``
-    and ``elevation`` degrees so that it does not look flat). Returns a matplotlib figure."""
+    with the violations ringed in red, seen across the model's thinnest extent. Returns a matplotlib
+    figure."""
+    seg_a, seg_b, seg_yarn = [], [], []
+    for k in range(sweep.n_yarns):
+        a, b = int(sweep.curve_offsets[k]), int(sweep.curve_offsets[k + 1])
+        idx = np.arange(a, b)
+        nxt = np.r_[idx[1:], idx[:1]] if sweep.closed[k] else idx[1:]
+        seg_a.append(idx[:len(nxt)])
+        seg_b.append(nxt)
+        seg_yarn.append(np.full(len(nxt), k))
+    return render_segments(sweep.points, np.concatenate(seg_a), np.concatenate(seg_b), np.concatenate(seg_yarn),
+                           sweep.diameter, violations, **kwargs)
+
+
+def render_segments(P: np.ndarray, A: np.ndarray, B: np.ndarray, Y: np.ndarray, width_mm: float, violations: list,
+                    *, size=(8.0, 6.0), elevation: float = 15.0, azimuth: float = 25.0):
+    """Segments P[A]-P[B] (yarn Y) drawn ``width_mm`` wide, far ones first, shaded by depth, seen across
+    the points' thinnest extent turned by ``azimuth`` and ``elevation`` degrees; violations ringed in
+    red. Returns a matplotlib figure."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
 
-    P = sweep.points
     order = np.argsort(-np.ptp(P, axis=0))          # widest, then tallest, then thinnest axis of the model
     axes = np.eye(3)[order]
     if np.linalg.det(axes) < 0:
@@ -149,15 +165,6 @@ def render_print(sweep, violations: list, *, size=(8.0, 6.0), elevation: float =
     centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
     Q = P - centre
     x, y, z = Q @ right, Q @ up, Q @ view
-    seg_a, seg_b, seg_yarn = [], [], []
-    for k in range(sweep.n_yarns):
-        a, b = int(sweep.curve_offsets[k]), int(sweep.curve_offsets[k + 1])
-        idx = np.arange(a, b)
-        nxt = np.r_[idx[1:], idx[:1]] if sweep.closed[k] else idx[1:]
-        seg_a.append(idx[:len(nxt)])
-        seg_b.append(nxt)
-        seg_yarn.append(np.full(len(nxt), k))
-    A, B, Y = np.concatenate(seg_a), np.concatenate(seg_b), np.concatenate(seg_yarn)
     depth = 0.5 * (z[A] + z[B])
     order = np.argsort(depth)
     fig, ax = plt.subplots(figsize=size)
@@ -167,10 +174,10 @@ def render_print(sweep, violations: list, *, size=(8.0, 6.0), elevation: float =
     ax.set_xlim(x.min() - 0.05 * span, x.max() + 0.05 * span)
     ax.set_ylim(y.min() - 0.05 * span, y.max() + 0.05 * span)
     fig.tight_layout()
-    # the yarn's width in points: data units to inches on the axes, 72 points per inch
+    # the width in points: data units to inches on the axes, 72 points per inch
     bbox = ax.get_window_extent().transformed(fig.dpi_scale_trans.inverted())
     per_mm = min(bbox.width / (1.1 * np.ptp(x) + 1e-9), bbox.height / (1.1 * np.ptp(y) + 1e-9)) * 72.0
-    width = max(0.3, sweep.diameter * per_mm)
+    width = max(0.3, width_mm * per_mm)
     palette = plt.get_cmap("tab20")(np.arange(20) % 20)[:, :3]
     shade = 0.45 + 0.55 * (depth - depth.min()) / max(np.ptp(depth), 1e-9)
     colours = palette[Y % 20] * shade[:, None]
@@ -240,47 +247,18 @@ def _seconds_figure(report: dict):
     return fig
 
 
-def report_html(report: dict, sweep, solids, centre, mesh) -> str:
-    """report.html: the figures of ``report`` and its pictures, in one self-contained page."""
+def _page(report: dict, rows: list, pictures: list) -> str:
+    """One self-contained HTML page: verdict, failures, the figures ``rows``, violations, ``pictures``."""
     e = html.escape
-    listed = centre.violations or mesh.violations
-    pictures = [("The print", "violations ringed in red" if listed else "no violations",
-                 _png(render_print(sweep, listed))),
-                ("Gaps", "nearest other yarn part of every centreline segment and mesh triangle, up to the "
-                         "measured range", _png(_histogram_figure(report)))]
-    if report.get("stitch_edges"):
-        pictures.append(("Stitch edge lengths", "", _png(_edges_figure(report["stitch_edges"]))))
-    pictures.append(("Seconds per stage", "", _png(_seconds_figure(report))))
     verdict = "PASS" if report["pass"] else "FAIL"
     colour = "#1a7f37" if report["pass"] else "#cf222e"
-    p = report["printer"]
-    m = report["measured_min_gap_mm"]
-
-    def mm(x):
-        return "not within reach" if x is None else f"{x:.3f} mm"
-
-    rows = [("Printer", f"{p['name']}: {p['description']}"),
-            ("Yarn diameter", f"{p['yarn_diameter_mm']:g} mm"),
-            ("Required gap", f"{report['required_gap_mm']:g} mm (the printer's minimum; tolerance "
-                             f"{report['tolerance_mm']['centreline']:.3g} mm on the centrelines, "
-                             f"{report['tolerance_mm']['mesh']:.3g} mm on the mesh)"),
-            ("Smallest gap, centrelines", mm(m["centreline"])),
-            ("Smallest gap, mesh triangles", mm(m["mesh"])),
-            ("Smallest gap between yarns, manifold3d", mm(m["manifold_between_yarns"])),
-            ("Yarns", f"{report['yarns']} ({'all' if report['watertight'] else 'NOT all'} watertight, one body each)"),
-            ("Fusion check", "not run" if not report["fusion"]["checked"] else
-             f"union of all yarns: {report['fusion']['bodies']} bodies for {report['yarns']} yarns"),
-            ("Triangles", f"{report['triangles']:,}"),
-            ("Volume", f"{report['volume_mm3']:,.1f} mm³"),
-            ("Bounding box", " x ".join(f"{v:.1f}" for v in report["bounding_box_mm"]["size"]) + " mm"),
-            ("Cross-section", f"{report['sweep']['sides']} sides, chord error {report['sweep']['chord_error_mm']:g} mm")]
     table = "".join(f"<tr><th>{e(k)}</th><td>{e(str(v))}</td></tr>" for k, v in rows)
     vrows = []
     for method, part in report["violations"].items():
         for v in part["listed"][:50]:
             vrows.append(f"<tr><td>{e(method)}</td><td>{v['yarns'][0]} / {v['yarns'][1]}</td>"
                          f"<td>{v['gap_mm']:.3f}</td><td>{', '.join(f'{x:.2f}' for x in v['position_mm'])}</td></tr>")
-    violations = ("<p>None: every gap holds the printer's minimum.</p>" if not vrows else
+    violations = ("<p>None: every gap holds the required gap.</p>" if not vrows else
                   "<table><tr><th>measure</th><th>yarns</th><th>gap (mm)</th><th>position (mm)</th></tr>"
                   + "".join(vrows) + "</table>")
     failures = "".join(f"<li>{e(f)}</li>" for f in report["failures"])
@@ -299,3 +277,65 @@ img{{max-width:100%}}.verdict{{color:{colour};font-size:1.6em;font-weight:bold}}
 {figs}
 </body></html>
 """
+
+
+def _mm(x) -> str:
+    return "not within reach" if x is None else f"{x:.3f} mm"
+
+
+def report_html(report: dict, sweep, solids, centre, mesh) -> str:
+    """report.html: the figures of ``report`` and its pictures, in one self-contained page."""
+    listed = centre.violations or mesh.violations
+    pictures = [("The print", "violations ringed in red" if listed else "no violations",
+                 _png(render_print(sweep, listed))),
+                ("Gaps", "nearest other yarn part of every centreline segment and mesh triangle, up to the "
+                         "measured range", _png(_histogram_figure(report)))]
+    if report.get("stitch_edges"):
+        pictures.append(("Stitch edge lengths", "", _png(_edges_figure(report["stitch_edges"]))))
+    pictures.append(("Seconds per stage", "", _png(_seconds_figure(report))))
+    p = report["printer"]
+    m = report["measured_min_gap_mm"]
+    rows = [("Printer", f"{p['name']}: {p['description']}"),
+            ("Yarn diameter", f"{p['yarn_diameter_mm']:g} mm"),
+            ("Required gap", f"{report['required_gap_mm']:g} mm (tolerance "
+                             f"{report['tolerance_mm']['centreline']:.3g} mm on the centrelines, "
+                             f"{report['tolerance_mm']['mesh']:.3g} mm on the mesh)"),
+            ("Smallest gap, centrelines", _mm(m["centreline"])),
+            ("Smallest gap, mesh triangles", _mm(m["mesh"])),
+            ("Smallest gap between yarns, manifold3d", _mm(m["manifold_between_yarns"])),
+            ("Yarns", f"{report['yarns']} ({'all' if report['watertight'] else 'NOT all'} watertight, "
+                      f"{'none' if report['yarns_clean'] else 'some'} touching itself)"),
+            ("Fusion check", "not run" if not report["fusion"]["checked"] else
+             f"union of all yarns: {report['fusion']['bodies']} bodies for {report['yarns']} yarns"),
+            ("Triangles", f"{report['triangles']:,}"),
+            ("Volume", f"{report['volume_mm3']:,.1f} mm³"),
+            ("Bounding box", " x ".join(f"{v:.1f}" for v in report["bounding_box_mm"]["size"]) + " mm"),
+            ("Cross-section", f"{report['sweep']['sides']} sides, chord error {report['sweep']['chord_error_mm']:g} mm")]
+    return _page(report, rows, pictures)
+
+
+def solid_report_html(report: dict, meshes: list, violations: list) -> str:
+    """report.html of a finished solid (``knitfab check print.3mf``): its figures and a picture of its
+    triangles' edges, each yarn its own colour, with the violations ringed."""
+    P = np.concatenate([V for _, V, _ in meshes])
+    offsets = np.concatenate([[0], np.cumsum([len(V) for _, V, _ in meshes])])
+    F = np.concatenate([T + offsets[k] for k, (_, _, T) in enumerate(meshes)])
+    Y = np.concatenate([np.full(len(T), k) for k, (_, _, T) in enumerate(meshes)])
+    keep = np.arange(0, len(F), max(1, len(F) // 400_000))      # enough edges to cover the surface
+    fig = render_segments(P, F[keep, 0], F[keep, 1], Y[keep], 0.25 * report["printer"]["yarn_diameter_mm"],
+                          violations)
+    m = report["measured_min_gap_mm"]
+    p = report["printer"]
+    rows = [("Printer", f"{p['name']}: {p['description']}"),
+            ("Required gap", f"{report['required_gap_mm']:g} mm (tolerance {report['tolerance_mm']['mesh']:.3g} mm)"),
+            ("Smallest gap between yarns, mesh triangles", _mm(m["mesh"])),
+            ("Smallest gap between yarns, manifold3d", _mm(m["manifold_between_yarns"])),
+            ("Within one yarn", m["within_one_yarn"]),
+            ("Yarns", f"{report['yarns']} ({'all' if report['watertight'] else 'NOT all'} watertight)"),
+            ("Fusion check", "not run" if not report["fusion"]["checked"] else
+             f"union of all yarns: {report['fusion']['bodies']} bodies for {report['yarns']} yarns"),
+            ("Triangles", f"{report['triangles']:,}"),
+            ("Volume", f"{report['volume_mm3']:,.1f} mm³"),
+            ("Bounding box", " x ".join(f"{v:.1f}" for v in report["bounding_box_mm"]["size"]) + " mm")]
+    return _page(report, rows, [("The solid", "violations ringed in red" if violations else "no violations",
+                                 _png(fig))])

@@ -26,7 +26,8 @@ from printprep.solids import fused_components, to_manifold, watertight
 
 def read_3mf(path: Path) -> list:
     """The mesh objects of a 3MF file: list of (name, vertices (v, 3) float64, triangles (t, 3) int64), with
-    the unit scaled to mm."""
+    the unit scaled to mm, in each object's own coordinates (the build item's placement on the bed is
+    not applied, so positions match the yarn files')."""
     from lxml import etree
 
     try:
@@ -76,7 +77,7 @@ def read_solid(path: Path) -> list:
 
 
 def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", version: str = "",
-                device: str = "cpu") -> dict:
+                device: str = "cpu") -> tuple[dict, list]:
     """The clearance report of a solid made of yarn meshes.
 
     Parameters
@@ -90,8 +91,9 @@ def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", vers
 
     Returns
     -------
-    dict
+    report : dict
         ``pass``, ``failures``, per-yarn figures, the smallest gap, violations (docs/formats.md).
+    violations : list of Violation
     """
     from knitfab.kernels.meshgap import mesh_gaps
 
@@ -170,4 +172,4 @@ def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", vers
             "volume_mm3": round(float(sum(p["volume_mm3"] or 0.0 for p in per_yarn)), 3),
             "bounding_box_mm": {"min": lo.round(4).tolist(), "max": hi.round(4).tolist(),
                                 "size": (hi - lo).round(4).tolist()},
-            "per_yarn": per_yarn}
+            "per_yarn": per_yarn}, listed

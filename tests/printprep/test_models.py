@@ -27,6 +27,7 @@ def test_real_models_knit_to_print_files_whose_report_tells_the_truth(models_dir
     capsys.readouterr()
     solid = json.loads((tmp_path / "solid" / "report.json").read_text())
     assert solid["yarns"] == report["yarns"] and solid["watertight"] and solid["fusion"]["ok"]
+    assert (tmp_path / "solid" / "report.html").read_text().count("<img") == 1
     between = report["measured_min_gap_mm"]["manifold_between_yarns"]
     if between is not None and solid["measured_min_gap_mm"]["manifold_between_yarns"] is not None:
         assert solid["measured_min_gap_mm"]["manifold_between_yarns"] == pytest.approx(between, abs=1e-3)

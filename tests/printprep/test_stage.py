@@ -57,12 +57,12 @@ def test_the_solid_check_reads_back_what_the_print_stage_wrote(tmp_path):
         (tmp_path / name).write_bytes(data)
         meshes = read_solid(tmp_path / name)
         assert len(meshes) == 2
-        report = check_solid(meshes, get_printer("fdm-pla"))
+        report, _ = check_solid(meshes, get_printer("fdm-pla"))
         assert report["pass"] and report["fusion"]["bodies"] == 2 and report["watertight"]
     # two rings fused into one: one body in the STL, and a solid check that fails on it
     fused = print_yarns([ring(10.0), ring(10.0, centre=(0, 0, 1.0))], [True, True], PrintOptions())
     (tmp_path / "fused.3mf").write_bytes(fused.threemf)
-    report = check_solid(read_solid(tmp_path / "fused.3mf"), get_printer("fdm-pla"))
+    report, _ = check_solid(read_solid(tmp_path / "fused.3mf"), get_printer("fdm-pla"))
     assert not report["pass"] and report["fusion"]["bodies"] == 1
     with pytest.raises(InvalidInputError, match="not a readable 3MF file"):
         (tmp_path / "junk.3mf").write_bytes(b"not a zip")
