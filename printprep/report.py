@@ -127,27 +127,33 @@ def _png(fig) -> str:
     return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
-def render_print(sweep, violations: list, **kwargs):
+def render_print(sweep, violations: list, *, run: int = 4, **kwargs):
     """A picture of the yarns (centrelines drawn at the yarn's width, far ones first, shaded by depth)
-    with the violations ringed in red, seen across the model's thinnest extent. Returns a matplotlib
-    figure."""
-    seg_a, seg_b, seg_yarn = [], [], []
+    with the violations ringed in red, seen across the model's thinnest extent; ``run`` segments in a
+    row are drawn as one stroke. Returns a matplotlib figure."""
+    paths, seg_yarn = [], []
     for k in range(sweep.n_yarns):
         a, b = int(sweep.curve_offsets[k]), int(sweep.curve_offsets[k + 1])
-        idx = np.arange(a, b)
-        nxt = np.r_[idx[1:], idx[:1]] if sweep.closed[k] else idx[1:]
-        seg_a.append(idx[:len(nxt)])
-        seg_b.append(nxt)
-        seg_yarn.append(np.full(len(nxt), k))
-    return render_segments(sweep.points, np.concatenate(seg_a), np.concatenate(seg_b), np.concatenate(seg_yarn),
-                           sweep.diameter, violations, **kwargs)
+        idx = np.r_[np.arange(a, b), a] if sweep.closed[k] else np.arange(a, b)
+        starts = np.arange(0, max(len(idx) - 1, 0), run)
+        for s0 in starts:
+            paths.append(idx[s0:s0 + run + 1])
+        seg_yarn.append(np.full(len(starts), k))
+    return render_paths(sweep.points, paths, np.concatenate(seg_yarn) if seg_yarn else np.zeros(0, int),
+                        sweep.diameter, violations, **kwargs)
 
 
 def render_segments(P: np.ndarray, A: np.ndarray, B: np.ndarray, Y: np.ndarray, width_mm: float, violations: list,
-                    *, size=(8.0, 6.0), elevation: float = 15.0, azimuth: float = 25.0):
-    """Segments P[A]-P[B] (yarn Y) drawn ``width_mm`` wide, far ones first, shaded by depth, seen across
-    the points' thinnest extent turned by ``azimuth`` and ``elevation`` degrees; violations ringed in
-    red. Returns a matplotlib figure."""
+                    **kwargs):
+    """:func:`render_paths` of the single segments P[A]-P[B]."""
+    return render_paths(P, list(np.stack([A, B], 1)), Y, width_mm, violations, **kwargs)
+
+
+def render_paths(P: np.ndarray, paths: list, Y: np.ndarray, width_mm: float, violations: list,
+                 *, size=(8.0, 6.0), elevation: float = 15.0, azimuth: float = 25.0):
+    """Polylines P[path] (of yarn Y) drawn ``width_mm`` wide, far ones first, shaded by depth, seen
+    across the points' thinnest extent turned by ``azimuth`` and ``elevation`` degrees; violations
+    ringed in red. Returns a matplotlib figure."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -165,7 +171,7 @@ def render_segments(P: np.ndarray, A: np.ndarray, B: np.ndarray, Y: np.ndarray, 
     centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
     Q = P - centre
     x, y, z = Q @ right, Q @ up, Q @ view
-    depth = 0.5 * (z[A] + z[B])
+    depth = np.array([z[p].mean() for p in paths]) if paths else np.zeros(0)
     order = np.argsort(depth)
     fig, ax = plt.subplots(figsize=size)
     ax.set_aspect("equal")
@@ -181,8 +187,9 @@ def render_segments(P: np.ndarray, A: np.ndarray, B: np.ndarray, Y: np.ndarray, 
     palette = plt.get_cmap("tab20")(np.arange(20) % 20)[:, :3]
     shade = 0.45 + 0.55 * (depth - depth.min()) / max(np.ptp(depth), 1e-9)
     colours = palette[Y % 20] * shade[:, None]
-    lines = np.stack([np.stack([x[A], y[A]], -1), np.stack([x[B], y[B]], -1)], 1)
-    ax.add_collection(LineCollection(lines[order], colors=colours[order], linewidths=width, capstyle="round"))
+    lines = [np.stack([x[paths[i]], y[paths[i]]], -1) for i in order]
+    ax.add_collection(LineCollection(lines, colors=colours[order], linewidths=width, capstyle="round",
+                                     joinstyle="round"))
     if violations:
         V = np.array([v.position for v in violations]) - centre
         ax.scatter(V @ right, V @ up, s=220, facecolors="none", edgecolors="red", linewidths=2.0, zorder=3)
