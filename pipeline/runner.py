@@ -113,6 +113,13 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         problem = option_problem(config.stage_options["relax"])
         if problem:
             raise InvalidInputError(problem)
+    if any(s.name == "print" for s in stages) and config.stage_options.get("print") is not None:
+        from printprep.stage import option_problem as print_problem
+
+        problem = print_problem(dataclasses.replace(config.stage_options["print"],
+                                                    diameter=config.printer.yarn_diameter))
+        if problem:
+            raise InvalidInputError(problem)
 
     info = {
         "format": "knitfab-run",

@@ -74,6 +74,19 @@ class PrintResult:
     ok: bool = False
 
 
+def option_problem(options: PrintOptions) -> str | None:
+    """What is wrong with the options, in one line naming the flag, or None."""
+    import math
+
+    if not (math.isfinite(options.chord_error) and options.chord_error >= 0):
+        return (f"--chord-error {options.chord_error:g}: the chord error must be a length in mm, or 0 for the "
+                f"printer's resolution")
+    if options.chord_error > 0.5 * max(options.diameter, 0.0) > 0:
+        return (f"--chord-error {options.chord_error:g}: the chord error must stay under half the yarn diameter "
+                f"({options.diameter:g} mm)")
+    return None
+
+
 def profile_of(options: PrintOptions) -> PrinterProfile:
     """The printer profile of the options, with their diameter and gap."""
     return get_printer(options.printer, yarn_diameter=options.diameter or None, gap=options.gap or None)
@@ -120,9 +133,10 @@ def print_yarns(curves, closed, options: PrintOptions, *, progress=None, version
     profile = profile_of(options)
     if len(curves) == 0:
         raise InvalidInputError(f"{source or 'the yarn file'}: no yarns to print")
+    problem = option_problem(options)
+    if problem:
+        raise InvalidInputError(problem)
     chord = options.chord_error or profile.resolution
-    if not chord > 0:
-        raise InvalidInputError(f"--chord-error {chord:g}: the chord error must be a positive length in mm")
     seconds: dict[str, float] = {}
 
     def say(start, span, message):

@@ -724,6 +724,11 @@ def test_relax_reads_yarn_files_and_only_relax_does(capsys, tmp_path, shapes, ob
                    r"knitfab: error: .*y\.bcc: a yarn file is the input of the relax and print stages")
     one_error_line(cli(capsys, "print", model, "-o", tmp_path / "c", "-q"),
                    r"knitfab: error: .*: knitfab print reads a yarn file \(yarn\.bcc")
+    # print options out of range are refused before any stage runs
+    one_error_line(cli(capsys, "print", yarn, "-o", tmp_path / "c", "--chord-error", "-0.1"),
+                   r"knitfab: error: --chord-error -0\.1: the chord error must be a length in mm")
+    one_error_line(cli(capsys, "knit", model, "-o", tmp_path / "c", "--chord-error", "1.5", "--scale-to", "200"),
+                   r"knitfab: error: --chord-error 1\.5: the chord error must stay under half the yarn diameter")
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists() and not (tmp_path / "c").exists()
 
 
