@@ -118,12 +118,20 @@ def _yarns(pair):
     return None if pair is None else [int(pair[0]) + 1, int(pair[1]) + 1]
 
 
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def _png(fig) -> str:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=100)
-    import matplotlib.pyplot as plt
-
-    plt.close(fig)
+    _pyplot().close(fig)
     return base64.b64encode(buffer.getvalue()).decode("ascii")
 
 
@@ -154,11 +162,9 @@ def render_paths(P: np.ndarray, paths: list, Y: np.ndarray, width_mm: float, vio
     """Polylines P[path] (of yarn Y) drawn ``width_mm`` wide, far ones first, shaded by depth, seen
     across the points' thinnest extent turned by ``azimuth`` and ``elevation`` degrees; violations
     ringed in red. Returns a matplotlib figure."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
+
+    plt = _pyplot()
 
     order = np.argsort(-np.ptp(P, axis=0))          # widest, then tallest, then thinnest axis of the model
     axes = np.eye(3)[order]
@@ -197,11 +203,7 @@ def render_paths(P: np.ndarray, paths: list, Y: np.ndarray, width_mm: float, vio
 
 
 def _histogram_figure(report: dict):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     h = report["gap_histogram"]
     edges = np.array(h["bin_edges_mm"])
     fig, ax = plt.subplots(figsize=(7, 3.5))
@@ -220,11 +222,7 @@ def _histogram_figure(report: dict):
 
 
 def _edges_figure(stitch_edges: dict):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.0))
     for key, label in (("before", "stitch mesh as built"), ("after", "after mesh-based relaxation")):
         part = stitch_edges.get(key)
@@ -240,11 +238,7 @@ def _edges_figure(stitch_edges: dict):
 
 
 def _seconds_figure(report: dict):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = _pyplot()
     items = [(k, v) for k, v in report["stage_seconds"].items() if k not in ("total", "print")]
     items += [(f"print: {k}", v) for k, v in report["seconds"].items()]
     fig, ax = plt.subplots(figsize=(7, 0.35 * len(items) + 1.0))

@@ -25,6 +25,23 @@ def _reflect(v: wp.vec3, axis: wp.vec3, c: float) -> wp.vec3:
 
 
 @wp.func
+def _transport(r: wp.vec3, t: wp.vec3, t_next: wp.vec3, chord: wp.vec3) -> wp.vec3:
+    """The normal r at a point with tangent t carried along ``chord`` to the next point (tangent
+    ``t_next``) by two reflections, then made exactly perpendicular to ``t_next``."""
+    c1 = wp.dot(chord, chord)
+    out = r
+    if c1 > 0.0:
+        rl = _reflect(r, chord, c1)
+        tl = _reflect(t, chord, c1)
+        v2 = t_next - tl
+        c2 = wp.dot(v2, v2)
+        out = rl
+        if c2 > 1.0e-20:
+            out = _reflect(rl, v2, c2)
+    return wp.normalize(out - wp.dot(out, t_next) * t_next)
+
+
+@wp.func
 def _any_normal(t: wp.vec3) -> wp.vec3:
     a = wp.vec3(1.0, 0.0, 0.0)
     if wp.abs(t[0]) > 0.6:
@@ -42,42 +59,19 @@ def _frames(X: wp.array(dtype=wp.vec3), T: wp.array(dtype=wp.vec3), starts: wp.a
         return
     t0 = T[a]
     r = _any_normal(t0)
-    R[a] = (r)
+    R[a] = r
     total = float(0.0)
     for i in range(a, b - 1):
         v1 = X[i + 1] - X[i]
-        c1 = wp.dot(v1, v1)
-        ti = T[i]
-        tn = T[i + 1]
-        if c1 > 0.0:
-            rl = _reflect(r, v1, c1)
-            tl = _reflect(ti, v1, c1)
-            v2 = tn - tl
-            c2 = wp.dot(v2, v2)
-            if c2 > 1.0e-20:
-                r = _reflect(rl, v2, c2)
-            else:
-                r = rl
-        r = wp.normalize(r - wp.dot(r, tn) * tn)
-        R[i + 1] = (r)
-        total += wp.sqrt(c1)
+        r = _transport(r, T[i], T[i + 1], v1)
+        R[i + 1] = r
+        total += wp.length(v1)
     if closed[c] == 0:
         return
     # one more step, from the last point back to the first: the frame the loop brings back
     v1 = X[a] - X[b - 1]
-    c1 = wp.dot(v1, v1)
-    tl_last = T[b - 1]
-    if c1 > 0.0:
-        rl = _reflect(r, v1, c1)
-        tl = _reflect(tl_last, v1, c1)
-        v2 = t0 - tl
-        c2 = wp.dot(v2, v2)
-        if c2 > 1.0e-20:
-            r = _reflect(rl, v2, c2)
-        else:
-            r = rl
-    r = wp.normalize(r - wp.dot(r, t0) * t0)
-    total += wp.sqrt(c1)
+    r = _transport(r, T[b - 1], t0, v1)
+    total += wp.length(v1)
     # the angle from the returned frame to the starting one, about t0, spread along the arc
     r0 = R[a]
     angle = wp.atan2(wp.dot(wp.cross(r, r0), t0), wp.dot(r, r0))
