@@ -230,8 +230,8 @@ def mesh_gaps(solids: list, sweep: Sweep, curves, required: float, exclude: floa
         Gaps up to this are measured (default: 1.5 x ``required``).
     manifolds : list, optional
         The solids as manifold3d objects: then ``min_gap`` is also measured between every two yarns
-        the triangle search finds within ``search`` of each other (``extra["manifold_min_gap"]``, and
-        ``extra["manifold_differs_mm"]``, the largest difference between the two per pair).
+        whose bounding boxes come within ``search`` (``extra["manifold_min_gap"]``, and
+        ``extra["manifold_differs_mm"]``, the largest difference between the two measures per pair).
     device : str
 
     Returns
@@ -270,20 +270,29 @@ def mesh_gaps(solids: list, sweep: Sweep, curves, required: float, exclude: floa
         low, where, yarns = float("inf"), None, None
     extra = {"triangles": int(len(F))}
     if manifolds is not None:
-        extra.update(_manifold_min_gaps(manifolds, yarn_pairs, search))
+        extra.update(_manifold_min_gaps(solids, manifolds, yarn_pairs, search))
     return GapCheck("mesh", low, where, yarns, float(required), float(search), listed, n_places,
                     nearest[finite], per_yarn, extra)
 
 
-def _manifold_min_gaps(manifolds: list, yarn_pairs: np.ndarray, search: float) -> dict:
-    """manifold3d ``min_gap`` between every two yarn solids that the triangle search found within
-    ``search`` of each other, and the largest difference between the two measures over those pairs."""
-    ia, ib = np.nonzero(np.isfinite(np.triu(yarn_pairs, 1)) & (np.triu(np.ones_like(yarn_pairs), 1) > 0))
+def _manifold_min_gaps(solids: list, manifolds: list, yarn_pairs: np.ndarray, search: float) -> dict:
+    """manifold3d ``min_gap`` between every two yarn solids whose bounding boxes come within ``search`` (found
+    without the triangle search, so that the two stay independent), and the largest difference between
+    the two measures over those pairs (a gap beyond ``search`` counts as ``search``)."""
+    if len(solids) < 2:
+        return {"manifold_pairs": 0, "manifold_min_gap": float("inf"), "manifold_yarns": None,
+                "manifold_differs_mm": 0.0}
+    B = np.array([x.bounds for x in solids])
+    lo, hi = B[:, 0] - 0.5 * search, B[:, 1] + 0.5 * search
+    near = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=2)
+    ia, ib = np.triu_indices(len(solids), 1)
+    keep = near[ia, ib]
+    ia, ib = ia[keep], ib[keep]
     best, pair, worst = float("inf"), None, 0.0
     for a, b in zip(ia.tolist(), ib.tolist()):
         g = float(manifolds[a].min_gap(manifolds[b], search))
-        worst = max(worst, abs(min(g, search) - float(yarn_pairs[a, b])))
-        if g < best:
+        worst = max(worst, abs(min(g, search) - min(float(yarn_pairs[a, b]), search)))
+        if g < search and g < best:
             best, pair = g, (a, b)
     return {"manifold_pairs": int(len(ia)), "manifold_min_gap": best, "manifold_yarns": pair,
             "manifold_differs_mm": round(worst, 6)}
