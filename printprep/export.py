@@ -51,11 +51,11 @@ def stl_bytes(meshes: list, header: str = "") -> bytes:
     -------
     bytes
     """
-    tris = [np.asarray(v, dtype=np.float64)[np.asarray(t, dtype=np.int64)] for v, t in meshes]
-    T = np.concatenate(tris) if tris else np.zeros((0, 3, 3))
+    tris = [np.asarray(v, dtype=np.float32)[np.asarray(t, dtype=np.int64)] for v, t in meshes]
+    T = np.concatenate(tris) if tris else np.zeros((0, 3, 3), np.float32)
     n = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
     length = np.linalg.norm(n, axis=1, keepdims=True)
-    n = np.where(length > 0, n / np.maximum(length, 1e-300), 0.0)
+    n = np.where(length > 0, n / np.maximum(length, 1e-30), 0.0)
     record = np.dtype([("normal", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
     data = np.zeros(len(T), dtype=record)
     data["normal"] = n
