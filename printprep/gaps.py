@@ -129,7 +129,22 @@ def places(points: np.ndarray, gaps: np.ndarray, yarn_a: np.ndarray, yarn_b: np.
 
 
 #: control intervals are measured in this many segments, as the relaxation and ``knitfab check`` measure them
+#: (more where an interval is longer than half a diameter: see :func:`check_polyline`)
 CHECK_SAMPLES = 2
+
+
+def check_polyline(points, closed: bool, diameter: float) -> tuple[np.ndarray, np.ndarray]:
+    """(samples, params) of a yarn's curve as the gap checks measure it: :data:`CHECK_SAMPLES` segments
+    per control interval, more where they would be longer than a diameter (a yarn file with sparse
+    control points); for the relaxation's yarns, whose control points are about half a diameter apart,
+    exactly its own check's sampling."""
+    from printprep.sweep import MAX_SEGMENT_DIAMETERS, sample_curve
+
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    n_int = len(P) if closed else len(P) - 1
+    h = np.linalg.norm((np.roll(P, -1, axis=0) - P)[:max(n_int, 0)], axis=1)
+    counts = np.maximum(CHECK_SAMPLES, np.ceil(h / (MAX_SEGMENT_DIAMETERS * diameter))).astype(np.int64)
+    return sample_curve(P, closed, counts)
 
 
 def centreline_gaps(curves, closed, diameter: float, required: float, exclude: float, *,
@@ -137,7 +152,8 @@ def centreline_gaps(curves, closed, diameter: float, required: float, exclude: f
     """Gaps between the tubes measured on the centrelines: segment distance minus the diameter.
 
     The centrelines are the yarns' Catmull-Rom curves in :data:`CHECK_SAMPLES` segments per control
-    interval, and "along the yarn" is measured on them: the same as the relaxation's own check.
+    interval (:func:`check_polyline`), and "along the yarn" is measured on them: the same as the
+    relaxation's own check.
 
     Parameters
     ----------
@@ -160,12 +176,10 @@ def centreline_gaps(curves, closed, diameter: float, required: float, exclude: f
     """
     from knitfab.kernels.contact import ContactSolver, Segments
     from knitfab.yarn.check import segment_distances
-    from knitfab.yarn.curves import catmull_rom
 
     D = diameter
     search = 2.0 * required if search is None else search
-    lines = [catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=CHECK_SAMPLES)
-             for c, cl in zip(curves, closed)]
+    lines = [check_polyline(c, bool(cl), D)[0] for c, cl in zip(curves, closed)]
     X, S = Segments.of(lines, closed)
     i, j, dist = ContactSolver(S, device).close_pairs(X, D + search, exclude)
     gap = dist.astype(np.float64) - D
@@ -193,18 +207,15 @@ def centreline_gaps(curves, closed, diameter: float, required: float, exclude: f
 def sample_arc_lengths(curves, closed, sweep: Sweep) -> tuple[np.ndarray, np.ndarray]:
     """(s, loop_length): arc length along its yarn at every sweep sample (p,), measured as
     :func:`centreline_gaps` measures it, and each closed yarn's length (n,), 0 for open ones."""
-    from knitfab.yarn.curves import catmull_rom
-
     s = np.zeros(len(sweep.points))
     loop = np.zeros(sweep.n_yarns)
     for k, (c, cl) in enumerate(zip(curves, closed)):
         a, b = int(sweep.curve_offsets[k]), int(sweep.curve_offsets[k + 1])
-        line = catmull_rom(np.asarray(c, dtype=np.float64), bool(cl), samples=CHECK_SAMPLES)
+        line, u = check_polyline(c, bool(cl), sweep.diameter)
         if cl:
-            line = np.vstack([line, line[:1]])
+            line, u = np.vstack([line, line[:1]]), np.r_[u, float(len(np.asarray(c).reshape(-1, 3)))]
         step = np.linalg.norm(np.diff(line, axis=0), axis=1)
         cum = np.r_[0.0, np.cumsum(step)]
-        u = np.arange(len(cum)) / CHECK_SAMPLES
         s[a:b] = np.interp(sweep.params[a:b], u, cum)
         if cl:
             loop[k] = cum[-1]
@@ -248,7 +259,7 @@ def mesh_gaps(solids: list, sweep: Sweep, curves, required: float, exclude: floa
     F = np.concatenate([x.triangles + offsets[k] for k, x in enumerate(solids)]) if solids else np.zeros((0, 3), int)
     tri_yarn = np.concatenate([np.full(len(x.triangles), x.yarn) for x in solids]) if solids else np.zeros(0, int)
     tri_sample = np.concatenate([x.samples for x in solids]) if solids else np.zeros(0, int)
-    tri_s = s[tri_sample]
+    tri_s = _triangle_arcs(V, F, tri_sample, tri_yarn, sweep, s, loop)
     nearest, ta, tb, td, yarn_pairs = triangle_gaps(V, F, tri_yarn, tri_s, loop, exclude=exclude, search=search,
                                                     report=required, device=device)
     nearest = nearest.astype(np.float64)
@@ -273,6 +284,26 @@ def mesh_gaps(solids: list, sweep: Sweep, curves, required: float, exclude: floa
         extra.update(_manifold_min_gaps(solids, manifolds, yarn_pairs, search))
     return GapCheck("mesh", low, where, yarns, float(required), float(search), listed, n_places,
                     nearest[finite], per_yarn, extra)
+
+
+def _triangle_arcs(V: np.ndarray, F: np.ndarray, tri_sample: np.ndarray, tri_yarn: np.ndarray, sweep: Sweep,
+                   s: np.ndarray, loop: np.ndarray) -> np.ndarray:
+    """Arc length along its yarn at each triangle: its centroid projected onto the centreline segment
+    from the sample it was swept from to the next."""
+    if len(F) == 0:
+        return np.zeros(0)
+    start = sweep.curve_offsets[tri_yarn]
+    end = sweep.curve_offsets[tri_yarn + 1]
+    last = tri_sample + 1 >= end
+    wraps = last & sweep.closed[tri_yarn]
+    nxt = np.where(last, np.where(wraps, start, tri_sample), tri_sample + 1)
+    a, b = sweep.points[tri_sample], sweep.points[nxt]
+    d = b - a
+    length2 = np.einsum("ij,ij->i", d, d)
+    c = V[F].mean(axis=1)
+    t = np.clip(np.einsum("ij,ij->i", c - a, d) / np.maximum(length2, 1e-300), 0.0, 1.0)
+    s_next = np.where(wraps, loop[tri_yarn], s[nxt])
+    return s[tri_sample] + t * (s_next - s[tri_sample])
 
 
 def _manifold_min_gaps(solids: list, manifolds: list, yarn_pairs: np.ndarray, search: float) -> dict:

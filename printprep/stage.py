@@ -17,6 +17,11 @@ from knitfab.errors import InvalidInputError
 from knitfab.yarn.simulate import CONTACT_TOLERANCE, EXCLUDE_CONTACT
 from printprep.printers import PrinterProfile, get_printer
 
+#: two parts of one yarn are neighbours (not compared) when closer along it than the relaxation's
+#: ``EXCLUDE_CONTACT`` contact distances and this share more: the checks measure along the yarn on a
+#: finer polyline than the relaxation, so a pair at its boundary may come out a little farther apart
+ALONG_TOLERANCE = 0.05
+
 
 @dataclass
 class PrintOptions:
@@ -163,7 +168,7 @@ def print_yarns(curves, closed, options: PrintOptions, *, progress=None, version
     say(0.65, 0.0, "gaps on the centrelines")
     contact = profile.yarn_diameter + profile.gap
     tolerance = CONTACT_TOLERANCE * contact
-    exclude = EXCLUDE_CONTACT * contact
+    exclude = (1.0 + ALONG_TOLERANCE) * EXCLUDE_CONTACT * contact
     required = profile.gap
     centre = centreline_gaps(curves, sw.closed, profile.yarn_diameter, required - tolerance, exclude,
                              search=2.0 * required, device=options.device)

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from knitfab.errors import InvalidInputError
+
 
 #: pieces are cut so that parts of one piece that are not neighbours along it keep
 #: (1 + SELF_MARGIN) x diameter apart
@@ -69,42 +71,59 @@ def sides_for(diameter: float, chord_error: float) -> int:
     return int(min(max(n, MIN_SIDES), MAX_SIDES))
 
 
-def interval_samples(points: np.ndarray, closed: bool, chord_error: float) -> np.ndarray:
+#: no centreline segment longer than this many yarn diameters (the gap checks tell neighbours along a
+#: yarn apart by where its segments lie, so segments must be short next to that distance; the
+#: relaxation's yarns have control points half a diameter apart and never need more)
+MAX_SEGMENT_DIAMETERS = 1.0
+
+
+def interval_samples(points: np.ndarray, closed: bool, chord_error: float,
+                     max_segment: float = np.inf) -> np.ndarray:
     """Samples per control interval of a uniform Catmull-Rom curve so that its chords stay within
-    ``chord_error / 2`` of the curve: a chord of length h whose curve turns by angle a deviates about
-    h a / 8 from it, and k samples divide that by k squared.
+    ``chord_error / 2`` of the curve (a chord of length h whose curve turns by angle a deviates about
+    h a / 8 from it, and k samples divide that by k squared) and none is longer than ``max_segment``.
 
     Returns
     -------
-    (k,) int64 for a closed curve of k control points, (k - 1,) for an open one; 1 to 8 each.
+    (k,) int64 for a closed curve of k control points, (k - 1,) for an open one; at least 1 each.
     """
     P = np.asarray(points, dtype=np.float64)
     n_int = len(P) if closed else len(P) - 1
+    if n_int <= 0:
+        return np.zeros(0, dtype=np.int64)
+    h = np.linalg.norm((np.roll(P, -1, axis=0) - P)[:n_int], axis=1)
+    by_length = np.ceil(h / max_segment) if np.isfinite(max_segment) else np.ones(n_int)
     if len(P) < 3:
-        return np.ones(max(n_int, 0), dtype=np.int64)
+        return np.maximum(by_length, 1).astype(np.int64)
     Q = np.vstack([P[-1:], P, P[:2]]) if closed else np.vstack([P[:1], P, P[-1:]])
     u, w = Q[1:-1] - Q[:-2], Q[2:] - Q[1:-1]          # into and out of each control point
     nu, nw = np.linalg.norm(u, axis=1), np.linalg.norm(w, axis=1)
     turn = np.arccos(np.clip(np.einsum("ij,ij->i", u, w) / np.maximum(nu * nw, 1e-300), -1.0, 1.0))
     turn[(nu == 0) | (nw == 0)] = 0.0
     # interval i runs from control point i to i + 1: its turning is about the mean of its two ends'
-    ends = turn[:len(P)] if closed else turn[:len(P)]
+    ends = turn[:len(P)]
     across = 0.5 * (ends + np.roll(ends, -1))[:n_int]
-    h = np.linalg.norm((np.roll(P, -1, axis=0) - P)[:n_int], axis=1)
     deviation = h * across / 8.0
-    k = np.ceil(np.sqrt(deviation / max(0.5 * chord_error, 1e-12)))
-    return np.clip(k, 1, 8).astype(np.int64)
+    k = np.clip(np.ceil(np.sqrt(deviation / max(0.5 * chord_error, 1e-12))), 1, 8)
+    return np.maximum(k, by_length).astype(np.int64)
 
 
-def centreline(points: np.ndarray, closed: bool, chord_error: float) -> tuple[np.ndarray, np.ndarray]:
-    """Samples of the uniform Catmull-Rom curve through ``points`` (k, 3), as many per interval as
-    :func:`interval_samples` says: (m, 3), a closed curve's first sample not repeated at its end, an
-    open curve's last control point its last sample; and each sample's curve parameter (m,) (control
-    point i at i)."""
+def sample_curve(points: np.ndarray, closed: bool, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of the uniform Catmull-Rom curve through ``points`` (k, 3), ``counts[i]`` in control interval
+    i, without repeats (consecutive samples that coincide are one).
+
+    Returns
+    -------
+    samples : (m, 3) float64
+        A closed curve's first sample is not repeated at its end; an open curve's last control point is
+        its last sample.
+    params : (m,) float64
+        Each sample's curve parameter (control point i at i).
+    """
     P = np.asarray(points, dtype=np.float64)
     if len(P) < 2:
         return P.copy(), np.arange(len(P), dtype=np.float64)
-    k = interval_samples(P, closed, chord_error)
+    k = np.asarray(counts, dtype=np.int64)
     n_int = len(k)
     Q = np.vstack([P[-1:], P, P[:2]]) if closed else np.vstack([2 * P[:1] - P[1:2], P, 2 * P[-1:] - P[-2:-1]])
     p0, p1, p2, p3 = Q[:n_int], Q[1:n_int + 1], Q[2:n_int + 2], Q[3:n_int + 3]
@@ -115,9 +134,22 @@ def centreline(points: np.ndarray, closed: bool, chord_error: float) -> tuple[np
     out = ((2 * t**3 - 3 * t**2 + 1) * p1[owner] + (t**3 - 2 * t**2 + t) * m1
            + (-2 * t**3 + 3 * t**2) * p2[owner] + (t**3 - t**2) * m2)
     param = owner + t[:, 0]
-    if closed:
-        return out, param
-    return np.vstack([out, P[-1:]]), np.r_[param, float(len(P) - 1)]
+    if not closed:
+        out, param = np.vstack([out, P[-1:]]), np.r_[param, float(len(P) - 1)]
+    # coincident consecutive samples (repeated control points) would give a segment without a direction
+    scale = max(float(np.ptp(P, axis=0).max()), 1e-300)
+    step = np.linalg.norm(np.diff(out, axis=0), axis=1)
+    keep = np.r_[True, step > 1e-9 * scale]
+    if closed and keep.sum() > 1 and np.linalg.norm(out[keep][-1] - out[0]) <= 1e-9 * scale:
+        keep[np.flatnonzero(keep)[-1]] = False
+    return out[keep], param[keep]
+
+
+def centreline(points: np.ndarray, closed: bool, chord_error: float,
+               max_segment: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`sample_curve` with as many samples per interval as :func:`interval_samples` says."""
+    P = np.asarray(points, dtype=np.float64)
+    return sample_curve(P, closed, interval_samples(P, closed, chord_error, max_segment))
 
 
 @dataclass(frozen=True)
@@ -401,8 +433,8 @@ def sweep(curves, closed, options: SweepOptions) -> Sweep:
 
     Raises
     ------
-    StageError
-        A yarn bends more sharply than the tube's radius (the tube would fold).
+    InvalidInputError
+        A yarn with too few distinct points to sweep.
     """
     from knitfab.kernels.frames import rotation_minimising_frames
 
@@ -410,11 +442,15 @@ def sweep(curves, closed, options: SweepOptions) -> Sweep:
     radius = 0.5 * options.diameter
     samples = 1
     lines, tangents, params = [], [], []
-    for c, cl in zip(curves, closed):
-        P, u = centreline(c, bool(cl), options.chord_error)
+    longest = MAX_SEGMENT_DIAMETERS * options.diameter
+    for k, (c, cl) in enumerate(zip(curves, closed)):
+        c = np.asarray(c, dtype=np.float64).reshape(-1, 3)
+        P, u = centreline(c, bool(cl), options.chord_error, longest)
+        if len(P) < 2 or (cl and len(P) < 3):
+            raise InvalidInputError(f"yarn {k + 1} has {len(P)} distinct point{'s' if len(P) != 1 else ''}: an "
+                                    f"{'closed' if cl else 'open'} yarn needs at least {3 if cl else 2}")
         params.append(u)
-        samples = max(samples, int(interval_samples(np.asarray(c, dtype=np.float64), bool(cl),
-                                                    options.chord_error).max(initial=1)))
+        samples = max(samples, int(interval_samples(c, bool(cl), options.chord_error, longest).max(initial=1)))
         lines.append(P)
         tangents.append(_tangents(P, bool(cl)))
     offsets = np.concatenate([[0], np.cumsum([len(p) for p in lines])]).astype(np.int64)

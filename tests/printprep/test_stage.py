@@ -67,3 +67,14 @@ def test_the_solid_check_reads_back_what_the_print_stage_wrote(tmp_path):
     with pytest.raises(InvalidInputError, match="not a readable 3MF file"):
         (tmp_path / "junk.3mf").write_bytes(b"not a zip")
         read_solid(tmp_path / "junk.3mf")
+
+
+def test_sparse_and_repeated_control_points_print_and_a_lone_point_is_refused():
+    # a straight 10 mm yarn of two control points: its two halves are neighbours along it, not a contact
+    result = print_yarns([np.array([[0.0, 0, 0], [10, 0, 0]])], [False], PrintOptions())
+    assert result.ok and result.report["violations"]["mesh"]["count"] == 0
+    # a closed triangle of three points 10 mm apart, and a yarn with a repeated point
+    assert print_yarns([np.array([[0.0, 0, 0], [10, 0, 0], [5, 8, 0]])], [True], PrintOptions()).ok
+    assert print_yarns([np.array([[0.0, 0, 0], [0, 0, 0], [10, 0, 0], [10, 5, 0]])], [False], PrintOptions()).ok
+    with pytest.raises(InvalidInputError, match=r"^yarn 2 has 1 distinct point: an open yarn needs at least 2$"):
+        print_yarns([ring(10.0), np.array([[0.0, 0, 0]])], [True, False], PrintOptions())
