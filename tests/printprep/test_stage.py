@@ -73,8 +73,11 @@ def test_sparse_and_repeated_control_points_print_and_a_lone_point_is_refused():
     # a straight 10 mm yarn of two control points: its two halves are neighbours along it, not a contact
     result = print_yarns([np.array([[0.0, 0, 0], [10, 0, 0]])], [False], PrintOptions())
     assert result.ok and result.report["violations"]["mesh"]["count"] == 0
-    # a closed triangle of three points 10 mm apart, and a yarn with a repeated point
-    assert print_yarns([np.array([[0.0, 0, 0], [10, 0, 0], [5, 8, 0]])], [True], PrintOptions()).ok
+    # a closed square of four points 20 mm apart, and a yarn with a repeated point
+    assert print_yarns([np.array([[0.0, 0, 0], [20, 0, 0], [20, 20, 0], [0, 20, 0]])], [True], PrintOptions()).ok
+    # a closed triangle: near each corner its two sides come within the gap, far apart along the yarn
+    corners = print_yarns([np.array([[0.0, 0, 0], [10, 0, 0], [5, 8, 0]])], [True], PrintOptions()).report
+    assert corners["violations"]["centreline"]["listed"][0]["yarns"] == [1, 1]
     assert print_yarns([np.array([[0.0, 0, 0], [0, 0, 0], [10, 0, 0], [10, 5, 0]])], [False], PrintOptions()).ok
     with pytest.raises(InvalidInputError, match=r"^yarn 2 has 1 distinct point: an open yarn needs at least 2$"):
         print_yarns([ring(10.0), np.array([[0.0, 0, 0]])], [True, False], PrintOptions())
