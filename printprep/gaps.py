@@ -265,14 +265,16 @@ def mesh_gaps(solids: list, sweep: Sweep, curves, required: float, exclude: floa
     nearest = nearest.astype(np.float64)
     per_yarn = np.full(len(solids), np.inf)
     np.minimum.at(per_yarn, tri_yarn, nearest)
-    centroid = V[F].mean(axis=1) if len(F) else np.zeros((0, 3))
-    mid = 0.5 * (centroid[ta] + centroid[tb]) if len(ta) else np.zeros((0, 3))
+    def centroid(t):
+        return (V[F[t, 0]] + V[F[t, 1]] + V[F[t, 2]]) / 3.0
+
+    mid = 0.5 * (centroid(ta) + centroid(tb)) if len(ta) else np.zeros((0, 3))
     listed, n_places = places(mid, td.astype(np.float64), tri_yarn[ta], tri_yarn[tb], PLACE_DIAMETERS * D)
     finite = np.isfinite(nearest)
     if finite.any():
         t = int(np.argmin(np.where(finite, nearest, np.inf)))
         low = float(nearest[t])
-        where = tuple(centroid[t].tolist())
+        where = tuple(centroid(np.array([t]))[0].tolist())
         yarns = (int(tri_yarn[t]), int(tri_yarn[t]))
         if len(ta) and float(td.min()) <= low:
             k = int(np.argmin(td))
@@ -300,7 +302,7 @@ def _triangle_arcs(V: np.ndarray, F: np.ndarray, tri_sample: np.ndarray, tri_yar
     a, b = sweep.points[tri_sample], sweep.points[nxt]
     d = b - a
     length2 = np.einsum("ij,ij->i", d, d)
-    c = V[F].mean(axis=1)
+    c = (V[F[:, 0]] + V[F[:, 1]] + V[F[:, 2]]) / 3.0
     t = np.clip(np.einsum("ij,ij->i", c - a, d) / np.maximum(length2, 1e-300), 0.0, 1.0)
     s_next = np.where(wraps, loop[tri_yarn], s[nxt])
     return s[tri_sample] + t * (s_next - s[tri_sample])

@@ -173,7 +173,7 @@ def print_yarns(curves, closed, options: PrintOptions, *, progress=None, version
     centre = centreline_gaps(curves, sw.closed, profile.yarn_diameter, required - tolerance, exclude,
                              search=2.0 * required, device=options.device)
     say(0.7, 0.0, "gaps on the meshes")
-    mesh = mesh_gaps(solids, sw, curves, required - tolerance - chord, exclude, search=1.5 * required,
+    mesh = mesh_gaps(solids, sw, curves, required - tolerance - chord, exclude, search=required,
                      manifolds=manifolds, device=options.device)
     seconds["checks"] = time.perf_counter() - t
 

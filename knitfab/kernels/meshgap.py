@@ -87,7 +87,20 @@ def triangle_triangle(a0: wp.vec3, a1: wp.vec3, a2: wp.vec3, b0: wp.vec3, b1: wp
 
 
 @wp.kernel
+def _bounds(V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int32), centre: wp.array(dtype=wp.vec3),
+            radius: wp.array(dtype=float)):
+    t = wp.tid()
+    a = V[F[3 * t]]
+    b = V[F[3 * t + 1]]
+    c = V[F[3 * t + 2]]
+    m = (a + b + c) / 3.0
+    centre[t] = m
+    radius[t] = wp.max(wp.max(wp.length(a - m), wp.length(b - m)), wp.length(c - m))
+
+
+@wp.kernel
 def _gaps(mesh: wp.uint64, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int32),
+          centre: wp.array(dtype=wp.vec3), radius: wp.array(dtype=float),
           tri_yarn: wp.array(dtype=wp.int32), tri_s: wp.array(dtype=float), loop_length: wp.array(dtype=float),
           exclude: float, search: float, report: float, capacity: int, first: int, stride: int, n_yarns: int,
           nearest: wp.array(dtype=float), yarn_pair: wp.array(dtype=float), count: wp.array(dtype=wp.int32),
@@ -107,6 +120,9 @@ def _gaps(mesh: wp.uint64, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int3
             continue
         yu = tri_yarn[u]
         if yu == yt and neighbours_along(yt, yu, st, tri_s[u], loop_length[yt], exclude):
+            continue
+        # bounding spheres first: most triangles the box finds are farther than the search
+        if wp.length(centre[u] - centre[t]) - radius[u] - radius[t] >= search:
             continue
         d = triangle_triangle(a0, a1, a2, V[F[3 * u]], V[F[3 * u + 1]], V[F[3 * u + 2]])
         if d < search:
@@ -170,6 +186,9 @@ def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray,
     V = wp.array(np.asarray(vertices, dtype=np.float32), dtype=wp.vec3, device=d)
     F = wp.array(np.asarray(triangles, dtype=np.int32).reshape(-1), dtype=wp.int32, device=d)
     mesh = wp.Mesh(points=V, indices=F)
+    centre = wp.empty(n_tri, dtype=wp.vec3, device=d)
+    radius = wp.empty(n_tri, dtype=float, device=d)
+    wp.launch(_bounds, dim=n_tri, device=d, inputs=[V, F, centre, radius])
     ty = wp.array(np.asarray(tri_yarn, dtype=np.int32), dtype=wp.int32, device=d)
     ts = wp.array(np.asarray(tri_s, dtype=np.float32), dtype=float, device=d)
     ll = wp.array(np.asarray(loop_length, dtype=np.float32), dtype=float, device=d)
@@ -186,7 +205,7 @@ def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray,
         def launch(first, _capacity=capacity, _count=count, _a=out_a, _b=out_b, _d=out_d):
             # triangles first, first + parts, ...: interleaved, so that each thread gets as much work
             wp.launch(_gaps, dim=(n_tri - first + parts - 1) // parts, device=d,
-                      inputs=[mesh.id, V, F, ty, ts, ll, float(exclude), float(search), float(report),
+                      inputs=[mesh.id, V, F, centre, radius, ty, ts, ll, float(exclude), float(search), float(report),
                               int(_capacity), int(first), int(parts), int(n_yarns), nearest, yarn_pair, _count,
                               _a, _b, _d])
 
