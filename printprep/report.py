@@ -28,6 +28,7 @@ def _finite(x):
 
 
 def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, tolerance: float, seconds: dict,
+                 fused_groups: list | None = None,
                  stage_seconds: dict | None = None, source: str = "", version: str = "",
                  stitch_edges: dict | None = None, file_sizes: dict | None = None) -> dict:
     """The report.json of a print (docs/formats.md)."""
@@ -52,7 +53,9 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
         failures.append(f"{len(touching)} yarn{'s' if len(touching) != 1 else ''} touch{'' if len(touching) != 1 else 'es'} themselves (a fold tighter than the yarn, closer along it "
                         f"than the gap check looks: their solids have a handle too many){place}")
     if not fusion_ok:
-        failures.append(f"the union of all yarns has {fused} bodies instead of {n}: yarns fuse")
+        groups = "; ".join(" and ".join(str(y + 1) for y in g) for g in (fused_groups or [])[:5])
+        failures.append(f"the union of all yarns has {fused} bodies instead of {n}: yarns fuse"
+                        f"{f' (yarns {groups})' if groups else ''}")
     for check, what in ((centre, "centrelines"), (mesh, "mesh triangles")):
         if check.n_places:
             v = check.violations[0]
@@ -90,7 +93,8 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
         "yarns": n,
         "watertight": all(s.watertight for s in solids),
         "yarns_clean": all_ok,
-        "fusion": {"checked": fused is not None, "bodies": fused, "yarns": n, "ok": fusion_ok},
+        "fusion": {"checked": fused is not None, "bodies": fused, "yarns": n, "ok": fusion_ok,
+                   "fused_yarns": [[y + 1 for y in g] for g in (fused_groups or [])]},
         "violations": {c.method: {"count": c.n_places, "listed": [v.as_dict() for v in c.violations]}
                        for c in (centre, mesh)},
         "triangles": int(sum(len(s.triangles) for s in solids)),

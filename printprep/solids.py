@@ -169,20 +169,26 @@ def build_solids(sweep: Sweep, *, progress=None, threads: int = 2) -> tuple[list
     return [r[0] for r in results], [r[1] for r in results]
 
 
-def bodies(triangles: np.ndarray, n_vertices: int | None = None) -> int:
-    """Connected bodies of a triangle mesh (triangles sharing a vertex are one body)."""
+def body_labels(triangles: np.ndarray, n_vertices: int | None = None) -> np.ndarray:
+    """(t,) the connected body of each triangle (triangles sharing a vertex are one body), numbered 0, 1, ..."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     t = np.asarray(triangles, dtype=np.int64)
     if len(t) == 0:
-        return 0
+        return np.zeros(0, dtype=np.int64)
     n = int(t.max()) + 1 if n_vertices is None else n_vertices
     rows = np.concatenate([t[:, 0], t[:, 1]])
     cols = np.concatenate([t[:, 1], t[:, 2]])
     graph = coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
-    count, label = connected_components(graph, directed=False)
-    return int(len(np.unique(label[np.unique(t)])))
+    _, label = connected_components(graph, directed=False)
+    return np.unique(label[t[:, 0]], return_inverse=True)[1].reshape(-1)
+
+
+def bodies(triangles: np.ndarray, n_vertices: int | None = None) -> int:
+    """Connected bodies of a triangle mesh (triangles sharing a vertex are one body)."""
+    labels = body_labels(triangles, n_vertices)
+    return int(labels.max()) + 1 if len(labels) else 0
 
 
 def self_contact(sweep: Sweep, yarn: int) -> tuple | None:
@@ -209,13 +215,24 @@ def self_contact(sweep: Sweep, yarn: int) -> tuple | None:
     return tuple((0.5 * (P[pairs[k, 0]] + P[pairs[k, 1]])).tolist()), float(d[k])
 
 
-def fused_components(manifolds: list) -> int:
-    """Bodies in the union of all yarn solids: as many as there are yarns when none fuses with another."""
+def fused_components(manifolds: list, yarn_of_face=None) -> tuple[int, list]:
+    """Bodies in the union of all yarn solids (as many as there are yarns when none fuses with another),
+    and, with ``yarn_of_face`` (a function from the triangles' face ids to their yarns), the groups of
+    yarns that came out as one body (lists of 0-based yarns, at most 20 groups)."""
     import manifold3d
 
     if not manifolds:
-        return 0
+        return 0, []
     union = _check(manifold3d.Manifold.batch_boolean(list(manifolds), manifold3d.OpType.Add),
                    "the union of all yarns")
-    _, triangles, _ = mesh_of(union)
-    return bodies(triangles)
+    _, triangles, face_id = mesh_of(union)
+    labels = body_labels(triangles)
+    n = int(labels.max()) + 1 if len(labels) else 0
+    groups = []
+    if yarn_of_face is not None and n < len(manifolds):
+        yarn = np.asarray(yarn_of_face(face_id))
+        pairs = np.unique(np.stack([labels, yarn], 1), axis=0)
+        body, count = np.unique(pairs[:, 0], return_counts=True)
+        for b in body[count > 1][:20]:
+            groups.append(sorted(int(y) for y in pairs[pairs[:, 0] == b, 1]))
+    return n, groups

@@ -13,6 +13,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from knitfab.errors import InvalidInputError
 from knitfab.yarn.simulate import CONTACT_TOLERANCE, EXCLUDE_CONTACT
 from printprep.printers import PrinterProfile, get_printer
@@ -158,10 +160,11 @@ def print_yarns(curves, closed, options: PrintOptions, *, progress=None, version
     seconds["solids"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    fused = None
+    fused, fused_groups = None, []
     if options.fusion_check:
         say(0.45, 0.0, "union of all yarns (fusion check)")
-        fused = fused_components(manifolds)
+        fused, fused_groups = fused_components(
+            manifolds, lambda face: np.searchsorted(sw.curve_offsets, face, side="right") - 1)
     seconds["union"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -189,7 +192,7 @@ def print_yarns(curves, closed, options: PrintOptions, *, progress=None, version
     threemf = threemf_bytes(meshes, metadata=metadata)
     seconds["export"] = time.perf_counter() - t
 
-    report = build_report(sw, solids, fused, centre, mesh, profile, chord=chord, tolerance=tolerance,
+    report = build_report(sw, solids, fused, centre, mesh, profile, fused_groups=fused_groups, chord=chord, tolerance=tolerance,
                           seconds=seconds, stage_seconds=stage_seconds, source=source, version=version,
                           stitch_edges=stitch_edges, file_sizes={"print.stl": len(stl), "print.3mf": len(threemf)})
     say(0.95, 0.0, "report")

@@ -124,7 +124,7 @@ def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", vers
                         f"(e.g. {meshes[broken[0] - 1][0]})")
     fused = None
     if not broken:
-        fused = fused_components(manifolds)
+        fused, _ = fused_components(manifolds)
         if fused != len(meshes):
             failures.append(f"the union of all yarns has {fused} bodies instead of {len(meshes)}: yarns fuse")
     offsets = np.concatenate([[0], np.cumsum([len(V) for _, V, _ in meshes])])

@@ -33,10 +33,15 @@ def test_an_open_yarn_that_comes_back_close_to_itself_is_one_solid_of_genus_zero
 
 def test_the_union_of_interlocked_yarns_keeps_them_apart_and_overlapping_yarns_fuse():
     _, solids, manifolds = solids_of(hopf_link(6.0), [True, True])
-    assert all(s.ok for s in solids) and fused_components(manifolds) == 2
+    assert all(s.ok for s in solids) and fused_components(manifolds) == (2, [])
     # two parallel rings 1.5 mm apart with a 2 mm yarn overlap: one body
     _, solids, manifolds = solids_of([ring(10.0), ring(10.0, centre=(0, 0, 1.5))], [True, True])
-    assert all(s.ok for s in solids) and fused_components(manifolds) == 1
+    assert all(s.ok for s in solids) and fused_components(manifolds)[0] == 1
+    sw = sweep([ring(10.0), ring(10.0, centre=(0, 0, 1.5)), ring(10.0, centre=(0, 0, 9.0))], [True] * 3,
+               SweepOptions(2.0, 0.1))
+    _, manifolds = build_solids(sw)
+    # which yarns fused: from the face ids (centreline samples) every triangle of the union keeps
+    assert fused_components(manifolds, lambda f: np.searchsorted(sw.curve_offsets, f, side="right") - 1) == (2, [[0, 1]])
 
 
 def test_a_yarn_crossing_itself_is_not_a_good_solid():

@@ -15,7 +15,7 @@ def test_an_interlocked_pair_passes_with_every_figure_of_the_report():
     r = result.report
     assert result.ok and r["pass"] and r["failures"] == []
     assert r["yarns"] == 2 and r["watertight"] and r["fusion"] == {"checked": True, "bodies": 2, "yarns": 2,
-                                                                    "ok": True}
+                                                                    "ok": True, "fused_yarns": []}
     assert r["required_gap_mm"] == 0.4 and r["printer"]["name"] == "fdm-pla"
     m = r["measured_min_gap_mm"]
     # the rings pass 6 mm from each other's centreline: a 4 mm gap, beyond the search, so none within reach
