@@ -87,6 +87,7 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
         # overlapping tubes: a negative gap on the centrelines, 0 (triangles that cross) on the mesh
         "measures_differ_mm": (None if not (math.isfinite(centre.min_gap) and math.isfinite(mesh.min_gap))
                                else round(abs(mesh.min_gap - max(centre.min_gap, 0.0)), 5)),
+        "specks_dropped": int(sum(s.slivers for s in solids)),
         "sweep": {"sides": sweep.sides, "chord_error_mm": chord, "samples_per_interval_max": sweep.samples,
                   "centreline_samples": int(len(sweep.points)), "pieces": int(sweep.n_pieces),
                   "straight_segments": int(np.sum(sweep.piece_kind == 1))},
@@ -103,7 +104,7 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
                             "size": (hi - lo).round(4).tolist()},
         "per_yarn": [{"yarn": s.yarn + 1, "closed": s.closed, "triangles": int(len(s.triangles)),
                       "volume_mm3": round(s.volume, 3), "genus": s.genus, "bodies": s.components,
-                      "watertight": s.watertight, "ok": s.ok,
+                      "watertight": s.watertight, "ok": s.ok, "specks_dropped": s.slivers,
                       "touches_itself_at_mm": (None if s.yarn not in touching or touching[s.yarn] is None
                                                else [round(x, 4) for x in touching[s.yarn][0]]),
                       "min_gap_mm": {"centreline": _finite(centre.per_yarn[k]), "mesh": _finite(mesh.per_yarn[k])}}

@@ -19,6 +19,9 @@ import numpy as np
 from knitfab.errors import StageError
 from printprep.sweep import Sweep
 
+#: bodies of a yarn's union smaller than this share of its volume are specks, not yarn
+SLIVER_SHARE = 1e-3
+
 
 @dataclass(frozen=True)
 class YarnSolid:
@@ -42,6 +45,9 @@ class YarnSolid:
         Every edge shared by exactly two triangles, consistently oriented.
     closed : bool
         The yarn's curve is closed.
+    slivers : int
+        Specks the union left beside the yarn (bodies of under :data:`SLIVER_SHARE` of its volume),
+        dropped.
     """
 
     yarn: int
@@ -53,6 +59,7 @@ class YarnSolid:
     components: int
     watertight: bool
     closed: bool
+    slivers: int = 0
 
     @property
     def ok(self) -> bool:
@@ -128,9 +135,29 @@ def yarn_solid(sweep: Sweep, yarn: int) -> tuple[YarnSolid, object]:
     solid = _check(manifold3d.Manifold.batch_boolean(pieces, manifold3d.OpType.Add),
                    f"the union of yarn {yarn + 1}'s {len(pieces)} pieces")
     v, t, samples = mesh_of(solid)
-    parts = bodies(t, len(v))
+    labels = body_labels(t, len(v))
+    slivers = 0
+    if len(labels) and labels.max() > 0:
+        # where a yarn runs into itself the union can leave specks of a few triangles beside the yarn:
+        # bodies of under SLIVER_SHARE of its volume are dropped (and counted)
+        volume = np.bincount(labels, weights=signed_volumes(v, t))
+        keep_body = volume > SLIVER_SHARE * volume.sum()
+        slivers = int((~keep_body).sum())
+        if slivers:
+            keep = keep_body[labels]
+            solid = _check(to_manifold(v, t[keep], f"yarn {yarn + 1} without its specks", face_id=samples[keep]),
+                           f"yarn {yarn + 1} without its specks")
+            v, t, samples = mesh_of(solid)
+            labels = body_labels(t, len(v))
+    parts = int(labels.max()) + 1 if len(labels) else 0
     return YarnSolid(yarn, v, t, samples, float(solid.volume()), int(solid.genus()), parts, watertight(t),
-                     bool(sweep.closed[yarn])), solid
+                     bool(sweep.closed[yarn]), slivers), solid
+
+
+def signed_volumes(vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray:
+    """(t,) each triangle's signed volume with the origin (they sum to a closed mesh's volume)."""
+    a, b, c = (vertices[triangles[:, i]] for i in range(3))
+    return np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
 
 
 def build_solids(sweep: Sweep, *, progress=None, threads: int = 2) -> tuple[list[YarnSolid], list]:

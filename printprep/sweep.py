@@ -37,6 +37,10 @@ from knitfab.errors import InvalidInputError
 #: (1 + SELF_MARGIN) x diameter apart
 SELF_MARGIN = 0.05
 MIN_SIDES, MAX_SIDES = 6, 64
+#: consecutive pieces reach this many diameters into each other
+OVERLAP_DIAMETERS = 0.02
+#: a joint's hull is this share of the radius inside the rings it joins
+JOINT_INSET = 0.01
 #: kinds of piece: a tube swept along samples a..b; one straight segment a..a+1 (ends perpendicular to
 #: it); the convex hull of the rings that meet at sample a
 TUBE, SEGMENT, JOINT = 0, 1, 2
@@ -223,20 +227,30 @@ class Sweep:
         o = int(self.curve_offsets[k])
         m = int(self.curve_offsets[k + 1]) - o
         r = 0.5 * self.diameter
+        overlap = OVERLAP_DIAMETERS * self.diameter
         if kind == TUBE:
             ring_whole = bool(self.closed[k]) and a == 0 and b == m
             idx = o + (np.arange(a, b if ring_whole else b + 1) % m)
-            v, t, ring = tube_mesh(self.points[idx], self.tangents[idx], self.normals[idx], r, self.sides,
-                                   ring=ring_whole)
+            P, T, N = self.points[idx], self.tangents[idx], self.normals[idx]
+            if not ring_whole:
+                # each end reaches a little into the next piece, so that the union overlaps a volume there
+                # rather than meeting face to face (which manifold3d may leave as two bodies)
+                P = np.vstack([P[:1] - overlap * T[:1], P, P[-1:] + overlap * T[-1:]])
+                T, N = np.vstack([T[:1], T, T[-1:]]), np.vstack([N[:1], N, N[-1:]])
+                idx = np.r_[idx[0], idx, idx[-1]]
+            v, t, ring = tube_mesh(P, T, N, r, self.sides, ring=ring_whole)
             return v, t, idx[ring]
         if kind == SEGMENT:
             idx = o + np.array([a, a + 1]) % m
-            P = self.points[idx]
             T, N = self._segment_frame(idx[0], idx[1])
+            P = self.points[idx] + np.array([[-overlap], [overlap]]) * T
             v, t, ring = tube_mesh(P, np.stack([T, T]), np.stack([N, N]), r, self.sides)
             return v, t, idx[ring]
         j = o + a % m
-        v, t = convex_hull_mesh(np.concatenate([ring_points(self.points[j], T, N, r, self.sides)
+        # a little inside the rings of the pieces it joins, so that no corner of it coincides with
+        # one of theirs (manifold3d's unions go wrong on nearly, but not exactly, coincident corners)
+        inner = (1.0 - JOINT_INSET) * r
+        v, t = convex_hull_mesh(np.concatenate([ring_points(self.points[j], T, N, inner, self.sides)
                                                 for T, N in self.joint_frames(q)]))
         return v, t, np.full(len(t), j, dtype=np.int64)
 
