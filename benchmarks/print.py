@@ -13,7 +13,7 @@ sweep, solids, union (fusion check), checks and export. Writes the rows as JSON 
 Usage::
 
     python benchmarks/print.py [--models DIR] [--only NAME[,NAME]] [--printers sls-pa12,fdm-pla]
-                               [--faces 1000] [--work DIR]
+                               [--faces 1000] [--work DIR [--cached-only]]
 """
 
 from __future__ import annotations
@@ -46,8 +46,9 @@ COLUMNS = [  # header, width, key, format
 ]
 
 
-def relaxed_yarns(model: dict, printer: str, target_faces: int, work: Path):
-    """(curves, closed, stitches) relaxed for ``printer``, from ``work`` when made before."""
+def relaxed_yarns(model: dict, printer: str, target_faces: int, work: Path, cached_only: bool = False):
+    """(curves, closed, stitches) relaxed for ``printer``, from ``work`` when made before (None with
+    ``cached_only`` when not)."""
     from knitfab.mesh import TriMesh
     from knitfab.yarn import read_bcc, write_bcc
     from knitfab.yarn.relax import edge_length_stats
@@ -56,8 +57,10 @@ def relaxed_yarns(model: dict, printer: str, target_faces: int, work: Path):
     from pipeline.loading import load_mesh
     from printprep.printers import get_printer
 
-    sm = stitch_mesh(model, target_faces, work)
     kept = work / f"{model['name']}-{target_faces}" / printer / "yarn.bcc"
+    if cached_only and not kept.exists():
+        return None
+    sm = stitch_mesh(model, target_faces, work)
     if kept.exists():
         curves, closed, _ = read_bcc(kept.read_bytes())
         return curves, closed, sm.n_faces
@@ -74,13 +77,16 @@ def relaxed_yarns(model: dict, printer: str, target_faces: int, work: Path):
     return relaxed.curves, relaxed.closed, sm.n_faces
 
 
-def run_one(model: dict, printer: str, target_faces: int, work: Path) -> dict:
+def run_one(model: dict, printer: str, target_faces: int, work: Path, cached_only: bool = False) -> dict | None:
     from printprep.printers import get_printer
     from printprep.stage import PrintOptions, print_yarns
 
     row = {"model": model["name"], "printer": printer, "target_faces": target_faces}
     try:
-        curves, closed, stitches = relaxed_yarns(model, printer, target_faces, work)
+        relaxed = relaxed_yarns(model, printer, target_faces, work, cached_only)
+        if relaxed is None:
+            return None
+        curves, closed, stitches = relaxed
         profile = get_printer(printer)
         t0 = time.perf_counter()
         result = print_yarns(curves, closed, PrintOptions(printer=printer, diameter=profile.yarn_diameter,
@@ -121,6 +127,8 @@ def main(argv=None) -> int:
     parser.add_argument("--faces", type=int, default=1000, help="target remesh faces (default: %(default)s)")
     parser.add_argument("--work", type=Path, help="folder that keeps stitch meshes and relaxed yarns between "
                                                    "runs (default: a temporary one)")
+    parser.add_argument("--cached-only", action="store_true",
+                        help="only the models and printers whose relaxed yarns --work already holds")
     args = parser.parse_args(argv)
     only = set(args.only.split(",")) if args.only else None
     printers = args.printers.split(",")
@@ -129,7 +137,9 @@ def main(argv=None) -> int:
         work = args.work or Path(tmp)
         for model in select_models(args.models, only):
             for printer in printers:
-                row = run_one(model, printer, args.faces, work)
+                row = run_one(model, printer, args.faces, work, args.cached_only)
+                if row is None:
+                    continue
                 rows.append(row)
                 print(format_table([row]).splitlines()[-1], flush=True)
     print()

@@ -13,9 +13,9 @@
 Both decide "neighbours along one yarn" the same way, and the same way as
 the relaxation and ``knitfab check``: closer along the yarn's centreline
 than ``EXCLUDE_CONTACT`` (2) contact distances (diameter + gap). Every place closer than the
-printer's minimum gap is a :class:`Violation`; violating pairs within a
-diameter of each other are one place (listed at the closest of them), so a
-long contact is one violation, not hundreds.
+printer's minimum gap is a :class:`Violation`; violating pairs about a
+diameter from each other (in chains) are one place (listed at the closest of
+them), so a long contact is one violation, not hundreds.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from printprep.sweep import Sweep
 
@@ -108,21 +107,39 @@ class GapCheck:
 
 def places(points: np.ndarray, gaps: np.ndarray, yarn_a: np.ndarray, yarn_b: np.ndarray,
            radius: float) -> tuple[list, int]:
-    """Merge violating pairs into places: pairs within ``radius`` of each other (in chains) are one
-    place, listed at its closest pair. Returns (the first :data:`MAX_LISTED` places, closest first; the
-    number of places)."""
+    """Merge violating pairs into places: pairs in the same or touching cells of a grid of ``radius``
+    cubes (in chains) are one place, listed at its closest pair. Returns (the first :data:`MAX_LISTED`
+    places, closest first; the number of places). Memory and time grow with the pairs, not with how
+    densely they crowd (a badly overlapping print has millions)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     n = len(gaps)
     if n == 0:
         return [], 0
-    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) if len(pairs) else \
-        coo_matrix((n, n))
-    count, label = connected_components(graph, directed=False)
-    order = np.lexsort((gaps, label))                  # by place, closest first within each
-    first = order[np.r_[True, label[order][1:] != label[order][:-1]]]
+    cell = np.floor((points - points.min(axis=0)) / radius).astype(np.int64)
+    cells, of_pair = np.unique(cell, axis=0, return_inverse=True)
+    of_pair = of_pair.reshape(-1)
+    dims = cells.max(axis=0) + 3
+    key = ((cells[:, 0] + 1) * dims[1] + cells[:, 1] + 1) * dims[2] + cells[:, 2] + 1
+    order = np.argsort(key)
+    rows, cols = [], []
+    for dx in (-1, 0, 1):
+        for dy in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                if (dx, dy, dz) <= (0, 0, 0):
+                    continue
+                other = ((cells[:, 0] + 1 + dx) * dims[1] + cells[:, 1] + 1 + dy) * dims[2] + cells[:, 2] + 1 + dz
+                at = np.searchsorted(key[order], other)
+                hit = (at < len(key)) & (key[order][np.minimum(at, len(key) - 1)] == other)
+                rows.append(np.flatnonzero(hit))
+                cols.append(order[at[hit]])
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    graph = coo_matrix((np.ones(len(r), dtype=np.int8), (r, c)), shape=(len(cells), len(cells)))
+    count, label_of_cell = connected_components(graph, directed=False)
+    label = label_of_cell[of_pair]
+    first_order = np.lexsort((gaps, label))              # by place, closest first within each
+    first = first_order[np.r_[True, label[first_order][1:] != label[first_order][:-1]]]
     first = first[np.argsort(gaps[first], kind="stable")][:MAX_LISTED]
     listed = [Violation(tuple(points[i].tolist()), (int(yarn_a[i]), int(yarn_b[i])), float(gaps[i])) for i in first]
     return listed, int(count)

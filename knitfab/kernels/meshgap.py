@@ -98,45 +98,71 @@ def _bounds(V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int32), centre: wp.
     radius[t] = wp.max(wp.max(wp.length(a - m), wp.length(b - m)), wp.length(c - m))
 
 
-@wp.kernel
-def _gaps(mesh: wp.uint64, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int32),
-          centre: wp.array(dtype=wp.vec3), radius: wp.array(dtype=float),
-          tri_yarn: wp.array(dtype=wp.int32), tri_s: wp.array(dtype=float), loop_length: wp.array(dtype=float),
-          exclude: float, search: float, report: float, capacity: int, first: int, stride: int, n_yarns: int,
-          nearest: wp.array(dtype=float), yarn_pair: wp.array(dtype=float), count: wp.array(dtype=wp.int32),
-          out_a: wp.array(dtype=wp.int32), out_b: wp.array(dtype=wp.int32), out_d: wp.array(dtype=float)):
-    t = first + stride * wp.tid()
+@wp.func
+def _close(t: int, u: int, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int32),
+           centre: wp.array(dtype=wp.vec3), radius: wp.array(dtype=float), tri_yarn: wp.array(dtype=wp.int32),
+           tri_s: wp.array(dtype=float), loop_length: wp.array(dtype=float), exclude: float, search: float) -> float:
+    """Distance between triangles t and u when they are different yarn parts and may be within ``search``;
+    otherwise a value of at least ``search``."""
+    yt = tri_yarn[t]
+    yu = tri_yarn[u]
+    if yu == yt and neighbours_along(yt, yu, tri_s[t], tri_s[u], loop_length[yt], exclude):
+        return search
+    # bounding spheres first: most triangles the box finds are farther than the search
+    if wp.length(centre[u] - centre[t]) - radius[u] - radius[t] >= search:
+        return search
+    return triangle_triangle(V[F[3 * t]], V[F[3 * t + 1]], V[F[3 * t + 2]], V[F[3 * u]], V[F[3 * u + 1]],
+                             V[F[3 * u + 2]])
+
+
+@wp.func
+def _box(t: int, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int32), search: float, mesh: wp.uint64):
     a0 = V[F[3 * t]]
     a1 = V[F[3 * t + 1]]
     a2 = V[F[3 * t + 2]]
     lo = wp.min(wp.min(a0, a1), a2) - wp.vec3(search, search, search)
     hi = wp.max(wp.max(a0, a1), a2) + wp.vec3(search, search, search)
+    return wp.mesh_query_aabb(mesh, lo, hi)
+
+
+@wp.kernel
+def _gaps(mesh: wp.uint64, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int32),
+          centre: wp.array(dtype=wp.vec3), radius: wp.array(dtype=float),
+          tri_yarn: wp.array(dtype=wp.int32), tri_s: wp.array(dtype=float), loop_length: wp.array(dtype=float),
+          exclude: float, search: float, first: int, stride: int, n_yarns: int,
+          nearest: wp.array(dtype=float), yarn_pair: wp.array(dtype=float)):
+    t = first + stride * wp.tid()
     yt = tri_yarn[t]
-    st = tri_s[t]
-    query = wp.mesh_query_aabb(mesh, lo, hi)
+    query = _box(t, V, F, search, mesh)
     u = int(0)
     while wp.mesh_query_aabb_next(query, u):
         if u <= t:
             continue
-        yu = tri_yarn[u]
-        if yu == yt and neighbours_along(yt, yu, st, tri_s[u], loop_length[yt], exclude):
-            continue
-        # bounding spheres first: most triangles the box finds are farther than the search
-        if wp.length(centre[u] - centre[t]) - radius[u] - radius[t] >= search:
-            continue
-        d = triangle_triangle(a0, a1, a2, V[F[3 * u]], V[F[3 * u + 1]], V[F[3 * u + 2]])
+        d = _close(t, u, V, F, centre, radius, tri_yarn, tri_s, loop_length, exclude, search)
         if d < search:
+            yu = tri_yarn[u]
             wp.atomic_min(nearest, t, d)
             wp.atomic_min(nearest, u, d)
             wp.atomic_min(yarn_pair, wp.min(yt, yu) * n_yarns + wp.max(yt, yu), d)
-            if d < report:
-                k = wp.atomic_add(count, 0, 1)
-                if k < capacity:
-                    out_a[k] = t
-                    out_b[k] = u
-                    out_d[k] = d
 
 
+@wp.kernel
+def _partners(mesh: wp.uint64, V: wp.array(dtype=wp.vec3), F: wp.array(dtype=wp.int32),
+              centre: wp.array(dtype=wp.vec3), radius: wp.array(dtype=float),
+              tri_yarn: wp.array(dtype=wp.int32), tri_s: wp.array(dtype=float), loop_length: wp.array(dtype=float),
+              exclude: float, search: float, nearest: wp.array(dtype=float), which: wp.array(dtype=wp.int32),
+              partner: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    t = which[i]
+    query = _box(t, V, F, search, mesh)
+    u = int(0)
+    while wp.mesh_query_aabb_next(query, u):
+        if u == t:
+            continue
+        d = _close(t, u, V, F, centre, radius, tri_yarn, tri_s, loop_length, exclude, search)
+        if d <= nearest[t]:
+            partner[i] = u
+            break
 def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray, tri_s: np.ndarray,
               loop_length: np.ndarray, *, exclude: float, search: float, report: float,
               device: str = "cpu", threads: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
@@ -159,7 +185,7 @@ def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray,
     search : float
         Pairs farther apart than this are not measured.
     report : float
-        Pairs closer than this are returned.
+        Each triangle closer than this to another yarn part is returned with its nearest partner.
     device : str
     threads : int
         On the CPU, launches run in this many threads at once (each launch uses one core).
@@ -169,7 +195,7 @@ def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray,
     nearest : (t,) float32
         Each triangle's distance to the nearest non-neighbouring triangle, ``inf`` beyond ``search``.
     pair_a, pair_b : (k,) int32
-        The triangle pairs closer than ``report``.
+        Every triangle closer than ``report`` to another yarn part, and that part's nearest triangle.
     pair_distance : (k,) float32
     yarn_pairs : (n, n) float32
         Smallest distance between each two yarns (a, b), a <= b (``inf`` beyond ``search``; the
@@ -192,33 +218,31 @@ def mesh_gaps(vertices: np.ndarray, triangles: np.ndarray, tri_yarn: np.ndarray,
     ty = wp.array(np.asarray(tri_yarn, dtype=np.int32), dtype=wp.int32, device=d)
     ts = wp.array(np.asarray(tri_s, dtype=np.float32), dtype=float, device=d)
     ll = wp.array(np.asarray(loop_length, dtype=np.float32), dtype=float, device=d)
-    capacity = max(1024, n_tri // 16)
     parts = max(1, int(threads)) if str(d).startswith("cpu") else 1
-    while True:
-        nearest.fill_(float("inf"))
-        yarn_pair.fill_(float("inf"))
-        count = wp.zeros(1, dtype=wp.int32, device=d)
-        out_a = wp.empty(capacity, dtype=wp.int32, device=d)
-        out_b = wp.empty(capacity, dtype=wp.int32, device=d)
-        out_d = wp.empty(capacity, dtype=float, device=d)
 
-        def launch(first, _capacity=capacity, _count=count, _a=out_a, _b=out_b, _d=out_d):
-            # triangles first, first + parts, ...: interleaved, so that each thread gets as much work
-            wp.launch(_gaps, dim=(n_tri - first + parts - 1) // parts, device=d,
-                      inputs=[mesh.id, V, F, centre, radius, ty, ts, ll, float(exclude), float(search), float(report),
-                              int(_capacity), int(first), int(parts), int(n_yarns), nearest, yarn_pair, _count,
-                              _a, _b, _d])
+    def launch(first):
+        # triangles first, first + parts, ...: interleaved, so that each thread gets as much work
+        wp.launch(_gaps, dim=(n_tri - first + parts - 1) // parts, device=d,
+                  inputs=[mesh.id, V, F, centre, radius, ty, ts, ll, float(exclude), float(search), int(first),
+                          int(parts), int(n_yarns), nearest, yarn_pair])
 
-        if parts == 1:
-            launch(0)
-        else:
-            from concurrent.futures import ThreadPoolExecutor
+    if parts == 1:
+        launch(0)
+    else:
+        from concurrent.futures import ThreadPoolExecutor
 
-            with ThreadPoolExecutor(max_workers=parts) as pool:
-                list(pool.map(launch, range(parts)))
-        n = int(count.numpy()[0])
-        if n <= capacity:
-            break
-        capacity = int(1.5 * n) + 1024
-    return (nearest.numpy(), out_a.numpy()[:n].copy(), out_b.numpy()[:n].copy(), out_d.numpy()[:n].copy(),
-            yarn_pair.numpy().reshape(n_yarns, n_yarns))
+        with ThreadPoolExecutor(max_workers=parts) as pool:
+            list(pool.map(launch, range(parts)))
+    near = nearest.numpy()
+    which = np.flatnonzero(near < report).astype(np.int32)
+    partner = np.full(len(which), -1, dtype=np.int32)
+    if len(which):
+        which_w = wp.array(which, dtype=wp.int32, device=d)
+        partner_w = wp.array(partner, dtype=wp.int32, device=d)
+        wp.launch(_partners, dim=len(which), device=d,
+                  inputs=[mesh.id, V, F, centre, radius, ty, ts, ll, float(exclude), float(search), nearest, which_w,
+                          partner_w])
+        partner = partner_w.numpy()
+    found = partner >= 0
+    return near, which[found], partner[found], near[which[found]].astype(np.float32), \
+        yarn_pair.numpy().reshape(n_yarns, n_yarns)

@@ -55,12 +55,13 @@ def test_the_triangle_distance_kernel_is_exact():
                   [2, 2, -1], [2, 3, 1], [2, 2, 1]], float)   # one upright in x = 2
     F = np.array([[0, 1, 2], [3, 4, 5], [6, 7, 8]])
     nearest, a, b, d, pairs_by_yarn = triangle_gaps(V, F, np.array([0, 1, 2]), np.zeros(3), np.zeros(3), exclude=0.0,
-                                     search=5.0, report=5.0)
+                                                    search=5.0, report=5.0)
     assert nearest[0] == pytest.approx(0.3, abs=1e-6)
     assert pairs_by_yarn[0, 1] == pytest.approx(0.3, abs=1e-6) and pairs_by_yarn[1, 0] == np.inf
-    pairs = {(int(i), int(j)): float(x) for i, j, x in zip(a, b, d)}
+    # every triangle within the report distance comes back with its nearest partner
+    assert {(int(i), int(j)) for i, j in zip(a, b)} >= {(0, 1), (1, 0)}
     # from the middle of the edge (1,0,0)-(0,1,0) to the edge x = 2, y = 2 of the third
-    assert pairs[(0, 2)] == pytest.approx(np.hypot(1.5, 1.5), abs=1e-6)
+    assert pairs_by_yarn[0, 2] == pytest.approx(np.hypot(1.5, 1.5), abs=1e-6)
     # crossing triangles touch: distance 0
     W = np.array([[0, 0, 0], [2, 0, 0], [0, 2, 0], [0.5, 0.5, -1], [0.5, 0.5, 1], [1.5, 0.5, 0.0]], float)
     nearest, *_ = triangle_gaps(W, np.array([[0, 1, 2], [3, 4, 5]]), np.array([0, 1]), np.zeros(2), np.zeros(2),
