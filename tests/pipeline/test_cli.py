@@ -802,3 +802,11 @@ def test_check_a_yarn_files_clearance(capsys, tmp_path):
     assert (tmp_path / "report" / "report.html").read_text().count("<img") >= 3
     # a thinner yarn and gap from the options
     assert cli(capsys, "check", near, "--printer", "sls-pa12", "--yarn-diameter", "1.2", "--gap", "0.6").code == 0
+    # the print stage on the same yarns: every file written, exit 3, one line on stderr that names the report
+    printed = cli(capsys, "print", near, "-o", tmp_path / "printed")
+    assert printed.code == 3 and re.search(r"^print: 2 yarns, .*: FAIL$", printed.out, re.M)
+    lines = printed.err.strip().splitlines()
+    assert len(lines) == 1 and re.match(r"knitfab: .*report\.json: the print fails its clearance check: 1 place "
+                                        r"closer than 0\.376 mm", lines[0]), printed.err
+    assert sorted(p.name for p in (tmp_path / "printed").iterdir()) == ["print.3mf", "print.stl", "report.html",
+                                                                         "report.json", "run.json"]
