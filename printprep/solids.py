@@ -221,20 +221,12 @@ def bodies(triangles: np.ndarray, n_vertices: int | None = None) -> int:
 def self_contact(sweep: Sweep, yarn: int) -> tuple | None:
     """Where yarn ``yarn``'s tube touches itself (two samples closer than the diameter though more than
     half a turn of the radius apart along it): the midpoint (3,) and the distance, or None."""
-    from scipy.spatial import cKDTree
+    from printprep.sweep import far_pairs
 
     P = sweep.centreline(yarn)
     if len(P) < 3:
         return None
-    step = np.linalg.norm(np.diff(P, axis=0), axis=1)
-    s = np.r_[0.0, np.cumsum(step)]
-    pairs = cKDTree(P).query_pairs(sweep.diameter, output_type="ndarray")
-    if len(pairs) == 0:
-        return None
-    along = np.abs(s[pairs[:, 0]] - s[pairs[:, 1]])
-    if sweep.closed[yarn]:
-        along = np.minimum(along, s[-1] + np.linalg.norm(P[0] - P[-1]) - along)
-    pairs = pairs[along > 0.5 * np.pi * sweep.diameter]
+    pairs = far_pairs(P, bool(sweep.closed[yarn]), sweep.diameter, 0.5 * np.pi * sweep.diameter)
     if len(pairs) == 0:
         return None
     d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)

@@ -12,8 +12,8 @@ meshes may differ from the gap between the exact tubes by at most ``e``. The
 cross-section is a regular polygon inscribed in the yarn's circle, with the
 fewest sides that keep it within ``e / 2`` of the circle; the centreline is
 sampled so that its chords stay within ``e / 2`` of the curve. The printed
-surface is thus never outside the exact tube, and gaps on the mesh are never
-smaller than on the centrelines.
+surface is thus never outside the exact tube, and gaps measured on the mesh
+differ from those on the curves by at most ``e``.
 
 Two parts of a piece must never come closer than the tube's diameter (plus a
 margin) unless they are neighbours along the curve (closer than half a turn
@@ -23,7 +23,6 @@ of a bend; a piece ends before either would happen.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -242,7 +241,7 @@ class Sweep:
             return v, t, idx[ring]
         if kind == SEGMENT:
             idx = o + np.array([a, a + 1]) % m
-            T, N = self._segment_frame(idx[0], idx[1])
+            T, N = segment_frame(self.points, self.tangents, self.normals, idx[0], idx[1])
             P = self.points[idx] + np.array([[-overlap], [overlap]]) * T
             v, t, ring = tube_mesh(P, np.stack([T, T]), np.stack([N, N]), r, self.sides)
             return v, t, idx[ring]
@@ -258,27 +257,36 @@ class Sweep:
         """(tangent, normal) of each ring that can meet at joint q: the sample's own, and those of the
         straight segments before and after it."""
         k = int(self.piece_yarn[q])
-        a = int(self.piece_range[q, 0])
-        o = int(self.curve_offsets[k])
-        m = int(self.curve_offsets[k + 1]) - o
-        j = o + a % m
-        frames = [(self.tangents[j], self.normals[j])]
-        for i0, i1 in ((a - 1, a), (a, a + 1)):
-            if bool(self.closed[k]) or (0 <= i0 and i1 < m):
-                frames.append(self._segment_frame(o + i0 % m, o + i1 % m))
-        return frames
+        o, e = int(self.curve_offsets[k]), int(self.curve_offsets[k + 1])
+        return joint_frames(self.points[o:e], self.tangents[o:e], self.normals[o:e], bool(self.closed[k]),
+                            int(self.piece_range[q, 0]))
 
-    def _segment_frame(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray]:
-        """Unit direction of the segment from sample i to sample j, and sample i's normal made
-        perpendicular to it."""
-        T = self.points[j] - self.points[i]
-        T = T / max(np.linalg.norm(T), 1e-300)
-        N = self.normals[i] - np.dot(self.normals[i], T) * T
-        n = np.linalg.norm(N)
-        if n < 1e-9:
-            N = np.cross(T, self.tangents[i])
-            n = np.linalg.norm(N)
-        return T, N / max(n, 1e-300)
+
+def segment_frame(P: np.ndarray, T: np.ndarray, N: np.ndarray | None, i: int, j: int) -> tuple:
+    """Unit direction of the segment from sample i to sample j of one centreline, and sample i's normal
+    made perpendicular to it (None without normals)."""
+    d = P[j] - P[i]
+    d = d / max(np.linalg.norm(d), 1e-300)
+    if N is None:
+        return d, None
+    n = N[i] - np.dot(N[i], d) * d
+    length = np.linalg.norm(n)
+    if length < 1e-9:
+        n = np.cross(d, T[i])
+        length = np.linalg.norm(n)
+    return d, n / max(length, 1e-300)
+
+
+def joint_frames(P: np.ndarray, T: np.ndarray, N: np.ndarray | None, closed: bool, a: int) -> list:
+    """(tangent, normal) of each ring that can meet at sample a of one centreline: the sample's own,
+    and those of the straight segments before and after it (normals None without ``N``)."""
+    m = len(P)
+    j = a % m
+    frames = [(T[j], None if N is None else N[j])]
+    for i0, i1 in ((a - 1, a), (a, a + 1)):
+        if closed or (0 <= i0 and i1 < m):
+            frames.append(segment_frame(P, T, N, i0 % m, i1 % m))
+    return frames
 
 
 def convex_hull_mesh(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -299,8 +307,10 @@ def convex_hull_mesh(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def ring_points(centre: np.ndarray, tangent: np.ndarray, normal: np.ndarray, radius: float,
                 sides: int) -> np.ndarray:
-    """(sides, 3) corners of the cross-section at ``centre`` in the frame (tangent, normal)."""
+    """Corners of the cross-section at ``centre`` in the frame (tangent, normal): (sides, 3) for one
+    centre (3,), (m, sides, 3) for m centres (m, 3) with their frames."""
     theta = 2.0 * np.pi * np.arange(sides) / sides
+    centre, tangent, normal = (np.asarray(x, dtype=np.float64)[..., None, :] for x in (centre, tangent, normal))
     binormal = np.cross(tangent, normal)
     return centre + radius * (np.cos(theta)[:, None] * normal + np.sin(theta)[:, None] * binormal)
 
@@ -328,11 +338,7 @@ def tube_mesh(points: np.ndarray, tangents: np.ndarray, normals: np.ndarray, rad
         The sample each triangle starts at (a cap: its end's sample).
     """
     m = len(points)
-    theta = 2.0 * np.pi * np.arange(sides) / sides
-    binormals = np.cross(tangents, normals)
-    ring_v = (points[:, None, :] + radius * (np.cos(theta)[None, :, None] * normals[:, None, :]
-                                             + np.sin(theta)[None, :, None] * binormals[:, None, :]))
-    vertices = ring_v.reshape(-1, 3)
+    vertices = ring_points(points, tangents, normals, radius, sides).reshape(-1, 3)
     rings = m if ring else m - 1
     j = np.arange(rings)[:, None]
     k = np.arange(sides)[None, :]
@@ -364,26 +370,32 @@ def _tangents(P: np.ndarray, closed: bool) -> np.ndarray:
     return d / np.maximum(n, 1e-300)
 
 
+def far_pairs(P: np.ndarray, closed: bool, distance: float, along: float) -> np.ndarray:
+    """(k, 2) sample pairs (i < j) of one centreline closer than ``distance`` in space though more than
+    ``along`` apart along it (around a closed curve, the shorter way)."""
+    pairs = cKDTree(P).query_pairs(distance, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs = np.sort(pairs, axis=1)
+    step = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(step)]
+    apart = s[pairs[:, 1]] - s[pairs[:, 0]]
+    if closed:
+        apart = np.minimum(apart, s[-1] + np.linalg.norm(P[0] - P[-1]) - apart)
+    return pairs[apart > along]
+
+
 def _cuts(P: np.ndarray, T: np.ndarray, closed: bool, radius: float) -> list[tuple[int, int, int]]:
     """(a, b, kind) of the pieces of one centreline (b may be len(P) on a closed curve)."""
     m = len(P)
     end = m if closed else m - 1
     seg = np.linalg.norm((np.roll(P, -1, axis=0) - P) if closed else np.diff(P, axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])          # arc length at sample i (i = 0..end)
-    length = s[-1] if closed else 0.0
     # pairs that must not share a piece: closer than the diameter (with margin) though more than half
     # a turn of the tube radius apart along the curve
-    tree = cKDTree(P)
-    pairs = tree.query_pairs(2.0 * radius * (1.0 + SELF_MARGIN), output_type="ndarray")
     latest = np.full(end + 1, -1, dtype=np.int64)   # for each sample, the latest sample before it it clashes with
-    if len(pairs):
-        i, j = pairs[:, 0], pairs[:, 1]
-        i, j = np.minimum(i, j), np.maximum(i, j)
-        along = s[j] - s[i]
-        if closed:
-            along = np.minimum(along, length - along)
-        far = along > math.pi * radius
-        i, j = i[far], j[far]
+    clash = far_pairs(P, closed, 2.0 * radius * (1.0 + SELF_MARGIN), math.pi * radius)
+    if len(clash):
+        i, j = clash[:, 0], clash[:, 1]
         np.maximum.at(latest, j, i)
         if closed:   # sample 0 is also sample m, the end of the unrolled loop
             zero = i == 0
@@ -418,16 +430,20 @@ def _cuts(P: np.ndarray, T: np.ndarray, closed: bool, radius: float) -> list[tup
         b = max(b, a + 1)   # two consecutive samples never clash (they are within half a turn)
         pieces.append((a, b, TUBE))
         a = b
-    return _without_idle_joints(pieces)
+    return _needed_joints(pieces, P, T, closed)
 
 
-def _without_idle_joints(pieces: list) -> list:
-    """Drop the joints between two straight segments that are the same cylinder's ends (never), and merge
-    consecutive joints at one sample (two folding segments in a row)."""
+def _needed_joints(pieces: list, P: np.ndarray, T: np.ndarray, closed: bool) -> list:
+    """The pieces without the joints that fill no wedge: a second joint at the same sample (two folding
+    segments in a row), and one whose rings all lie in one plane."""
     out = []
     for piece in pieces:
-        if piece[2] == JOINT and out and out[-1][2] == JOINT and out[-1][0] == piece[0]:
-            continue
+        if piece[2] == JOINT:
+            if out and out[-1][2] == JOINT and out[-1][0] == piece[0]:
+                continue
+            tangents = [t for t, _ in joint_frames(P, T, None, closed, piece[0])]
+            if np.abs(np.array(tangents) @ tangents[0]).min() >= 1.0 - 1e-9:
+                continue
         out.append(piece)
     return out
 
@@ -459,12 +475,13 @@ def sweep(curves, closed, options: SweepOptions) -> Sweep:
     longest = MAX_SEGMENT_DIAMETERS * options.diameter
     for k, (c, cl) in enumerate(zip(curves, closed)):
         c = np.asarray(c, dtype=np.float64).reshape(-1, 3)
-        P, u = centreline(c, bool(cl), options.chord_error, longest)
+        counts = interval_samples(c, bool(cl), options.chord_error, longest)
+        P, u = sample_curve(c, bool(cl), counts)
         if len(P) < 2 or (cl and len(P) < 3):
             raise InvalidInputError(f"yarn {k + 1} has {len(P)} distinct point{'s' if len(P) != 1 else ''}: an "
                                     f"{'closed' if cl else 'open'} yarn needs at least {3 if cl else 2}")
         params.append(u)
-        samples = max(samples, int(interval_samples(c, bool(cl), options.chord_error, longest).max(initial=1)))
+        samples = max(samples, int(counts.max(initial=1)))
         lines.append(P)
         tangents.append(_tangents(P, bool(cl)))
     offsets = np.concatenate([[0], np.cumsum([len(p) for p in lines])]).astype(np.int64)
@@ -477,17 +494,8 @@ def sweep(curves, closed, options: SweepOptions) -> Sweep:
             piece_yarn.append(k)
             piece_range.append((a, b))
             piece_kind.append(kind)
-    out = Sweep(points, np.concatenate(params) if params else np.zeros(0), T, N, offsets, closed,
-                np.asarray(piece_yarn, dtype=np.int32),
-                np.asarray(piece_range, dtype=np.int64).reshape(-1, 2), np.asarray(piece_kind, dtype=np.int8),
-                sides_for(options.diameter, options.chord_error), float(options.diameter),
-                float(options.chord_error), samples)
-    # a joint whose rings all lie in one plane fills no wedge: drop it
-    keep = np.ones(out.n_pieces, dtype=bool)
-    for q in np.flatnonzero(out.piece_kind == JOINT):
-        tangents = np.array([t for t, _ in out.joint_frames(int(q))])
-        keep[q] = np.abs(tangents @ tangents[0]).min() < 1.0 - 1e-9
-    if not keep.all():
-        out = dataclasses.replace(out, piece_yarn=out.piece_yarn[keep], piece_range=out.piece_range[keep],
-                                  piece_kind=out.piece_kind[keep])
-    return out
+    return Sweep(points, np.concatenate(params) if params else np.zeros(0), T, N, offsets, closed,
+                 np.asarray(piece_yarn, dtype=np.int32),
+                 np.asarray(piece_range, dtype=np.int64).reshape(-1, 2), np.asarray(piece_kind, dtype=np.int8),
+                 sides_for(options.diameter, options.chord_error), float(options.diameter),
+                 float(options.chord_error), samples)
