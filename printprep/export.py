@@ -51,8 +51,10 @@ def stl_bytes(meshes: list, header: str = "") -> bytes:
     -------
     bytes
     """
-    tris = [np.asarray(v, dtype=np.float32)[np.asarray(t, dtype=np.int64)] for v, t in meshes]
-    T = np.concatenate(tris) if tris else np.zeros((0, 3, 3), np.float32)
+    from printprep.solids import combine_meshes
+
+    V, F, _ = combine_meshes(meshes)
+    T = V.astype(np.float32)[F]
     n = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
     length = np.linalg.norm(n, axis=1, keepdims=True)
     n = np.where(length > 0, n / np.maximum(length, 1e-30), 0.0)

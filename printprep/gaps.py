@@ -24,12 +24,52 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from printprep.solids import combine_meshes
 from printprep.sweep import Sweep
 
 #: violating pairs within this many diameters of each other (in chains) are the same place
 PLACE_DIAMETERS = 1.0
 #: at most this many places are listed (the count of places is always complete)
 MAX_LISTED = 200
+
+
+#: two parts of one yarn are neighbours (not compared) when closer along it than the relaxation's
+#: ``EXCLUDE_CONTACT`` contact distances and this share more: the checks measure along the yarn on a
+#: finer polyline than the relaxation, so a pair at its boundary may come out a little farther apart
+ALONG_TOLERANCE = 0.05
+
+
+@dataclass(frozen=True)
+class Thresholds:
+    """What the gap checks of a printer require, mm.
+
+    Attributes
+    ----------
+    required : float
+        The printer's gap.
+    centreline : float
+        Gaps on the centrelines under this are violations: ``required`` less the relaxation's
+        tolerance (``CONTACT_TOLERANCE`` of the contact distance).
+    mesh : float
+        Gaps on the meshes under this are violations: ``centreline`` less the chord error.
+    exclude : float
+        Parts of one yarn closer than this along it are neighbours.
+    """
+
+    required: float
+    centreline: float
+    mesh: float
+    exclude: float
+
+
+def thresholds(diameter: float, gap: float, chord_error: float) -> Thresholds:
+    """The :class:`Thresholds` of a yarn ``diameter`` and ``gap`` swept at ``chord_error`` (mm)."""
+    from knitfab.yarn.simulate import CONTACT_TOLERANCE, EXCLUDE_CONTACT
+
+    contact = diameter + gap
+    centreline = gap - CONTACT_TOLERANCE * contact
+    return Thresholds(gap, centreline, centreline - chord_error,
+                      (1.0 + ALONG_TOLERANCE) * EXCLUDE_CONTACT * contact)
 
 
 @dataclass(frozen=True)
@@ -266,27 +306,52 @@ def mesh_gaps(solids: list, sweep: Sweep, curves, required: float, exclude: floa
     -------
     GapCheck
     """
-    from knitfab.kernels.meshgap import mesh_gaps as triangle_gaps
-
-    D = sweep.diameter
     search = 1.5 * required if search is None else search
     s, loop = sample_arc_lengths(curves, sweep.closed, sweep)
-    offsets = np.concatenate([[0], np.cumsum([len(x.vertices) for x in solids])])
-    V = np.concatenate([x.vertices for x in solids]) if solids else np.zeros((0, 3))
-    F = np.concatenate([x.triangles + offsets[k] for k, x in enumerate(solids)]) if solids else np.zeros((0, 3), int)
-    tri_yarn = np.concatenate([np.full(len(x.triangles), x.yarn) for x in solids]) if solids else np.zeros(0, int)
+    V, F, owner = combine_meshes((x.vertices, x.triangles) for x in solids)
+    tri_yarn = np.array([x.yarn for x in solids], dtype=np.int64)[owner] if solids else owner
     tri_sample = np.concatenate([x.samples for x in solids]) if solids else np.zeros(0, int)
     tri_s = _triangle_arcs(V, F, tri_sample, tri_yarn, sweep, s, loop)
+    check, yarn_pairs = triangle_check(V, F, tri_yarn, tri_s, loop, required=required, exclude=exclude,
+                                       search=search, place_radius=PLACE_DIAMETERS * sweep.diameter, device=device)
+    if manifolds is not None:
+        check.extra.update(manifold_min_gaps([x.bounds for x in solids], manifolds, search, yarn_pairs))
+    return check
+
+
+def triangle_check(V: np.ndarray, F: np.ndarray, tri_yarn: np.ndarray, tri_s: np.ndarray, loop: np.ndarray, *,
+                   required: float, exclude: float, search: float, place_radius: float,
+                   device: str = "cpu") -> tuple[GapCheck, np.ndarray]:
+    """The triangle search of :mod:`knitfab.kernels.meshgap` as a :class:`GapCheck` (method ``"mesh"``),
+    and its smallest distance between each two yarns ((n, n), upper triangle, ``inf`` beyond ``search``).
+
+    Parameters
+    ----------
+    V, F : the triangles of all yarns (one mesh); tri_yarn (t,) their yarns
+    tri_s : (t,) float
+        Where each triangle lies along its yarn, mm (zeros with ``exclude`` infinite: no centrelines,
+        every two triangles of one yarn are neighbours).
+    loop : (n,) float
+        Each closed yarn's length (0 for open ones).
+    required, exclude, search : float
+        Violations under ``required``; neighbours along a yarn within ``exclude``; gaps measured up to
+        ``search`` (mm).
+    place_radius : float
+        Violating triangles this close (in chains) are one place.
+    """
+    from knitfab.kernels.meshgap import mesh_gaps as triangle_gaps
+
     nearest, ta, tb, td, yarn_pairs = triangle_gaps(V, F, tri_yarn, tri_s, loop, exclude=exclude, search=search,
                                                     report=required, device=device)
     nearest = nearest.astype(np.float64)
-    per_yarn = np.full(len(solids), np.inf)
+    per_yarn = np.full(len(loop), np.inf)
     np.minimum.at(per_yarn, tri_yarn, nearest)
+
     def centroid(t):
         return (V[F[t, 0]] + V[F[t, 1]] + V[F[t, 2]]) / 3.0
 
     mid = 0.5 * (centroid(ta) + centroid(tb)) if len(ta) else np.zeros((0, 3))
-    listed, n_places = places(mid, td.astype(np.float64), tri_yarn[ta], tri_yarn[tb], PLACE_DIAMETERS * D)
+    listed, n_places = places(mid, td.astype(np.float64), tri_yarn[ta], tri_yarn[tb], place_radius)
     finite = np.isfinite(nearest)
     if finite.any():
         t = int(np.argmin(np.where(finite, nearest, np.inf)))
@@ -298,11 +363,9 @@ def mesh_gaps(solids: list, sweep: Sweep, curves, required: float, exclude: floa
             where, yarns = tuple(mid[k].tolist()), (int(tri_yarn[ta[k]]), int(tri_yarn[tb[k]]))
     else:
         low, where, yarns = float("inf"), None, None
-    extra = {"triangles": int(len(F))}
-    if manifolds is not None:
-        extra.update(_manifold_min_gaps(solids, manifolds, yarn_pairs, search))
-    return GapCheck("mesh", low, where, yarns, float(required), float(search), listed, n_places,
-                    nearest[finite], per_yarn, extra)
+    check = GapCheck("mesh", low, where, yarns, float(required), float(search), listed, n_places,
+                     nearest[finite], per_yarn, {"triangles": int(len(F))})
+    return check, yarn_pairs
 
 
 def _triangle_arcs(V: np.ndarray, F: np.ndarray, tri_sample: np.ndarray, tri_yarn: np.ndarray, sweep: Sweep,
@@ -325,23 +388,25 @@ def _triangle_arcs(V: np.ndarray, F: np.ndarray, tri_sample: np.ndarray, tri_yar
     return s[tri_sample] + t * (s_next - s[tri_sample])
 
 
-def _manifold_min_gaps(solids: list, manifolds: list, yarn_pairs: np.ndarray, search: float) -> dict:
-    """manifold3d ``min_gap`` between every two yarn solids whose bounding boxes come within ``search`` (found
-    without the triangle search, so that the two stay independent), and the largest difference between
-    the two measures over those pairs (a gap beyond ``search`` counts as ``search``)."""
-    if len(solids) < 2:
+def manifold_min_gaps(bounds: list, manifolds: list, search: float, yarn_pairs: np.ndarray | None = None) -> dict:
+    """manifold3d ``min_gap`` between every two yarn solids whose bounding boxes ((2, 3) each) come within
+    ``search`` (found without the triangle search, so that the two stay independent), and, with the
+    triangle search's ``yarn_pairs``, the largest difference between the two measures over those pairs
+    (a gap beyond ``search`` counts as ``search``)."""
+    if len(manifolds) < 2:
         return {"manifold_pairs": 0, "manifold_min_gap": float("inf"), "manifold_yarns": None,
                 "manifold_differs_mm": 0.0}
-    B = np.array([x.bounds for x in solids])
+    B = np.array(bounds)
     lo, hi = B[:, 0] - 0.5 * search, B[:, 1] + 0.5 * search
     near = np.all((lo[:, None, :] <= hi[None, :, :]) & (lo[None, :, :] <= hi[:, None, :]), axis=2)
-    ia, ib = np.triu_indices(len(solids), 1)
+    ia, ib = np.triu_indices(len(manifolds), 1)
     keep = near[ia, ib]
     ia, ib = ia[keep], ib[keep]
     best, pair, worst = float("inf"), None, 0.0
     for a, b in zip(ia.tolist(), ib.tolist()):
         g = float(manifolds[a].min_gap(manifolds[b], search))
-        worst = max(worst, abs(min(g, search) - min(float(yarn_pairs[a, b]), search)))
+        if yarn_pairs is not None:
+            worst = max(worst, abs(min(g, search) - min(float(yarn_pairs[a, b]), search)))
         if g < search and g < best:
             best, pair = g, (a, b)
     return {"manifold_pairs": int(len(ia)), "manifold_min_gap": best, "manifold_yarns": pair,

@@ -323,10 +323,9 @@ def report_html(report: dict, sweep, solids, centre, mesh) -> str:
 def solid_report_html(report: dict, meshes: list, violations: list) -> str:
     """report.html of a finished solid (``knitfab check print.3mf``): its figures and a picture of its
     triangles' edges, each yarn its own colour, with the violations ringed."""
-    P = np.concatenate([V for _, V, _ in meshes])
-    offsets = np.concatenate([[0], np.cumsum([len(V) for _, V, _ in meshes])])
-    F = np.concatenate([T + offsets[k] for k, (_, _, T) in enumerate(meshes)])
-    Y = np.concatenate([np.full(len(T), k) for k, (_, _, T) in enumerate(meshes)])
+    from printprep.solids import combine_meshes
+
+    P, F, Y = combine_meshes((V, T) for _, V, T in meshes)
     keep = np.arange(0, len(F), max(1, len(F) // 400_000))      # enough edges to cover the surface
     fig = render_segments(P, F[keep, 0], F[keep, 1], Y[keep], 0.25 * report["printer"]["yarn_diameter_mm"],
                           violations)

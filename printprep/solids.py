@@ -100,6 +100,19 @@ def mesh_of(manifold) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             np.asarray(mesh.face_id, dtype=np.int64))
 
 
+def combine_meshes(meshes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One mesh of several: (vertices (v, 3) float64, triangles (t, 3) int64, owner (t,) int64), where
+    ``owner`` is the index of the mesh each triangle came from. ``meshes``: (vertices, triangles) pairs."""
+    meshes = list(meshes)
+    if not meshes:
+        return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    offsets = np.cumsum([0] + [len(v) for v, _ in meshes])
+    V = np.concatenate([np.asarray(v, dtype=np.float64) for v, _ in meshes])
+    F = np.concatenate([np.asarray(t, dtype=np.int64) + offsets[k] for k, (_, t) in enumerate(meshes)])
+    owner = np.repeat(np.arange(len(meshes)), [len(t) for _, t in meshes])
+    return V, F, owner
+
+
 def watertight(triangles: np.ndarray) -> bool:
     """Every directed edge appears once and its reverse once: closed and consistently oriented."""
     if len(triangles) == 0:

@@ -16,13 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from knitfab.errors import InvalidInputError
-from knitfab.yarn.simulate import CONTACT_TOLERANCE, EXCLUDE_CONTACT
 from printprep.printers import PrinterProfile, get_printer
-
-#: two parts of one yarn are neighbours (not compared) when closer along it than the relaxation's
-#: ``EXCLUDE_CONTACT`` contact distances and this share more: the checks measure along the yarn on a
-#: finer polyline than the relaxation, so a pair at its boundary may come out a little farther apart
-ALONG_TOLERANCE = 0.05
 
 
 @dataclass
@@ -132,7 +126,7 @@ def print_yarns(curves, closed, options: PrintOptions, *, progress=None, version
         manifold3d refused a mesh or a union.
     """
     from printprep.export import stl_bytes, threemf_bytes
-    from printprep.gaps import centreline_gaps, mesh_gaps
+    from printprep.gaps import centreline_gaps, mesh_gaps, thresholds
     from printprep.report import build_report, report_html
     from printprep.solids import build_solids, fused_components
     from printprep.sweep import SweepOptions, sweep
@@ -169,14 +163,11 @@ def print_yarns(curves, closed, options: PrintOptions, *, progress=None, version
 
     t = time.perf_counter()
     say(0.65, 0.0, "gaps on the centrelines")
-    contact = profile.yarn_diameter + profile.gap
-    tolerance = CONTACT_TOLERANCE * contact
-    exclude = (1.0 + ALONG_TOLERANCE) * EXCLUDE_CONTACT * contact
-    required = profile.gap
-    centre = centreline_gaps(curves, sw.closed, profile.yarn_diameter, required - tolerance, exclude,
-                             search=2.0 * required, device=options.device)
+    limits = thresholds(profile.yarn_diameter, profile.gap, chord)
+    centre = centreline_gaps(curves, sw.closed, profile.yarn_diameter, limits.centreline, limits.exclude,
+                             search=2.0 * limits.required, device=options.device)
     say(0.7, 0.0, "gaps on the meshes")
-    mesh = mesh_gaps(solids, sw, curves, required - tolerance - chord, exclude, search=required,
+    mesh = mesh_gaps(solids, sw, curves, limits.mesh, limits.exclude, search=limits.required,
                      manifolds=manifolds, device=options.device)
     seconds["checks"] = time.perf_counter() - t
 
@@ -192,7 +183,8 @@ def print_yarns(curves, closed, options: PrintOptions, *, progress=None, version
     threemf = threemf_bytes(meshes, metadata=metadata)
     seconds["export"] = time.perf_counter() - t
 
-    report = build_report(sw, solids, fused, centre, mesh, profile, fused_groups=fused_groups, chord=chord, tolerance=tolerance,
+    report = build_report(sw, solids, fused, centre, mesh, profile, fused_groups=fused_groups, chord=chord,
+                          tolerance=limits.required - limits.centreline,
                           seconds=seconds, stage_seconds=stage_seconds, source=source, version=version,
                           stitch_edges=stitch_edges, file_sizes={"print.stl": len(stl), "print.3mf": len(threemf)})
     say(0.95, 0.0, "report")

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from knitfab.errors import InvalidInputError
-from printprep.gaps import PLACE_DIAMETERS, places
+from printprep.gaps import PLACE_DIAMETERS, manifold_min_gaps, thresholds, triangle_check
 from printprep.printers import PrinterProfile
-from printprep.solids import fused_components, to_manifold, watertight
+from printprep.solids import combine_meshes, fused_components, to_manifold, watertight
 
 
 def read_3mf(path: Path) -> list:
@@ -95,14 +95,10 @@ def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", vers
         ``pass``, ``failures``, per-yarn figures, the smallest gap, violations (docs/formats.md).
     violations : list of Violation
     """
-    from knitfab.kernels.meshgap import mesh_gaps
-
-    from knitfab.yarn.simulate import CONTACT_TOLERANCE
-
     required = profile.gap
     # the same allowance as the print stage's mesh check: the relaxation's tolerance and the mesh's chord error
-    tolerance = CONTACT_TOLERANCE * (profile.yarn_diameter + profile.gap) + profile.resolution
-    least = required - tolerance
+    least = thresholds(profile.yarn_diameter, profile.gap, profile.resolution).mesh
+    tolerance = required - least
     per_yarn, manifolds = [], []
     for k, (name, V, T) in enumerate(meshes):
         tight = watertight(T)
@@ -127,18 +123,12 @@ def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", vers
         fused, _ = fused_components(manifolds)
         if fused != len(meshes):
             failures.append(f"the union of all yarns has {fused} bodies instead of {len(meshes)}: yarns fuse")
-    offsets = np.concatenate([[0], np.cumsum([len(V) for _, V, _ in meshes])])
-    V = np.concatenate([V for _, V, _ in meshes])
-    F = np.concatenate([T + offsets[k] for k, (_, _, T) in enumerate(meshes)])
-    tri_yarn = np.concatenate([np.full(len(T), k) for k, (_, _, T) in enumerate(meshes)])
+    V, F, tri_yarn = combine_meshes((V, T) for _, V, T in meshes)
     # no centrelines: two triangles of one yarn are always neighbours
-    nearest, ta, tb, td, _ = mesh_gaps(V, F, tri_yarn, np.zeros(len(F)), np.zeros(len(meshes)), exclude=np.inf,
-                                    search=1.5 * required, report=least, device=device)
-    finite = np.isfinite(nearest)
-    centroid = V[F].mean(axis=1)
-    mid = 0.5 * (centroid[ta] + centroid[tb]) if len(ta) else np.zeros((0, 3))
-    listed, n_places = places(mid, td.astype(np.float64), tri_yarn[ta], tri_yarn[tb],
-                              PLACE_DIAMETERS * profile.yarn_diameter)
+    check, _ = triangle_check(V, F, tri_yarn, np.zeros(len(F)), np.zeros(len(meshes)), required=least,
+                              exclude=np.inf, search=1.5 * required,
+                              place_radius=PLACE_DIAMETERS * profile.yarn_diameter, device=device)
+    listed, n_places = check.violations, check.n_places
     if n_places:
         v = listed[0]
         failures.append(f"{n_places} places where two yarns come closer than {least:.3g} mm (the gap {required:g} "
@@ -146,13 +136,10 @@ def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", vers
                         f"{v.gap:.3f} mm, yarns {v.yarns[0] + 1} and {v.yarns[1] + 1})")
     best = float("inf")
     lo, hi = V.min(axis=0), V.max(axis=0)
-    if all(m is not None for m in manifolds) and len(manifolds) > 1:
-        B = np.array([[V0.min(axis=0), V0.max(axis=0)] for _, V0, _ in meshes])
-        a, b = np.triu_indices(len(meshes), 1)
-        near = np.all((B[a, 0] - required <= B[b, 1]) & (B[b, 0] - required <= B[a, 1]), axis=1)
-        for i, j in zip(a[near].tolist(), b[near].tolist()):
-            best = min(best, float(manifolds[i].min_gap(manifolds[j], 1.5 * required)))
-    low = float(nearest[finite].min()) if finite.any() else float("inf")
+    if all(m is not None for m in manifolds):
+        bounds = [np.stack([V0.min(axis=0), V0.max(axis=0)]) for _, V0, _ in meshes]
+        best = manifold_min_gaps(bounds, manifolds, 1.5 * required)["manifold_min_gap"]
+    low = check.min_gap
 
     def fin(x):
         return round(x, 5) if np.isfinite(x) else None
