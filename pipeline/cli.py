@@ -124,17 +124,19 @@ def main(argv: list[str] | None = None) -> int:
     return EXIT_OK
 
 
-def _print_line(c: dict) -> str:
-    def gap(x):
-        return "none within reach" if x is None else f"{x:.3f} mm"
+def _gap(x) -> str:
+    """A gap of a report (mm, or None when no pair came within the search) in words."""
+    return "none within reach" if x is None else f"{x:.3f} mm"
 
+
+def _print_line(c: dict) -> str:
     fusion = ("fusion not checked" if c["fusion_bodies"] is None else
               f"{'no two yarns fuse' if c['fusion_bodies'] == c['yarns'] else 'YARNS FUSE'} ({c['fusion_bodies']} "
               f"bodies after the union)")
     return (f"print: {c['yarns']} yarns, {c['triangles']:,} triangles ({c['sides']}-sided tubes, chord error "
             f"{c['chord_error_mm']:g} mm), {'every yarn one watertight solid' if c['watertight'] else 'NOT WATERTIGHT'}, "
-            f"{fusion}; smallest gap {gap(c['min_gap_centreline_mm'])} on the centrelines, "
-            f"{gap(c['min_gap_mesh_mm'])} on the mesh (required {c['required_gap_mm']:g} mm): "
+            f"{fusion}; smallest gap {_gap(c['min_gap_centreline_mm'])} on the centrelines, "
+            f"{_gap(c['min_gap_mesh_mm'])} on the mesh (required {c['required_gap_mm']:g} mm): "
             f"{'PASS' if c['pass'] else 'FAIL'}")
 
 
@@ -182,18 +184,14 @@ def _check_print(args, path: Path) -> int:
         print(f"knitfab: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     m = report["measured_min_gap_mm"]
-
-    def gap(x):
-        return "none within reach" if x is None else f"{x:.3f} mm"
-
     kind = "yarn file" if path.suffix.lower() == ".bcc" else "solid"
     print(f"{path}: {kind}, {report['yarns']} yarns, {report['triangles']:,} triangles; {printer.name}: yarn "
           f"{printer.yarn_diameter:g} mm, required gap {report['required_gap_mm']:g} mm")
     if "centreline" in m:
-        print(f"  smallest gap {gap(m['centreline'])} on the centrelines, {gap(m['mesh'])} on the mesh, "
-              f"{gap(m['manifold_between_yarns'])} between yarns (manifold3d)")
+        print(f"  smallest gap {_gap(m['centreline'])} on the centrelines, {_gap(m['mesh'])} on the mesh, "
+              f"{_gap(m['manifold_between_yarns'])} between yarns (manifold3d)")
     else:
-        print(f"  smallest gap between yarns {gap(m['mesh'])} on the mesh, {gap(m['manifold_between_yarns'])} "
+        print(f"  smallest gap between yarns {_gap(m['mesh'])} on the mesh, {_gap(m['manifold_between_yarns'])} "
               f"(manifold3d); gaps within one yarn need its centreline (check the .bcc file)")
     for line in report["failures"]:
         print(f"  FAIL: {line}")

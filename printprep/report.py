@@ -19,8 +19,9 @@ import numpy as np
 REPORT_FORMAT = "knitfab-print-report"
 
 
-def _finite(x):
-    """JSON has no infinity: None for a value not measured (nothing within reach)."""
+def json_number(x):
+    """A measured value for JSON, which has no infinity: rounded to 5 decimals, or None for a value not
+    measured (nothing within reach)."""
     if x is None:
         return None
     x = float(x)
@@ -76,8 +77,8 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
                     "min_gap_mm": profile.min_gap, "resolution_mm": profile.resolution},
         "required_gap_mm": profile.gap,
         "tolerance_mm": {"centreline": round(tolerance, 5), "mesh": round(tolerance + chord, 5)},
-        "measured_min_gap_mm": {"centreline": _finite(centre.min_gap), "mesh": _finite(mesh.min_gap),
-                                "manifold_between_yarns": _finite(manifold_gap),
+        "measured_min_gap_mm": {"centreline": json_number(centre.min_gap), "mesh": json_number(mesh.min_gap),
+                                "manifold_between_yarns": json_number(manifold_gap),
                                 "manifold_pairs": mesh.extra.get("manifold_pairs"),
                                 "manifold_differs_from_mesh_mm": mesh.extra.get("manifold_differs_mm"),
                                 "searched_up_to": {"centreline": centre.search, "mesh": mesh.search}},
@@ -107,7 +108,7 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
                       "watertight": s.watertight, "ok": s.ok, "specks_dropped": s.slivers,
                       "touches_itself_at_mm": (None if s.yarn not in touching or touching[s.yarn] is None
                                                else [round(x, 4) for x in touching[s.yarn][0]]),
-                      "min_gap_mm": {"centreline": _finite(centre.per_yarn[k]), "mesh": _finite(mesh.per_yarn[k])}}
+                      "min_gap_mm": {"centreline": json_number(centre.per_yarn[k]), "mesh": json_number(mesh.per_yarn[k])}}
                      for k, s in enumerate(solids)],
         "gap_histogram": {"bin_edges_mm": bins.round(5).tolist(),
                           "centreline_segments": np.histogram(centre.gaps, bins)[0].tolist(),

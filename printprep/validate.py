@@ -21,6 +21,7 @@ import numpy as np
 from knitfab.errors import InvalidInputError
 from printprep.gaps import PLACE_DIAMETERS, manifold_min_gaps, thresholds, triangle_check
 from printprep.printers import PrinterProfile
+from printprep.report import json_number
 from printprep.solids import combine_meshes, fused_components, to_manifold, watertight
 
 
@@ -140,16 +141,12 @@ def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", vers
         bounds = [np.stack([V0.min(axis=0), V0.max(axis=0)]) for _, V0, _ in meshes]
         best = manifold_min_gaps(bounds, manifolds, 1.5 * required)["manifold_min_gap"]
     low = check.min_gap
-
-    def fin(x):
-        return round(x, 5) if np.isfinite(x) else None
-
     return {"format": "knitfab-print-report", "version": 1, "knitfab": version, "source": source,
             "kind": "solid", "pass": not failures, "failures": failures,
             "printer": {"name": profile.name, "process": profile.process.value, "description": profile.description,
                         "yarn_diameter_mm": profile.yarn_diameter, "gap_mm": profile.gap},
             "required_gap_mm": required, "tolerance_mm": {"mesh": round(tolerance, 5)},
-            "measured_min_gap_mm": {"mesh": fin(low), "manifold_between_yarns": fin(best),
+            "measured_min_gap_mm": {"mesh": json_number(low), "manifold_between_yarns": json_number(best),
                                     "within_one_yarn": "not measured: a solid has no centrelines"},
             "yarns": len(meshes), "watertight": not broken,
             "fusion": {"checked": fused is not None, "bodies": fused, "yarns": len(meshes),

@@ -156,7 +156,6 @@ def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp
     wp.atomic_add(weight, b1, t)
 
 
-
 @wp.kernel
 def _apply(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
            free: wp.array(dtype=wp.int32), touched: wp.array(dtype=wp.int32), max_step: float):
@@ -283,7 +282,6 @@ def _gather(disp_r: wp.array(dtype=wp.vec3), weight_r: wp.array(dtype=float), ne
     if b != a:
         wp.atomic_add(disp, b, disp_r[r])
         wp.atomic_add(weight, b, ws)
-
 
 
 @wp.kernel
