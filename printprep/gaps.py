@@ -1,6 +1,7 @@
 """Gap checks between yarn parts, two independent ways.
 
-* :func:`centreline_gaps`: on the swept centrelines, the exact distance
+* :func:`centreline_gaps`: on the yarns' curves (sampled as the
+  relaxation samples them, :func:`check_polyline`), the exact distance
   between every pair of segments that are not neighbours along one yarn,
   minus the yarn diameter (``wp.HashGrid`` pair search,
   :mod:`knitfab.kernels.contact`).
@@ -10,9 +11,10 @@
   ``min_gap`` between every two yarn solids whose bounding boxes come within
   reach.
 
-Both decide "neighbours along one yarn" the same way, and the same way as
-the relaxation and ``knitfab check``: closer along the yarn's centreline
-than ``EXCLUDE_CONTACT`` (2) contact distances (diameter + gap). Every place closer than the
+Both decide "neighbours along one yarn" the same way, and the way the
+relaxation does: closer along the yarn than ``EXCLUDE_CONTACT`` (2) contact
+distances (diameter + gap), with :data:`ALONG_TOLERANCE` slack
+(:func:`thresholds`). Every place closer than the
 printer's minimum gap is a :class:`Violation`; violating pairs about a
 diameter from each other (in chains) are one place (listed at the closest of
 them), so a long contact is one violation, not hundreds.
