@@ -150,24 +150,24 @@ def render_print(sweep, violations: list, *, run: int = 4, **kwargs):
         a, b = int(sweep.curve_offsets[k]), int(sweep.curve_offsets[k + 1])
         idx = np.r_[np.arange(a, b), a] if sweep.closed[k] else np.arange(a, b)
         starts = np.arange(0, max(len(idx) - 1, 0), run)
-        for s0 in starts:
-            paths.append(idx[s0:s0 + run + 1])
+        # strokes of run + 1 points; the last of a yarn repeats its end point to the same length
+        paths.append(idx[np.minimum(starts[:, None] + np.arange(run + 1), len(idx) - 1)])
         seg_yarn.append(np.full(len(starts), k))
-    return render_paths(sweep.points, paths, np.concatenate(seg_yarn) if seg_yarn else np.zeros(0, int),
-                        sweep.diameter, violations, **kwargs)
+    return render_paths(sweep.points, np.concatenate(paths), np.concatenate(seg_yarn), sweep.diameter, violations,
+                        **kwargs)
 
 
 def render_segments(P: np.ndarray, A: np.ndarray, B: np.ndarray, Y: np.ndarray, width_mm: float, violations: list,
                     **kwargs):
     """:func:`render_paths` of the single segments P[A]-P[B]."""
-    return render_paths(P, list(np.stack([A, B], 1)), Y, width_mm, violations, **kwargs)
+    return render_paths(P, np.stack([A, B], 1), Y, width_mm, violations, **kwargs)
 
 
-def render_paths(P: np.ndarray, paths: list, Y: np.ndarray, width_mm: float, violations: list,
+def render_paths(P: np.ndarray, paths: np.ndarray, Y: np.ndarray, width_mm: float, violations: list,
                  *, size=(8.0, 6.0), elevation: float = 15.0, azimuth: float = 25.0):
-    """Polylines P[path] (of yarn Y) drawn ``width_mm`` wide, far ones first, shaded by depth, seen
-    across the points' thinnest extent turned by ``azimuth`` and ``elevation`` degrees; violations
-    ringed in red. Returns a matplotlib figure."""
+    """Polylines P[paths[i]] ((k, L) point indices, of yarn Y[i]) drawn ``width_mm`` wide, far ones
+    first, shaded by depth, seen across the points' thinnest extent turned by ``azimuth`` and
+    ``elevation`` degrees; violations ringed in red. Returns a matplotlib figure."""
     from matplotlib.collections import LineCollection
 
     plt = _pyplot()
@@ -183,7 +183,7 @@ def render_paths(P: np.ndarray, paths: list, Y: np.ndarray, width_mm: float, vio
     centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
     Q = P - centre
     x, y, z = Q @ right, Q @ up, Q @ view
-    depth = np.array([z[p].mean() for p in paths]) if paths else np.zeros(0)
+    depth = z[paths].mean(axis=1)
     order = np.argsort(depth)
     fig, ax = plt.subplots(figsize=size)
     ax.set_aspect("equal")
@@ -199,7 +199,7 @@ def render_paths(P: np.ndarray, paths: list, Y: np.ndarray, width_mm: float, vio
     palette = plt.get_cmap("tab20")(np.arange(20) % 20)[:, :3]
     shade = 0.45 + 0.55 * (depth - depth.min()) / max(np.ptp(depth), 1e-9)
     colours = palette[Y % 20] * shade[:, None]
-    lines = [np.stack([x[paths[i]], y[paths[i]]], -1) for i in order]
+    lines = np.stack([x[paths[order]], y[paths[order]]], -1)
     ax.add_collection(LineCollection(lines, colors=colours[order], linewidths=width, capstyle="round",
                                      joinstyle="round"))
     if violations:
