@@ -30,6 +30,12 @@ Usage::
         [--densities 1000,4000] [--jobs 1] [--timeout 300] [--samples 100000]
         [--methods knitfab,instant_meshes] [--json PATH]
 
+Before timing, knitfab's packages are byte-compiled (``compileall``), as
+``pip install`` does for an installed package: a source tree run with
+``PYTHONDONTWRITEBYTECODE`` set (as on the project's machines) would
+otherwise compile every module again in every process, about 0.2 s that no
+user's installed copy pays.
+
 ``--jobs`` above 1 runs several processes at once: faster, but the seconds
 and ratios are then not comparable. A run that fails (exit code, timeout, no
 or unreadable output) is a row with its error; the benchmark goes on.
@@ -70,6 +76,8 @@ METHODS = ("knitfab", "instant_meshes")
 SPLIT = "instant_meshes_split"
 REPORTED = METHODS + (SPLIT,)
 STITCHES_PER_FACE = 4
+#: knitfab's packages, byte-compiled before timing
+PACKAGES = ("knitfab", "pipeline", "printprep")
 
 # What a knitfab row must reach to pass.
 TARGETS = {
@@ -125,6 +133,15 @@ def knitfab_command(model: Path, out_dir: Path, target_faces: int) -> list[str]:
     script = Path(sys.executable).with_name("knitfab")
     head = [str(script)] if script.exists() else [sys.executable, "-m", "pipeline.cli"]
     return head + ["remesh", str(model), "-o", str(out_dir), "--stitches", str(STITCHES_PER_FACE * target_faces)]
+
+
+def compile_packages() -> None:
+    """Byte-compile knitfab's packages, so that timed processes start as an installed copy does."""
+    import compileall
+
+    for package in PACKAGES:
+        if not compileall.compile_dir(str(REPO / package), quiet=1):
+            raise RuntimeError(f"could not byte-compile {REPO / package}")
 
 
 def run_process(command: list[str], timeout: float) -> tuple[float, str | None]:
@@ -394,6 +411,7 @@ def main(argv=None) -> int:
     only = set(args.only.split(",")) if args.only else None
     models = select_models(args.models, only)
 
+    compile_packages()
     tmp = Path(tempfile.mkdtemp(prefix="bench-remesh-"))
     try:
         models = [prepare(m, tmp) for m in models]
