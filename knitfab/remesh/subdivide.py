@@ -7,6 +7,11 @@ import numpy as np
 from knitfab.mesh import TriMesh
 from knitfab.topology import edge_topology
 
+#: two triangles count as coplanar when their unit normals' dot product is at least this
+COPLANAR_COS = 1.0 - 1e-10
+#: rounds of coplanar flips before each bisection pass (later passes go on with what is left)
+FLIP_ROUNDS = 2
+
 
 def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> TriMesh:
     """Split every edge longer than ``max_length`` at its midpoint.
@@ -29,11 +34,22 @@ def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> 
     -------
     TriMesh
         A refinement of ``mesh`` (same surface, same orientation).
+
+    Notes
+    -----
+    Bisection alone turns a needle (a long triangle with one short side, as
+    CAD tessellations and cylinder strips have) into three needles of half
+    the length every two passes, about ``1.5 ** k`` times the points a strip
+    needs after ``k`` halvings. So before every pass, pairs of coplanar
+    triangles are flipped towards Delaunay (:func:`flip_coplanar`), which
+    changes no point of the surface and turns the needles' children into a
+    strip.
     """
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     for _ in range(max_passes):
         n = len(vertices)
+        faces, _ = flip_coplanar(vertices, faces, max_rounds=FLIP_ROUNDS)
         topo = edge_topology(TriMesh(vertices, faces))
         edges, face_edge = topo.edges.astype(np.int64), topo.halfedge_edge.reshape(-1, 3)
         length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
@@ -87,3 +103,82 @@ def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> 
             out.append(np.stack([m[:, 0], m[:, 1], m[:, 2]], axis=1))
         faces = np.vstack(out)
     return TriMesh(vertices, faces)
+
+
+def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50) -> tuple[np.ndarray, int]:
+    """Flip edges between coplanar triangles that are not locally Delaunay.
+
+    Only pairs whose normals agree to ``COPLANAR_COS`` are flipped, so the
+    surface does not change; each round flips an independent set (no two
+    flips share a triangle), most violating first, until no edge violates.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+        Manifold, consistently oriented triangles.
+
+    Returns
+    -------
+    faces : (m, 3) int64
+        The same triangles where nothing was flipped (a new array otherwise).
+    n_flips : int
+    """
+    faces = np.asarray(faces, dtype=np.int64)
+    n = np.int64(max(len(vertices), 1))
+    n_flips = 0
+    normal = None
+    for _ in range(max_rounds):
+        if normal is None:
+            normal = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
+                              vertices[faces[:, 2]] - vertices[faces[:, 0]])
+            normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
+        # one half-edge (a -> b in f1) per interior edge; f2 holds b -> a
+        corner_a = faces.ravel()
+        corner_b = faces[:, [1, 2, 0]].ravel()
+        lo, hi = np.minimum(corner_a, corner_b), np.maximum(corner_a, corner_b)
+        key = lo * n + hi
+        order = np.argsort(key, kind="stable")
+        ks = key[order]
+        pair = np.flatnonzero(ks[1:] == ks[:-1])
+        h1, h2 = order[pair], order[pair + 1]
+        f1, f2 = h1 // 3, h2 // 3
+        coplanar = np.einsum("ij,ij->i", normal[f1], normal[f2]) >= COPLANAR_COS
+        if not coplanar.any():
+            break
+        h1, h2, f1, f2 = h1[coplanar], h2[coplanar], f1[coplanar], f2[coplanar]
+        k1, k2 = h1 % 3, h2 % 3
+        a, b = faces[f1, k1], faces[f1, (k1 + 1) % 3]
+        c, d = faces[f1, (k1 + 2) % 3], faces[f2, (k2 + 2) % 3]
+        pa, pb, pc, pd = vertices[a], vertices[b], vertices[c], vertices[d]
+
+        def angle(apex, x, y):
+            u, w = x - apex, y - apex
+            return np.arctan2(np.linalg.norm(np.cross(u, w), axis=1), np.einsum("ij,ij->i", u, w))
+
+        excess = angle(pc, pa, pb) + angle(pd, pa, pb) - np.pi
+        # the flipped pair must keep the orientation (a convex quad)
+        n_new1 = np.cross(pd - pa, pc - pa)
+        n_new2 = np.cross(pb - pd, pc - pd)
+        convex = (np.einsum("ij,ij->i", n_new1, normal[f1]) > 0) & (np.einsum("ij,ij->i", n_new2, normal[f1]) > 0)
+        new_key = np.minimum(c, d) * n + np.maximum(c, d)
+        at = np.minimum(np.searchsorted(ks, new_key), len(ks) - 1)
+        ok = (excess > 1e-9) & convex & (c != d) & (ks[at] != new_key)
+        cand = np.flatnonzero(ok)
+        if len(cand) == 0:
+            break
+        cand = cand[np.argsort(-excess[cand], kind="stable")]
+        rank = np.arange(len(cand))
+        claim = np.full(len(faces), len(cand), dtype=np.int64)
+        np.minimum.at(claim, f1[cand], rank)
+        np.minimum.at(claim, f2[cand], rank)
+        chosen = cand[(claim[f1[cand]] == rank) & (claim[f2[cand]] == rank)]
+        # two flips may not make the same new edge
+        _, first = np.unique(new_key[chosen], return_index=True)
+        chosen = chosen[np.sort(first)]
+        faces = faces.copy()
+        faces[f1[chosen]] = np.stack([a[chosen], d[chosen], c[chosen]], axis=1)
+        faces[f2[chosen]] = np.stack([d[chosen], b[chosen], c[chosen]], axis=1)
+        normal[f2[chosen]] = normal[f1[chosen]]
+        n_flips += len(chosen)
+    return faces, n_flips

@@ -132,3 +132,62 @@ def test_no_two_vertices_on_one_point_at_sharp_corners(models_dir):
     assert edge_length_stats(out)["min"] > 1e-3 * h
     assert out.triangulate().face_areas().min() > 0.0
     assert topology.summarize(out) == topology.summarize(mesh.as_poly())
+
+
+def _needles(length: float = 20.0, width: float = 1.0):
+    """A flat length x width rectangle cut into two needles along its diagonal."""
+    v = np.array([(0, 0, 0), (length, 0, 0), (length, width, 0), (0, width, 0)], dtype=np.float64)
+    return TriMesh(v, np.array([[0, 1, 2], [0, 2, 3]]))
+
+
+def test_coplanar_flips_make_a_flat_fan_delaunay_and_keep_the_surface():
+    from knitfab.remesh.subdivide import flip_coplanar
+
+    # a flat ellipse as a fan of needles from one rim point
+    angles = np.linspace(0.0, 2 * np.pi, 24, endpoint=False)
+    v = np.c_[3.0 * np.cos(angles), np.sin(angles), np.zeros_like(angles)] * 10.0
+    f = np.array([[0, i, i + 1] for i in range(1, 23)])
+    faces, n = flip_coplanar(v, f)
+    assert n > 0
+    mesh = TriMesh(v, faces)
+    assert abs(mesh.area() - TriMesh(v, f).area()) < 1e-9 * mesh.area()
+    assert len(topology.orientation_conflicts(mesh)) == 0
+    assert topology.summarize(mesh.as_poly()) == topology.summarize(TriMesh(v, f).as_poly())
+    # Delaunay: the two angles facing every interior edge sum to at most pi
+    p = v[faces]
+    twins = {}
+    for fi, tri in enumerate(faces.tolist()):
+        for k in range(3):
+            twins.setdefault(frozenset((tri[k], tri[(k + 1) % 3])), []).append((fi, tri[(k + 2) % 3]))
+    for edge, sides in twins.items():
+        if len(sides) == 2:
+            a, b = sorted(edge)
+            total = 0.0
+            for _, c in sides:
+                u, w = v[a] - v[c], v[b] - v[c]
+                total += np.arccos(u @ w / np.linalg.norm(u) / np.linalg.norm(w))
+            assert total <= np.pi + 1e-9
+    assert p.shape == (22, 3, 3)
+
+
+def test_coplanar_flips_leave_bent_pairs_alone():
+    from knitfab.remesh.subdivide import flip_coplanar
+
+    # a needle pair folded along its diagonal by a small angle: flipping would change the surface
+    v = np.array([(0, 0, 0), (20, 0, 0.05), (20, 1, 0), (0, 1, 0.05)], dtype=np.float64)
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    faces, n = flip_coplanar(v, f)
+    assert n == 0 and np.array_equal(faces, f)
+
+
+def test_needles_are_refined_to_a_strip_not_to_more_needles():
+    # bisection alone makes 3 needles of half the length every two passes (317
+    # points here); with the coplanar flips it takes 173
+    mesh = _needles(20.0, 1.0)
+    fine = split_long_edges(mesh, 0.7)
+    assert abs(fine.area() - 20.0) < 1e-9
+    assert fine.n_vertices < 240
+    topo = topology.edge_topology(fine)
+    length = np.linalg.norm(fine.vertices[topo.edges[:, 0]] - fine.vertices[topo.edges[:, 1]], axis=1)
+    assert length.max() <= 0.7
+    assert len(topology.orientation_conflicts(fine)) == 0
