@@ -10,7 +10,7 @@ from knitfab.errors import InvalidInputError
 from knitfab.geometry import SurfaceProjector, normalize, rowdot, vertex_normals_and_areas
 from knitfab.mesh import PolyMesh, TriMesh
 from knitfab.remesh.extract import (cluster_vertices, collapse_edges, collapse_quad_diagonals, improve_valence,
-                                    merge_diagonal_pairs,
+                                    merge_diagonal_pairs, remove_doublets,
                                     merge_triangles_through_quads, output_triangles, pair_triangles_along_rows,
                                     pair_leftover_triangles, project_clusters, smooth_on_surface)
 from knitfab.remesh.hierarchy import build_hierarchy, make_level
@@ -39,6 +39,10 @@ MAX_SMOOTHING_SHIFT = 0.25
 ROW_PAIRING_QUADS = 8
 #: the quads of a re-cut strip keep their corners within this many degrees of 90
 ROW_PAIRING_ANGLE = 70.0
+#: clean-up moves make no edge longer than this many target edges
+MAX_NEW_EDGE_RATIO = 1.6
+#: a doublet is dissolved only when its vertex lies this close (target edges) to the face left
+DOUBLET_DISTANCE_RATIO = 0.2
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
 CLEANUP_ROUNDS = 2
 
@@ -228,11 +232,12 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     for deviation in PAIRING_ANGLE_STEPS:
         more_quads, rest = pair_leftover_triangles(positions, rest, max_angle_deviation=deviation)
         quads = np.vstack([quads, more_quads])
-        quads, rest = merge_triangles_through_quads(positions, quads, rest, max_angle_deviation=deviation)
+        quads, rest = merge_triangles_through_quads(positions, quads, rest, max_angle_deviation=deviation,
+                                                    max_length=MAX_NEW_EDGE_RATIO * h)
     bverts = boundary_edges.ravel()
     on_boundary = np.zeros(n_c, dtype=bool)
     on_boundary[label[bverts]] = True
-    stats["row_pairings"] = stats["edge_rotations"] = 0
+    stats["row_pairings"] = stats["edge_rotations"] = stats["doublets"] = 0
     merged_vertices = []
     for _ in range(CLEANUP_ROUNDS):
         quads, rest, n_pairs = pair_triangles_along_rows(positions, quads, rest, max_quads=ROW_PAIRING_QUADS,
@@ -240,10 +245,13 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
                                                          boundary=on_boundary)
         quads, rest, n_rot = improve_valence(positions, quads, rest, on_boundary)
         positions, quads, rest, merged = collapse_quad_diagonals(positions, quads, rest, on_boundary)
+        quads, rest, n_doublets = remove_doublets(positions, quads, rest, on_boundary,
+                                                  max_distance=DOUBLET_DISTANCE_RATIO * h)
         merged_vertices.append(merged)
         stats["row_pairings"] += n_pairs
         stats["edge_rotations"] += n_rot
-        if not (n_pairs or len(merged)):
+        stats["doublets"] += n_doublets
+        if not (n_pairs or len(merged) or n_doublets):
             break
     merged = np.vstack(merged_vertices)
     stats["diagonal_collapses"] = len(merged)

@@ -17,6 +17,7 @@ import math
 
 import numpy as np
 
+from knitfab.geometry import closest_point_on_triangles
 from knitfab.graph import connected_components
 from knitfab.mesh import PolyMesh, TriMesh
 from knitfab.topology import non_manifold_vertices
@@ -458,13 +459,15 @@ def _polygon_deviation(points) -> float:
 
 
 def merge_triangles_through_quads(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray,
-                                  max_angle_deviation: float = 45.0):
+                                  max_angle_deviation: float = 45.0, max_length: float = np.inf):
     """Turn two triangles that touch the same quad into two quads.
 
     The two triangles and the quad bound a hexagon; of its three splits into
     two quads the best shaped one is taken when every corner stays within
-    ``max_angle_deviation`` of 90 degrees (the "merge triangles" move of
-    Stitch Meshing, Section 5.2, applied to the remesh).
+    ``max_angle_deviation`` of 90 degrees and the new edge is at most
+    ``max_length`` long (the "merge triangles" move of Stitch Meshing,
+    Section 5.2, applied to the remesh). Around a thin part a hexagon can be
+    long, and its long diagonal would span the part instead of lying on it.
 
     Returns
     -------
@@ -518,9 +521,10 @@ def merge_triangles_through_quads(vertices: np.ndarray, quads: np.ndarray, tri: 
                 splits = np.array([[ring[(k + i) % 6] for i in range(4)] + [ring[(k + i) % 6] for i in (3, 4, 5, 0)]
                                    for k in range(3)]).reshape(3, 2, 4)
                 score = _corner_angle_deviation(vertices[splits]).max(axis=1)
-                for k in range(3):  # the new diagonal must not duplicate an edge
+                for k in range(3):  # the new diagonal must not duplicate an edge, nor be long
                     a, b = ring[k], ring[k + 3]
-                    if (min(a, b), max(a, b)) in existing:
+                    if (min(a, b), max(a, b)) in existing or \
+                            math.dist(vertices[a], vertices[b]) > max_length:
                         score[k] = np.inf
                 k = int(np.argmin(score))
                 if score[k] <= max_angle_deviation and (best is None or score[k] < best[0]):
@@ -1073,3 +1077,84 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
             break
     q, t = fs.arrays()
     return vertices, q, t, np.array(merged, dtype=np.int64).reshape(-1, 2)
+
+
+def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
+                    max_angle_deviation: float = 60.0, max_distance: float = np.inf):
+    """Dissolve interior vertices of valence 2 (doublets) into the face their two faces make.
+
+    A doublet ``v`` between faces ``(v, a, x, b)`` and ``(v, b, y, a)``
+    leaves the quad ``(a, x, b, y)`` (a triangle when one of the two faces
+    is one); ``a`` and ``b`` lose an edge each. Applied where that lowers the
+    number of irregular interior vertices (the doublet collapse of quad-mesh
+    clean-up, Tarini et al. 2010) and the face left is convex with corners
+    within ``max_angle_deviation`` of 90 degrees (any convex triangle), and
+    ``v`` lies within ``max_distance`` of it (a doublet on a tip holds the
+    tip up).
+
+    Returns
+    -------
+    quads : (q', 4) int64
+    tri : (t', 3) int64
+    n_removed : int
+    """
+    fs = _FaceSet(quads, tri)
+    valence = fs.valences(len(vertices))
+    interior = (~boundary).tolist()
+    vf: dict[int, list[int]] = {}
+    for fi, f in enumerate(fs.faces):
+        for v in f:
+            vf.setdefault(v, []).append(fi)
+
+    def irregular(v, val):
+        return int(interior[v] and val != 4)
+
+    work = [v for v in range(len(vertices)) if interior[v] and valence[v] == 2]
+    removed = 0
+    while work:
+        v = work.pop()
+        around = [fi for fi in vf.get(v, ()) if fs.alive[fi]]
+        if valence[v] != 2 or len(around) != 2:
+            continue
+        f1, f2 = (fs.faces[fi] for fi in around)
+        if len(f1) + len(f2) < 7:
+            continue
+        i = f1.index(v)
+        f1 = f1[i:] + f1[:i]
+        j = f2.index(v)
+        f2 = f2[j:] + f2[:j]
+        a, b = f1[1], f1[-1]
+        if f2[1] != b or f2[-1] != a:
+            f1, f2 = f2, f1
+            a, b = f1[1], f1[-1]
+            if f2[1] != b or f2[-1] != a:
+                continue
+        face = f1[1:] + f2[2:-1]
+        if len(set(face)) != len(face):
+            continue
+        change = irregular(a, valence[a] - 1) + irregular(b, valence[b] - 1) \
+            - irregular(a, valence[a]) - irregular(b, valence[b]) - 1
+        if change >= 0:
+            continue
+        if len(face) == 4 and _polygon_deviation(vertices[face]) > max_angle_deviation:
+            continue
+        corners = vertices[face]
+        fan = np.array([[0, 1, 2], [0, 2, 3], [1, 2, 3], [1, 3, 0]][:1 if len(face) == 3 else 4])
+        p = np.repeat(vertices[v][None], len(fan), axis=0)
+        near = closest_point_on_triangles(p, corners[fan[:, 0]], corners[fan[:, 1]], corners[fan[:, 2]])
+        # a quad by both of its diagonals: the face is somewhere between the two
+        gap = np.linalg.norm(near - p, axis=1)
+        if gap.min() if len(face) == 3 else max(gap[:2].min(), gap[2:].min()) > max_distance:
+            continue
+        for fi in around:
+            fs.remove(fi)
+        nf = fs.add(face)
+        for x in face:
+            vf[x].append(nf)
+        valence[a] -= 1
+        valence[b] -= 1
+        valence[v] = 0
+        removed += 1
+        work.extend(x for x in (a, b) if interior[x] and valence[x] == 2)
+    q, t = fs.arrays()
+    return q, t, removed

@@ -125,3 +125,64 @@ def test_edge_rotation_and_diagonal_collapse_never_raise_the_valence_deviation()
     assert collapsed.n_faces == rotated.n_faces - len(merged)
     assert _deviation_sum(collapsed) <= _deviation_sum(rotated)
     assert topology.summarize(collapsed).genus == 0
+
+
+def _grid(n: int):
+    """An n x n grid of unit quads in the plane z = 0."""
+    xy = np.array([(i, j, 0.0) for j in range(n + 1) for i in range(n + 1)], dtype=np.float64)
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    quads = np.array([[idx[j, i], idx[j, i + 1], idx[j + 1, i + 1], idx[j + 1, i]]
+                      for j in range(n) for i in range(n)])
+    return xy, quads
+
+
+def _with_doublet(lift: float):
+    """A 4 x 4 grid whose middle-left quad holds a valence-2 vertex joined to two opposite corners."""
+    vertices, quads = _grid(4)
+    target = 5  # quad (i=1, j=1): corners 6, 7, 12, 11
+    a, x, b, y = quads[target]
+    v = len(vertices)
+    vertices = np.vstack([vertices, vertices[[a, b]].mean(axis=0) + [0.0, 0.0, lift]])
+    quads = np.vstack([np.delete(quads, target, axis=0), [[v, a, x, b], [v, b, y, a]]])
+    return vertices, quads
+
+
+def test_doublets_dissolve_into_the_quad_they_split():
+    from knitfab.remesh.extract import remove_doublets
+
+    vertices, quads = _with_doublet(0.0)
+    boundary = np.zeros(len(vertices), dtype=bool)
+    boundary[[i for i in range(25) if i % 5 in (0, 4) or i // 5 in (0, 4)]] = True
+    before = _poly(vertices, quads, np.zeros((0, 3), dtype=np.int64))
+    q, t, n = remove_doublets(vertices, quads, np.zeros((0, 3), dtype=np.int64), boundary, max_distance=0.2)
+    after = _poly(vertices, q, t)
+    _valid(after)
+    assert n == 1 and len(q) == 16 and len(t) == 0
+    assert len(vertices) - 1 not in set(q.ravel().tolist())
+    assert _deviation_sum(after) < _deviation_sum(before)
+    assert abs(after.area() - 16.0) < 1e-9
+
+
+def test_a_doublet_holding_up_a_tip_stays():
+    from knitfab.remesh.extract import remove_doublets
+
+    vertices, quads = _with_doublet(1.0)
+    boundary = np.zeros(len(vertices), dtype=bool)
+    boundary[[i for i in range(25) if i % 5 in (0, 4) or i // 5 in (0, 4)]] = True
+    q, t, n = remove_doublets(vertices, quads, np.zeros((0, 3), dtype=np.int64), boundary, max_distance=0.2)
+    assert n == 0 and len(q) == len(quads)
+
+
+def test_merging_through_a_quad_makes_no_long_edge():
+    from knitfab.remesh.extract import merge_triangles_through_quads
+
+    # a unit quad with a triangle on its left and one on its right: the hexagon's
+    # splits into two quads all need a new edge at least sqrt(1.25) long
+    vertices = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (-0.6, 0.5, 0), (1.6, 0.5, 0)], dtype=float)
+    quads = np.array([[0, 1, 2, 3]])
+    tri = np.array([[0, 3, 4], [1, 5, 2]])
+    q, t = merge_triangles_through_quads(vertices, quads, tri, max_angle_deviation=60.0)
+    assert len(q) == 2 and len(t) == 0
+    _valid(_poly(vertices, q, t))
+    q, t = merge_triangles_through_quads(vertices, quads, tri, max_angle_deviation=60.0, max_length=1.0)
+    assert len(q) == 1 and len(t) == 2
