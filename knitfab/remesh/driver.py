@@ -10,7 +10,7 @@ from knitfab.errors import InvalidInputError
 from knitfab.geometry import SurfaceProjector, normalize, rowdot, vertex_normals_and_areas
 from knitfab.mesh import PolyMesh, TriMesh
 from knitfab.remesh.extract import (cluster_vertices, collapse_edges, collapse_quad_diagonals, improve_valence,
-                                    merge_diagonal_pairs, remove_doublets,
+                                    merge_diagonal_pairs, pair_triangles_along_paths, remove_doublets,
                                     merge_triangles_through_quads, output_triangles, pair_triangles_along_rows,
                                     pair_leftover_triangles, project_clusters, smooth_on_surface)
 from knitfab.remesh.hierarchy import build_hierarchy, make_level
@@ -43,6 +43,10 @@ ROW_PAIRING_ANGLE = 70.0
 MAX_NEW_EDGE_RATIO = 1.6
 #: a doublet is dissolved only when its vertex lies this close (target edges) to the face left
 DOUBLET_DISTANCE_RATIO = 0.2
+#: longest path of quads (it may turn) between two triangles that are joined along it
+PATH_PAIRING_QUADS = 5
+#: the quads made along such a path keep their corners within this many degrees of 90
+PATH_PAIRING_ANGLE = 60.0
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
 CLEANUP_ROUNDS = 2
 
@@ -243,6 +247,11 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         quads, rest, n_pairs = pair_triangles_along_rows(positions, quads, rest, max_quads=ROW_PAIRING_QUADS,
                                                          max_angle_deviation=ROW_PAIRING_ANGLE,
                                                          boundary=on_boundary)
+        quads, rest, n_paths = pair_triangles_along_paths(positions, quads, rest, on_boundary,
+                                                          max_quads=PATH_PAIRING_QUADS,
+                                                          max_angle_deviation=PATH_PAIRING_ANGLE,
+                                                          max_length=MAX_NEW_EDGE_RATIO * h)
+        n_pairs += n_paths
         quads, rest, n_rot = improve_valence(positions, quads, rest, on_boundary)
         positions, quads, rest, merged = collapse_quad_diagonals(positions, quads, rest, on_boundary)
         quads, rest, n_doublets = remove_doublets(positions, quads, rest, on_boundary,

@@ -1158,3 +1158,173 @@ def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
         work.extend(x for x in (a, b) if interior[x] and valence[x] == 2)
     q, t = fs.arrays()
     return q, t, removed
+
+
+def pair_triangles_along_paths(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
+                               max_quads: int = 5, max_angle_deviation: float = 60.0,
+                               max_length: float = np.inf):
+    """Join two triangles through a path of quads that may turn.
+
+    A triangle next to a quad makes a pentagon, which splits into a triangle
+    and a quad in five ways; re-splitting it so that the triangle lies on
+    the pentagon's far side walks the triangle one face along a path (the
+    T-junction walk of quad-mesh clean-up). From each triangle a breadth-first
+    search over quads finds the nearest other triangles within ``max_quads``
+    quads; the first triangle is walked along the path to the second (each
+    step has two choices: the triangle on the left or the right end of the
+    exit edge) and the two become a quad. A path is taken when every new
+    face is convex with corners within ``max_angle_deviation`` of 90
+    degrees, no new edge is longer than ``max_length`` or duplicates one,
+    and neither the sum of ``|valence - 4|`` nor the number of irregular
+    interior vertices goes up (``boundary`` vertices are free).
+
+    Returns
+    -------
+    quads : (q', 4) int64
+    tri : (t', 3) int64
+    n_pairs : int
+    """
+    from collections import deque
+
+    fs = _FaceSet(quads, tri)
+    valence = fs.valences(len(vertices))
+    interior = (~boundary).tolist()
+
+    def across(f, a, b):
+        """The face on the other side of edge a -> b of face f."""
+        return fs.half.get((b, a))
+
+    def shared(f, g):
+        """Edge (a, b) of f that g traverses as b -> a, or None."""
+        p = fs.faces[f]
+        for k in range(len(p)):
+            a, b = p[k], p[(k + 1) % len(p)]
+            if fs.half.get((b, a)) == g:
+                return a, b
+        return None
+
+    def walk(path):
+        """Best re-cut of path [t, q1, .., qk, t2]: (score, new faces, valence changes) or None."""
+        best = None
+
+        def step(k, current, made, change, added):
+            nonlocal best
+            if k == len(path) - 1:
+                # merge the walked triangle with the last one
+                g = path[-1]
+                x0, x1 = None, None
+                for i in range(3):
+                    a, b = current[i], current[(i + 1) % 3]
+                    if (b, a) in fs.half and fs.half[(b, a)] == g:
+                        x0, x1, x2 = a, b, current[(i + 2) % 3]
+                        break
+                if x0 is None:
+                    return
+                t2 = fs.faces[g]
+                y = [v for v in t2 if v != x0 and v != x1][0]
+                quad = [x1, x2, x0, y]
+                if len(set(quad)) != 4:
+                    return
+                dev = _polygon_deviation(vertices[quad])
+                if dev > max_angle_deviation:
+                    return
+                ch = dict(change)
+                ch[x0] = ch.get(x0, 0) - 1
+                ch[x1] = ch.get(x1, 0) - 1
+                d_cost = d_irr = 0
+                for v, dv in ch.items():
+                    if dv and interior[v]:
+                        d_cost += abs(valence[v] + dv - 4) - abs(valence[v] - 4)
+                        d_irr += int(valence[v] + dv != 4) - int(valence[v] != 4)
+                if d_cost > 0 or d_irr > 0:
+                    return
+                worst = max([dev] + [m[1] for m in made])
+                key = (d_irr, d_cost, worst)
+                if best is None or key < best[0]:
+                    best = (key, [m[0] for m in made] + [quad], ch)
+                return
+            q = path[k]
+            edge = None
+            for i in range(3):
+                a, b = current[i], current[(i + 1) % 3]
+                if fs.half.get((b, a)) == q:
+                    edge = (i, a, b)
+                    break
+            if edge is None:
+                return
+            i, x0, x1 = edge
+            x2 = current[(i + 2) % 3]
+            qf = fs.faces[q]
+            j = qf.index(x1)
+            if qf[(j + 1) % 4] != x0:
+                return
+            ring = [x1, x2, x0, qf[(j + 2) % 4], qf[(j + 3) % 4]]
+            if len(set(ring)) != 5:
+                return
+            exit_edge = shared(q, path[k + 1])
+            if exit_edge is None:
+                return
+            e = ring.index(exit_edge[0])
+            if ring[(e + 1) % 5] != exit_edge[1]:
+                return
+            for s in ((e - 1) % 5, e):
+                triangle = [ring[s], ring[(s + 1) % 5], ring[(s + 2) % 5]]
+                quad = [ring[(s + 2) % 5], ring[(s + 3) % 5], ring[(s + 4) % 5], ring[s]]
+                u, w = ring[s], ring[(s + 2) % 5]
+                key = (min(u, w), max(u, w))
+                if {u, w} == {x0, x1} or fs.has_edge(u, w) or key in added:
+                    continue
+                if math.dist(vertices[u], vertices[w]) > max_length:
+                    continue
+                dev = _polygon_deviation(vertices[quad])
+                if dev > max_angle_deviation:
+                    continue
+                ch = dict(change)
+                for v, dv in ((x0, -1), (x1, -1), (u, 1), (w, 1)):
+                    ch[v] = ch.get(v, 0) + dv
+                step(k + 1, triangle, made + [(quad, dev)], ch, added | {key})
+
+        step(1, fs.faces[path[0]], [], {}, frozenset())
+        return best
+
+    n_pairs = 0
+    for t in range(len(quads), len(fs.faces)):
+        if not fs.alive[t] or len(fs.faces[t]) != 3:
+            continue
+        # breadth-first over quads to the nearest triangles
+        parent = {t: None}
+        depth = {t: 0}
+        queue = deque([t])
+        targets = []
+        while queue:
+            f = queue.popleft()
+            p = fs.faces[f]
+            for k in range(len(p)):
+                g = across(f, p[k], p[(k + 1) % len(p)])
+                if g is None or g in parent:
+                    continue
+                parent[g] = f
+                depth[g] = depth[f] + 1
+                if len(fs.faces[g]) == 3:
+                    if depth[g] >= 2:
+                        targets.append(g)
+                elif depth[g] <= max_quads:
+                    queue.append(g)
+        for g in targets:
+            path = [g]
+            while path[-1] != t:
+                path.append(parent[path[-1]])
+            path = path[::-1]
+            found = walk(path)
+            if found is None:
+                continue
+            for f in path:
+                fs.remove(f)
+            for face in found[1]:
+                fs.add(face)
+            for v, dv in found[2].items():
+                valence[v] += dv
+            n_pairs += 1
+            break
+    q, t = fs.arrays()
+    return q, t, n_pairs

@@ -186,3 +186,66 @@ def test_merging_through_a_quad_makes_no_long_edge():
     _valid(_poly(vertices, q, t))
     q, t = merge_triangles_through_quads(vertices, quads, tri, max_angle_deviation=60.0, max_length=1.0)
     assert len(q) == 1 and len(t) == 2
+
+
+def test_path_pairing_walks_a_triangle_along_a_row_to_another():
+    from knitfab.remesh.extract import pair_triangles_along_paths
+
+    for k in (1, 3, 5):
+        vertices, quads, tri = _strip(k)
+        before = _poly(vertices, quads, tri)
+        q, t, n = pair_triangles_along_paths(vertices, quads, tri, np.ones(len(vertices), dtype=bool),
+                                             max_quads=5, max_angle_deviation=70.0)
+        assert n == 1 and len(t) == 0 and len(q) == k + 1
+        after = _poly(vertices, q, t)
+        _valid(after)
+        assert topology.summarize(after) == topology.summarize(before)
+        assert abs(after.area() - before.area()) < 1e-9
+    vertices, quads, tri = _strip(6)
+    q, t, n = pair_triangles_along_paths(vertices, quads, tri, np.ones(len(vertices), dtype=bool),
+                                         max_quads=5, max_angle_deviation=70.0)
+    assert n == 0 and len(t) == 2
+
+
+def test_path_pairing_never_raises_the_valence_deviation_or_the_irregular_count(monkeypatch):
+    import knitfab.remesh.driver as driver
+    from knitfab.metrics import irregular_vertices
+    from knitfab.remesh.extract import pair_triangles_along_paths
+
+    monkeypatch.setattr(driver, "PATH_PAIRING_QUADS", 0)  # the remesh leaves its pairs for this test
+    out, quads, tri = _remeshed_sphere()
+    boundary = np.zeros(out.n_vertices, dtype=bool)
+    before = _poly(out.vertices, quads, tri)
+    q, t, n = pair_triangles_along_paths(out.vertices, quads, tri, boundary, max_quads=5)
+    after = _poly(out.vertices, q, t)
+    _valid(after)
+    assert n > 0
+    assert len(t) == len(tri) - 2 * n and after.n_faces == before.n_faces - n
+    assert _deviation_sum(after) <= _deviation_sum(before)
+    assert irregular_vertices(after) <= irregular_vertices(before)
+    assert topology.summarize(after) == topology.summarize(before)
+
+
+def test_path_pairing_turns_a_corner():
+    from knitfab.remesh.extract import pair_triangles_along_paths
+
+    # an L of three unit quads, a triangle on the free left side of the first
+    # and one on the top of the last: the path turns at the middle quad
+    index = {}
+
+    def v(x, y):
+        return index.setdefault((x, y), len(index))
+
+    quads = np.array([[v(0, 0), v(1, 0), v(1, 1), v(0, 1)], [v(1, 0), v(2, 0), v(2, 1), v(1, 1)],
+                      [v(1, 1), v(2, 1), v(2, 2), v(1, 2)]])
+    tri = np.array([[v(0, 0), v(0, 1), v(-0.8, 0.5)], [v(1, 2), v(2, 2), v(1.5, 2.8)]])
+    vertices = np.array([(x, y, 0.0) for x, y in sorted(index, key=index.get)])
+    free = np.ones(len(vertices), dtype=bool)
+    q, t, n = pair_triangles_along_paths(vertices, quads, tri, free, max_quads=5, max_angle_deviation=60.0)
+    assert n == 1 and len(q) == 4 and len(t) == 0
+    after = _poly(vertices, q, t)
+    _valid(after)
+    assert abs(after.area() - _poly(vertices, quads, tri).area()) < 1e-9
+    # too strict a shape bound: nothing changes
+    q, t, n = pair_triangles_along_paths(vertices, quads, tri, free, max_quads=5, max_angle_deviation=45.0)
+    assert n == 0 and len(t) == 2
