@@ -48,7 +48,7 @@ PATH_PAIRING_QUADS = 5
 #: the quads made along such a path keep their corners within this many degrees of 90
 PATH_PAIRING_ANGLE = 60.0
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
-CLEANUP_ROUNDS = 2
+CLEANUP_ROUNDS = 1
 
 
 def _cluster_means(points, label, n_clusters):

@@ -1160,6 +1160,10 @@ def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
     return q, t, removed
 
 
+#: triangles tried as partners of one triangle, nearest first
+PATH_TRIES = 6
+
+
 def pair_triangles_along_paths(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
                                max_quads: int = 5, max_angle_deviation: float = 60.0,
                                max_length: float = np.inf):
@@ -1291,12 +1295,13 @@ def pair_triangles_along_paths(vertices: np.ndarray, quads: np.ndarray, tri: np.
     for t in range(len(quads), len(fs.faces)):
         if not fs.alive[t] or len(fs.faces[t]) != 3:
             continue
-        # breadth-first over quads to the nearest triangles
+        # breadth-first over quads; each triangle met is tried as soon as it is found
         parent = {t: None}
         depth = {t: 0}
         queue = deque([t])
-        targets = []
-        while queue:
+        tries = 0
+        done = False
+        while queue and not done and tries < PATH_TRIES:
             f = queue.popleft()
             p = fs.faces[f]
             for k in range(len(p)):
@@ -1305,26 +1310,30 @@ def pair_triangles_along_paths(vertices: np.ndarray, quads: np.ndarray, tri: np.
                     continue
                 parent[g] = f
                 depth[g] = depth[f] + 1
-                if len(fs.faces[g]) == 3:
-                    if depth[g] >= 2:
-                        targets.append(g)
-                elif depth[g] <= max_quads:
-                    queue.append(g)
-        for g in targets:
-            path = [g]
-            while path[-1] != t:
-                path.append(parent[path[-1]])
-            path = path[::-1]
-            found = walk(path)
-            if found is None:
-                continue
-            for f in path:
-                fs.remove(f)
-            for face in found[1]:
-                fs.add(face)
-            for v, dv in found[2].items():
-                valence[v] += dv
-            n_pairs += 1
-            break
+                if len(fs.faces[g]) != 3:
+                    if depth[g] <= max_quads:
+                        queue.append(g)
+                    continue
+                if depth[g] < 2:
+                    continue
+                tries += 1
+                path = [g]
+                while path[-1] != t:
+                    path.append(parent[path[-1]])
+                path = path[::-1]
+                found = walk(path)
+                if found is None:
+                    if tries >= PATH_TRIES:
+                        break
+                    continue
+                for face in path:
+                    fs.remove(face)
+                for face in found[1]:
+                    fs.add(face)
+                for v, dv in found[2].items():
+                    valence[v] += dv
+                n_pairs += 1
+                done = True
+                break
     q, t = fs.arrays()
     return q, t, n_pairs

@@ -10,7 +10,7 @@ from knitfab.topology import edge_topology
 #: two triangles count as coplanar when their unit normals' dot product is at least this
 COPLANAR_COS = 1.0 - 1e-10
 #: rounds of coplanar flips before each bisection pass (later passes go on with what is left)
-FLIP_ROUNDS = 2
+FLIP_ROUNDS = 1
 
 
 def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> TriMesh:
@@ -132,7 +132,8 @@ def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50)
         if normal is None:
             normal = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
                               vertices[faces[:, 2]] - vertices[faces[:, 0]])
-            normal /= np.maximum(np.linalg.norm(normal, axis=1), 1e-300)[:, None]
+            area2 = np.linalg.norm(normal, axis=1)
+            normal /= np.maximum(area2, 1e-300)[:, None]
         # one half-edge (a -> b in f1) per interior edge; f2 holds b -> a
         corner_a = faces.ravel()
         corner_b = faces[:, [1, 2, 0]].ravel()
@@ -151,19 +152,23 @@ def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50)
         a, b = faces[f1, k1], faces[f1, (k1 + 1) % 3]
         c, d = faces[f1, (k1 + 2) % 3], faces[f2, (k2 + 2) % 3]
         pa, pb, pc, pd = vertices[a], vertices[b], vertices[c], vertices[d]
-
-        def angle(apex, x, y):
-            u, w = x - apex, y - apex
-            return np.arctan2(np.linalg.norm(np.cross(u, w), axis=1), np.einsum("ij,ij->i", u, w))
-
-        excess = angle(pc, pa, pb) + angle(pd, pa, pb) - np.pi
+        # not locally Delaunay: the angles at c and d sum to more than pi, that is
+        # cot(c) + cot(d) < 0, with |cross| = twice the (shared-plane) areas
+        cot_c = np.einsum("ij,ij->i", pa - pc, pb - pc) / np.maximum(area2[f1], 1e-300)
+        cot_d = np.einsum("ij,ij->i", pa - pd, pb - pd) / np.maximum(area2[f2], 1e-300)
+        excess = -(cot_c + cot_d)
+        bad = np.flatnonzero(excess > 1e-9)
+        if len(bad) == 0:
+            break
+        h1, h2, f1, f2, a, b, c, d, excess = (x[bad] for x in (h1, h2, f1, f2, a, b, c, d, excess))
+        pa, pb, pc, pd = vertices[a], vertices[b], vertices[c], vertices[d]
         # the flipped pair must keep the orientation (a convex quad)
         n_new1 = np.cross(pd - pa, pc - pa)
         n_new2 = np.cross(pb - pd, pc - pd)
         convex = (np.einsum("ij,ij->i", n_new1, normal[f1]) > 0) & (np.einsum("ij,ij->i", n_new2, normal[f1]) > 0)
         new_key = np.minimum(c, d) * n + np.maximum(c, d)
         at = np.minimum(np.searchsorted(ks, new_key), len(ks) - 1)
-        ok = (excess > 1e-9) & convex & (c != d) & (ks[at] != new_key)
+        ok = convex & (c != d) & (ks[at] != new_key)
         cand = np.flatnonzero(ok)
         if len(cand) == 0:
             break
@@ -180,5 +185,9 @@ def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50)
         faces[f1[chosen]] = np.stack([a[chosen], d[chosen], c[chosen]], axis=1)
         faces[f2[chosen]] = np.stack([d[chosen], b[chosen], c[chosen]], axis=1)
         normal[f2[chosen]] = normal[f1[chosen]]
+        area2[f1[chosen]] = np.linalg.norm(np.cross(vertices[d[chosen]] - vertices[a[chosen]],
+                                                    vertices[c[chosen]] - vertices[a[chosen]]), axis=1)
+        area2[f2[chosen]] = np.linalg.norm(np.cross(vertices[b[chosen]] - vertices[d[chosen]],
+                                                    vertices[c[chosen]] - vertices[d[chosen]]), axis=1)
         n_flips += len(chosen)
     return faces, n_flips
