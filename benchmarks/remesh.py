@@ -27,8 +27,12 @@ in its default non-deterministic mode, so its rows vary a little between runs.
 Usage::
 
     python benchmarks/remesh.py [--models DIR] [--only NAME[,NAME]]
-        [--densities 1000,4000] [--jobs 1] [--timeout 300] [--samples 100000]
+        [--densities 1000,4000] [--jobs 1] [--timeout 300] [--repeat 3] [--samples 100000]
         [--methods knitfab,instant_meshes] [--json PATH]
+
+Each run is repeated (``--repeat``, default 3) and timed by its fastest
+repetition, the usual guard against a noisy machine (noise only adds
+time); the quality figures come from the first repetition's output.
 
 Before timing, knitfab's packages are byte-compiled (``compileall``), as
 ``pip install`` does for an installed package: a source tree run with
@@ -162,8 +166,14 @@ def run_process(command: list[str], timeout: float) -> tuple[float, str | None]:
     return seconds, None
 
 
-def run_method(method: str, model: dict, target_faces: int, timeout: float, samples: int) -> dict:
-    """One remesh run and its metrics; failure is recorded, never raised."""
+def run_method(method: str, model: dict, target_faces: int, timeout: float, samples: int,
+               repeat: int = 1) -> dict:
+    """One remesh run and its metrics; failure is recorded, never raised.
+
+    The command runs ``repeat`` times; ``seconds`` is the fastest (the
+    machine's noise only ever adds time) and ``seconds_all`` lists them all.
+    The metrics are those of the first run's output.
+    """
     row = {"model": model["name"], "target_faces": target_faces, "method": method,
            "target_edge": math.sqrt(model["area"] / target_faces), "faces_in": model["faces_in"]}
     with tempfile.TemporaryDirectory(prefix=f"bench-{method}-") as tmp:
@@ -176,6 +186,18 @@ def run_method(method: str, model: dict, target_faces: int, timeout: float, samp
             command = [sys.executable, "-c", INSTANT_MESHES, str(model["clean_obj"]), str(output),
                        str(target_faces)]
         row["seconds"], row["error"] = run_process(command, timeout)
+        times = [row["seconds"]]
+        if row["error"] is None and output.is_file():
+            first = output.with_name("first" + output.suffix)
+            output.replace(first)
+            for _ in range(repeat - 1):
+                seconds, error = run_process(command, timeout)
+                if error is not None:
+                    row["error"] = error
+                    break
+                times.append(seconds)
+            first.replace(output)
+        row["seconds"], row["seconds_all"] = min(times), times
         if row["error"] is None and not output.is_file():
             row["error"] = f"no {output.name} written"
         if row["error"] is None:
@@ -392,6 +414,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--densities", default="1000,4000", help="target remesh face counts, comma-separated")
     parser.add_argument("--jobs", type=int, default=1, help="runs at once (default 1: timings matter)")
     parser.add_argument("--timeout", type=float, default=300.0, help="seconds allowed per run")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="runs of each method and model, timed by the fastest (default 3)")
     parser.add_argument("--samples", type=int, default=100_000, help="Hausdorff samples per surface")
     parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset of " + ", ".join(METHODS))
     parser.add_argument("--json", type=Path, default=RESULTS, help="where to write the results")
@@ -419,7 +443,7 @@ def main(argv=None) -> int:
 
         def task(job):
             model, f, method = job
-            row = run_method(method, model, f, args.timeout, args.samples)
+            row = run_method(method, model, f, args.timeout, args.samples, args.repeat)
             status = row["error"] or f"{row['faces']} faces, {row['seconds']:.1f} s"
             print(f"{model['name']:<22} F={f:<5} {method:<14} {status}", file=sys.stderr, flush=True)
             return row
