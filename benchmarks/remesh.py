@@ -30,9 +30,10 @@ Usage::
         [--densities 1000,4000] [--jobs 1] [--timeout 300] [--repeat 3] [--samples 100000]
         [--methods knitfab,instant_meshes] [--json PATH]
 
-Each run is repeated (``--repeat``, default 3) and timed by its fastest
-repetition, the usual guard against a noisy machine (noise only adds
-time); the quality figures come from the first repetition's output.
+Each run is repeated (``--repeat``, default 3), the two methods taking
+turns, and timed by its fastest repetition: the usual guard against a noisy
+machine (noise only adds time), and slow spells fall on both methods. The
+quality figures come from the first repetition's output.
 
 Before timing, knitfab's packages are byte-compiled (``compileall``), as
 ``pip install`` does for an installed package: a source tree run with
@@ -166,59 +167,74 @@ def run_process(command: list[str], timeout: float) -> tuple[float, str | None]:
     return seconds, None
 
 
-def run_method(method: str, model: dict, target_faces: int, timeout: float, samples: int,
-               repeat: int = 1) -> dict:
-    """One remesh run and its metrics; failure is recorded, never raised.
+def run_methods(methods: list[str], model: dict, target_faces: int, timeout: float, samples: int,
+                repeat: int = 1) -> list[dict]:
+    """Remesh runs of every method on one model and density, and their metrics.
 
-    The command runs ``repeat`` times; ``seconds`` is the fastest (the
-    machine's noise only ever adds time) and ``seconds_all`` lists them all.
-    The metrics are those of the first run's output.
+    Failure is recorded in a row, never raised. The methods take turns,
+    ``repeat`` rounds of one run each (the order reversed every other round),
+    so that the machine's slow spells fall on both; ``seconds`` is a
+    method's fastest run (noise only ever adds time) and ``seconds_all``
+    lists them all. The metrics are those of the first run's output.
     """
-    row = {"model": model["name"], "target_faces": target_faces, "method": method,
-           "target_edge": math.sqrt(model["area"] / target_faces), "faces_in": model["faces_in"]}
-    with tempfile.TemporaryDirectory(prefix=f"bench-{method}-") as tmp:
-        tmp = Path(tmp)
-        if method == "knitfab":
-            output = tmp / "out" / "remesh.obj"
-            command = knitfab_command(model["path"], output.parent, target_faces)
-        else:
-            output = tmp / "out.obj"
-            command = [sys.executable, "-c", INSTANT_MESHES, str(model["clean_obj"]), str(output),
-                       str(target_faces)]
-        row["seconds"], row["error"] = run_process(command, timeout)
-        times = [row["seconds"]]
-        if row["error"] is None and output.is_file():
-            first = output.with_name("first" + output.suffix)
-            output.replace(first)
-            for _ in range(repeat - 1):
-                seconds, error = run_process(command, timeout)
-                if error is not None:
-                    row["error"] = error
-                    break
-                times.append(seconds)
-            first.replace(output)
-        row["seconds"], row["seconds_all"] = min(times), times
-        if row["error"] is None and not output.is_file():
-            row["error"] = f"no {output.name} written"
-        if row["error"] is None:
-            try:
-                mesh = read_mesh(output)
-            except ValueError as error:  # InvalidInputError is one
-                mesh, row["error"] = None, f"unreadable {output.name}: {error}"
-            if mesh is not None and mesh.n_faces == 0:
-                row["error"] = f"{output.name} has no faces"
-            elif mesh is not None:
-                start = time.perf_counter()
-                row.update(remesh_quality(mesh, model["mesh"], row["target_edge"], n_samples=samples))
-                row["metric_seconds"] = time.perf_counter() - start
-                if method == "instant_meshes":
-                    split = dict(row, method=SPLIT)
-                    start = time.perf_counter()
-                    split.update(remesh_quality(split_pentagons(mesh), model["mesh"], row["target_edge"],
-                                                n_samples=samples))
-                    split["metric_seconds"] = time.perf_counter() - start
-                    row["_split"] = split
-    return row
+    rows, commands, outputs = [], [], []
+    with tempfile.TemporaryDirectory(prefix="bench-") as tmp:
+        for method in methods:
+            row = {"model": model["name"], "target_faces": target_faces, "method": method,
+                   "target_edge": math.sqrt(model["area"] / target_faces), "faces_in": model["faces_in"],
+                   "error": None, "seconds_all": []}
+            folder = Path(tmp) / method
+            folder.mkdir()
+            if method == "knitfab":
+                output = folder / "out" / "remesh.obj"
+                command = knitfab_command(model["path"], output.parent, target_faces)
+            else:
+                output = folder / "out.obj"
+                command = [sys.executable, "-c", INSTANT_MESHES, str(model["clean_obj"]), str(output),
+                           str(target_faces)]
+            rows.append(row)
+            commands.append(command)
+            outputs.append(output)
+        firsts = [output.with_name("first" + output.suffix) for output in outputs]
+        for round_ in range(max(1, repeat)):
+            order = range(len(methods)) if round_ % 2 == 0 else reversed(range(len(methods)))
+            for i in order:
+                row = rows[i]
+                if row["error"] is not None:
+                    continue
+                seconds, row["error"] = run_process(commands[i], timeout)
+                row["seconds_all"].append(seconds)
+                if row["error"] is None and round_ == 0 and outputs[i].is_file():
+                    outputs[i].replace(firsts[i])
+                elif round_ == 0 and row["error"] is None:
+                    row["error"] = f"no {outputs[i].name} written"
+        for row, output, first in zip(rows, outputs, firsts):
+            row["seconds"] = min(row["seconds_all"]) if row["seconds_all"] else None
+            if row["error"] is None:
+                first.replace(output)
+                _measure(row, output, model, samples)
+    return rows
+
+
+def _measure(row: dict, output: Path, model: dict, samples: int) -> None:
+    """The quality figures of one output file, into ``row`` (an error on failure)."""
+    try:
+        mesh = read_mesh(output)
+    except ValueError as error:  # InvalidInputError is one
+        row["error"] = f"unreadable {output.name}: {error}"
+        return
+    if mesh.n_faces == 0:
+        row["error"] = f"{output.name} has no faces"
+        return
+    start = time.perf_counter()
+    row.update(remesh_quality(mesh, model["mesh"], row["target_edge"], n_samples=samples))
+    row["metric_seconds"] = time.perf_counter() - start
+    if row["method"] == "instant_meshes":
+        split = dict(row, method=SPLIT)
+        start = time.perf_counter()
+        split.update(remesh_quality(split_pentagons(mesh), model["mesh"], row["target_edge"], n_samples=samples))
+        split["metric_seconds"] = time.perf_counter() - start
+        row["_split"] = split
 
 
 def split_pentagons(mesh: PolyMesh) -> PolyMesh:
@@ -439,17 +455,18 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench-remesh-"))
     try:
         models = [prepare(m, tmp) for m in models]
-        tasks = [(model, f, method) for model in models for f in densities for method in methods]
+        tasks = [(model, f) for model in models for f in densities]
 
         def task(job):
-            model, f, method = job
-            row = run_method(method, model, f, args.timeout, args.samples, args.repeat)
-            status = row["error"] or f"{row['faces']} faces, {row['seconds']:.1f} s"
-            print(f"{model['name']:<22} F={f:<5} {method:<14} {status}", file=sys.stderr, flush=True)
-            return row
+            model, f = job
+            done = run_methods(methods, model, f, args.timeout, args.samples, args.repeat)
+            for row in done:
+                status = row["error"] or f"{row['faces']} faces, {row['seconds']:.1f} s"
+                print(f"{model['name']:<22} F={f:<5} {row['method']:<14} {status}", file=sys.stderr, flush=True)
+            return done
 
         with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-            rows = list(pool.map(task, tasks))
+            rows = [row for done in pool.map(task, tasks) for row in done]
         rows += [row.pop("_split") for row in list(rows) if "_split" in row]
         order = {m["name"]: i for i, m in enumerate(models)}
         rows.sort(key=lambda r: (order[r["model"]], r["target_faces"], REPORTED.index(r["method"])))
