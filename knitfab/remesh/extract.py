@@ -818,6 +818,12 @@ def _valence_cost(interior, v: int, val: int) -> int:
     return abs(val - 4) if interior[v] else 0
 
 
+def _editable(quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray):
+    """A :class:`_FaceSet` of the faces, the valences, and which vertices are interior (lists)."""
+    fs = _FaceSet(quads, tri)
+    return fs, fs.valences(len(boundary)), (~boundary).tolist()
+
+
 class _FaceSet:
     """A small mutable polygon mesh for sequential local edits (lists and dicts)."""
 
@@ -1098,9 +1104,7 @@ def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
     tri : (t', 3) int64
     n_removed : int
     """
-    fs = _FaceSet(quads, tri)
-    valence = fs.valences(len(vertices))
-    interior = (~boundary).tolist()
+    fs, valence, interior = _editable(quads, tri, boundary)
     vf: dict[int, list[int]] = {}
     for fi, f in enumerate(fs.faces):
         for v in f:
@@ -1190,9 +1194,7 @@ def pair_triangles_along_paths(vertices: np.ndarray, quads: np.ndarray, tri: np.
     """
     from collections import deque
 
-    fs = _FaceSet(quads, tri)
-    valence = fs.valences(len(vertices))
-    interior = (~boundary).tolist()
+    fs, valence, interior = _editable(quads, tri, boundary)
 
     def across(f, a, b):
         """The face on the other side of edge a -> b of face f."""
