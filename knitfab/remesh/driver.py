@@ -47,6 +47,9 @@ DOUBLET_DISTANCE_RATIO = 0.2
 PATH_PAIRING_QUADS = 5
 #: the quads made along such a path keep their corners within this many degrees of 90
 PATH_PAIRING_ANGLE = 60.0
+#: an input vertex farther than this (target edges) from every output vertex is a tip
+#: that the vertex of its cluster moves onto
+TIP_RATIO = 0.9
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
 CLEANUP_ROUNDS = 1
 
@@ -94,6 +97,49 @@ def _separate_coincident(out: PolyMesh, label, used, remap, fine: TriMesh, on_bo
         if np.array_equal(before, pos):
             break
     return PolyMesh(pos, out.face_offsets, out.face_vertices)
+
+
+def _keep_tips(positions, label, points, boundary_edges, reach: float):
+    """Move a cluster's vertex onto a member input vertex that no output vertex comes near.
+
+    A cluster that runs up a spike thinner than the target edge puts its
+    vertex near the spike's middle, and the surface between the output
+    vertices then cuts the tip off. Where a member input vertex is farther
+    than ``reach`` from every output vertex, the cluster's vertex moves onto
+    the member farthest from all of them (interior clusters only; the
+    boundary keeps its own projection).
+
+    Returns
+    -------
+    positions : (c, 3) float64
+    moved : int
+    """
+    d = np.linalg.norm(points - positions[label], axis=1)
+    far = np.flatnonzero(d > reach)
+    on_boundary = np.zeros(len(positions), dtype=bool)
+    on_boundary[label[boundary_edges.ravel()]] = True
+    far = far[~on_boundary[label[far]]]
+    if len(far) == 0:
+        return positions, 0
+    gap = np.empty(len(far))
+    for s in range(0, len(far), 256):
+        block = points[far[s:s + 256]]
+        gap[s:s + 256] = np.sqrt(((block[:, None, :] - positions[None, :, :]) ** 2).sum(axis=2).min(axis=1))
+    far, gap = far[gap > reach], gap[gap > reach]
+    if len(far) == 0:
+        return positions, 0
+    # per cluster, its member farthest from every output vertex; the farthest tips first
+    order = np.lexsort((-gap, label[far]))
+    far, gap = far[order], gap[order]
+    first = np.r_[True, label[far][1:] != label[far][:-1]]
+    far, gap = far[first], gap[first]
+    positions = positions.copy()
+    moved = 0
+    for v in far[np.argsort(-gap, kind="stable")].tolist():
+        if np.min(np.linalg.norm(positions - points[v], axis=1)) > reach:
+            positions[label[v]] = points[v]
+            moved += 1
+    return positions, moved
 
 
 def boundary_directions(mesh: TriMesh, topo) -> tuple[np.ndarray, np.ndarray]:
@@ -233,6 +279,7 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     report(0.85, "projecting onto the surface")
     centre = _cluster_means(o, label, n_c)
     positions = project_clusters(centre, label, fine, boundary_edges)
+    positions, stats["tips_kept"] = _keep_tips(positions, label, fine.vertices, boundary_edges, TIP_RATIO * h)
     for deviation in PAIRING_ANGLE_STEPS:
         more_quads, rest = pair_leftover_triangles(positions, rest, max_angle_deviation=deviation)
         quads = np.vstack([quads, more_quads])

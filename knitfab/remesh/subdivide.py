@@ -11,6 +11,10 @@ from knitfab.topology import edge_topology
 COPLANAR_COS = 1.0 - 1e-10
 #: rounds of coplanar flips before each bisection pass (later passes go on with what is left)
 FLIP_ROUNDS = 1
+#: only pairs with a needle are flipped: a triangle whose longest edge squared is more
+#: than this many times twice its area (3.5 for the triangles bisection makes of an
+#: equilateral one; flipping those too changes organic meshes for the worse downstream)
+NEEDLE_ASPECT = 6.0
 
 
 def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> TriMesh:
@@ -40,16 +44,17 @@ def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> 
     Bisection alone turns a needle (a long triangle with one short side, as
     CAD tessellations and cylinder strips have) into three needles of half
     the length every two passes, about ``1.5 ** k`` times the points a strip
-    needs after ``k`` halvings. So before every pass, pairs of coplanar
-    triangles are flipped towards Delaunay (:func:`flip_coplanar`), which
-    changes no point of the surface and turns the needles' children into a
-    strip.
+    needs after ``k`` halvings. So before every pass, coplanar pairs with a
+    needle (``NEEDLE_ASPECT``) are flipped towards Delaunay
+    (:func:`flip_coplanar`), which changes no point of the surface and turns
+    the needles' children into a strip. Well-shaped inputs are refined as by
+    bisection alone.
     """
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces, dtype=np.int64)
     for _ in range(max_passes):
         n = len(vertices)
-        faces, _ = flip_coplanar(vertices, faces, max_rounds=FLIP_ROUNDS)
+        faces = _flip_needles(vertices, faces)
         topo = edge_topology(TriMesh(vertices, faces))
         edges, face_edge = topo.edges.astype(np.int64), topo.halfedge_edge.reshape(-1, 3)
         length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
@@ -105,7 +110,30 @@ def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> 
     return TriMesh(vertices, faces)
 
 
-def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50) -> tuple[np.ndarray, int]:
+def _flip_needles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """:func:`flip_coplanar` on the needles and the faces that share a vertex with one.
+
+    Any edge a flip could duplicate has a needle's vertex at one end, so its
+    faces are among these.
+    """
+    p = vertices[faces]
+    area2 = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+    longest = np.max(np.sum((p - p[:, [1, 2, 0]]) ** 2, axis=2), axis=1)
+    needle = longest > NEEDLE_ASPECT * area2
+    if not needle.any():
+        return faces
+    marked = np.zeros(len(vertices), dtype=bool)
+    marked[faces[needle].ravel()] = True
+    near = np.flatnonzero(marked[faces].any(axis=1))
+    flipped, n_flips = flip_coplanar(vertices, faces[near], max_rounds=FLIP_ROUNDS, min_aspect=NEEDLE_ASPECT)
+    if n_flips:
+        faces = faces.copy()
+        faces[near] = flipped
+    return faces
+
+
+def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50,
+                  min_aspect: float = 0.0) -> tuple[np.ndarray, int]:
     """Flip edges between coplanar triangles that are not locally Delaunay.
 
     Only pairs whose normals agree to ``COPLANAR_COS`` are flipped, so the
@@ -134,6 +162,10 @@ def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50)
                               vertices[faces[:, 2]] - vertices[faces[:, 0]])
             area2 = np.linalg.norm(normal, axis=1)
             normal /= np.maximum(area2, 1e-300)[:, None]
+            if min_aspect > 0.0:
+                p = vertices[faces]
+                longest = np.max(np.sum((p - p[:, [1, 2, 0]]) ** 2, axis=2), axis=1)
+                aspect = longest / np.maximum(area2, 1e-300)
         # one half-edge (a -> b in f1) per interior edge; f2 holds b -> a
         corner_a = faces.ravel()
         corner_b = faces[:, [1, 2, 0]].ravel()
@@ -145,6 +177,8 @@ def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50)
         h1, h2 = order[pair], order[pair + 1]
         f1, f2 = h1 // 3, h2 // 3
         coplanar = np.einsum("ij,ij->i", normal[f1], normal[f2]) >= COPLANAR_COS
+        if min_aspect > 0.0:
+            coplanar &= np.maximum(aspect[f1], aspect[f2]) > min_aspect
         if not coplanar.any():
             break
         h1, h2, f1, f2 = h1[coplanar], h2[coplanar], f1[coplanar], f2[coplanar]

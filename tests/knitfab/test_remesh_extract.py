@@ -249,3 +249,21 @@ def test_path_pairing_turns_a_corner():
     # too strict a shape bound: nothing changes
     q, t, n = pair_triangles_along_paths(vertices, quads, tri, free, max_quads=5, max_angle_deviation=45.0)
     assert n == 0 and len(t) == 2
+
+
+def test_a_tip_no_output_vertex_reaches_gets_one():
+    from knitfab.remesh.driver import _keep_tips
+
+    # two clusters along a spike: cluster 1's vertex sits at its middle, its tip at x = 3
+    points = np.array([(0.0, 0, 0), (0.5, 0, 0), (1.5, 0, 0), (2.2, 0, 0), (3.0, 0, 0)])
+    label = np.array([0, 0, 1, 1, 1])
+    positions = np.array([(0.25, 0, 0), (1.8, 0, 0)])
+    none = np.zeros((0, 2), dtype=np.int64)
+    moved, n = _keep_tips(positions, label, points, none, reach=0.9)
+    assert n == 1 and np.allclose(moved[1], (3.0, 0, 0)) and np.allclose(moved[0], positions[0])
+    # within reach of a vertex: nothing moves
+    kept, n = _keep_tips(positions, label, points, none, reach=1.5)
+    assert n == 0 and np.array_equal(kept, positions)
+    # a boundary cluster keeps its projection
+    kept, n = _keep_tips(positions, label, points, np.array([[2, 3]]), reach=0.9)
+    assert n == 0
