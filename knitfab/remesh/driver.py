@@ -99,7 +99,7 @@ def _separate_coincident(out: PolyMesh, label, used, remap, fine: TriMesh, on_bo
     return PolyMesh(pos, out.face_offsets, out.face_vertices)
 
 
-def _keep_tips(positions, label, points, boundary_edges, reach: float):
+def _keep_tips(positions, label, points, on_boundary, reach: float):
     """Move a cluster's vertex onto a member input vertex that no output vertex comes near.
 
     A cluster that runs up a spike thinner than the target edge puts its
@@ -116,8 +116,6 @@ def _keep_tips(positions, label, points, boundary_edges, reach: float):
     """
     d = np.linalg.norm(points - positions[label], axis=1)
     far = np.flatnonzero(d > reach)
-    on_boundary = np.zeros(len(positions), dtype=bool)
-    on_boundary[label[boundary_edges.ravel()]] = True
     far = far[~on_boundary[label[far]]]
     if len(far) == 0:
         return positions, 0
@@ -279,15 +277,15 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
     report(0.85, "projecting onto the surface")
     centre = _cluster_means(o, label, n_c)
     positions = project_clusters(centre, label, fine, boundary_edges)
-    positions, stats["tips_kept"] = _keep_tips(positions, label, fine.vertices, boundary_edges, TIP_RATIO * h)
+    bverts = boundary_edges.ravel()
+    on_boundary = np.zeros(n_c, dtype=bool)
+    on_boundary[label[bverts]] = True
+    positions, stats["tips_kept"] = _keep_tips(positions, label, fine.vertices, on_boundary, TIP_RATIO * h)
     for deviation in PAIRING_ANGLE_STEPS:
         more_quads, rest = pair_leftover_triangles(positions, rest, max_angle_deviation=deviation)
         quads = np.vstack([quads, more_quads])
         quads, rest = merge_triangles_through_quads(positions, quads, rest, max_angle_deviation=deviation,
                                                     max_length=MAX_NEW_EDGE_RATIO * h)
-    bverts = boundary_edges.ravel()
-    on_boundary = np.zeros(n_c, dtype=bool)
-    on_boundary[label[bverts]] = True
     stats["row_pairings"] = stats["edge_rotations"] = stats["doublets"] = 0
     merged_vertices = []
     for _ in range(CLEANUP_ROUNDS):

@@ -854,6 +854,22 @@ class _FaceSet:
     def has_edge(self, a, b):
         return (a, b) in self.half or (b, a) in self.half
 
+    def edge_towards(self, polygon, g):
+        """Index k of the first edge ``polygon[k] -> polygon[k + 1]`` whose other side is face g, or None."""
+        for k in range(len(polygon)):
+            if self.half.get((polygon[(k + 1) % len(polygon)], polygon[k])) == g:
+                return k
+        return None
+
+    def vertex_faces(self) -> dict[int, set[int]]:
+        """The faces around each vertex (of the live faces)."""
+        vf: dict[int, set[int]] = {}
+        for fi, f in enumerate(self.faces):
+            if self.alive[fi]:
+                for v in f:
+                    vf.setdefault(v, set()).add(fi)
+        return vf
+
     def valences(self, n: int) -> list[int]:
         """Edges at each of ``n`` vertices (every undirected edge counted once)."""
         valence = [0] * n
@@ -1012,14 +1028,9 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
     merged : (k, 2) int64
         ``(kept, removed)`` vertex pairs.
     """
-    fs = _FaceSet(quads, tri)
+    fs, valence, interior = _editable(quads, tri, boundary)
     vertices = vertices.copy()
-    vf: dict[int, set[int]] = {}
-    for fi, f in enumerate(fs.faces):
-        for v in f:
-            vf.setdefault(v, set()).add(fi)
-    valence = fs.valences(len(vertices))
-    interior = (~boundary).tolist()
+    vf = fs.vertex_faces()
 
     def cost(v, val):
         return _valence_cost(interior, v, val)
@@ -1105,10 +1116,7 @@ def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
     n_removed : int
     """
     fs, valence, interior = _editable(quads, tri, boundary)
-    vf: dict[int, list[int]] = {}
-    for fi, f in enumerate(fs.faces):
-        for v in f:
-            vf.setdefault(v, []).append(fi)
+    vf = fs.vertex_faces()
 
     def irregular(v, val):
         return int(interior[v] and val != 4)
@@ -1117,7 +1125,7 @@ def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
     removed = 0
     while work:
         v = work.pop()
-        around = [fi for fi in vf.get(v, ()) if fs.alive[fi]]
+        around = sorted(fi for fi in vf.get(v, ()) if fs.alive[fi])
         if valence[v] != 2 or len(around) != 2:
             continue
         f1, f2 = (fs.faces[fi] for fi in around)
@@ -1154,7 +1162,7 @@ def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
             fs.remove(fi)
         nf = fs.add(face)
         for x in face:
-            vf[x].append(nf)
+            vf[x].add(nf)
         valence[a] -= 1
         valence[b] -= 1
         valence[v] = 0
@@ -1200,15 +1208,6 @@ def pair_triangles_along_paths(vertices: np.ndarray, quads: np.ndarray, tri: np.
         """The face on the other side of edge a -> b of face f."""
         return fs.half.get((b, a))
 
-    def shared(f, g):
-        """Edge (a, b) of f that g traverses as b -> a, or None."""
-        p = fs.faces[f]
-        for k in range(len(p)):
-            a, b = p[k], p[(k + 1) % len(p)]
-            if fs.half.get((b, a)) == g:
-                return a, b
-        return None
-
     def walk(path):
         """Best re-cut of path [t, q1, .., qk, t2]: (score, new faces, valence changes) or None."""
         best = None
@@ -1218,14 +1217,10 @@ def pair_triangles_along_paths(vertices: np.ndarray, quads: np.ndarray, tri: np.
             if k == len(path) - 1:
                 # merge the walked triangle with the last one
                 g = path[-1]
-                x0, x1 = None, None
-                for i in range(3):
-                    a, b = current[i], current[(i + 1) % 3]
-                    if (b, a) in fs.half and fs.half[(b, a)] == g:
-                        x0, x1, x2 = a, b, current[(i + 2) % 3]
-                        break
-                if x0 is None:
+                i = fs.edge_towards(current, g)
+                if i is None:
                     return
+                x0, x1, x2 = current[i], current[(i + 1) % 3], current[(i + 2) % 3]
                 t2 = fs.faces[g]
                 y = [v for v in t2 if v != x0 and v != x1][0]
                 quad = [x1, x2, x0, y]
@@ -1250,16 +1245,10 @@ def pair_triangles_along_paths(vertices: np.ndarray, quads: np.ndarray, tri: np.
                     best = (key, [m[0] for m in made] + [quad], ch)
                 return
             q = path[k]
-            edge = None
-            for i in range(3):
-                a, b = current[i], current[(i + 1) % 3]
-                if fs.half.get((b, a)) == q:
-                    edge = (i, a, b)
-                    break
-            if edge is None:
+            i = fs.edge_towards(current, q)
+            if i is None:
                 return
-            i, x0, x1 = edge
-            x2 = current[(i + 2) % 3]
+            x0, x1, x2 = current[i], current[(i + 1) % 3], current[(i + 2) % 3]
             qf = fs.faces[q]
             j = qf.index(x1)
             if qf[(j + 1) % 4] != x0:
@@ -1267,11 +1256,11 @@ def pair_triangles_along_paths(vertices: np.ndarray, quads: np.ndarray, tri: np.
             ring = [x1, x2, x0, qf[(j + 2) % 4], qf[(j + 3) % 4]]
             if len(set(ring)) != 5:
                 return
-            exit_edge = shared(q, path[k + 1])
-            if exit_edge is None:
+            out = fs.edge_towards(qf, path[k + 1])
+            if out is None:
                 return
-            e = ring.index(exit_edge[0])
-            if ring[(e + 1) % 5] != exit_edge[1]:
+            e = ring.index(qf[out])
+            if ring[(e + 1) % 5] != qf[(out + 1) % 4]:
                 return
             for s in ((e - 1) % 5, e):
                 triangle = [ring[s], ring[(s + 1) % 5], ring[(s + 2) % 5]]

@@ -110,16 +110,23 @@ def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> 
     return TriMesh(vertices, faces)
 
 
+def _shape(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit normals, twice the areas, and longest edge squared over twice the area, per triangle."""
+    p = vertices[faces]
+    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    area2 = np.linalg.norm(normal, axis=1)
+    normal /= np.maximum(area2, 1e-300)[:, None]
+    longest = np.max(np.sum((p - p[:, [1, 2, 0]]) ** 2, axis=2), axis=1)
+    return normal, area2, longest / np.maximum(area2, 1e-300)
+
+
 def _flip_needles(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """:func:`flip_coplanar` on the needles and the faces that share a vertex with one.
 
     Any edge a flip could duplicate has a needle's vertex at one end, so its
     faces are among these.
     """
-    p = vertices[faces]
-    area2 = np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
-    longest = np.max(np.sum((p - p[:, [1, 2, 0]]) ** 2, axis=2), axis=1)
-    needle = longest > NEEDLE_ASPECT * area2
+    needle = _shape(vertices, faces)[2] > NEEDLE_ASPECT
     if not needle.any():
         return faces
     marked = np.zeros(len(vertices), dtype=bool)
@@ -145,6 +152,10 @@ def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50,
     vertices : (n, 3) float64
     faces : (m, 3) int64
         Manifold, consistently oriented triangles.
+    max_rounds : int
+    min_aspect : float
+        Only pairs with a triangle whose longest edge squared is more than
+        this many times twice its area (a needle) are flipped.
 
     Returns
     -------
@@ -155,17 +166,8 @@ def flip_coplanar(vertices: np.ndarray, faces: np.ndarray, max_rounds: int = 50,
     faces = np.asarray(faces, dtype=np.int64)
     n = np.int64(max(len(vertices), 1))
     n_flips = 0
-    normal = None
+    normal, area2, aspect = _shape(vertices, faces)
     for _ in range(max_rounds):
-        if normal is None:
-            normal = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]],
-                              vertices[faces[:, 2]] - vertices[faces[:, 0]])
-            area2 = np.linalg.norm(normal, axis=1)
-            normal /= np.maximum(area2, 1e-300)[:, None]
-            if min_aspect > 0.0:
-                p = vertices[faces]
-                longest = np.max(np.sum((p - p[:, [1, 2, 0]]) ** 2, axis=2), axis=1)
-                aspect = longest / np.maximum(area2, 1e-300)
         # one half-edge (a -> b in f1) per interior edge; f2 holds b -> a
         corner_a = faces.ravel()
         corner_b = faces[:, [1, 2, 0]].ravel()

@@ -258,12 +258,12 @@ def test_a_tip_no_output_vertex_reaches_gets_one():
     points = np.array([(0.0, 0, 0), (0.5, 0, 0), (1.5, 0, 0), (2.2, 0, 0), (3.0, 0, 0)])
     label = np.array([0, 0, 1, 1, 1])
     positions = np.array([(0.25, 0, 0), (1.8, 0, 0)])
-    none = np.zeros((0, 2), dtype=np.int64)
+    none = np.zeros(2, dtype=bool)
     moved, n = _keep_tips(positions, label, points, none, reach=0.9)
     assert n == 1 and np.allclose(moved[1], (3.0, 0, 0)) and np.allclose(moved[0], positions[0])
     # within reach of a vertex: nothing moves
     kept, n = _keep_tips(positions, label, points, none, reach=1.5)
     assert n == 0 and np.array_equal(kept, positions)
     # a boundary cluster keeps its projection
-    kept, n = _keep_tips(positions, label, points, np.array([[2, 3]]), reach=0.9)
+    kept, n = _keep_tips(positions, label, points, np.array([False, True]), reach=0.9)
     assert n == 0
