@@ -5,9 +5,11 @@ benchmark covers, at about 1,000 and 4,000 remesh faces (``--stitches 4F``),
 and prints per model: remesh faces, odd-valence vertices, half-edge
 disagreements after the solve and the solver's bound, whether optimality was
 proven, triangles before / after the post-processing, rows and closed rows,
-stitch faces by type, wale-direction mismatches (count and % of course
-edges), the validator's verdict, and seconds for labelling, direction
-assignment and subdivision. Writes the rows as JSON to benchmarks/results/.
+stitch faces by type, the vertices where a wale-direction mismatch must start
+(``oddv``, after the direction repair of knitfab.label.direction),
+wale-direction mismatches (count and % of course edges), the validator's
+verdict, and seconds for labelling (repair included), direction assignment
+and subdivision. Writes the rows as JSON to benchmarks/results/.
 
 Usage::
 
@@ -35,7 +37,7 @@ COLUMNS = [  # header, width, key, format
     ("opt", 4, "optimal", "b"), ("tri>", 5, "triangles_before", "d"), ("tri<", 5, "triangles_after", "d"),
     ("rows", 5, "rows", "d"), ("closed", 6, "closed_rows", "d"), ("knit", 6, "knit", "d"),
     ("inc", 5, "increase", "d"), ("dec", 5, "decrease", "d"), ("rowend", 6, "row_end", "d"),
-    ("mism", 5, "mismatches", "d"), ("mism%", 6, "mismatch_percent", ".2f"), ("valid", 5, "valid", "b"),
+    ("oddv", 5, "direction_odd", "d"), ("mism", 5, "mismatches", "d"), ("mism%", 6, "mismatch_percent", ".2f"), ("valid", 5, "valid", "b"),
     ("t lab", 6, "t_label", ".2f"), ("t dir", 6, "t_direction", ".2f"), ("t sub", 6, "t_subdivision", ".3f"),
 ]
 
@@ -67,6 +69,8 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         "closed_rows": direction["closed_rows"], "knit": counts["knit"], "increase": counts["increase"],
         "decrease": counts["decrease"], "row_end": counts["row_end"], "mismatches": direction["mismatches"],
         "mismatch_percent": direction["mismatch_percent"], "valid": stats["validation"]["ok"],
+        "direction_odd": direction["odd_vertices"],
+        "repair_seconds": edges.get("direction_repair", {}).get("seconds"),
         "t_label": stats["seconds"]["label"], "t_direction": stats["seconds"]["direction"],
         "t_subdivision": stats["seconds"]["subdivision"],
     })

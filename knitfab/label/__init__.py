@@ -40,7 +40,7 @@ class LabelResult:
     stats: dict = field(default_factory=dict)
 
 
-def label(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> LabelResult:
+def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_repair: bool = True) -> LabelResult:
     """Label every edge of a triangle/quad mesh wale or course.
 
     Parameters
@@ -48,6 +48,9 @@ def label(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> LabelResult
     mesh : PolyMesh
         The remesh stage's output: triangles and quads, an oriented manifold.
     options : HalfedgeOptions, optional
+    direction_repair : bool
+        After settling the disagreements, move triangle corners so that fewer
+        vertices force a wale-direction mismatch (:mod:`knitfab.label.direction`).
 
     Returns
     -------
@@ -68,7 +71,7 @@ def label(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> LabelResult
     off = halfedges.mesh.face_offsets.tolist()
     flat = labels.tolist()
     per_face = [flat[off[f]:off[f + 1]] for f in range(halfedges.mesh.n_faces)]
-    labelled, edge_stats = label_edges(halfedges.mesh.vertices, faces, per_face)
+    labelled, edge_stats = label_edges(halfedges.mesh.vertices, faces, per_face, direction_repair=direction_repair)
     edge_stats["seconds"] = round(time.perf_counter() - t1, 3)
     stats = {"halfedge": halfedges.stats, "edges": edge_stats, "seconds": round(time.perf_counter() - t0, 3)}
     return LabelResult(labelled, halfedges, stats)

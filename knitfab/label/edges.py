@@ -27,15 +27,20 @@ triangle has quads beside it for the subdivision (Section 7).
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 
 from knitfab.errors import StageError
 from knitfab.knitmesh import Label, LabelledMesh
+from knitfab.label.direction import repair_directions, token_corner
 
 log = logging.getLogger(__name__)
 
 WALE, COURSE = int(Label.WALE), int(Label.COURSE)
+
+#: rounds of separating two-wale triangles and repairing what that made odd
+DIRECTION_ROUNDS = 3
 
 
 class _Editor:
@@ -401,6 +406,8 @@ def _course_flip_pass(ed: _Editor) -> None:
             nf[k], ng[j] = WALE, WALE
             if not (_valid_triangle(nf) and _valid_triangle(ng)):
                 continue
+            if not _keeps_direction_parity(ed.faces[f], lf, nf, ed.faces[g], lg, ng):
+                continue
             ed.labels[f], ed.labels[g] = nf, ng
             after = _mergeable_count(ed, f) + _mergeable_count(ed, g)
             if after > before:  # the flip changed what f and g can merge with, nothing else
@@ -411,12 +418,30 @@ def _course_flip_pass(ed: _Editor) -> None:
             ed.labels[f], ed.labels[g] = lf, lg
 
 
+def _keeps_direction_parity(f_face, f_before, f_after, g_face, g_before, g_after) -> bool:
+    """True when relabelling triangles f and g leaves every vertex's token count as it was, modulo 4.
+
+    Only then does the relabelling leave every vertex's mismatch parity as it
+    was (:mod:`knitfab.label.direction`).
+    """
+    change: dict = {}
+    for face, before, after in ((f_face, f_before, f_after), (g_face, g_before, g_after)):
+        a, b = face[token_corner(before)], face[token_corner(after)]
+        change[a] = change.get(a, 0) - 1
+        change[b] = change.get(b, 0) + 1
+    return all(c % 4 == 0 for c in change.values())
+
+
 def _two_wale(labels) -> bool:
     return len(labels) == 3 and sum(1 for x in labels if x == WALE) == 2
 
 
-def _separate_two_wale_triangles(ed: _Editor) -> None:
-    """A wale edge between two triangles with two wale edges each becomes course (paper, 5.3)."""
+def _separate_two_wale_triangles(ed: _Editor) -> int:
+    """A wale edge between two triangles with two wale edges each becomes course (paper, 5.3).
+
+    Returns the number of edges turned.
+    """
+    turned = 0
     for f in range(len(ed.faces)):
         if not ed.alive[f] or not _two_wale(ed.labels[f]):
             continue
@@ -426,12 +451,15 @@ def _separate_two_wale_triangles(ed: _Editor) -> None:
             ed.labels[f][k] = COURSE
             ed.labels[g][j] = COURSE
             ed.stats["wale_to_course"] += 1
+            turned += 1
             break
+    return turned
 
 
 # ---------------------------------------------------------------- driver
 
-def label_edges(mesh_vertices, faces, labels) -> tuple[LabelledMesh, dict]:
+def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
+                direction_budget: float = 30.0) -> tuple[LabelledMesh, dict]:
     """Settle disagreements, close boundary rows and post-process.
 
     Parameters
@@ -439,6 +467,11 @@ def label_edges(mesh_vertices, faces, labels) -> tuple[LabelledMesh, dict]:
     mesh_vertices : (n, 3) float64
     faces, labels : list of lists
         Triangles and quads with a half-edge label per edge (valid faces).
+    direction_repair : bool
+        Move triangle token corners so fewer vertices force a wale-direction
+        mismatch (:func:`knitfab.label.direction.repair_directions`).
+    direction_budget : float
+        Seconds the repairs may spend together.
 
     Returns
     -------
@@ -457,11 +490,29 @@ def label_edges(mesh_vertices, faces, labels) -> tuple[LabelledMesh, dict]:
     _close_boundary_rows(ed)
     _settle_disagreements(ed)
     triangles_settled = sum(1 for f, a in zip(ed.faces, ed.alive) if a and len(f) == 3)
+    repairs = []
+    deadline = time.perf_counter() + direction_budget
+
+    def repair():
+        repairs.append(repair_directions(ed, budget=max(0.0, deadline - time.perf_counter())))
+
+    if direction_repair:
+        repair()
     _merge_pass(ed)
     _course_flip_pass(ed)
     _merge_pass(ed)
-    _separate_two_wale_triangles(ed)
+    turned = _separate_two_wale_triangles(ed)
     _merge_pass(ed)
+    for _ in range(DIRECTION_ROUNDS - 1):
+        if not (direction_repair and turned):
+            break
+        # a separation puts both tokens on one end of the edge it turns, making both ends odd: repair
+        # them, separate what that made, and so on a few rounds (the last separations stay, one
+        # mismatch each)
+        repair()
+        _merge_pass(ed)
+        turned = _separate_two_wale_triangles(ed)
+        _merge_pass(ed)
     keep = [f for f in range(len(ed.faces)) if ed.alive[f]]
     out_faces = [ed.faces[f] for f in keep]
     out_labels = [ed.labels[f] for f in keep]
@@ -473,5 +524,13 @@ def label_edges(mesh_vertices, faces, labels) -> tuple[LabelledMesh, dict]:
     stats = dict(ed.stats)
     stats.update({"triangles_before": triangles_before, "triangles_after_settling": triangles_settled,
                   "triangles_after": sum(1 for f in out_faces if len(f) == 3),
-                  "faces": len(out_faces)})
+                  "faces": len(out_faces),
+                  "direction_repair": {
+                      "rounds": len(repairs),
+                      "odd_vertices": [[r["odd_before"], r["odd_after"]] for r in repairs],
+                      "windows": sum(r["windows"] for r in repairs),
+                      "corridors": sum(r["corridors"] for r in repairs),
+                      "split_quads": sum(r["split_quads"] for r in repairs),
+                      "budget_reached": any(r["budget_reached"] for r in repairs),
+                      "seconds": round(sum(r["seconds"] for r in repairs), 3)}})
     return result, stats

@@ -31,12 +31,16 @@ class StitchMeshOptions:
         Prefer course edges along open boundaries, so cuffs and rims become course rows.
     triangulate_odd : bool
         Split the quads around odd-valence vertices before labelling (paper, Fig. 5).
+    direction_repair : bool
+        Among the labellings with fewest disagreements, move toward one whose
+        rows admit a consistent wale direction (:mod:`knitfab.label.direction`).
     """
 
     label_time_limit: float = 30.0
     direction_time_limit: float = 10.0
     boundary_course: bool = True
     triangulate_odd: bool = True
+    direction_repair: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,7 +103,8 @@ def stitch_mesh(mesh: PolyMesh, options: StitchMeshOptions | None = None, *, pro
     t0 = time.perf_counter()
     labelled = label(mesh, HalfedgeOptions(time_limit=options.label_time_limit,
                                            boundary_course=options.boundary_course,
-                                           triangulate_odd=options.triangulate_odd))
+                                           triangulate_odd=options.triangulate_odd),
+                     direction_repair=options.direction_repair)
     t1 = time.perf_counter()
     say(0.7, "knitting directions")
     directed = assign_directions(labelled.mesh, OrientOptions(time_limit=options.direction_time_limit))

@@ -1,0 +1,728 @@
+"""Labels that admit one knitting direction: local repairs of the triangle corners.
+
+The knitting-direction stage (:mod:`knitfab.orient`) picks, per row, which
+side is the bottom; a course edge whose two sides both read bottom (or both
+top) is a wale-direction mismatch. Where mismatches must appear is already
+fixed by the labels, and locally:
+
+- give every half-edge of a face a *role* in Z4 (0 top, 1 left wale, 2
+  bottom, 3 right wale). Going counter-clockwise round a face the role steps
+  by +1 at every quad corner and at two corners of a triangle, and by +2 at
+  the third (its *token* corner, between its two equal labels). Across an
+  agreeing edge the roles differ by 2, plus 2 more where the edge is a
+  mismatch;
+- so walking round an interior vertex with ``k`` face corners, ``T`` of them
+  token corners, the mismatches met number ``(k - T) / 2`` modulo 2. Where
+  that is odd (the course line field turns by half a turn round the vertex),
+  a mismatch must start, and it runs along course edges, between two rows,
+  to another such vertex: often a long way.
+
+The half-edge program only counts disagreements, and among its many optimal
+labellings it picks one with dozens of these *odd vertices*. This module
+moves the token corners so that the odd vertices cancel, without touching
+any disagreement or the mesh outside small windows:
+
+1. every quad is split into its two triangles with the tokens at the ends of
+   the diagonal (the *merged* state: it is the quad again, same labels);
+   adjacent triangles are paired the same way;
+2. for each odd vertex, the shortest path to the nearest other odd vertex
+   (or the open boundary, where no condition holds) gives a window of
+   triangles; a small integer program re-chooses their tokens to minimise
+   ``alpha`` per odd vertex plus ``beta`` per pair not in the merged state,
+   keeping the parity at every vertex (so every edge still agrees);
+3. the labels in the window follow from its border by propagation, and the
+   window is kept only where every edge agrees and the boundary stays course.
+
+Pairs in the merged state become quads again; the rest stay triangles (row
+ends, increases and decreases).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+
+import numpy as np
+from scipy.sparse import coo_matrix
+
+from knitfab.highs import solve_integer_program
+from knitfab.knitmesh import Label
+
+WALE, COURSE = int(Label.WALE), int(Label.COURSE)
+
+#: cost of one odd vertex, against one triangle pair left unmerged
+ODD_VERTEX_COST = 5.0
+UNMERGED_PAIR_COST = 1.0
+#: how far (in edges) an odd vertex looks for a partner
+SEARCH_RADIUS = 10
+#: seconds per window program
+WINDOW_TIME_LIMIT = 0.05
+#: sweeps over the odd vertices (stopping early when one changes nothing)
+SWEEPS = 3
+#: seconds one repair may spend starting new windows
+REPAIR_BUDGET = 20.0
+#: odd vertices left after the local windows are paired along corridors up to this many edges long,
+#: each worth this much (a seam of mismatches from a lone odd vertex grows with the resolution)
+CORRIDOR_LENGTH = 60
+CORRIDOR_ODD_COST = 100.0
+CORRIDOR_TIME_LIMIT = 0.3
+#: cheapest quick pairings tried before a window program
+QUICK_TRIES = 6
+#: triangles beyond the window a relabelling may flood, and seeds tried
+FLOOD_LIMIT = 400
+FLOOD_SEEDS = 2
+#: solves per window, each forbidding the wale fans the previous one made
+LAZY_ROUNDS = 4
+
+
+def _key(a: int, b: int) -> tuple[int, int]:
+    return (a, b) if a < b else (b, a)
+
+
+def token_corner(labels) -> int:
+    """The token corner of a valid triangle: the corner c with ``labels[c - 1] == labels[c]``."""
+    a, b, c = labels
+    if a == b == c:
+        raise ValueError(f"not a valid triangle labelling: {list(labels)}")
+    return 1 if a == b else 2 if b == c else 0
+
+
+def triangle_labels(known_k: int, known_label: int, token: int) -> list[int]:
+    """Labels of a triangle given one edge's label and its token corner."""
+    odd_edge = (token + 1) % 3     # the edge opposite the token corner differs from the other two
+    s = known_label ^ 1 if known_k == odd_edge else known_label
+    return [s ^ 1 if k == odd_edge else s for k in range(3)]
+
+
+class _Work:
+    """The editor's faces as triangles (quads split in the merged state), with tokens and pairs."""
+
+    def __init__(self, ed):
+        self.ed = ed
+        self.tris: list[list[int]] = []
+        self.labels: list[list[int]] = []
+        self.source: list[tuple] = []        # ("quad", f, r) or ("tri", f)
+        self.pairs: list[tuple[int, int]] = []
+        fixed_corners = {}
+        existing = set(ed.edge_map().keys())
+        points = ed.points
+        for f in range(len(ed.faces)):
+            if not ed.alive[f]:
+                continue
+            face, lab = ed.faces[f], ed.labels[f]
+            if len(face) == 3:
+                self.source.append(("tri", f))
+                self.tris.append(list(face))
+                self.labels.append(list(lab))
+                continue
+            d02 = float(np.linalg.norm(points[face[0]] - points[face[2]]))
+            d13 = float(np.linalg.norm(points[face[1]] - points[face[3]]))
+            for r in ((0, 1) if d02 <= d13 else (1, 0)):
+                a, b, c, d = face[r], face[r + 1], face[(r + 2) % 4], face[(r + 3) % 4]
+                if _key(a, c) in existing:
+                    continue
+                existing.add(_key(a, c))
+                lab_ab, lab_bc, lab_cd, lab_da = lab[r], lab[(r + 1) % 4], lab[(r + 2) % 4], lab[(r + 3) % 4]
+                t = len(self.tris)
+                # diagonal labelled like a-b: tokens at a (first) and c (second)
+                self.tris += [[a, b, c], [c, d, a]]
+                self.labels += [[lab_ab, lab_bc, lab_ab], [lab_cd, lab_da, lab_ab]]
+                self.source += [("quad", f, r), ("quad", f, r)]
+                self.pairs.append((t, t + 1))
+                break
+            else:   # both diagonals exist already: the quad stays as it is
+                for v in face:
+                    fixed_corners[v] = fixed_corners.get(v, 0) + 1
+        n_v = len(points)
+        self.n_v = n_v
+        self.edges: dict = {}
+        for t, tri in enumerate(self.tris):
+            for k in range(3):
+                self.edges.setdefault(_key(tri[k], tri[(k + 1) % 3]), []).append((t, k))
+        self._pair_triangles()
+        self.token = [tri[token_corner(lab)] for tri, lab in zip(self.tris, self.labels)]
+        self.k = np.zeros(n_v, dtype=np.int64)
+        self.T = np.zeros(n_v, dtype=np.int64)
+        for tri, tok in zip(self.tris, self.token):
+            for v in tri:
+                self.k[v] += 1
+            self.T[tok] += 1
+        for v, c in fixed_corners.items():
+            self.k[v] += c
+        self.boundary = np.zeros(n_v, dtype=bool)
+        for (a, b), sides in ed.edge_map().items():
+            if len(sides) == 1:
+                self.boundary[a] = self.boundary[b] = True
+        self.pair_of = [-1] * len(self.tris)
+        for i, (t1, t2) in enumerate(self.pairs):
+            self.pair_of[t1] = self.pair_of[t2] = i
+        self.vertex_tris = [[] for _ in range(n_v)]
+        for t, tri in enumerate(self.tris):
+            for v in tri:
+                self.vertex_tris[v].append(t)
+        self.adjacent = [[] for _ in range(n_v)]
+        for a, b in self.edges:
+            self.adjacent[a].append(b)
+            self.adjacent[b].append(a)
+
+    def _pair_triangles(self) -> None:
+        """Pair each editor triangle with an adjacent one whose union is an unfolded quad (greedy)."""
+        from knitfab.label.edges import _good_quad
+
+        paired = set()
+        for t, src in enumerate(self.source):
+            if src[0] != "tri" or t in paired:
+                continue
+            tri = self.tris[t]
+            for k in range(3):
+                u, v = tri[k], tri[(k + 1) % 3]
+                others = [s for s in self.edges.get(_key(u, v), ()) if s[0] != t]
+                if len(others) != 1:
+                    continue
+                g, j = others[0]
+                if self.source[g][0] != "tri" or g in paired:
+                    continue
+                p, q = tri[(k + 2) % 3], self.tris[g][(j + 2) % 3]
+                if p == q or not _good_quad(self.ed, (v, p, u, q)):
+                    continue
+                self.pairs.append((t, g))
+                paired.update((t, g))
+                break
+
+    def odd(self) -> np.ndarray:
+        return ~self.boundary & ((self.k - self.T) % 4 == 2)
+
+    def merged(self, i: int) -> bool:
+        t1, t2 = self.pairs[i]
+        a, _, c = self.diagonal(i)
+        return {self.token[t1], self.token[t2]} == {a, c}
+
+    def diagonal(self, i: int):
+        """(a, b, c) of pair i's first triangle, whose edge c-a is the shared diagonal."""
+        t1, t2 = self.pairs[i]
+        tri = self.tris[t1]
+        for k in range(3):
+            a, c = tri[k], tri[(k + 2) % 3]
+            if t2 in (s[0] for s in self.edges[_key(c, a)]):
+                return a, tri[(k + 1) % 3], c
+        raise AssertionError("pair without a shared edge")
+
+    def neighbour(self, t: int, k: int):
+        tri = self.tris[t]
+        for s in self.edges[_key(tri[k], tri[(k + 1) % 3])]:
+            if s[0] != t:
+                return s
+        return None
+
+
+def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_VERTEX_COST,
+                      beta: float = UNMERGED_PAIR_COST, radius: int = SEARCH_RADIUS) -> dict:
+    """Move token corners so fewer interior vertices force a wale-direction mismatch.
+
+    Parameters
+    ----------
+    ed : knitfab.label.edges._Editor
+        Faces and labels, every interior edge agreeing and every boundary
+        half-edge course. Edited in place: quads whose pair leaves the merged
+        state are split, labels in the windows change; no other edit.
+    budget : float
+        Seconds; past it no new window is tried (what was done is kept).
+    alpha, beta : float
+        Cost of an odd vertex and of a triangle pair left unmerged.
+    radius : int
+        Edges an odd vertex looks for a partner within, in the local sweeps.
+
+    Returns
+    -------
+    dict
+        ``odd_before``, ``odd_after`` (interior vertices where a mismatch must
+        start), ``windows`` (local programs and quick pairings tried),
+        ``improved``, ``quick`` (pairs cancelled without a program),
+        ``corridors`` (far pairs joined), ``split_quads``, ``budget_reached``,
+        ``seconds``.
+    """
+    t0 = time.perf_counter()
+    deadline = t0 + budget
+    work = _Work(ed)
+    stats = {"odd_before": int(work.odd().sum()), "windows": 0, "improved": 0, "quick": 0, "corridors": 0,
+             "budget_reached": False}
+    for _ in range(SWEEPS):
+        improved = 0
+        for s in np.flatnonzero(work.odd()).tolist():
+            if time.perf_counter() > deadline:
+                stats["budget_reached"] = True
+                break
+            if not work.odd()[s]:
+                continue
+            path = _path_to_partner(work, s, radius)
+            if path is None:
+                continue
+            stats["windows"] += 1
+            if len(path) <= 3 and work.odd()[path[0]] and _quick_pair(work, s, path[0], alpha, beta):
+                stats["quick"] += 1
+                improved += 1
+            elif _improve_window(work, _window(work, path), alpha, beta, WINDOW_TIME_LIMIT):
+                improved += 1
+        stats["improved"] += improved
+        if not improved or stats["budget_reached"]:
+            break
+    # what is left are mostly the field's own half-turn singularities, far apart: join them in pairs
+    # (or to the boundary) along corridors of triangles; that costs short rows but saves a seam of
+    # mismatches as long as the corridor, or longer
+    for path in _long_pairs(work, CORRIDOR_LENGTH):
+        if time.perf_counter() > deadline:
+            stats["budget_reached"] = True
+            break
+        for ring in (0, 1):   # the triangles along the path; failing that, one ring wider
+            _improve_window(work, _window(work, path, ring), CORRIDOR_ODD_COST, beta,
+                            CORRIDOR_TIME_LIMIT * (1 + 3 * ring), forbid_fans=False)
+            odd = work.odd()
+            if not (odd[path[0]] or odd[path[-1]]):
+                stats["corridors"] += 1
+                break
+    stats["odd_after"] = int(work.odd().sum())
+    stats["split_quads"] = _write_back(work)
+    stats["seconds"] = round(time.perf_counter() - t0, 3)
+    return stats
+
+
+def _move_cost(work: _Work, t: int, dst: int, beta: float) -> float:
+    i = work.pair_of[t]
+    if i < 0 or not work.merged(i):
+        return 0.0
+    return beta
+
+
+def _try(work: _Work, window: list[int], new_token: dict, alpha: float, beta: float) -> bool:
+    """Apply new tokens in the window if that lowers the score and leaves every edge agreeing."""
+    pairs = sorted({work.pair_of[t] for t in window if work.pair_of[t] >= 0})
+    for i in pairs:
+        window = sorted(set(window) | set(work.pairs[i]))
+    for t in window:
+        new_token.setdefault(t, work.token[t])
+    verts = sorted({v for t in window for v in work.tris[t]})
+    if _score(work, window, pairs, verts, work.token, alpha, beta) <= \
+            _score(work, window, pairs, verts, new_token, alpha, beta) + 1e-9:
+        return False
+    saved = {t: (work.token[t], list(work.labels[t])) for t in window}
+    changed = _apply(work, window, new_token)
+    if changed is None:
+        return False
+    if _wale_fans(work, changed):
+        _restore(work, window, saved, changed)
+        return False
+    return True
+
+
+def _chains(work: _Work, u: int, w: int, away: bool) -> list[list[tuple]]:
+    """Chains of at most two token moves carrying one token from u to w (``away``) or from w to u.
+
+    A move is (triangle, from, to); the token of the triangle must sit on ``from``.
+    """
+    src, dst = (u, w) if away else (w, u)
+    out = []
+    for t in work.vertex_tris[src]:
+        if work.token[t] != src:
+            continue
+        tri = work.tris[t]
+        if dst in tri:
+            out.append([(t, src, dst)])
+        for p in tri:
+            if p in (src, dst):
+                continue
+            for t2 in work.vertex_tris[p]:
+                if t2 != t and work.token[t2] == p and dst in work.tris[t2]:
+                    out.append([(t, src, p), (t2, p, dst)])
+    return out
+
+
+def _quick_pair(work: _Work, u: int, w: int, alpha: float, beta: float) -> bool:
+    """Cancel neighbouring odd vertices u and w with two short token chains, cheapest first."""
+    options = []
+    for away in (True, False):
+        chains = _chains(work, u, w, away)
+        for i in range(len(chains)):
+            used = {t for t, _, _ in chains[i]}
+            for j in range(i + 1, len(chains)):
+                if used.isdisjoint(t for t, _, _ in chains[j]):
+                    moves = chains[i] + chains[j]
+                    options.append((sum(_move_cost(work, t, d, beta) for t, _, d in moves), len(moves), moves))
+    options.sort(key=lambda o: (o[0], o[1]))
+    for _, _, moves in options[:QUICK_TRIES]:
+        window = sorted({t for t, _, _ in moves})
+        new_token = {t: work.token[t] for t in window}
+        for t, _, d in moves:
+            new_token[t] = d
+        if _try(work, window, new_token, alpha, beta):
+            return True
+    return False
+
+
+def _long_pairs(work: _Work, max_length: int) -> list[list[int]]:
+    """Shortest paths pairing the odd vertices greedily, closest pairs first (a boundary vertex is a
+    partner for anyone)."""
+    odd_mask = work.odd()
+    odd = np.flatnonzero(odd_mask).tolist()
+    if not odd:
+        return []
+    candidates = []
+    trees = {}
+    for u in odd:
+        prev = {u: -1}
+        queue = deque([(u, 0)])
+        found_boundary = False
+        while queue:
+            a, d = queue.popleft()
+            if a != u and odd_mask[a] and a > u:
+                candidates.append((d, u, a))
+            if a != u and work.boundary[a] and not found_boundary:
+                candidates.append((d, u, -1 - a))
+                found_boundary = True
+            if d >= max_length:
+                continue
+            for b in work.adjacent[a]:
+                if b not in prev:
+                    prev[b] = a
+                    queue.append((b, d + 1))
+        trees[u] = prev
+    candidates.sort()
+    matched = set()
+    paths = []
+    for d, u, w in candidates:
+        if u in matched or (w >= 0 and w in matched):
+            continue
+        end = w if w >= 0 else -1 - w
+        path = []
+        a = end
+        while a != -1:
+            path.append(a)
+            a = trees[u][a]
+        paths.append(path)
+        matched.add(u)
+        if w >= 0:
+            matched.add(w)
+    return paths
+
+
+def _path_to_partner(work: _Work, s: int, radius: int):
+    odd = work.odd()
+    prev = {s: -1}
+    queue = deque([(s, 0)])
+    while queue:
+        u, d = queue.popleft()
+        if u != s and (odd[u] or work.boundary[u]):
+            path = []
+            while u != -1:
+                path.append(u)
+                u = prev[u]
+            return path
+        if d >= radius:
+            continue
+        for w in work.adjacent[u]:
+            if w not in prev:
+                prev[w] = u
+                queue.append((w, d + 1))
+    return None
+
+
+def _window(work: _Work, path, ring: int = 0) -> list[int]:
+    """Triangles touching the path (and ``ring`` rings of vertices round it), with whole pairs."""
+    verts = set(path)
+    for _ in range(ring):
+        verts.update([w for u in list(verts) for w in work.adjacent[u]])
+    tris = {t for v in verts for t in work.vertex_tris[v]}
+    for t in list(tris):
+        i = work.pair_of[t]
+        if i >= 0:
+            tris.update(work.pairs[i])
+    return sorted(tris)
+
+
+def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, time_limit: float,
+                    forbid_fans: bool = True) -> bool:
+    """Re-choose the tokens of the window's triangles; keep the result if it is better and consistent."""
+    index = {t: i for i, t in enumerate(window)}
+    saved = {t: (work.token[t], list(work.labels[t])) for t in window}
+    verts = sorted({v for t in window for v in work.tris[t]})
+    vi = {v: i for i, v in enumerate(verts)}
+    n_t, n_w = len(window), len(verts)
+    k = work.k[verts].astype(np.float64)
+    t_out = work.T[verts].astype(np.float64)
+    for t in window:
+        t_out[vi[work.token[t]]] -= 1
+    z4 = ~work.boundary[verts]
+    pairs = sorted({work.pair_of[t] for t in window if work.pair_of[t] >= 0})
+    n_y = 3 * n_t
+    # each vertex's token count, in unary: one binary per count the parity allows (a tight relaxation;
+    # posed as T + 2 odd = k + 4 w the solver branched for up to half a second per window)
+    count = np.bincount([vi[v] for t in window for v in work.tris[t]], minlength=n_w)
+    choices = []          # (vertex row, extra tokens j, cost)
+    for i in range(n_w):
+        for j in range(int(count[i]) + 1):
+            total = t_out[i] + j - k[i]
+            if total % 2 == 0:
+                choices.append((i, j, alpha if (z4[i] and total % 4 == 2) else 0.0))
+    c_u = n_y
+    c_mu = c_u + len(choices)
+    n_col = c_mu + len(pairs)
+    rows, cols, vals, lo, hi = [], [], [], [], []
+    for t in window:
+        for c, v in enumerate(work.tris[t]):
+            rows.append(vi[v])
+            cols.append(3 * index[t] + c)
+            vals.append(1.0)
+    for m, (i, j, _) in enumerate(choices):
+        rows += [i, n_w + i]
+        cols += [c_u + m, c_u + m]
+        vals += [-float(j), 1.0]
+    lo += [0.0] * n_w + [1.0] * n_w
+    hi += [0.0] * n_w + [1.0] * n_w
+    r = 2 * n_w
+    for t in window:
+        rows += [r] * 3
+        cols += [3 * index[t] + c for c in range(3)]
+        vals += [1.0] * 3
+        lo.append(1.0)
+        hi.append(1.0)
+        r += 1
+    for j, i in enumerate(pairs):
+        t1, t2 = work.pairs[i]
+        a, b, c = work.diagonal(i)
+        y1 = {v: 3 * index[t1] + m for m, v in enumerate(work.tris[t1])}
+        y2 = {v: 3 * index[t2] + m for m, v in enumerate(work.tris[t2])}
+        d = next(v for v in work.tris[t2] if v not in (a, c))
+        # merged (mu = 1) only with the tokens at a and c, one each
+        for terms, bound in (([y1[b]], 1.0), ([y2[d]], 1.0), ([y1[a], y2[a]], 2.0), ([y1[c], y2[c]], 2.0)):
+            rows += [r] * (len(terms) + 1)
+            cols += terms + [c_mu + j]
+            vals += [1.0] * (len(terms) + 1)
+            lo.append(-np.inf)
+            hi.append(bound)
+            r += 1
+    if forbid_fans:
+        # no two triangles on a wale edge with both tokens on one of its ends, unless they are so now
+        for t in window:
+            tri = work.tris[t]
+            for kk in range(3):
+                nb = work.neighbour(t, kk)
+                if work.labels[t][kk] != WALE or nb is None or nb[0] not in index or nb[0] < t:
+                    continue
+                g = nb[0]
+                for v in (tri[kk], tri[(kk + 1) % 3]):
+                    if work.token[t] == v and work.token[g] == v:
+                        continue
+                    rows += [r, r]
+                    cols += [3 * index[t] + tri.index(v), 3 * index[g] + work.tris[g].index(v)]
+                    vals += [1.0, 1.0]
+                    lo.append(-np.inf)
+                    hi.append(1.0)
+                    r += 1
+    col_lo = np.zeros(n_col)
+    col_hi = np.ones(n_col)
+    cost = np.concatenate([np.zeros(n_y), [ch[2] for ch in choices], np.full(len(pairs), -beta)])
+    current = _score(work, window, pairs, verts, work.token, alpha, beta)
+    # the current tokens as the first incumbent
+    start = np.zeros(n_col)
+    tokens_at = np.zeros(n_w, dtype=np.int64)
+    for t in window:
+        start[3 * index[t] + work.tris[t].index(work.token[t])] = 1.0
+        tokens_at[vi[work.token[t]]] += 1
+    for m, (i, j, _) in enumerate(choices):
+        start[c_u + m] = float(j == tokens_at[i])
+    for j, i in enumerate(pairs):
+        start[c_mu + j] = float(work.merged(i))
+    for _ in range(LAZY_ROUNDS):
+        matrix = coo_matrix((vals, (rows, cols)), shape=(r, n_col)).tocsc()
+        values, info = solve_integer_program(cost, matrix, np.asarray(lo), np.asarray(hi), col_lo, col_hi,
+                                             start=start, time_limit=time_limit, abs_gap=0.5 * min(alpha, beta))
+        if values is None:
+            return False
+        y = np.rint(values[:n_y]).reshape(-1, 3)
+        if not np.all(y.sum(axis=1) == 1):
+            return False
+        new_token = {t: work.tris[t][int(np.argmax(y[index[t]]))] for t in window}
+        if current <= _score(work, window, pairs, verts, new_token, alpha, beta) + 1e-9:
+            return False
+        changed = _apply(work, window, new_token)
+        if changed is None:
+            return False
+        fans = _wale_fans(work, changed) if forbid_fans else []
+        if not fans:
+            return True
+        # two increase/decrease triangles on one wale edge with their tokens on one vertex: the
+        # separation of Section 5.3 would make that edge's ends odd again. Undo, forbid, solve again.
+        _restore(work, window, saved, changed)
+        for t1, t2, v in fans:
+            terms = [3 * index[t] + work.tris[t].index(v) for t in (t1, t2) if t in index]
+            rows += [r] * len(terms)
+            cols += terms
+            vals += [1.0] * len(terms)
+            lo.append(-np.inf)
+            hi.append(float(len(terms) - 1))
+            r += 1
+    return False
+
+
+def _wale_fans(work: _Work, window) -> list:
+    """(t1, t2, v) where triangles t1, t2 share a wale edge and both have their token at its end v."""
+    fans = []
+    for t in window:
+        tri, lab = work.tris[t], work.labels[t]
+        tok = work.token[t]
+        for kk in range(3):
+            if lab[kk] != WALE or tok not in (tri[kk], tri[(kk + 1) % 3]):
+                continue
+            nb = work.neighbour(t, kk)
+            if nb is None or nb[0] < t and nb[0] in window:
+                continue
+            if work.token[nb[0]] == tok:
+                fans.append((t, nb[0], tok))
+    return fans
+
+
+def _restore(work: _Work, window, saved, changed) -> None:
+    """Undo a window: tokens and labels of the window, labels of the flooded triangles."""
+    for g in changed:
+        if g not in saved:
+            work.labels[g] = [x ^ 1 for x in work.labels[g]]
+    for t in window:
+        work.T[work.token[t]] -= 1
+        work.token[t], work.labels[t] = saved[t][0], list(saved[t][1])
+        work.T[work.token[t]] += 1
+
+
+def _score(work: _Work, window, pairs, verts, token, alpha: float, beta: float) -> float:
+    T = {v: int(work.T[v]) for v in verts}
+    for t in window:
+        T[work.token[t]] -= 1
+        T[token[t] if isinstance(token, dict) else token[t]] += 1
+    odd = sum(1 for v in verts if not work.boundary[v] and (int(work.k[v]) - T[v]) % 4 == 2)
+    unmerged = 0
+    for i in pairs:
+        t1, t2 = work.pairs[i]
+        a, _, c = work.diagonal(i)
+        tok = (token[t1], token[t2])
+        unmerged += set(tok) != {a, c}
+    return alpha * odd + beta * unmerged
+
+
+def _apply(work: _Work, window: list[int], new_token: dict) -> list[int] | None:
+    """Set the tokens and relabel outwards from one fixed neighbour; undo if that fails.
+
+    The window's labels follow from one triangle outside it. A triangle beyond
+    the window that then disagrees lies in a region the moves enclose: its
+    labels swap (course and wale), which keeps it valid, and the flood goes on
+    from there. Fails (and undoes everything) where the flood would relabel a
+    boundary edge wale or grow past ``FLOOD_LIMIT`` triangles from every seed.
+
+    Returns the triangles whose labels changed, or None.
+    """
+    inside = set(window)
+    old_tokens = {t: work.token[t] for t in window}
+    seeds = []
+    for t in window:
+        for kk in range(3):
+            nb = work.neighbour(t, kk)
+            if nb is not None and nb[0] not in inside and nb[0] not in seeds:
+                seeds.append(nb[0])
+    for t in window:
+        work.T[work.token[t]] -= 1
+        work.token[t] = new_token[t]
+        work.T[new_token[t]] += 1
+    for seed in seeds[:FLOOD_SEEDS]:
+        changed = _flood(work, inside, seed)
+        if changed is not None:
+            return changed
+    for t, tok in old_tokens.items():
+        work.T[work.token[t]] -= 1
+        work.token[t] = tok
+        work.T[tok] += 1
+    return None
+
+
+def _flood(work: _Work, inside: set, seed: int) -> list[int] | None:
+    saved = {}
+    queue = deque()
+    # window triangles take their labels from the seed's side first
+    fixed = {seed}
+    queue.append(seed)
+    ok = True
+    while queue and ok:
+        t = queue.popleft()
+        for kk in range(3):
+            nb = work.neighbour(t, kk)
+            if nb is None:
+                continue
+            g, j = nb
+            if g in fixed:
+                if work.labels[g][j] != work.labels[t][kk]:
+                    ok = False
+                    break
+                continue
+            want = work.labels[t][kk]
+            if g in inside:
+                saved.setdefault(g, list(work.labels[g]))
+                tri = work.tris[g]
+                work.labels[g] = triangle_labels(j, want, tri.index(work.token[g]))
+            elif work.labels[g][j] != want:
+                saved.setdefault(g, list(work.labels[g]))
+                work.labels[g] = [x ^ 1 for x in work.labels[g]]
+            else:
+                continue
+            fixed.add(g)
+            queue.append(g)
+            if len(saved) > FLOOD_LIMIT + len(inside):
+                ok = False
+                break
+    if ok:
+        for g in saved:
+            for kk in range(3):
+                nb = work.neighbour(g, kk)
+                if nb is None:
+                    if work.labels[g][kk] != COURSE:
+                        ok = False
+                elif work.labels[nb[0]][nb[1]] != work.labels[g][kk]:
+                    ok = False
+        ok = ok and all(t in saved or t == -1 for t in inside if not _agrees(work, t))
+    if not ok:
+        for g, lab in saved.items():
+            work.labels[g] = lab
+        return None
+    return sorted(saved)
+
+
+def _agrees(work: _Work, t: int) -> bool:
+    for kk in range(3):
+        nb = work.neighbour(t, kk)
+        if nb is None:
+            if work.labels[t][kk] != COURSE:
+                return False
+        elif work.labels[nb[0]][nb[1]] != work.labels[t][kk]:
+            return False
+    return work.tris[t][token_corner(work.labels[t])] == work.token[t]
+
+
+def _write_back(work: _Work) -> int:
+    """Quads whose pair left the merged state become two triangles; every label is copied back."""
+    ed = work.ed
+    by_quad: dict = {}
+    for t, src in enumerate(work.source):
+        if src[0] == "tri":
+            ed.labels[src[1]] = list(work.labels[t])
+        else:
+            by_quad.setdefault(src[1], []).append(t)
+    split = 0
+    for f, (t1, t2) in by_quad.items():
+        i = work.pair_of[t1]
+        if work.merged(i):
+            r = work.source[t1][2]
+            l1, l2 = work.labels[t1], work.labels[t2]
+            lab = [0] * 4
+            lab[r], lab[(r + 1) % 4], lab[(r + 2) % 4], lab[(r + 3) % 4] = l1[0], l1[1], l2[0], l2[1]
+            ed.labels[f] = lab
+        else:
+            ed.kill(f)
+            ed.add_face(work.tris[t1], work.labels[t1])
+            ed.add_face(work.tris[t2], work.labels[t2])
+            split += 1
+    return split

@@ -1,0 +1,142 @@
+"""Direction-aware repair of the labels (knitfab.label.direction).
+
+The repair rests on one local fact: round an interior vertex with ``k`` face
+corners, ``T`` of them triangle token corners (between a triangle's two equal
+labels), the mismatched wale directions met number ``(k - T) / 2`` modulo 2.
+It is checked here against the direction stage's own count of odd vertices,
+computed from its row walk (an independent code path), before and after the
+repair; then that the repair lowers the count and the mismatches without
+breaking any labelling rule.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from knitfab.knitmesh import Label, LabelledMesh
+from knitfab.label import label
+from knitfab.label.direction import token_corner, triangle_labels
+from knitfab.label.edges import _Editor, _keeps_direction_parity
+from knitfab.mesh import PolyMesh
+from knitfab.orient import assign_directions
+from knitfab.topology import edge_topology
+from test_label import check_labelled, remeshed
+
+W, C = int(Label.WALE), int(Label.COURSE)
+
+
+def predicted_odd(lm: LabelledMesh) -> np.ndarray:
+    """(n,) bool: interior vertices with (k - T) / 2 odd (the module's rule, recomputed here)."""
+    n = len(lm.vertices)
+    off = lm.face_offsets
+    sizes = np.diff(off)
+    face = np.repeat(np.arange(len(sizes)), sizes)
+    local = np.arange(len(lm.face_vertices)) - off[face]
+    prev = off[face] + (local - 1) % sizes[face]
+    token = (sizes[face] == 3) & (lm.halfedge_label[prev] == lm.halfedge_label)
+    k = np.bincount(lm.face_vertices, minlength=n)
+    T = np.bincount(lm.face_vertices, weights=token, minlength=n).astype(np.int64)
+    topo = edge_topology(PolyMesh(lm.vertices, lm.face_offsets, lm.face_vertices))
+    boundary = np.zeros(n, dtype=bool)
+    boundary[topo.edges[topo.edge_count == 1].ravel()] = True
+    assert np.all((k - T)[~boundary] % 2 == 0), "an interior vertex breaks the labelling parity"
+    return ~boundary & ((k - T) // 2 % 2 == 1)
+
+
+def test_token_corner_and_triangle_labels_round_trip():
+    for labels in itertools.product((W, C), repeat=3):
+        if not 1 <= sum(1 for x in labels if x == C) <= 2:
+            with pytest.raises(ValueError):
+                token_corner(labels)
+            continue
+        c = token_corner(labels)
+        assert labels[c - 1] == labels[c]
+        for k in range(3):
+            assert triangle_labels(k, labels[k], c) == list(labels)
+
+
+@pytest.mark.parametrize("name", ["sphere", "torus", "cylinder"])
+@pytest.mark.parametrize("repair", [False, True])
+def test_local_rule_matches_the_direction_stage(name, repair):
+    res = label(remeshed(name), direction_repair=repair)
+    directed = assign_directions(res.mesh)
+    assert int(predicted_odd(res.mesh).sum()) == directed.stats["odd_vertices"]
+
+
+@pytest.mark.parametrize("name,seed", [("sphere", 0), ("sphere", 1), ("torus", 0), ("cylinder", 0)])
+def test_repair_lowers_odd_vertices_and_mismatches(name, seed):
+    mesh = remeshed(name, seed)
+    plain = label(mesh, direction_repair=False)
+    fixed = label(mesh)
+    check_labelled(fixed.mesh, mesh)
+    assert fixed.halfedges.stats["disagreements"] == plain.halfedges.stats["disagreements"]
+    a, b = assign_directions(plain.mesh).stats, assign_directions(fixed.mesh).stats
+    assert b["odd_vertices"] <= a["odd_vertices"]
+    if a["odd_vertices"]:
+        assert b["odd_vertices"] < a["odd_vertices"]
+    assert b["mismatches"] <= a["mismatches"]
+    repair = fixed.stats["edges"]["direction_repair"]
+    assert repair["rounds"] >= 1 and repair["odd_vertices"][0][0] >= repair["odd_vertices"][0][1]
+    assert "direction_repair" not in plain.stats["edges"] or plain.stats["edges"]["direction_repair"]["rounds"] == 0
+
+
+def test_repaired_sphere_has_few_odd_vertices():
+    # a closed genus-0 surface needs none; the repair should leave only a handful
+    mesh = remeshed("sphere")
+    res = label(mesh)
+    odd = int(predicted_odd(res.mesh).sum())
+    assert odd <= 6, odd
+
+
+def test_repair_keeps_the_surface():
+    mesh = remeshed("torus")
+    res = label(mesh)
+    area_in = mesh.triangulate().face_areas().sum()
+    area_out = res.mesh.mesh().triangulate().face_areas().sum()
+    assert abs(area_out - area_in) < 0.02 * area_in
+    assert len(res.mesh.vertices) == mesh.n_vertices   # the repair adds no vertex
+
+
+def test_repair_is_deterministic():
+    mesh = remeshed("sphere", 1)
+    a, b = label(mesh), label(mesh)
+    for name in ("face_offsets", "face_vertices", "halfedge_label"):
+        assert np.array_equal(getattr(a.mesh, name), getattr(b.mesh, name)), name
+
+
+def test_course_flip_parity_check():
+    # two triangles on the course edge a-b: f = (a, b, p) and g = (b, a, q); the flip makes a-b wale
+    a, b, p, q = 0, 1, 2, 3
+    f, g = [a, b, p], [b, a, q]
+    lf, nf = [C, W, C], [W, W, C]            # f's token moves a -> b
+    assert (f[token_corner(lf)], f[token_corner(nf)]) == (a, b)
+    lg, ng = [C, W, C], [W, W, C]            # g's token moves b -> a: the counts cancel
+    assert (g[token_corner(lg)], g[token_corner(ng)]) == (b, a)
+    assert _keeps_direction_parity(f, lf, nf, g, lg, ng)
+    lg, ng = [C, C, W], [W, C, W]            # g's token moves a -> b too: a loses two, b gains two
+    assert (g[token_corner(lg)], g[token_corner(ng)]) == (a, b)
+    assert not _keeps_direction_parity(f, lf, nf, g, lg, ng)
+
+
+def test_repair_on_an_editor_leaves_it_consistent():
+    from knitfab.label.direction import repair_directions
+    from knitfab.label import label_halfedges
+
+    mesh = remeshed("sphere")
+    half = label_halfedges(mesh)
+    off = half.mesh.face_offsets.tolist()
+    lab = half.halfedge_label.tolist()
+    faces = half.mesh.faces()
+    ed = _Editor(half.mesh.vertices, faces, [lab[off[f]:off[f + 1]] for f in range(half.mesh.n_faces)])
+    assert half.stats["disagreements"] == 0
+    stats = repair_directions(ed)
+    assert stats["odd_after"] < stats["odd_before"]
+    for key, sides in ed.edge_map().items():
+        if len(sides) == 2:
+            (f, k), (g, j) = sides
+            assert ed.labels[f][k] == ed.labels[g][j], key
+    assert all(1 <= sum(1 for x in ed.labels[f] if x == C) <= 2 if len(ed.faces[f]) == 3 else True
+               for f in range(len(ed.faces)) if ed.alive[f])
