@@ -66,13 +66,15 @@ REPAIR_BUDGET = 20.0
 CORRIDOR_LENGTH = 60
 CORRIDOR_ODD_COST = 100.0
 CORRIDOR_TIME_LIMIT = 0.3
+#: a corridor widened by a ring only up to this many triangles (wider programs rarely finish in time)
+CORRIDOR_MAX_TRIANGLES = 200
 #: cheapest quick pairings tried before a window program
-QUICK_TRIES = 6
+QUICK_TRIES = 12
 #: triangles beyond the window a relabelling may flood, and seeds tried
 FLOOD_LIMIT = 400
 FLOOD_SEEDS = 2
 #: solves per window, each forbidding the wale fans the previous one made
-LAZY_ROUNDS = 4
+LAZY_ROUNDS = 2
 
 
 def _key(a: int, b: int) -> tuple[int, int]:
@@ -246,6 +248,7 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
     work = _Work(ed)
     stats = {"odd_before": int(work.odd().sum()), "windows": 0, "improved": 0, "quick": 0, "corridors": 0,
              "budget_reached": False}
+    failed: set = set()    # odd vertices whose window program found nothing: not retried
     for _ in range(SWEEPS):
         improved = 0
         for s in np.flatnonzero(work.odd()).tolist():
@@ -261,8 +264,11 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
             if len(path) <= 3 and work.odd()[path[0]] and _quick_pair(work, s, path[0], alpha, beta):
                 stats["quick"] += 1
                 improved += 1
-            elif _improve_window(work, _window(work, path), alpha, beta, WINDOW_TIME_LIMIT):
-                improved += 1
+            elif s not in failed:
+                if _improve_window(work, _window(work, path), alpha, beta, WINDOW_TIME_LIMIT):
+                    improved += 1
+                else:
+                    failed.add(s)
         stats["improved"] += improved
         if not improved or stats["budget_reached"]:
             break
@@ -274,8 +280,10 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
             stats["budget_reached"] = True
             break
         for ring in (0, 1):   # the triangles along the path; failing that, one ring wider
-            _improve_window(work, _window(work, path, ring), CORRIDOR_ODD_COST, beta,
-                            CORRIDOR_TIME_LIMIT * (1 + 3 * ring), forbid_fans=False)
+            window = _window(work, path, ring)
+            if ring and len(window) > CORRIDOR_MAX_TRIANGLES:
+                break
+            _improve_window(work, window, CORRIDOR_ODD_COST, beta, CORRIDOR_TIME_LIMIT, forbid_fans=False)
             odd = work.odd()
             if not (odd[path[0]] or odd[path[-1]]):
                 stats["corridors"] += 1
