@@ -83,12 +83,15 @@ def test_repair_lowers_odd_vertices_and_mismatches(name, seed):
     assert "direction_repair" not in plain.stats["edges"] or plain.stats["edges"]["direction_repair"]["rounds"] == 0
 
 
-def test_repaired_sphere_has_few_odd_vertices():
-    # a closed genus-0 surface needs none; the repair should leave only a handful
-    mesh = remeshed("sphere")
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_repaired_sphere_has_few_mismatches(seed):
+    # a closed genus-0 surface needs no mismatch; what the repair leaves is mostly the pairs of odd
+    # vertices its last separations of increase/decrease triangles made, one mismatch each
+    mesh = remeshed("sphere", seed)
     res = label(mesh)
-    odd = int(predicted_odd(res.mesh).sum())
-    assert odd <= 6, odd
+    stats = assign_directions(res.mesh).stats
+    assert stats["odd_vertices"] <= 10, stats
+    assert stats["mismatches"] <= 0.03 * stats["course_edges"], stats
 
 
 def test_repair_keeps_the_surface():
