@@ -25,13 +25,24 @@ any disagreement or the mesh outside small windows:
 1. every quad is split into its two triangles with the tokens at the ends of
    the diagonal (the *merged* state: it is the quad again, same labels);
    adjacent triangles are paired the same way;
-2. for each odd vertex, the shortest path to the nearest other odd vertex
-   (or the open boundary, where no condition holds) gives a window of
-   triangles; a small integer program re-chooses their tokens to minimise
-   ``alpha`` per odd vertex plus ``beta`` per pair not in the merged state,
-   keeping the parity at every vertex (so every edge still agrees);
-3. the labels in the window follow from its border by propagation, and the
+2. each odd vertex is paired with the nearest other odd vertex (or the open
+   boundary, where no condition holds). A neighbouring pair is first tried
+   with two short chains of token moves (:func:`_quick_pair`); otherwise a
+   small integer program re-chooses the tokens of the triangles along the
+   path, at ``alpha`` per odd vertex plus ``beta`` per pair left out of the
+   merged state, keeping the parity at every vertex (so every edge still
+   agrees);
+3. the odd vertices left, mostly the orientation field's own half-turn
+   singularities, are joined in pairs, closest first, along corridors of
+   triangles (short rows instead of a seam of mismatches);
+4. the labels follow from the new tokens by propagation from the window's
+   border, swapping course and wale in any region the moves enclose; a
    window is kept only where every edge agrees and the boundary stays course.
+
+Two increase/decrease triangles on one wale edge with both tokens on one of
+its ends must be separated later (paper 5.3), which makes both ends odd; the
+programs forbid creating such *wale fans* (lazily: a solution that makes one
+is solved again without it).
 
 Pairs in the merged state become quads again; the rest stay triangles (row
 ends, increases and decreases).
