@@ -380,43 +380,26 @@ def _quick_pair(work: _Work, u: int, w: int, alpha: float, beta: float) -> bool:
 def _long_pairs(work: _Work, max_length: int) -> list[list[int]]:
     """Shortest paths pairing the odd vertices greedily, closest pairs first (a boundary vertex is a
     partner for anyone)."""
-    odd_mask = work.odd()
-    odd = np.flatnonzero(odd_mask).tolist()
-    if not odd:
-        return []
+    odd = work.odd()
     candidates = []
     trees = {}
-    for u in odd:
-        prev = {u: -1}
-        queue = deque([(u, 0)])
+    for u in np.flatnonzero(odd).tolist():
+        prev: dict = {}
         found_boundary = False
-        while queue:
-            a, d = queue.popleft()
-            if a != u and odd_mask[a] and a > u:
+        for a, d in _breadth_first(work, u, max_length, prev):
+            if odd[a] and a > u:
                 candidates.append((d, u, a))
-            if a != u and work.boundary[a] and not found_boundary:
+            if work.boundary[a] and not found_boundary:
                 candidates.append((d, u, -1 - a))
                 found_boundary = True
-            if d >= max_length:
-                continue
-            for b in work.adjacent[a]:
-                if b not in prev:
-                    prev[b] = a
-                    queue.append((b, d + 1))
         trees[u] = prev
     candidates.sort()
     matched = set()
     paths = []
-    for d, u, w in candidates:
+    for _, u, w in candidates:
         if u in matched or (w >= 0 and w in matched):
             continue
-        end = w if w >= 0 else -1 - w
-        path = []
-        a = end
-        while a != -1:
-            path.append(a)
-            a = trees[u][a]
-        paths.append(path)
+        paths.append(_walk_back(trees[u], w if w >= 0 else -1 - w))
         matched.add(u)
         if w >= 0:
             matched.add(w)
@@ -424,24 +407,38 @@ def _long_pairs(work: _Work, max_length: int) -> list[list[int]]:
 
 
 def _path_to_partner(work: _Work, s: int, radius: int):
+    """Shortest path from odd vertex s to the nearest other odd or boundary vertex, or None."""
     odd = work.odd()
-    prev = {s: -1}
+    prev: dict = {}
+    for u, _ in _breadth_first(work, s, radius, prev):
+        if odd[u] or work.boundary[u]:
+            return _walk_back(prev, u)
+    return None
+
+
+def _breadth_first(work: _Work, s: int, radius: int, prev: dict):
+    """Vertices other than s within ``radius`` edges, nearest first, as (vertex, distance); ``prev``
+    is filled with the search tree as it goes."""
+    prev[s] = -1
     queue = deque([(s, 0)])
     while queue:
         u, d = queue.popleft()
-        if u != s and (odd[u] or work.boundary[u]):
-            path = []
-            while u != -1:
-                path.append(u)
-                u = prev[u]
-            return path
+        if u != s:
+            yield u, d
         if d >= radius:
             continue
         for w in work.adjacent[u]:
             if w not in prev:
                 prev[w] = u
                 queue.append((w, d + 1))
-    return None
+
+
+def _walk_back(prev: dict, v: int) -> list[int]:
+    path = []
+    while v != -1:
+        path.append(v)
+        v = prev[v]
+    return path
 
 
 def _window(work: _Work, path, ring: int = 0) -> list[int]:
