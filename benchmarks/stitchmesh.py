@@ -6,14 +6,14 @@ and prints per model: remesh faces, odd-valence vertices, half-edge
 disagreements after the solve and the solver's bound, whether optimality was
 proven, triangles before / after the post-processing, rows and closed rows,
 stitch faces by type, the vertices where a wale-direction mismatch must start
-(``oddv``, after the direction repair of knitfab.label.direction),
+(``oddv``; ``--direction-repair`` runs the repair of knitfab.label.direction),
 wale-direction mismatches (count and % of course edges), the validator's
 verdict, and seconds for labelling (repair included), direction assignment
 and subdivision. Writes the rows as JSON to benchmarks/results/.
 
 Usage::
 
-    python benchmarks/stitchmesh.py [--models DIR] [--only NAME[,NAME]] [--faces 1000,4000]
+    python benchmarks/stitchmesh.py [--models DIR] [--only NAME[,NAME]] [--faces 1000,4000] [--direction-repair]
 """
 
 from __future__ import annotations
@@ -42,13 +42,15 @@ COLUMNS = [  # header, width, key, format
 ]
 
 
-def run_one(model: dict, target_faces: int, out: Path) -> dict:
+def run_one(model: dict, target_faces: int, out: Path, direction_repair: bool = False) -> dict:
+    from knitfab.stitchmesh.stage import StitchMeshOptions
     from pipeline.config import RunConfig
     from pipeline.runner import run
 
-    row = {"model": model["name"], "target_faces": target_faces}
+    row = {"model": model["name"], "target_faces": target_faces, "direction_repair": direction_repair}
     config = RunConfig(input_path=model["path"], output_dir=out, until="stitchmesh",
-                       stitches=STITCHES_PER_FACE * target_faces)
+                       stitches=STITCHES_PER_FACE * target_faces,
+                       stage_options={"stitchmesh": StitchMeshOptions(direction_repair=direction_repair)})
     t = time.perf_counter()
     try:
         info = run(config).info
@@ -86,6 +88,8 @@ def main(argv=None) -> int:
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS)
     parser.add_argument("--only", help="comma-separated model names")
     parser.add_argument("--faces", default="1000,4000", help="target remesh faces (default: %(default)s)")
+    parser.add_argument("--direction-repair", action="store_true",
+                        help="label with the direction repair (knitfab.label.direction; off by default)")
     args = parser.parse_args(argv)
     only = set(args.only.split(",")) if args.only else None
     models = select_models(args.models, only)
@@ -94,7 +98,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for model in models:
             for faces in densities:
-                row = run_one(model, faces, Path(tmp) / f"{model['name']}_{faces}")
+                row = run_one(model, faces, Path(tmp) / f"{model['name']}_{faces}", args.direction_repair)
                 rows.append(row)
                 print(format_table([row]).splitlines()[-1], flush=True)
     print()
@@ -104,6 +108,7 @@ def main(argv=None) -> int:
         "runs": len(rows), "failed": len(rows) - len(ok),
         "valid": sum(1 for r in ok if r["valid"]), "optimal": sum(1 for r in ok if r["optimal"]),
         "mismatch_percent_max": max((r["mismatch_percent"] for r in ok), default=None),
+        "direction_repair": args.direction_repair,
     }
     print(f"\n{summary['runs']} runs, {summary['failed']} failed, {summary['valid']} valid stitch meshes, "
           f"{summary['optimal']} labellings proven optimal, worst mismatch {summary['mismatch_percent_max']}%")

@@ -394,8 +394,12 @@ def _mergeable_count(ed: _Editor, f: int) -> int:
                and _good_quad(ed, m[1]))
 
 
-def _course_flip_pass(ed: _Editor) -> None:
-    """Flip a course edge between two triangles to wale where that lets them merge with others (Fig. 10)."""
+def _course_flip_pass(ed: _Editor, keep_parity: bool = False) -> None:
+    """Flip a course edge between two triangles to wale where that lets them merge with others (Fig. 10).
+
+    With ``keep_parity`` only flips that leave every vertex's token count modulo 4 are made, so
+    the flips make no vertex odd (:mod:`knitfab.label.direction`).
+    """
     for f in range(len(ed.faces)):
         if not ed.alive[f] or len(ed.faces[f]) != 3:
             continue
@@ -406,7 +410,7 @@ def _course_flip_pass(ed: _Editor) -> None:
             nf[k], ng[j] = WALE, WALE
             if not (_valid_triangle(nf) and _valid_triangle(ng)):
                 continue
-            if not _keeps_direction_parity(ed.faces[f], lf, nf, ed.faces[g], lg, ng):
+            if keep_parity and not _keeps_direction_parity(ed.faces[f], lf, nf, ed.faces[g], lg, ng):
                 continue
             ed.labels[f], ed.labels[g] = nf, ng
             after = _mergeable_count(ed, f) + _mergeable_count(ed, g)
@@ -458,7 +462,7 @@ def _separate_two_wale_triangles(ed: _Editor) -> int:
 
 # ---------------------------------------------------------------- driver
 
-def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
+def label_edges(mesh_vertices, faces, labels, direction_repair: bool = False,
                 direction_budget: float = 30.0) -> tuple[LabelledMesh, dict]:
     """Settle disagreements, close boundary rows and post-process.
 
@@ -469,7 +473,9 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
         Triangles and quads with a half-edge label per edge (valid faces).
     direction_repair : bool
         Move triangle token corners so fewer vertices force a wale-direction
-        mismatch (:func:`knitfab.label.direction.repair_directions`).
+        mismatch (:func:`knitfab.label.direction.repair_directions`), and
+        let the course flips keep every vertex's token count modulo 4. Off
+        by default: see :class:`knitfab.stitchmesh.stage.StitchMeshOptions`.
     direction_budget : float
         Seconds the repairs may spend together.
 
@@ -499,7 +505,7 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
     if direction_repair:
         repair()
     _merge_pass(ed)
-    _course_flip_pass(ed)
+    _course_flip_pass(ed, keep_parity=direction_repair)
     _merge_pass(ed)
     turned = _separate_two_wale_triangles(ed)
     _merge_pass(ed)

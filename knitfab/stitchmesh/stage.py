@@ -33,14 +33,18 @@ class StitchMeshOptions:
         Split the quads around odd-valence vertices before labelling (paper, Fig. 5).
     direction_repair : bool
         Among the labellings with fewest disagreements, move toward one whose
-        rows admit a consistent wale direction (:mod:`knitfab.label.direction`).
+        rows admit a consistent wale direction (:mod:`knitfab.label.direction`):
+        a median 3.3 % of course edges are mismatched instead of 12 %, for
+        1-19 s more labelling. Off by default for now: the yarn relaxation
+        does not yet hold the printer's gap on every stitch mesh, and on the
+        built-in model the repaired one prints with two yarns 0.09 mm apart.
     """
 
     label_time_limit: float = 30.0
     direction_time_limit: float = 10.0
     boundary_course: bool = True
     triangulate_odd: bool = True
-    direction_repair: bool = True
+    direction_repair: bool = False
 
 
 @dataclass(frozen=True, eq=False)

@@ -70,7 +70,7 @@ def test_local_rule_matches_the_direction_stage(name, repair):
 def test_repair_lowers_odd_vertices_and_mismatches(name, seed):
     mesh = remeshed(name, seed)
     plain = label(mesh, direction_repair=False)
-    fixed = label(mesh)
+    fixed = label(mesh, direction_repair=True)
     check_labelled(fixed.mesh, mesh)
     assert fixed.halfedges.stats["disagreements"] == plain.halfedges.stats["disagreements"]
     a, b = assign_directions(plain.mesh).stats, assign_directions(fixed.mesh).stats
@@ -88,7 +88,7 @@ def test_repaired_sphere_has_few_mismatches(seed):
     # a closed genus-0 surface needs no mismatch; what the repair leaves is mostly the pairs of odd
     # vertices its last separations of increase/decrease triangles made, one mismatch each
     mesh = remeshed("sphere", seed)
-    res = label(mesh)
+    res = label(mesh, direction_repair=True)
     stats = assign_directions(res.mesh).stats
     assert stats["odd_vertices"] <= 10, stats
     assert stats["mismatches"] <= 0.03 * stats["course_edges"], stats
@@ -96,7 +96,7 @@ def test_repaired_sphere_has_few_mismatches(seed):
 
 def test_repair_keeps_the_surface():
     mesh = remeshed("torus")
-    res = label(mesh)
+    res = label(mesh, direction_repair=True)
     area_in = mesh.triangulate().face_areas().sum()
     area_out = res.mesh.mesh().triangulate().face_areas().sum()
     assert abs(area_out - area_in) < 0.02 * area_in
@@ -105,7 +105,7 @@ def test_repair_keeps_the_surface():
 
 def test_repair_is_deterministic():
     mesh = remeshed("sphere", 1)
-    a, b = label(mesh), label(mesh)
+    a, b = label(mesh, direction_repair=True), label(mesh, direction_repair=True)
     for name in ("face_offsets", "face_vertices", "halfedge_label"):
         assert np.array_equal(getattr(a.mesh, name), getattr(b.mesh, name)), name
 
