@@ -6,14 +6,15 @@ and prints per model: remesh faces, odd-valence vertices, half-edge
 disagreements after the solve and the solver's bound, whether optimality was
 proven, triangles before / after the post-processing, rows and closed rows,
 stitch faces by type, the vertices where a wale-direction mismatch must start
-(``oddv``; ``--direction-repair`` runs the repair of knitfab.label.direction),
+(``oddv``, after the repair of knitfab.label.direction; ``--no-direction-repair``
+labels without it),
 wale-direction mismatches (count and % of course edges), the validator's
 verdict, and seconds for labelling (repair included), direction assignment
 and subdivision. Writes the rows as JSON to benchmarks/results/.
 
 Usage::
 
-    python benchmarks/stitchmesh.py [--models DIR] [--only NAME[,NAME]] [--faces 1000,4000] [--direction-repair]
+    python benchmarks/stitchmesh.py [--models DIR] [--only NAME[,NAME]] [--faces 1000,4000] [--no-direction-repair]
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ COLUMNS = [  # header, width, key, format
 ]
 
 
-def run_one(model: dict, target_faces: int, out: Path, direction_repair: bool = False) -> dict:
+def run_one(model: dict, target_faces: int, out: Path, direction_repair: bool = True) -> dict:
     from knitfab.stitchmesh.stage import StitchMeshOptions
     from pipeline.config import RunConfig
     from pipeline.runner import run
@@ -88,8 +89,8 @@ def main(argv=None) -> int:
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS)
     parser.add_argument("--only", help="comma-separated model names")
     parser.add_argument("--faces", default="1000,4000", help="target remesh faces (default: %(default)s)")
-    parser.add_argument("--direction-repair", action="store_true",
-                        help="label with the direction repair (knitfab.label.direction; off by default)")
+    parser.add_argument("--no-direction-repair", dest="direction_repair", action="store_false",
+                        help="label without the direction repair (knitfab.label.direction), as before it")
     args = parser.parse_args(argv)
     only = set(args.only.split(",")) if args.only else None
     models = select_models(args.models, only)

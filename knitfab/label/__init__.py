@@ -40,7 +40,7 @@ class LabelResult:
     stats: dict = field(default_factory=dict)
 
 
-def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_repair: bool = False) -> LabelResult:
+def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_repair: bool = True) -> LabelResult:
     """Label every edge of a triangle/quad mesh wale or course.
 
     Parameters
@@ -51,7 +51,6 @@ def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_r
     direction_repair : bool
         After settling the disagreements, move triangle corners so that fewer
         vertices force a wale-direction mismatch (:mod:`knitfab.label.direction`).
-        Off by default (see :class:`knitfab.stitchmesh.stage.StitchMeshOptions`).
 
     Returns
     -------

@@ -462,7 +462,7 @@ def _separate_two_wale_triangles(ed: _Editor) -> int:
 
 # ---------------------------------------------------------------- driver
 
-def label_edges(mesh_vertices, faces, labels, direction_repair: bool = False,
+def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
                 direction_budget: float = 30.0) -> tuple[LabelledMesh, dict]:
     """Settle disagreements, close boundary rows and post-process.
 
@@ -474,8 +474,7 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = False,
     direction_repair : bool
         Move triangle token corners so fewer vertices force a wale-direction
         mismatch (:func:`knitfab.label.direction.repair_directions`), and
-        let the course flips keep every vertex's token count modulo 4. Off
-        by default: see :class:`knitfab.stitchmesh.stage.StitchMeshOptions`.
+        let the course flips keep every vertex's token count modulo 4.
     direction_budget : float
         Seconds the repairs may spend together.
 

@@ -35,16 +35,14 @@ class StitchMeshOptions:
         Among the labellings with fewest disagreements, move toward one whose
         rows admit a consistent wale direction (:mod:`knitfab.label.direction`):
         a median 3.3 % of course edges are mismatched instead of 12 %, for
-        1-19 s more labelling. Off by default for now: the yarn relaxation
-        does not yet hold the printer's gap on every stitch mesh, and on the
-        built-in model the repaired one prints with two yarns 0.09 mm apart.
+        1-19 s more labelling.
     """
 
     label_time_limit: float = 30.0
     direction_time_limit: float = 10.0
     boundary_course: bool = True
     triangulate_odd: bool = True
-    direction_repair: bool = False
+    direction_repair: bool = True
 
 
 @dataclass(frozen=True, eq=False)

@@ -86,6 +86,9 @@ class RelaxYarnOptions:
 
 
 #: fixed parameters of the solver (see relax_yarns)
+#: times the projection halves its step where a step brought a pair closer, before it stops
+PROJECTION_HALVINGS = 6
+
 _SOLVER = dict(
     margin=0.05,        # the dynamics' contact distance is D (1 + margin)
     skin=0.4,           # Verlet skin, contact distances
@@ -359,6 +362,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     X_projected_from = wp.clone(X)
     stalled = None
     last_gain = 0
+    step_limit = max_step
+    halvings = 0
     for step in range(c["final_steps"]):
         if len(pairs[0]) == 0:
             worst = big
@@ -377,10 +382,15 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
                           F_r, H_r, near_r, closest])
         now = float(closest.numpy()[0])
         if step and now < min(worst, target) * 0.999:
-            # the averaged pushes brought some pair closer: take the step back and stop
+            # the averaged pushes brought some pair closer: take the step back, and go on with half
+            # the step (a few times), where the pushes of neighbouring pairs no longer overshoot
             wp.copy(X, X_prev)
-            stalled = "a step brought a pair closer"
-            break
+            halvings += 1
+            if halvings > PROJECTION_HALVINGS:
+                stalled = "a step brought a pair closer"
+                break
+            step_limit *= 0.5
+            continue
         if now > worst * 1.0001 or step == 0:
             last_gain = step
         elif step - last_gain > 50:
@@ -397,7 +407,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         wp.launch(_gather, dim=n_r, device=dev,
                   inputs=[F_r, H_r, near_r, samples.ref_owner, samples.ref_idx, samples.ref_w, disp, weight, near])
         wp.launch(K._apply_limited, dim=n, device=dev,
-                  inputs=[X, disp, weight, near, free, max_step, c["share"], moved])
+                  inputs=[X, disp, weight, near, free, step_limit, c["share"], moved])
         projection_steps += 1
         if max_moved(X, X_projected_from, dev) > c["final_reach"] * D:
             # the projection is to finish what the forces did, not to carry yarn away from its shape
@@ -421,6 +431,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         "energy": {"first": energies[0] if energies else None, "last": energies[-1] if energies else None},
         "closest_before": _ratio(first, D), "closest_after_dynamics": _ratio(after_dynamics, D),
         "closest_after": _ratio(worst, D), "projection_steps": projection_steps,
+        "projection_halvings": halvings,
         "projection_stopped": stalled,
         "held_points": held, "held_in_dynamics": held_in_dynamics, "held_at_end": int(np.sum(pinned & ~user_fixed)),
         "reverts": reverts,

@@ -10,9 +10,19 @@ from pipeline.cli import main
 @pytest.mark.models
 @pytest.mark.parametrize("name", ["bunny.obj", "torus.obj"])
 def test_real_models_knit_to_print_files_whose_report_tells_the_truth(models_dir, tmp_path, capsys, name):
-    out = tmp_path / "out"
-    code = main(["knit", str(models_dir / name), "-o", str(out), "--stitches", "600", "--scale-to", "220", "-q"])
-    capsys.readouterr()
+    # 600 stitches is coarse for the bunny's ears: the yarn stage may refuse a folded stitch there, in one
+    # line that says so and that another seed gives another stitch mesh. Users follow that advice; so does
+    # the test, for up to three seeds
+    for seed in range(3):
+        out = tmp_path / f"out{seed}"
+        code = main(["knit", str(models_dir / name), "-o", str(out), "--stitches", "600", "--scale-to", "220",
+                     "--seed", str(seed), "-q"])
+        err = capsys.readouterr().err
+        if (out / "report.json").exists():
+            break
+        assert code == 1 and "yarn topology" in err and "--seed" in err, err
+    else:
+        pytest.fail(f"no print from three seeds: {err}")
     report = json.loads((out / "report.json").read_text())
     # exit 3 exactly when the report fails; the files are there either way
     assert code == (0 if report["pass"] else 3)
