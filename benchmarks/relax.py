@@ -8,7 +8,8 @@ projection and the checks). Prints per model: control points, iterations and why
 stopped, seconds, the closest non-neighbouring pair / contact distance before and after, the segment
 pairs closer than 99% of it after, points held by the guard, the largest distance of the relaxed yarn to
 the stitch mesh it was laid on (in stitches), the yarn length change (%), whether the topology check
-still passes, tight crossings checked and turned over, and the closest the control polygons ever came
+still passes, tight crossings checked, turned over (one part now on the other side) and rolled (turned
+through parallel, each part on its side: no yarn moved through another), and the closest the control polygons ever came
 (contact distances) against how far the curves stray from them: within a step a pair keeps 0.4 of its
 distance, so while 0.4 x the first is more than twice the second, no two curves can have passed
 through each other. Writes the rows as JSON to benchmarks/results/.
@@ -43,7 +44,7 @@ COLUMNS = [  # header, width, key, format
     ("t all", 6, "t_stage", ".1f"), ("min<", 6, "min_before", ".3f"), ("min>", 6, "min_after", ".3f"),
     ("viol", 5, "violating_pairs", "d"), ("held", 5, "held_points", "d"), ("surf<", 6, "surface_stitches_before", ".3f"), ("surf>", 6, "surface_stitches", ".3f"),
     ("len%", 6, "length_change_percent", ".2f"), ("topo", 5, "topology_ok", "b"), ("x tight", 7, "crossings", "d"),
-    ("x flip", 6, "crossings_changed", "d"), ("poly>", 6, "closest_polygon_ever", ".3f"),
+    ("x flip", 6, "crossings_changed", "d"), ("x roll", 6, "crossings_rolled", "d"), ("poly>", 6, "closest_polygon_ever", ".3f"),
     ("off", 6, "curve_off_polygon", ".3f"),
 ]
 #: yarn diameter and gap / stitch width of the default profile (fdm-pla: 2.0 mm, 0.4 mm, stitch 9.6 mm)
@@ -104,7 +105,7 @@ def run_one(model: dict, target_faces: int, work: Path) -> dict:
         "surface_stitches": float(far.max()) / stitch, "surface_stitches_before": float(far0.max()) / stitch,
         "length_change_percent": solver["length_change_percent"],
         "topology_ok": st["topology"]["ok"], "crossings": cross["crossings"],
-        "crossings_changed": cross["changed"], "crossings_parted": cross["parted"],
+        "crossings_changed": cross["changed"], "crossings_rolled": cross["rolled"], "crossings_parted": cross["parted"],
         "closest_polygon_ever": solver["closest_polygon_ever"], "curve_off_polygon": solver["curve_off_polygon"],
         "solver": solver,
     })
@@ -156,7 +157,8 @@ def main(argv=None) -> int:
           f"{summary['clearance_ok']}, topology on {summary['topology_ok']} (on {summary['topology_ok_before']} "
           f"before), no crossing turned over on {summary['no_crossing_flips']}, no pass-through possible on "
           f"{summary['no_pass_through']}, within half a stitch of the stitch mesh on {summary['within_half_stitch']}, "
-          f"relax stage under 2 minutes on {summary['under_2_minutes']} (longest {summary['seconds_max']:.0f} s)")
+          f"relax stage under 2 minutes on {summary['under_2_minutes']}"
+          + (f" (longest {summary['seconds_max']:.0f} s)" if summary["seconds_max"] is not None else ""))
     save_results("relax", rows, summary)
     return 0
 

@@ -295,7 +295,8 @@ def _run_relax(context: StageContext) -> StageOutput:
               "topology_ok": None if top is None else top["ok"],
               "no_pass_through": solver["no_pass_through"],
               "crossings_checked": None if cross is None else cross["crossings"],
-              "crossings_changed": None if cross is None else cross["changed"]}
+              "crossings_changed": None if cross is None else cross["changed"],
+              "crossings_rolled": None if cross is None else cross["rolled"]}
     text = f"knitfab {context.version} relaxed"[:40]
     header = [f"knitfab {context.version} yarn.obj: yarn centrelines after yarn-level relaxation, units mm",
               f"{relaxed.n_curves} curves ({int(relaxed.closed.sum())} closed), {relaxed.n_points} control "

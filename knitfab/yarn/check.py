@@ -221,21 +221,28 @@ def crossing_changes(curves, closed, before: Crossings, *, touching: float | Non
     crossing of the moved model (within ``before.reach`` + 0.5 diameters, with the same angle and
     over thresholds as ``before``) between the segments nearest to its own (at most ``window``
     samples along either part away), and their sides compared: the sign of the gap between the two
-    parts along the cross product of their directions, the crossing sign of a knot diagram. It
-    turns over when the parts pass through each other, or when they roll round each other
-    (through side by side or parallel, which the thresholds exclude on both sides).
+    parts along the cross product of their directions, the crossing sign of a knot diagram. That
+    sign turns over in two ways, told apart by the gap along the normal of the crossing *before*
+    (the line between the parts then, within 37 degrees of it by the thresholds):
+
+    - the parts passed through each other, or one went round the side of the other: the gap
+      now points the other way along that normal (``changed``);
+    - one part turned through parallel to the other while staying on its side (the gap still
+      points the same way): the knot diagram changes by a crossing, the knit does not, as no
+      yarn moved through another (``rolled``).
 
     Returns
     -------
     dict
         ``crossings`` (how many before), ``kept`` (still crossing, on the same side), ``changed``
-        (still crossing, on the other side: the parts passed through each other), ``parted`` (no
-        longer one over the other: they slid apart, or turned parallel), ``changed_touching`` (of the
-        changed, those whose parts were closer than ``touching`` mm before, where the side was not
-        decided yet), ``first_changed`` ((curve, control point) of the first part of the first
-        changed crossing that did not touch, or None).
+        (still crossing, with one part now on the other side of the other), ``rolled`` (still
+        crossing with the other sign, the parts on the sides they had), ``parted`` (no longer one
+        over the other: they slid apart, or turned parallel), ``changed_touching`` (of the changed,
+        those whose parts were closer than ``touching`` mm before, where the side was not decided
+        yet), ``first_changed`` ((curve, control point) of the first part of the first changed
+        crossing that did not touch, or None).
     """
-    out = {"crossings": len(before), "kept": 0, "changed": 0, "parted": 0, "changed_touching": 0,
+    out = {"crossings": len(before), "kept": 0, "changed": 0, "rolled": 0, "parted": 0, "changed_touching": 0,
            "first_changed": None}
     if not len(before):
         return out
@@ -250,6 +257,7 @@ def crossing_changes(curves, closed, before: Crossings, *, touching: float | Non
     key, sign_after = key[order], sign_after[order]
     found = np.zeros(len(before), dtype=np.int8)
     best = np.full(len(before), np.iinfo(np.int64).max)
+    found_i, found_j = before.i.copy(), before.j.copy()
     offsets = np.arange(-window, window + 1)
     for oi in offsets:
         i = _along(S, before.i, np.array([oi]))[:, 0]
@@ -263,11 +271,20 @@ def crossing_changes(curves, closed, before: Crossings, *, touching: float | Non
             take = hit & (cost < best)
             found[take] = sign_after[at[take]]
             best[take] = cost
+            found_i[take], found_j[take] = i[take], j[take]
     like = found != 0
-    changed = like & (found != before.sign)
+    turned = like & (found != before.sign)
+    # which side of the other each part is on now, along the crossing's normal before
+    t = np.flatnonzero(turned)
+    _, cp, cq = segment_distances(X[S.seg_a[found_i[t]]], X[S.seg_b[found_i[t]]],
+                                  X[S.seg_a[found_j[t]]], X[S.seg_b[found_j[t]]])
+    side = np.einsum("ij,ij->i", cp - cq, before.normal[t])
+    rolled = np.zeros(len(before), dtype=bool)
+    rolled[t] = np.sign(side) == before.sign[t]
+    changed = turned & ~rolled
     touched = changed & (before.distance < (0.0 if touching is None else touching))
-    out.update(kept=int(np.sum(like & ~changed)), changed=int(changed.sum()), parted=int(np.sum(~like)),
-               changed_touching=int(touched.sum()))
+    out.update(kept=int(np.sum(like & ~turned)), changed=int(changed.sum()), rolled=int(rolled.sum()),
+               parted=int(np.sum(~like)), changed_touching=int(touched.sum()))
     real = changed & ~touched
     if real.any():
         seg = int(before.i[np.flatnonzero(real)[0]])

@@ -100,7 +100,7 @@ _SOLVER = dict(
     anchor=0.2,         # anchoring stiffness / (stretching stiffness / diameter)
     final_target=1.003,  # the projection's target, contact distances
     final_steps=400,
-    final_reach=0.25,   # the projection moves no point farther than this, contact distances
+    final_reach=0.5,    # the projection moves no point farther than this, contact distances
     settle=3e-3,        # the energy has settled: it fell by less than this share over settle_window steps
     settle_window=100,
     still_share=1e-3,   # and at most this share of the points moves more than the tolerance
@@ -345,6 +345,9 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     # Held stitches may move again: the projection's small moves may part their close pairs without
     # losing the loop; the guard holds them again where they do not
     held_in_dynamics = int(np.sum(pinned & ~user_fixed))
+    # how far the curves strayed from their polygons in the dynamics (at its start and end), for the
+    # bound of its steps; the projection's steps are bounded on the curve samples themselves
+    off = max(_off_polygon(X0, R, P), _off_polygon(X.numpy().astype(np.float64), R, P))
     pinned[:] = user_fixed
     free = arr((~pinned).astype(np.int32), wp.int32)
     target = c["final_target"] * D
@@ -423,7 +426,6 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     Xn = X.numpy().astype(np.float64)
     still = ~np.any(Xn != X0.astype(np.float32), axis=1)
     Xn[still] = X0[still]
-    off = max(_off_polygon(X0, R, P), _off_polygon(Xn, R, P))
     length0 = float(np.linalg.norm(X0[P.seg_b] - X0[P.seg_a], axis=1).sum())
     length1 = float(np.linalg.norm(Xn[P.seg_b] - Xn[P.seg_a], axis=1).sum())
     stats = {

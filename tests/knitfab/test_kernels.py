@@ -141,3 +141,8 @@ def test_crossings_keep_their_side_unless_a_yarn_passes_through():
     # slid aside: no longer one over the other
     aside = crossing_changes([low, high + [8, 0, 0]], [False, False], cr)
     assert aside["parted"] == len(cr) and aside["changed"] == 0
+    # turned through parallel, still above: the crossing sign turns over, the side does not
+    rolled = crossing_changes([low, np.c_[t, -t, np.full_like(t, 0.6)] / np.sqrt([2, 2, 1])],
+                              [False, False], crossings([low, np.c_[t, t, np.full_like(t, 0.6)] / np.sqrt([2, 2, 1])],
+                                                        [False, False], 1.0))
+    assert rolled["rolled"] >= 1 and rolled["changed"] == 0
