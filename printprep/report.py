@@ -55,7 +55,7 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
                         f"than the gap check looks: their solids have a handle too many){place}")
     if not fusion_ok:
         groups = "; ".join(" and ".join(str(y + 1) for y in g) for g in (fused_groups or [])[:5])
-        failures.append(f"the union of all yarns has {fused} bodies instead of {n}: yarns fuse"
+        failures.append(f"the union of all yarns has {fused} bod{'y' if fused == 1 else 'ies'} instead of {n}: yarns fuse"
                         f"{f' (yarns {groups})' if groups else ''}")
     for check, what in ((centre, "centrelines"), (mesh, "mesh triangles")):
         if check.n_places:

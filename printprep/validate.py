@@ -123,7 +123,7 @@ def check_solid(meshes: list, profile: PrinterProfile, *, source: str = "", vers
     if not broken:
         fused, _ = fused_components(manifolds)
         if fused != len(meshes):
-            failures.append(f"the union of all yarns has {fused} bodies instead of {len(meshes)}: yarns fuse")
+            failures.append(f"the union of all yarns has {fused} bod{'y' if fused == 1 else 'ies'} instead of {len(meshes)}: yarns fuse")
     V, F, tri_yarn = combine_meshes((V, T) for _, V, T in meshes)
     # no centrelines: two triangles of one yarn are always neighbours
     check, _ = triangle_check(V, F, tri_yarn, np.zeros(len(F)), np.zeros(len(meshes)), required=least,
