@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 import traceback
 from pathlib import Path
@@ -49,8 +50,13 @@ def main(argv: list[str] | None = None) -> int:
     progress = _progress_display(args.quiet)
     try:
         config = config_from_args(args)
-        from pipeline.runner import run
-        summary = run(config, progress=progress, command=["knitfab", *argv])
+        if args.command == "glove":
+            from pipeline.glove import GloveOptions, run_glove
+            summary = run_glove(config, GloveOptions(ease=args.ease, cut_plane=args.cut_plane, grid=args.grid),
+                                progress=progress, command=["knitfab", *argv])
+        else:
+            from pipeline.runner import run
+            summary = run(config, progress=progress, command=["knitfab", *argv])
     except KnitfabError as exc:
         _close(progress)
         if args.debug:
@@ -85,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
                   f"{'at least' if sep is None else f'{sep:.3f} x'} the contact distance {c['contact_distance_mm']:g} "
                   f"mm (diameter + gap), {top}, "
                   f"{'no pass-through (by the step bound)' if c['no_pass_through'] else 'pass-through not ruled out'}, "
-                  f"{c['crossings_changed']} of {c['crossings_checked']} tight crossings turned over, yarn length "
+                  f"{c['crossings_changed']} of {c['crossings_checked']} tight crossings turned over "
+                  f"({c.get('crossings_rolled') or 0} more turned through parallel, each part on its side), yarn length "
                   f"{c['length_change_percent']:+.2f}%")
         if "yarn" in counts:
             c = counts["yarn"]
@@ -263,6 +270,29 @@ def build_parser() -> argparse.ArgumentParser:
         sub.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
         sub.set_defaults(until=stage.name, start=stage.name if i else None)
 
+    glove = commands.add_parser(
+        "glove", parents=[common], help="knit a glove that fits a hand scan",
+        description="The glove workflow: clean the scan (a mesh, or a point cloud reconstructed with open3d), "
+                    "cut it at the wrist (found automatically, or --cut-plane), enlarge it by --ease plus the "
+                    "knit's own thickness as a level set of its signed distance, knit the enlarged surface "
+                    "with the cuff as a course row, print it, and measure the fit to the hand. Writes what "
+                    "knit writes, glove_surface.ply (the surface knitted) and the fit in run.json and the "
+                    "report.")
+    glove.add_argument("input", metavar="SCAN", help="hand scan: a mesh (.obj, .ply, .stl, .off) or a point "
+                                                     "cloud (.ply without faces, .xyz, .pcd), in --units")
+    glove.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
+    glove.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
+                       help="last stage to run (default: %(default)s)")
+    glove.add_argument("--ease", metavar="MM", type=_non_negative(float), default=2.0,
+                       help="clearance between the hand and the inside of the yarn, mm (default: %(default)s)")
+    glove.add_argument("--cut-plane", metavar="X,Y,Z,NX,NY,NZ", type=_cut_plane, default=None,
+                       help="cut the glove open at this plane (a point and a normal, mm, in the scan's frame "
+                            "after --units / --scale-to), keeping the side the normal points to (default: "
+                            "at the wrist, found automatically)")
+    glove.add_argument("--grid", metavar="MM", type=_positive(float), default=None,
+                       help="grid spacing of the level set that enlarges the hand, mm (default: a fifth of the "
+                            "stitch, within 0.75-1.5 mm)")
+
     check = commands.add_parser("check", help="validate a stitchmesh.json, or the clearance of yarns or a solid",
                                 description="Check a stitch mesh (stitchmesh.json) against every rule of "
                                             "SPEC.md and name each face or edge that breaks one; or validate "
@@ -363,6 +393,31 @@ def _positive(kind):
         return value
     parse.__name__ = kind.__name__
     return parse
+
+
+def _non_negative(kind):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (value >= 0 and math.isfinite(value)):
+            raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
+        return value
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _cut_plane(text: str) -> tuple:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give six numbers X,Y,Z,NX,NY,NZ") from None
+    if len(values) != 6 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: give six numbers X,Y,Z,NX,NY,NZ")
+    if not any(values[3:]):
+        raise argparse.ArgumentTypeError(f"{text!r}: the normal NX,NY,NZ must not be zero")
+    return values
 
 
 def _non_negative_int(text: str) -> int:

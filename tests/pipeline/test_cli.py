@@ -56,13 +56,14 @@ def test_help_lists_exactly_the_existing_commands(capsys):
     result = cli(capsys, "--help")
     assert result.code == 0
     commands = re.findall(r"^    (\w+)(?: |$)", result.out, re.M)
-    assert commands == ["knit", "remesh", "stitchmesh", "yarn", "relax", "print", "check", "demo"]
+    assert commands == ["knit", "remesh", "stitchmesh", "yarn", "relax", "print", "glove", "check", "demo"]
     assert list(build_parser()._subparsers._group_actions[0].choices) == commands
-    for absent in ("glove", "batch"):
+    for absent in ("batch",):
         assert cli(capsys, absent, "x.obj", "-o", "out").code == 2
 
 
-@pytest.mark.parametrize("command", ["knit", "remesh", "stitchmesh", "yarn", "relax", "print", "check", "demo"])
+@pytest.mark.parametrize("command", ["knit", "remesh", "stitchmesh", "yarn", "relax", "print", "glove", "check",
+                                     "demo"])
 def test_every_commands_help_prints(capsys, command):
     result = cli(capsys, command, "--help")
     assert result.code == 0 and "usage: knitfab" in result.out
@@ -806,7 +807,9 @@ def test_check_a_yarn_files_clearance(capsys, tmp_path):
     printed = cli(capsys, "print", near, "-o", tmp_path / "printed")
     assert printed.code == 3 and re.search(r"^print: 2 yarns, .*: FAIL$", printed.out, re.M)
     lines = printed.err.strip().splitlines()
-    assert len(lines) == 1 and re.match(r"knitfab: .*report\.json: the print fails its clearance check: 1 place "
-                                        r"closer than 0\.376 mm", lines[0]), printed.err
+    # the tubes touch: the first finding is the gap, or (manifold3d 4 joins tubes that touch) the fusion
+    assert len(lines) == 1 and re.match(r"knitfab: .*report\.json: the print fails its clearance check: (1 place "
+                                        r"closer than 0\.376 mm|the union of all yarns has 1 body instead of 2: "
+                                        r"yarns fuse \(yarns 1 and 2\))", lines[0]), printed.err
     assert sorted(p.name for p in (tmp_path / "printed").iterdir()) == ["print.3mf", "print.stl", "report.html",
                                                                          "report.json", "run.json"]
