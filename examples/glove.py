@@ -8,7 +8,8 @@ For each hand (``hand_smpl_closed.obj``, closed, and ``hand_smpl_lowres.obj``, o
 ``knitfab glove HAND -o OUT/NAME --scale-to 190 --printer sls-pa12 --yarn-diameter 1 --gap 0.5`` (the
 models are in no unit: 190 mm is a hand's length; the thinnest yarn of the SLS profile, since the
 profile's default stitch of 8.4 mm is too coarse for these fingers and the command says so), then
-``OUT/NAME.png``: the hand in grey, the glove's yarns in colour, the cut in red.
+``OUT/NAME.png``: the hand in grey, the glove's yarns in colour, the cut in red (from above, from the
+side, and a close-up of the fingers).
 """
 
 from __future__ import annotations
@@ -42,15 +43,16 @@ def picture(hand_path: Path, out: Path, png: Path) -> None:
     hand = trimesh.load(hand_path, process=False)
     hand.apply_scale(scale)
     curves, closed, _ = read_bcc((out / "yarn.bcc").read_bytes())
-    fig = plt.figure(figsize=(12, 6))
-    for k, (elev, azim) in enumerate(((90, -90), (10, -60))):
-        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        pts = hand.sample(6000, seed=0) if hasattr(hand, "sample") else hand.vertices
-        ax.scatter(*pts.T, s=0.3, c="0.6", depthshade=False)
+    fig = plt.figure(figsize=(15, 6))
+    pts = hand.sample(4000, seed=0)
+    for k, (elev, azim, zoom) in enumerate(((90, -90, 1.0), (20, -70, 1.0), (90, -90, 0.45))):
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        ax.computed_zorder = False   # the yarn over the hand, in the order drawn
+        ax.scatter(*pts.T, s=0.2, c="0.75", alpha=0.5, depthshade=False)
         colours = plt.cm.tab20(np.linspace(0, 1, 20))
         for i, (c, cl) in enumerate(zip(curves, closed)):
             p = catmull_rom(np.asarray(c), bool(cl), samples=2)
-            ax.plot(*p.T, lw=0.4, color=colours[i % 20])
+            ax.plot(*p.T, lw=0.4 if zoom == 1 else 0.8, color=colours[i % 20])
         o, n = np.asarray(glove["cut"]["origin"]), np.asarray(glove["cut"]["normal"])
         u = np.cross(n, [0, 0, 1.0])
         u /= np.linalg.norm(u)
@@ -59,7 +61,9 @@ def picture(hand_path: Path, out: Path, png: Path) -> None:
         ring = o + 35 * (np.outer(np.cos(t), u) + np.outer(np.sin(t), v))
         ax.plot(*ring.T, color="red", lw=1.0)
         lo, hi = pts.min(axis=0), pts.max(axis=0)
-        c, r = 0.5 * (lo + hi), 0.55 * np.max(hi - lo)
+        c, r = 0.5 * (lo + hi), 0.5 * zoom * np.max(hi - lo)
+        if zoom < 1:   # a close-up of the fingers' end
+            c = c + 0.3 * (hi - lo) * n
         ax.set_xlim(c[0] - r, c[0] + r)
         ax.set_ylim(c[1] - r, c[1] + r)
         ax.set_zlim(c[2] - r, c[2] + r)

@@ -112,6 +112,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"remesh: {c['faces']} faces ({c['quads']} quads, {c['triangles']} triangles), "
                   f"stitch size {summary.info['parameters']['stitch_size']:.3g} mm, "
                   f"{summary.info['seconds']['total']:.1f} s")
+    fit = summary.info.get("glove", {}).get("fit")
+    if fit is not None and fit["cuts_into_hand"]:
+        print(f"knitfab: {summary.output_dir / 'report.json'}: the glove cuts into the hand: its yarn comes "
+              f"{-fit['clearance_min_mm']:.2f} mm inside it at ({', '.join(f'{v:.1f}' for v in fit['closest_at_mm'])}) mm "
+              f"({100 * fit['share_inside_hand']:.1f}% of the yarn surface); the knit is too coarse for the "
+              f"fingers there: a smaller --stitch-size (and thinner --yarn-diameter), a larger --ease, or a "
+              f"cut that leaves the fingers out", file=sys.stderr)
+        return EXIT_CHECK_FAILED
     printed = summary.info["counts"].get("print")
     if printed is not None and not printed["pass"]:
         failures = summary.info["stats"]["print"]["failures"]
@@ -283,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     glove.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
     glove.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
                        help="last stage to run (default: %(default)s)")
-    glove.add_argument("--ease", metavar="MM", type=_non_negative(float), default=2.0,
+    glove.add_argument("--ease", metavar="MM", type=_positive(float, zero=True), default=2.0,
                        help="clearance between the hand and the inside of the yarn, mm (default: %(default)s)")
     glove.add_argument("--cut-plane", metavar="X,Y,Z,NX,NY,NZ", type=_cut_plane, default=None,
                        help="cut the glove open at this plane (a point and a normal, mm, in the scan's frame "
@@ -382,27 +390,15 @@ def _demo_model() -> Path:
     return Path(str(files("knitfab") / "data" / "spot.obj"))
 
 
-def _positive(kind):
+def _positive(kind, *, zero: bool = False):
+    """An argparse type: a finite number of ``kind`` over 0 (``zero``: 0 or more)."""
     def parse(text: str):
         try:
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not value > 0 or value == float("inf"):
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-        return value
-    parse.__name__ = kind.__name__
-    return parse
-
-
-def _non_negative(kind):
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-        if not (value >= 0 and math.isfinite(value)):
-            raise argparse.ArgumentTypeError(f"must be 0 or more, got {text}")
+        if not (value >= 0 if zero else value > 0) or not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"must be {'0 or more' if zero else 'positive'}, got {text}")
         return value
     parse.__name__ = kind.__name__
     return parse

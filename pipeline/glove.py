@@ -630,7 +630,10 @@ def fit_report(hand, solid_vertices: np.ndarray, surface: GloveSurface, ease: fl
     ts = np.linspace(start, t.max(), SECTIONS + 2)[1:-1]
     widest = max((lp[0][0] for lp in _sections(hand, np.zeros(3), axis, ts) if len(lp) == 1), default=None)
     cuff = surface.stats["cuff_circumference_mm"]
+    at = np.asarray(solid_vertices, dtype=np.float64)[int(np.argmin(d))] if len(d) else None
     return {"ease_mm": ease, "clearance_min_mm": float(d.min()), "clearance_median_mm": float(np.median(d)),
+            "closest_at_mm": None if at is None else at.tolist(),
+            "share_under_ease": float(np.mean(d < ease)), "share_inside_hand": float(np.mean(d < 0)),
             "clearance_at_least_ease": bool(d.min() >= ease * 0.999), "cuts_into_hand": bool(d.min() < 0),
             "cuff_circumference_mm": cuff, "hand_widest_section_mm": widest,
             "cuff_over_widest": None if not widest else cuff / widest,

@@ -183,6 +183,7 @@ def test_the_fit_measures_the_clearance_to_the_hand(scan, surface):
     assert fit["hand_widest_section_mm"] > fit["cuff_circumference_mm"] * 0.9
     inside = fit_report(scan.mesh, scan.mesh.vertices * 0.95 + [0, 5, 0], g, 2.0)
     assert inside["cuts_into_hand"] and not inside["clearance_at_least_ease"]
+    assert inside["share_inside_hand"] > 0.5 and len(inside["closest_at_mm"]) == 3
 
 
 def test_glove_command_errors_are_one_line(capsys, hand_file, tmp_path):
