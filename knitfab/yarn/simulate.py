@@ -367,6 +367,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     last_gain = 0
     step_limit = max_step
     halvings = 0
+    listed_at = 0   # projection steps taken when the pairs were last listed
     for step in range(c["final_steps"]):
         if len(pairs[0]) == 0:
             worst = big
@@ -375,6 +376,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             pairs = search_samples()
             wp.copy(X_build, X)
             searches += 1
+            listed_at = projection_steps
             worst = closest_now(pairs)
         F_r.zero_()
         H_r.zero_()
@@ -401,7 +403,19 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             break
         worst = now
         if worst >= D:
-            break
+            if listed_at == projection_steps:
+                break
+            # the pairs were listed some steps ago, with the neighbours along a yarn by its arc length
+            # then: list them again (a pair the moves stretched apart along its yarn is one now)
+            pairs = search_samples()
+            wp.copy(X_build, X)
+            searches += 1
+            listed_at = projection_steps
+            worst = closest_now(pairs)
+            last_gain = step
+            if worst >= D:
+                break
+            continue
         wp.copy(X_prev, X)
         disp.zero_()
         weight.zero_()
@@ -421,6 +435,9 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             pairs = search_samples()
             wp.copy(X_build, X)
             searches += 1
+            listed_at = projection_steps
+            worst = closest_now(pairs)
+            last_gain = step
     if not checked():
         worst = closest_now(search_samples())
     Xn = X.numpy().astype(np.float64)
