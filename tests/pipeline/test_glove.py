@@ -216,3 +216,23 @@ def test_the_hands_of_the_models_give_one_open_glove_surface(name):
     assert len(_boundary_loops(np.asarray(g.mesh.faces))) == 1
     assert g.cut["automatic"] and g.cut["position_along_hand"] < 0.2
     assert check_fingers(g, 6.0)["fingers"] >= 4
+
+
+@pytest.mark.models
+def test_the_glove_workflow_runs_end_to_end_on_the_open_hand(capsys, tmp_path):
+    out = tmp_path / "glove"
+    code = main(["glove", str(MODELS / "hand_smpl_lowres.obj"), "-o", str(out), "--scale-to", "188",
+                 "--printer", "sls-pa12", "--yarn-diameter", "1", "--gap", "0.5"])
+    err = capsys.readouterr().err
+    info = json.loads((out / "run.json").read_text())
+    report = json.loads((out / "report.json").read_text())
+    fit = info["glove"]["fit"]
+    assert report["glove"]["fit"] == fit and "Glove fit" in (out / "report.html").read_text()
+    # exit 3 exactly when the glove cuts into the hand or the print fails its report, and says which
+    assert code == (3 if fit["cuts_into_hand"] or not report["pass"] else 0), err
+    if fit["cuts_into_hand"]:
+        assert "the glove cuts into the hand" in err
+    assert fit["clearance_median_mm"] > 2.0 and fit["cuff_circumference_mm"] > 0
+    assert info["glove"]["surface"]["boundary_loops"] == 1 and info["glove"]["cut"]["automatic"]
+    for name in ("glove_surface.ply", "remesh.obj", "stitchmesh.json", "yarn.bcc", "print.3mf", "print.stl"):
+        assert (out / name).stat().st_size > 0
