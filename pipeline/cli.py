@@ -1,8 +1,8 @@
 """The ``knitfab`` command line (../shared/SPEC.md).
 
 Subcommands: ``knit`` (the chain, up to ``--until``), one per stage
-(``remesh`` ... ``print``), ``check`` and ``demo`` (``knit`` on the built-in
-model). Exit codes: 0 done, 1 error (one line on stderr naming the file and
+(``remesh`` ... ``print``), ``glove``, ``check``, ``batch`` (``knit`` on many
+models) and ``demo`` (``knit`` on the built-in model). Exit codes: 0 done, 1 error (one line on stderr naming the file and
 the problem; the traceback with ``--debug``), 2 usage, 3 the result fails its
 clearance check.
 
@@ -17,10 +17,12 @@ import logging
 import math
 import sys
 import traceback
+from enum import Enum
 from pathlib import Path
 
 import knitfab
 from knitfab.errors import KnitfabError
+from pipeline.batch import DEFAULT_TIMEOUT
 from pipeline.config import RunConfig, add_option_flags, options_from_args
 from pipeline.stages import STAGE_NAMES, STAGES
 from printprep.printers import DEFAULT_PRINTER, PRINTERS, get_printer
@@ -48,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
         return _check(args)
     _setup_logging(args.verbose, args.quiet)
     progress = _progress_display(args.quiet)
+    if args.command == "batch":
+        return _batch(args, progress)
     try:
         config = config_from_args(args)
         if args.command == "glove":
@@ -137,6 +141,76 @@ def main(argv: list[str] | None = None) -> int:
               f"(another --stitch-size or --seed gives another one)", file=sys.stderr)
         return EXIT_CHECK_FAILED
     return EXIT_OK
+
+
+def _batch(args, progress) -> int:
+    """``knitfab batch``: 0 when every model is ok, 3 when some fail their check only, 1 when any failed."""
+    from pipeline.batch import Status, collect_inputs, run_batch
+
+    def echo(line: str) -> None:
+        if progress is not None:
+            progress.close()
+        if not args.quiet:
+            print(line, flush=True)
+
+    try:
+        inputs = collect_inputs(args.inputs)
+        summary = run_batch(inputs, Path(args.output), forwarded_arguments(args), jobs=args.jobs,
+                            scheduler=args.scheduler, retry_failed=args.retry_failed, timeout=args.timeout,
+                            progress=progress, echo=echo)
+    except KnitfabError as exc:
+        _close(progress)
+        if args.debug:
+            traceback.print_exc()
+        print(f"knitfab: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        _close(progress)
+        print(f"knitfab: interrupted; the models that finished are in {args.output} (run the same command "
+              f"again to go on)", file=sys.stderr)
+        return 130
+    _close(progress)
+    failed = [r for r in summary.rows if r.status not in (Status.OK, Status.CHECK_FAILED)]
+    checked = [r for r in summary.rows if r.status is Status.CHECK_FAILED]
+    if not args.quiet:
+        totals = ", ".join(f"{summary.count(s)} {s.value}" for s in Status if summary.count(s))
+        n = len(summary.rows)
+        print(f"batch: {n} model{'s' if n != 1 else ''}: {totals}")
+        for path in summary.outputs:
+            print(f"wrote {path}")
+    for row in failed + checked:
+        print(f"knitfab: {row.name}: {row.status.value}: {row.error}", file=sys.stderr)
+    return EXIT_ERROR if failed else EXIT_CHECK_FAILED if checked else EXIT_OK
+
+
+#: options of ``knitfab batch`` that are its own, not passed on to each model's ``knit``
+BATCH_ONLY = ("inputs", "output", "jobs", "scheduler", "retry_failed", "timeout", "quiet", "verbose", "debug")
+
+
+def forwarded_arguments(args: argparse.Namespace) -> list[str]:
+    """The ``knitfab knit`` options of a parsed ``batch`` command line, given to every model.
+
+    Only options that differ from their defaults are written, long form,
+    so the list names exactly what the user chose (and is what a later run
+    must match to resume).
+    """
+    forwarded: list[str] = []
+    for action in _common_options()._actions:
+        if not action.option_strings or action.dest in BATCH_ONLY or not hasattr(args, action.dest):
+            continue
+        value = getattr(args, action.dest)
+        if value == action.default:
+            continue
+        flag = next((o for o in action.option_strings if o.startswith("--")), action.option_strings[0])
+        if isinstance(action, argparse.BooleanOptionalAction):
+            forwarded.append(flag if value else "--no-" + flag[2:])
+        elif isinstance(action, argparse._StoreTrueAction):
+            forwarded.append(flag)
+        else:
+            forwarded += [flag, str(value.value if isinstance(value, Enum) else value)]
+    if args.until != STAGE_NAMES[-1]:
+        forwarded += ["--until", args.until]
+    return forwarded
 
 
 def _gap(x) -> str:
@@ -313,6 +387,30 @@ def build_parser() -> argparse.ArgumentParser:
                        help="write report.json and report.html into this folder")
     _printer_flags(check, profile="printer profile for yarns and solids", limits="")
     check.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+
+    batch = commands.add_parser(
+        "batch", parents=[common], help="knit many models, resumable, with a summary table",
+        description="Run knit on every model: each in a process of its own, into OUTDIR/<model>/ (written "
+                    "whole when the model finishes), with batch.json (how it ended) and knitfab.log (what it "
+                    "printed) beside its files; then summary.csv and summary.html, one row per model. Run "
+                    "the same command again to go on: a model already done with the same input and options "
+                    "is skipped, a failed one is run again with --retry-failed. The options of knit apply "
+                    "to every model.")
+    batch.add_argument("inputs", metavar="DIR_OR_LIST", nargs="+",
+                       help="a folder (its .obj, .off, .ply, .stl and .glb files), a mesh file, or a text file "
+                            "listing one model path per line (relative to the list's folder; # comments)")
+    batch.add_argument("-o", "--output", metavar="OUTDIR", required=True, help="output folder of the batch")
+    batch.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
+                       help="last stage to run (default: %(default)s)")
+    batch.add_argument("--jobs", metavar="N", type=_positive(int), default=1,
+                       help="models run at once on this machine (default: %(default)s)")
+    batch.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                       help="run the models on the workers of this Dask distributed scheduler "
+                            "(tcp://host:8786; needs knitfab[cluster] on every worker), instead of locally")
+    batch.add_argument("--retry-failed", action="store_true",
+                       help="run again the models whose earlier run in OUTDIR failed")
+    batch.add_argument("--timeout", metavar="S", type=_positive(float), default=DEFAULT_TIMEOUT,
+                       help="wall-clock limit of one model, seconds (default: %(default)s)")
 
     demo = commands.add_parser("demo", parents=[common], help="knit the built-in model (Spot the cow)",
                                description=f"Run knit on the model that ships with knitfab, scaled to "

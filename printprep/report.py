@@ -51,7 +51,7 @@ def build_report(sweep, solids, fused, centre, mesh, profile, *, chord: float, t
         k, where = next(iter(touching.items()))
         place = "" if where is None else (f"; yarn {k + 1}'s centreline comes {where[1]:.3g} mm from itself at "
                                           f"({', '.join(f'{x:.4g}' for x in where[0])}) mm")
-        failures.append(f"{len(touching)} yarn{'s' if len(touching) != 1 else ''} touch{'' if len(touching) != 1 else 'es'} themselves (a fold tighter than the yarn, closer along it "
+        failures.append(f"{len(touching)} yarn{'s touch themselves' if len(touching) != 1 else ' touches itself'} (a fold tighter than the yarn, closer along it "
                         f"than the gap check looks: their solids have a handle too many){place}")
     if not fusion_ok:
         groups = "; ".join(" and ".join(str(y + 1) for y in g) for g in (fused_groups or [])[:5])

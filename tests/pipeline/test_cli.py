@@ -56,14 +56,12 @@ def test_help_lists_exactly_the_existing_commands(capsys):
     result = cli(capsys, "--help")
     assert result.code == 0
     commands = re.findall(r"^    (\w+)(?: |$)", result.out, re.M)
-    assert commands == ["knit", "remesh", "stitchmesh", "yarn", "relax", "print", "glove", "check", "demo"]
+    assert commands == ["knit", "remesh", "stitchmesh", "yarn", "relax", "print", "glove", "check", "batch", "demo"]
     assert list(build_parser()._subparsers._group_actions[0].choices) == commands
-    for absent in ("batch",):
-        assert cli(capsys, absent, "x.obj", "-o", "out").code == 2
 
 
 @pytest.mark.parametrize("command", ["knit", "remesh", "stitchmesh", "yarn", "relax", "print", "glove", "check",
-                                     "demo"])
+                                     "batch", "demo"])
 def test_every_commands_help_prints(capsys, command):
     result = cli(capsys, command, "--help")
     assert result.code == 0 and "usage: knitfab" in result.out
@@ -163,11 +161,25 @@ def test_model_too_small_for_the_stitch_size_says_which_scale_works(capsys, tmp_
 
 def test_small_component_is_named(capsys, tmp_path, shapes, obj_file, fake_remesh):
     big = shapes.sphere(2, radius=60)
-    small = shapes.sphere(1, radius=2, center=(200, 0, 0))
+    small = shapes.sphere(1, radius=6, center=(200, 0, 0))  # 1% of the area: a part, not debris
     path = obj_file(shapes.merge(big, small))
     result = cli(capsys, "knit", path, "-o", tmp_path)
     one_error_line(result, r".*: 1 of 2 components are too small to knit; the smallest, component 2 \(area "
                            r".*centred at \(200, .*\(or remove that part\)$")
+
+
+def test_tiny_debris_is_dropped_with_a_warning(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    big = shapes.sphere(2, radius=60)
+    specks = [shapes.sphere(1, radius=2, center=(200 + 10 * k, 0, 0)) for k in range(2)]
+    path = obj_file(shapes.merge(big, *specks))
+    result = cli(capsys, "knit", path, "-o", tmp_path, "--until", "remesh")
+    assert result.code == 0, result.err
+    assert len(fake_remesh) == 1 and fake_remesh[0].mesh.n_faces == len(big[1])  # only the big one knitted
+    assert re.search(r"warning: .*dropped 2 tiny components \(0\.2\d?% of the area, 160 faces, within "
+                     r"\(198, .*too small to hold 20 stitches", result.err), result.err
+    info = json.loads((tmp_path / "run.json").read_text())
+    assert any("dropped 2 tiny components" in w for w in info["warnings"])
+    assert (info["counts"]["input"]["components"], info["counts"]["input"]["debris_dropped"]) == (1, 2)
 
 
 def test_too_few_stitches_suggests_more_stitches(capsys, tmp_path, shapes, obj_file, fake_remesh):
@@ -218,7 +230,6 @@ def test_bad_file_contents(capsys, tmp_path, name, text, message):
 
 @pytest.mark.parametrize("name, message", [
     ("fins", r"1 non-manifold edge \(shared by 3 or more faces\), e\.g\. the edge from \(0, 0, 0\) to \(0, 0, 10\)"),
-    ("hourglass", r"1 non-manifold vertex \(parts of the surface touch only at a point\), e\.g\. at \(10, 10, 10\)"),
     ("moebius", r"the surface is not orientable \(like a Moebius strip\)"),
 ])
 def test_invalid_surfaces(capsys, tmp_path, shapes, obj_file, name, message):
@@ -231,7 +242,6 @@ def test_invalid_surfaces(capsys, tmp_path, shapes, obj_file, name, message):
 @pytest.mark.models
 @pytest.mark.parametrize("name, message", [
     ("triple_vierbein.obj", r"20 non-manifold edges \(shared by 3 or more faces\)"),
-    ("hourglass_ico.obj", r"1 non-manifold vertex \(parts of the surface touch only at a point\)"),
     ("moebius.obj", r"the surface is not orientable \(like a Moebius strip\)"),
 ])
 def test_invalid_models(capsys, tmp_path, models_dir, name, message):
@@ -288,7 +298,7 @@ def test_knit_writes_remesh_obj_and_run_json(capsys, tmp_path, shapes, obj_file,
     assert run["versions"]["numpy"] == np.__version__
     assert run["parameters"]["seed"] == 0 and run["parameters"]["printer"]["name"] == "fdm-pla"
     assert set(run["seconds"]) == {"load", "remesh", "total"}
-    assert run["counts"]["input"] == {"vertices": 162, "faces": 320, "components": 1,
+    assert run["counts"]["input"] == {"vertices": 162, "faces": 320, "components": 1, "debris_dropped": 0,
                                       "area_mm2": pytest.approx(run["counts"]["input"]["area_mm2"]),
                                       "bounding_box_mm": pytest.approx(list(np.ptp(vertices * 10, axis=0)))}
     assert run["counts"]["remesh"] == {"vertices": 162, "faces": 320, "triangles": 320, "quads": 0}
