@@ -90,9 +90,72 @@ def non_manifold_vertices(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
     """
     mesh = as_poly(mesh)
     topo = topo or edge_topology(mesh)
-    c = len(mesh.face_vertices)
-    if c == 0:
+    if len(mesh.face_vertices) == 0:
         return np.zeros(0, dtype=np.int32)
+    labels = _corner_fans(mesh, topo)
+    vertex = mesh.face_vertices
+    # one key per (vertex, fan) pair; a 1-D unique is much faster than unique(axis=0)
+    fan_keys = np.unique(vertex.astype(np.int64) * (int(labels.max()) + 1) + labels)
+    fan_count = np.bincount(fan_keys // (int(labels.max()) + 1), minlength=mesh.n_vertices)
+    bad = np.flatnonzero(fan_count > 1)
+    on_bad_edge = np.zeros(mesh.n_vertices, dtype=bool)
+    on_bad_edge[topo.edges[topo.edge_count > 2].ravel()] = True
+    return bad[~on_bad_edge[bad]].astype(np.int32)
+
+
+def split_non_manifold_vertices(mesh, topo: EdgeTopology | None = None):
+    """Give each fan of a non-manifold vertex its own copy of the vertex.
+
+    A vertex where parts of the surface touch only at a point (its corners
+    form several fans) becomes one vertex per fan, at the same position: the
+    local, unambiguous repair. Vertices on a non-manifold edge are left as
+    they are (:func:`non_manifold_vertices`).
+
+    Parameters
+    ----------
+    mesh : TriMesh
+    topo : EdgeTopology, optional
+
+    Returns
+    -------
+    vertices : (n + k, 3) float
+        The vertices, then the k copies.
+    faces : (m, 3) int
+        The faces, their corners in the fans after the first at each split
+        vertex moved to its copies.
+    split : (s,) int32
+        The vertices that were split.
+    """
+    topo = topo or edge_topology(mesh)
+    bad = non_manifold_vertices(mesh, topo)
+    faces = np.array(mesh.faces, copy=True)
+    if len(bad) == 0:
+        return np.asarray(mesh.vertices), faces, bad
+    poly = as_poly(mesh)
+    labels = _corner_fans(poly, topo)
+    vertex = poly.face_vertices.astype(np.int64)
+    corners = np.flatnonzero(np.isin(vertex, bad))
+    # the fans at each bad vertex in order of their first corner; the first keeps the vertex
+    keys = vertex[corners] * (int(labels.max()) + 1) + labels[corners]
+    unique_keys, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    fan_vertex = unique_keys // (int(labels.max()) + 1)
+    order = np.lexsort((first, fan_vertex))
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    is_first = np.r_[True, fan_vertex[order][1:] != fan_vertex[order][:-1]]
+    new_index = np.full(len(unique_keys), -1, dtype=np.int64)
+    copies = order[~is_first]
+    new_index[copies] = mesh.n_vertices + np.arange(len(copies))
+    moved = new_index[inverse] >= 0
+    flat = faces.reshape(-1)
+    flat[corners[moved]] = new_index[inverse][moved]
+    vertices = np.concatenate([np.asarray(mesh.vertices), np.asarray(mesh.vertices)[fan_vertex[copies]]])
+    return vertices, flat.reshape(faces.shape), bad
+
+
+def _corner_fans(mesh, topo: EdgeTopology) -> np.ndarray:
+    """(c,) int: a label per corner; corners at a vertex share one when their faces share an edge there."""
+    c = len(mesh.face_vertices)
     nxt = mesh.corner_next()
     # half-edge k goes from corner k to corner nxt[k]; for an interior edge with
     # half-edges a, b (opposite faces) the corners at each end are joined.
@@ -105,14 +168,7 @@ def non_manifold_vertices(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
     rows = np.r_[a, nxt[a]]
     cols = np.r_[b_at_va, b_at_vna]
     _, labels = connected_components(c, rows, cols)
-    vertex = mesh.face_vertices
-    # one key per (vertex, fan) pair; a 1-D unique is much faster than unique(axis=0)
-    fan_keys = np.unique(vertex.astype(np.int64) * (int(labels.max()) + 1) + labels)
-    fan_count = np.bincount(fan_keys // (int(labels.max()) + 1), minlength=mesh.n_vertices)
-    bad = np.flatnonzero(fan_count > 1)
-    on_bad_edge = np.zeros(mesh.n_vertices, dtype=bool)
-    on_bad_edge[topo.edges[topo.edge_count > 2].ravel()] = True
-    return bad[~on_bad_edge[bad]].astype(np.int32)
+    return labels
 
 
 def face_components(mesh, topo: EdgeTopology | None = None) -> tuple[int, np.ndarray]:

@@ -32,7 +32,11 @@ def clean_and_validate(vertices, faces, *, source: str) -> tuple[TriMesh, list[s
     ``WELD_TOLERANCE`` of the bounding-box diagonal); drop degenerate faces
     (a repeated vertex or zero area) and duplicate faces; make the face
     orientation consistent within each component; turn closed components
-    whose normals point inward outside-out (signed volume > 0).
+    whose normals point inward outside-out (signed volume > 0). A vertex
+    where parts of the surface touch only at a point (a non-manifold vertex)
+    is split, one copy per part: the repair is local and unambiguous. A
+    non-manifold edge has no such repair (which faces pair up?): it is
+    refused.
 
     Welding a collapsed edge (coincident vertices joined by zero-area faces)
     is an edge collapse: the faces that lose a corner go, the surface stays
@@ -62,8 +66,8 @@ def clean_and_validate(vertices, faces, *, source: str) -> tuple[TriMesh, list[s
     InvalidInputError
         When there are no faces, a face refers to a missing vertex, a used
         vertex has a NaN or infinite coordinate, the total area is zero, an
-        edge is shared by three or more faces, a vertex joins parts of the
-        surface that only touch there, or the surface is not orientable.
+        edge is shared by three or more faces, or the surface is not
+        orientable.
         The message names ``source``, the count and one location.
     """
     vertices, faces = _as_arrays(vertices, faces, source)
@@ -103,6 +107,14 @@ def clean_and_validate(vertices, faces, *, source: str) -> tuple[TriMesh, list[s
     mesh = TriMesh(vertices, faces)
     topo = topology.edge_topology(mesh)
     _check_manifold(mesh, topo, source)
+    vertices, faces, split = topology.split_non_manifold_vertices(mesh, topo)
+    if len(split):
+        n_split = _count(len(split), "non-manifold vertex", "non-manifold vertices")
+        warnings.append(f"split {n_split} where parts of the surface touch only at a point, e.g. at "
+                        f"{_point(mesh.vertices[split[0]])}: each part there has its own copy of the vertex "
+                        f"(the parts are knitted apart; their yarns may come close there)")
+        mesh = TriMesh(vertices, faces)
+        topo = topology.edge_topology(mesh)
     faces, orient_warnings = _orient(mesh, topo, source)
     warnings += orient_warnings
     return TriMesh(vertices, faces), warnings
@@ -322,12 +334,6 @@ def _check_manifold(mesh: TriMesh, topo: topology.EdgeTopology, source: str) -> 
         raise InvalidInputError(
             f"{source}: {n_bad} (shared by 3 or more faces), e.g. the edge from {_point(a)} to {_point(b)}; "
             f"every edge must border at most two faces")
-    bad_vertices = topology.non_manifold_vertices(mesh, topo)
-    if len(bad_vertices):
-        n_bad = _count(len(bad_vertices), "non-manifold vertex", "non-manifold vertices")
-        raise InvalidInputError(
-            f"{source}: {n_bad} (parts of the surface touch only at a point), e.g. at "
-            f"{_point(mesh.vertices[bad_vertices[0]])}; separate or join the parts there")
 
 
 def _orient(mesh: TriMesh, topo: topology.EdgeTopology, source: str) -> tuple[np.ndarray, list[str]]:

@@ -24,6 +24,8 @@ from printprep.printers import PrinterProfile, get_printer
 
 #: A component must hold at least this many stitches to be knitted.
 MIN_STITCHES_PER_COMPONENT = 20
+#: a component too small to knit is debris, dropped with a warning, when it is under this share of the model's area
+DEBRIS_AREA_SHARE = 0.005
 
 
 @dataclass(frozen=True)
@@ -85,6 +87,9 @@ class StitchPlan:
         The printer profile's (overrides applied), mm; 0 where unknown.
     printer : str
         The printer profile's name.
+    debris : tuple of int
+        Components (0-based, in the loaded order) too small to knit and
+        too small a part of the model to matter, dropped with a warning.
     """
 
     stitch_size: float
@@ -92,6 +97,7 @@ class StitchPlan:
     yarn_diameter: float = 0.0
     gap: float = 0.0
     printer: str = "fdm-pla"
+    debris: tuple[int, ...] = ()
 
 
 def plan_stitches(config: RunConfig, components, *, source: str, extent: float) -> StitchPlan:
@@ -119,18 +125,28 @@ def plan_stitches(config: RunConfig, components, *, source: str, extent: float) 
     InvalidInputError
         A component would hold fewer than ``MIN_STITCHES_PER_COMPONENT``
         stitches; the message names the smallest one and the ``--scale-to``,
-        ``--stitch-size`` (or ``--stitches``) that would work.
+        ``--stitch-size`` (or ``--stitches``) that would work. Debris (a
+        component that small and under ``DEBRIS_AREA_SHARE`` of the model's
+        area) is not an error: the plan lists it to be dropped.
     """
     areas = [c.area() for c in components]
+    total = sum(areas)
+    # debris: a bit of the file (a speck, a stray shell) under DEBRIS_AREA_SHARE of the model
+    debris_mask = [a < DEBRIS_AREA_SHARE * total for a in areas]
+    if all(debris_mask):
+        debris_mask = [False] * len(areas)
+    knitted = sum(a for a, d in zip(areas, debris_mask) if not d)
     if config.stitch_size is not None:
         plan = StitchPlan(float(config.stitch_size), "--stitch-size")
     elif config.stitches is not None:
-        plan = StitchPlan(math.sqrt(sum(areas) / config.stitches), "--stitches")
+        plan = StitchPlan(math.sqrt(knitted / config.stitches), "--stitches")
     else:
         plan = StitchPlan(config.printer.default_stitch_size, f"printer {config.printer.name}")
     s = plan.stitch_size
     capacity = [a / s**2 for a in areas]
-    small = [i for i, k in enumerate(capacity) if k < MIN_STITCHES_PER_COMPONENT]
+    debris = tuple(i for i, k in enumerate(capacity) if k < MIN_STITCHES_PER_COMPONENT and debris_mask[i])
+    plan = dataclasses.replace(plan, debris=debris)
+    small = [i for i, k in enumerate(capacity) if k < MIN_STITCHES_PER_COMPONENT and i not in debris]
     if not small:
         return plan
     worst = min(small, key=lambda i: capacity[i])

@@ -24,6 +24,7 @@ import numpy as np
 import knitfab
 from knitfab.errors import InvalidInputError, KnitfabError
 from pipeline.artifacts import atomic_write, format_json
+from pipeline.config import MIN_STITCHES_PER_COMPONENT as MIN_STITCHES
 from pipeline.config import RunConfig, StitchPlan, plan_stitches
 from pipeline.loading import load_mesh
 from pipeline.stages import STAGE_NAMES, StageContext, stages_until
@@ -100,6 +101,8 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         plan = StitchPlan(0.5 * edge_length_stats(loaded.mesh)["mean"], "half the input's mean edge length")
     plan = dataclasses.replace(plan, yarn_diameter=config.printer.yarn_diameter, gap=config.printer.gap,
                                printer=config.printer.name)
+    if plan.debris:
+        loaded = _drop_debris(loaded, plan, source)
     log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
@@ -140,7 +143,8 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         "seconds": seconds,
         "counts": {"input": {
             "vertices": loaded.mesh.n_vertices, "faces": loaded.mesh.n_faces,
-            "components": len(loaded.components), "area_mm2": loaded.mesh.area(),
+            "components": len(loaded.components), "debris_dropped": len(plan.debris),
+            "area_mm2": loaded.mesh.area(),
             "bounding_box_mm": (hi - lo).tolist(),
         }},
         "warnings": list(loaded.warnings),
@@ -180,6 +184,24 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     seconds["total"] = time.perf_counter() - started
     written.append(_write(config.output_dir, RUN_FILE, format_json(info)))
     return RunSummary(config.output_dir, tuple(written), info)
+
+
+def _drop_debris(loaded, plan: StitchPlan, source: str):
+    """``loaded`` without the debris components of ``plan``, the drop said in a warning (logged, in run.json)."""
+    areas = [c.area() for c in loaded.components]
+    total = sum(areas)
+    gone = [loaded.components[i] for i in plan.debris]
+    lo = np.min([c.vertices.min(axis=0) for c in gone], axis=0)
+    hi = np.max([c.vertices.max(axis=0) for c in gone], axis=0)
+    share = sum(areas[i] for i in plan.debris) / total
+    n = len(gone)
+    warning = (f"dropped {n} tiny component{'s' if n != 1 else ''} ({100 * share:.2g}% of the area, "
+               f"{sum(c.n_faces for c in gone)} faces, within ({', '.join(f'{v:.4g}' for v in lo)}) - "
+               f"({', '.join(f'{v:.4g}' for v in hi)}) mm): too small to hold {MIN_STITCHES} stitches of "
+               f"{plan.stitch_size:.3g} mm")
+    log.warning("%s: %s", source, warning)
+    kept = tuple(c for i, c in enumerate(loaded.components) if i not in plan.debris)
+    return dataclasses.replace(loaded, components=kept, warnings=loaded.warnings + (warning,))
 
 
 def _write(output_dir: Path, name: str, data) -> Path:

@@ -121,11 +121,27 @@ def test_coincident_corners_of_closed_parts_are_kept_apart(shapes):
     assert len(split_components(mesh)) == 2
 
 
-def test_shared_corner_vertex_is_non_manifold(shapes):
+def test_shared_corner_vertex_is_split_one_copy_per_part(shapes):
     vertices, faces = shapes.hourglass()
-    with pytest.raises(InvalidInputError, match=r"^m\.obj: 1 non-manifold vertex \(parts of the surface touch "
-                                                r"only at a point\), e\.g\. at \(10, 10, 10\)"):
-        clean_and_validate(vertices, faces, source="m.obj")
+    mesh, warnings = clean_and_validate(vertices, faces, source="m.obj")
+    assert len(topology.non_manifold_vertices(mesh)) == 0
+    assert mesh.n_vertices == len(vertices) + 1 and mesh.n_faces == len(faces)
+    assert [w for w in warnings if w.startswith("split 1 non-manifold vertex where parts of the surface touch "
+                                                "only at a point, e.g. at (10, 10, 10)")]
+    parts = split_components(mesh)
+    assert len(parts) == 2 and all(topology.summarize(p).n_boundary_loops == 0 for p in parts)
+
+
+def test_split_non_manifold_vertices_one_copy_per_fan():
+    # three triangles meeting only at vertex 0 (three fans): two copies; a pinched strip stays manifold after
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [-1, 0, 0], [-1, 1, 0], [0, 0, 1], [0, 1, 1]], float)
+    faces = np.array([[0, 1, 2], [0, 3, 4], [0, 5, 6]])
+    new_vertices, new_faces, split = topology.split_non_manifold_vertices(TriMesh(vertices, faces))
+    np.testing.assert_array_equal(split, [0])
+    assert len(new_vertices) == 9 and sorted(new_faces[:, 0].tolist()) == [0, 7, 8]
+    np.testing.assert_array_equal(new_vertices[7:], [[0, 0, 0], [0, 0, 0]])
+    np.testing.assert_array_equal(new_faces[:, 1:], faces[:, 1:])
+    assert len(topology.non_manifold_vertices(TriMesh(new_vertices, new_faces))) == 0
 
 
 def test_non_manifold_edge(shapes):

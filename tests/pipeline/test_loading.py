@@ -278,7 +278,6 @@ def _manifest(models_dir):
 
 BAD_MODELS = {
     "moebius.obj": r"the surface is not orientable",
-    "hourglass_ico.obj": r"1 non-manifold vertex \(",
     "triple_vierbein.obj": r"20 non-manifold edges \(",
 }
 
@@ -287,7 +286,7 @@ BAD_MODELS = {
 def test_every_good_model_loads_with_its_topology(models_dir):
     manifest = _manifest(models_dir)
     for name, entry in sorted(manifest.items()):
-        if name in BAD_MODELS:
+        if name in BAD_MODELS or name == "hourglass_ico.obj":  # split in two (the next test)
             continue
         loaded = load_mesh(models_dir / name)
         summary = topology.summarize(loaded.mesh)
@@ -298,6 +297,14 @@ def test_every_good_model_loads_with_its_topology(models_dir):
         if entry["closed"]:
             p = loaded.mesh.vertices[loaded.mesh.faces]
             assert np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() > 0, name
+
+
+@pytest.mark.models
+def test_a_vertex_where_two_parts_touch_is_split_with_a_warning(models_dir):
+    loaded = load_mesh(models_dir / "hourglass_ico.obj")
+    assert len(topology.non_manifold_vertices(loaded.mesh)) == 0
+    assert len(loaded.components) == 2
+    assert [w for w in loaded.warnings if w.startswith("split 1 non-manifold vertex where parts of the surface")]
 
 
 @pytest.mark.models
