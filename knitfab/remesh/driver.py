@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 
 import numpy as np
@@ -9,6 +10,7 @@ import numpy as np
 from knitfab.errors import InvalidInputError
 from knitfab.geometry import SurfaceProjector, normalize, rowdot, vertex_normals_and_areas
 from knitfab.mesh import PolyMesh, TriMesh
+from knitfab.remesh.decimate import decimate_for_remesh
 from knitfab.remesh.extract import (cluster_vertices, collapse_edges, collapse_quad_diagonals, improve_valence,
                                     merge_diagonal_pairs, pair_triangles_along_paths, remove_doublets,
                                     merge_triangles_through_quads, output_triangles, pair_triangles_along_rows,
@@ -19,6 +21,8 @@ from knitfab.remesh.orientation import smooth_orientation
 from knitfab.remesh.position import matched_pair, smooth_positions
 from knitfab.remesh.subdivide import split_long_edges
 from knitfab.topology import edge_topology
+
+log = logging.getLogger(__name__)
 
 #: input edges longer than this fraction of the target edge are split first
 SUBDIVISION_RATIO = 0.7
@@ -205,6 +209,16 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         stats[f"seconds_{name}"] = round(now - clock, 4)
         clock = now
 
+    coarse, decimated = decimate_for_remesh(mesh, h)
+    if decimated is not None:
+        stats["decimated"] = decimated
+        if decimated["kept"]:
+            log.info("remesh: decimated the input from %d to %d triangles first (vertices moved at most %.3g mm)",
+                     decimated["faces_before"], decimated["faces_after"], decimated["max_deviation_mm"])
+            mesh = coarse
+        else:
+            log.info("remesh: kept all %d input triangles: %s", decimated["faces_before"], decimated["reason"])
+        lap("decimate")
     report(0.0, "refining input")
     fine = split_long_edges(mesh, SUBDIVISION_RATIO * h)
     topo = edge_topology(fine)
