@@ -120,6 +120,44 @@ def clean_and_validate(vertices, faces, *, source: str) -> tuple[TriMesh, list[s
     return TriMesh(vertices, faces), warnings
 
 
+def fill_holes(mesh: TriMesh, loops=None) -> tuple[TriMesh, list[np.ndarray]]:
+    """Close boundary loops with a fan of triangles round each loop's centroid.
+
+    A cap is one new vertex and one triangle per loop edge, oriented like the
+    faces around the loop; the remesh stage resamples it like the rest of the
+    surface. Meant for the holes of scans (missing patches); a rim meant to be
+    open is closed as well.
+
+    Parameters
+    ----------
+    mesh : TriMesh
+        A manifold, consistently oriented mesh (as :func:`clean_and_validate`
+        returns).
+    loops : list of (k,) int, optional
+        The loops to close (from :func:`knitfab.topology.boundary_loops`);
+        default: every one.
+
+    Returns
+    -------
+    mesh : TriMesh
+        The mesh with its holes capped (``mesh`` itself when it has none).
+    loops : list of (k,) int
+        The boundary loops that were closed, as vertex indices of ``mesh``.
+    """
+    loops = topology.boundary_loops(mesh) if loops is None else list(loops)
+    if not loops:
+        return mesh, []
+    vertices = [np.asarray(mesh.vertices)]
+    faces = [np.asarray(mesh.faces)]
+    n = mesh.n_vertices
+    for ring in loops:
+        vertices.append(mesh.vertices[ring].mean(axis=0)[None])
+        # the loop runs along its faces' edges a -> b: the cap's faces take b -> a
+        faces.append(np.c_[np.roll(ring, -1), ring, np.full(len(ring), n)])
+        n += 1
+    return TriMesh(np.concatenate(vertices), np.concatenate(faces)), loops
+
+
 def triangulate_polygons(mesh: PolyMesh) -> np.ndarray:
     """Split the faces of a polygon mesh into triangles without making new edges twice.
 

@@ -444,6 +444,9 @@ def _common_options() -> argparse.ArgumentParser:
                       help="units of the input's coordinates (default: mm); a pure scale, the frame is kept")
     size.add_argument("--scale-to", metavar="MM", type=_positive(float),
                       help="scale about the origin so that the longest bounding-box side is MM")
+    size.add_argument("--fill-holes", action="store_true",
+                      help="close the holes of the input too small to knit round (open boundaries under 8 "
+                           "stitches round, as in a scan with missing patches); larger openings stay rims")
 
     _printer_flags(common.add_argument_group("printer"), profile="printer profile",
                    limits="; not under its minimum")
@@ -480,7 +483,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     return RunConfig(input_path=input_path, output_dir=Path(args.output), until=args.until,
                      units=args.units or "mm", scale_to=scale_to, printer=printer,
                      stitch_size=args.stitch_size, stitches=args.stitches, seed=args.seed,
-                     stage_options=stage_options, start=getattr(args, "start", None))
+                     stage_options=stage_options, start=getattr(args, "start", None),
+                     fill_holes=getattr(args, "fill_holes", False))
 
 
 def _demo_model() -> Path:

@@ -58,6 +58,8 @@ class RunConfig:
     start : str or None
         First stage to run (a stage subcommand runs only its stage, on the
         previous stage's file); None: the first stage.
+    fill_holes : bool
+        Close the holes (boundary loops) of the input before remeshing.
     """
 
     input_path: Path
@@ -71,6 +73,7 @@ class RunConfig:
     seed: int = 0
     stage_options: dict = field(default_factory=dict)
     start: str | None = None
+    fill_holes: bool = False
 
 
 @dataclass(frozen=True)

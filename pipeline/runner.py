@@ -23,6 +23,7 @@ import numpy as np
 
 import knitfab
 from knitfab.errors import InvalidInputError, KnitfabError
+from knitfab.mesh import TriMesh
 from pipeline.artifacts import atomic_write, format_json
 from pipeline.config import MIN_STITCHES_PER_COMPONENT as MIN_STITCHES
 from pipeline.config import RunConfig, StitchPlan, plan_stitches
@@ -101,8 +102,9 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         plan = StitchPlan(0.5 * edge_length_stats(loaded.mesh)["mean"], "half the input's mean edge length")
     plan = dataclasses.replace(plan, yarn_diameter=config.printer.yarn_diameter, gap=config.printer.gap,
                                printer=config.printer.name)
-    if plan.debris:
-        loaded = _drop_debris(loaded, plan, source)
+    holes = None
+    if stages[0].name == STAGE_NAMES[0] and loaded.stitch_mesh is None and loaded.yarn is None:
+        loaded, holes = _prepare_surface(loaded, plan, config.fill_holes, source)
     log.info("%s: %d components, stitch size %.4g mm (%s)", source, len(loaded.components),
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
@@ -144,6 +146,7 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         "counts": {"input": {
             "vertices": loaded.mesh.n_vertices, "faces": loaded.mesh.n_faces,
             "components": len(loaded.components), "debris_dropped": len(plan.debris),
+            **({} if holes is None else holes),
             "area_mm2": loaded.mesh.area(),
             "bounding_box_mm": (hi - lo).tolist(),
         }},
@@ -186,22 +189,75 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     return RunSummary(config.output_dir, tuple(written), info)
 
 
-def _drop_debris(loaded, plan: StitchPlan, source: str):
-    """``loaded`` without the debris components of ``plan``, the drop said in a warning (logged, in run.json)."""
-    areas = [c.area() for c in loaded.components]
-    total = sum(areas)
-    gone = [loaded.components[i] for i in plan.debris]
+#: a hole under this many stitches round cannot be knitted as a rim of its own: a warning, or --fill-holes
+SMALL_HOLE_STITCHES = 8
+
+
+def _prepare_surface(loaded, plan: StitchPlan, fill: bool, source: str):
+    """The surface the stages knit: debris dropped, small holes filled (``fill``) or named in a warning.
+
+    Returns ``(loaded, figures)``: ``loaded`` with its components, mesh and
+    warnings updated (each warning also logged), and the holes' figures for
+    run.json.
+    """
+    from knitfab import topology
+    from knitfab.validate import clean_and_validate, fill_holes
+
+    warnings = []
+    components = list(loaded.components)
+    if plan.debris:
+        warnings.append(_debris_warning(components, plan))
+        components = [c for i, c in enumerate(components) if i not in plan.debris]
+    limit = SMALL_HOLE_STITCHES * plan.stitch_size
+    perimeters, small, filled = [], [], 0
+    for k, part in enumerate(components):
+        loops = topology.boundary_loops(part)
+        lengths = [_perimeter(part.vertices[loop]) for loop in loops]
+        perimeters += lengths
+        tiny = [i for i, length in enumerate(lengths) if length < limit]
+        small += [(lengths[i], part.vertices[loops[i]].mean(axis=0)) for i in tiny]
+        if fill and tiny:
+            capped, _ = fill_holes(part, [loops[i] for i in tiny])
+            components[k], _ = clean_and_validate(capped.vertices, capped.faces, source=source)
+            filled += len(tiny)
+    if small:
+        n = len(small)
+        length, centre = min(small, key=lambda x: x[0])
+        holes = (f"{n} hole{'s' if n != 1 else ''} under {SMALL_HOLE_STITCHES} stitches round (the smallest "
+                 f"{length:.3g} mm round, at ({', '.join(f'{v:.4g}' for v in centre)}) mm)")
+        warnings.append(f"filled {holes} (--fill-holes)" if fill else
+                        f"{holes}: too small to knit round as rims; --fill-holes closes them")
+    for warning in warnings:
+        log.warning("%s: %s", source, warning)
+    figures = {"boundary_loops": len(perimeters), "small_holes": len(small), "holes_filled": filled,
+               "boundary_perimeters_mm": sorted(perimeters, reverse=True)[:20]}
+    if not warnings:
+        return loaded, figures
+    mesh = loaded.mesh
+    if plan.debris or filled:
+        offsets = np.cumsum([0] + [c.n_vertices for c in components])
+        mesh = TriMesh(np.concatenate([c.vertices for c in components]),
+                       np.concatenate([c.faces + o for c, o in zip(components, offsets)]))
+    return dataclasses.replace(loaded, components=tuple(components), mesh=mesh,
+                               warnings=loaded.warnings + tuple(warnings)), figures
+
+
+def _perimeter(ring: np.ndarray) -> float:
+    return float(np.linalg.norm(ring - np.roll(ring, -1, axis=0), axis=1).sum())
+
+
+def _debris_warning(components, plan: StitchPlan) -> str:
+    """The warning that says which tiny components ``plan`` drops."""
+    areas = [c.area() for c in components]
+    gone = [components[i] for i in plan.debris]
     lo = np.min([c.vertices.min(axis=0) for c in gone], axis=0)
     hi = np.max([c.vertices.max(axis=0) for c in gone], axis=0)
-    share = sum(areas[i] for i in plan.debris) / total
+    share = sum(areas[i] for i in plan.debris) / sum(areas)
     n = len(gone)
-    warning = (f"dropped {n} tiny component{'s' if n != 1 else ''} ({100 * share:.2g}% of the area, "
-               f"{sum(c.n_faces for c in gone)} faces, within ({', '.join(f'{v:.4g}' for v in lo)}) - "
-               f"({', '.join(f'{v:.4g}' for v in hi)}) mm): too small to hold {MIN_STITCHES} stitches of "
-               f"{plan.stitch_size:.3g} mm")
-    log.warning("%s: %s", source, warning)
-    kept = tuple(c for i, c in enumerate(loaded.components) if i not in plan.debris)
-    return dataclasses.replace(loaded, components=kept, warnings=loaded.warnings + (warning,))
+    return (f"dropped {n} tiny component{'s' if n != 1 else ''} ({100 * share:.2g}% of the area, "
+            f"{sum(c.n_faces for c in gone)} faces, within ({', '.join(f'{v:.4g}' for v in lo)}) - "
+            f"({', '.join(f'{v:.4g}' for v in hi)}) mm): too small to hold {MIN_STITCHES} stitches of "
+            f"{plan.stitch_size:.3g} mm")
 
 
 def _write(output_dir: Path, name: str, data) -> Path:

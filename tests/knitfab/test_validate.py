@@ -4,7 +4,7 @@ import pytest
 from knitfab import topology
 from knitfab.errors import InvalidInputError
 from knitfab.mesh import PolyMesh, TriMesh
-from knitfab.validate import clean_and_validate, split_components, triangulate_polygons
+from knitfab.validate import clean_and_validate, fill_holes, split_components, triangulate_polygons
 
 
 def signed_volume(mesh: TriMesh) -> float:
@@ -270,3 +270,16 @@ def test_triangulate_polygons_keeps_triangles_and_fans_larger_faces():
     mesh = PolyMesh.from_faces(vertices, [[0, 1, 2], [0, 2, 3, 4, 5], [1, 6, 2, 0]])
     np.testing.assert_array_equal(triangulate_polygons(mesh),
                                   [[0, 1, 2], [0, 2, 3], [0, 3, 4], [0, 4, 5], [6, 2, 0], [6, 0, 1]])
+
+
+def test_fill_holes_caps_each_loop_facing_the_same_way(shapes):
+    mesh, _ = clean_and_validate(*shapes.open_cylinder(), source="c.obj")
+    assert topology.count_boundary_loops(mesh) == 2
+    closed, loops = fill_holes(mesh)
+    assert len(loops) == 2 and closed.n_vertices == mesh.n_vertices + 2
+    summary = topology.summarize(closed)
+    assert (summary.n_boundary_loops, summary.genus) == (0, 0)
+    assert len(topology.orientation_conflicts(closed)) == 0
+    one, loops = fill_holes(mesh, topology.boundary_loops(mesh)[:1])
+    assert len(loops) == 1 and topology.count_boundary_loops(one) == 1
+    assert fill_holes(closed)[0] is closed

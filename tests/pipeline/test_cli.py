@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import knitfab.remesh
+from knitfab import topology
 from knitfab.errors import StageError
 from knitfab.mesh import PolyMesh
 from knitfab.remesh.options import RemeshOptions, RemeshResult
@@ -180,6 +181,28 @@ def test_tiny_debris_is_dropped_with_a_warning(capsys, tmp_path, shapes, obj_fil
     info = json.loads((tmp_path / "run.json").read_text())
     assert any("dropped 2 tiny components" in w for w in info["warnings"])
     assert (info["counts"]["input"]["components"], info["counts"]["input"]["debris_dropped"]) == (1, 2)
+
+
+def test_small_holes_are_named_and_filled_on_request(capsys, tmp_path, shapes, obj_file, fake_remesh):
+    path = obj_file(shapes.open_cylinder(n_around=24, n_up=20, radius=10, height=200))  # 63 mm round: 6.5 stitches
+    result = cli(capsys, "knit", path, "-o", tmp_path / "a", "--until", "remesh")
+    assert result.code == 0
+    assert re.search(r"warning: .*: 2 holes under 8 stitches round \(the smallest 62\.\d mm round, at \(.*\) mm\): "
+                     r"too small to knit round as rims; --fill-holes closes them", result.err), result.err
+    info = json.loads((tmp_path / "a" / "run.json").read_text())["counts"]["input"]
+    assert (info["boundary_loops"], info["small_holes"], info["holes_filled"]) == (2, 2, 0)
+    assert topology.count_boundary_loops(fake_remesh[-1].mesh) == 2
+
+    result = cli(capsys, "knit", path, "-o", tmp_path / "b", "--until", "remesh", "--fill-holes")
+    assert result.code == 0 and "filled 2 holes under 8 stitches round" in result.err
+    info = json.loads((tmp_path / "b" / "run.json").read_text())["counts"]["input"]
+    assert info["holes_filled"] == 2 and info["faces"] == 24 * 20 * 2 + 48
+    assert topology.count_boundary_loops(fake_remesh[-1].mesh) == 0  # the remesher gets the closed surface
+    # a rim long enough to knit round is not a hole: it stays open even with --fill-holes
+    wide = obj_file(shapes.open_cylinder(n_around=48, n_up=10, radius=60, height=100), "wide.obj")
+    result = cli(capsys, "knit", wide, "-o", tmp_path / "c", "--until", "remesh", "--fill-holes")
+    assert result.code == 0 and "hole" not in result.err
+    assert topology.count_boundary_loops(fake_remesh[-1].mesh) == 2
 
 
 def test_too_few_stitches_suggests_more_stitches(capsys, tmp_path, shapes, obj_file, fake_remesh):
