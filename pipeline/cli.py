@@ -62,11 +62,7 @@ def main(argv: list[str] | None = None) -> int:
             from pipeline.runner import run
             summary = run(config, progress=progress, command=["knitfab", *argv])
     except KnitfabError as exc:
-        _close(progress)
-        if args.debug:
-            traceback.print_exc()
-        print(f"knitfab: error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
+        return _error(exc, args.debug, progress)
     except KeyboardInterrupt:
         _close(progress)
         print("knitfab: interrupted", file=sys.stderr)
@@ -159,11 +155,7 @@ def _batch(args, progress) -> int:
                             scheduler=args.scheduler, retry_failed=args.retry_failed, timeout=args.timeout,
                             progress=progress, echo=echo)
     except KnitfabError as exc:
-        _close(progress)
-        if args.debug:
-            traceback.print_exc()
-        print(f"knitfab: error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
+        return _error(exc, args.debug, progress)
     except KeyboardInterrupt:
         _close(progress)
         print(f"knitfab: interrupted; the models that finished are in {args.output} (run the same command "
@@ -211,6 +203,15 @@ def forwarded_arguments(args: argparse.Namespace) -> list[str]:
     if args.until != STAGE_NAMES[-1]:
         forwarded += ["--until", args.until]
     return forwarded
+
+
+def _error(exc: KnitfabError, debug: bool, progress=None) -> int:
+    """Say a KnitfabError in one line (its traceback first with --debug); returns the exit code."""
+    _close(progress)
+    if debug:
+        traceback.print_exc()
+    print(f"knitfab: error: {exc}", file=sys.stderr)
+    return EXIT_ERROR
 
 
 def _gap(x) -> str:
@@ -268,10 +269,7 @@ def _check_print(args, path: Path) -> int:
             html_text = solid_report_html(report, meshes, listed) if out is not None else None
         written = _write_reports(out, report, html_text)
     except KnitfabError as exc:
-        if args.debug:
-            traceback.print_exc()
-        print(f"knitfab: error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
+        return _error(exc, args.debug)
     m = report["measured_min_gap_mm"]
     kind = "yarn file" if path.suffix.lower() == ".bcc" else "solid"
     print(f"{path}: {kind}, {report['yarns']} yarns, {report['triangles']:,} triangles; {printer.name}: yarn "
@@ -308,10 +306,7 @@ def _check(args) -> int:
             raise KnitfabError(f"{path}: no such file")
         report = validate_stitchmesh(stitchmesh_from_json(path, source=str(path)))
     except KnitfabError as exc:
-        if args.debug:
-            traceback.print_exc()
-        print(f"knitfab: error: {exc}", file=sys.stderr)
-        return EXIT_ERROR
+        return _error(exc, args.debug)
     print(f"{path}: {report.summary()}")
     for line in report.violations:
         print(f"  {line}")

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import signal
 from pathlib import Path
 from types import SimpleNamespace
@@ -225,3 +226,26 @@ def test_an_unreachable_scheduler_is_one_clear_line(capsys, tmp_path, models):
                  "tcp://127.0.0.1:9", *QUICK)
     assert result.code == 1 and "cannot reach the Dask scheduler" in result.err
     assert len(result.err.strip().splitlines()) == 1
+
+
+# --------------------------------------------------------------------------- real models
+
+@pytest.mark.models
+def test_a_batch_over_real_models_repairs_refuses_and_summarises(capsys, tmp_path, models_dir):
+    listing = tmp_path / "models.txt"
+    names = ["spot_lowres.obj", "hourglass_ico.obj", "moebius.obj", "triple_vierbein.obj", "3holes.off"]
+    listing.write_text("".join(f"{models_dir / n}\n" for n in names))
+    out = tmp_path / "out"
+    result = cli(capsys, "batch", listing, "-o", out, "--scale-to", "150", "--until", "stitchmesh", "--jobs", "2")
+    assert result.code == 1
+    rows = summary_rows(out)
+    assert {n: rows[n]["status"] for n in rows} == {
+        "spot_lowres": "ok", "hourglass_ico": "ok", "moebius": "error", "triple_vierbein": "error", "3holes": "ok"}
+    assert "not orientable" in rows["moebius"]["error"]
+    assert re.search(r"20 non-manifold edges .* e\.g\. the edge from \(", rows["triple_vierbein"]["error"])
+    assert int(rows["spot_lowres"]["stitches"]) > 100 and int(rows["3holes"]["yarns"]) > 0
+    run = json.loads((out / "hourglass_ico" / "run.json").read_text())
+    assert run["counts"]["input"]["components"] == 2  # split at the point where the two parts touch
+    assert any(w.startswith("split 1 non-manifold vertex") for w in run["warnings"])
+    again = cli(capsys, "batch", listing, "-o", out, "--scale-to", "150", "--until", "stitchmesh")
+    assert again.out.count("(earlier run)") == len(names)

@@ -322,6 +322,8 @@ def test_knit_writes_remesh_obj_and_run_json(capsys, tmp_path, shapes, obj_file,
     assert run["parameters"]["seed"] == 0 and run["parameters"]["printer"]["name"] == "fdm-pla"
     assert set(run["seconds"]) == {"load", "remesh", "total"}
     assert run["counts"]["input"] == {"vertices": 162, "faces": 320, "components": 1, "debris_dropped": 0,
+                                      "boundary_loops": 0, "small_holes": 0, "holes_filled": 0,
+                                      "boundary_perimeters_mm": [],
                                       "area_mm2": pytest.approx(run["counts"]["input"]["area_mm2"]),
                                       "bounding_box_mm": pytest.approx(list(np.ptp(vertices * 10, axis=0)))}
     assert run["counts"]["remesh"] == {"vertices": 162, "faces": 320, "triangles": 320, "quads": 0}

@@ -31,6 +31,16 @@ def assert_clean_error(exc: Exception, source: str) -> None:
     assert message.startswith(source), message
 
 
+def load_or_refuse(path):
+    """``load_mesh(path)``, or None when it refuses the file with a clean one-line error."""
+    try:
+        return load_mesh(path)
+    except InvalidInputError as exc:
+        hypothesis.event("refused: " + str(exc).split(": ")[1][:40])
+        assert_clean_error(exc, str(path))
+        return None
+
+
 def assert_valid_surface(mesh: TriMesh) -> None:
     assert mesh.n_faces > 0
     assert np.isfinite(mesh.vertices).all()
@@ -64,11 +74,8 @@ obj_line = st.one_of(
 def test_any_obj_text_loads_cleanly_or_fails_with_one_line(tmp_path_factory, lines):
     path = tmp_path_factory.mktemp("obj") / "model.obj"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8", errors="surrogateescape")
-    try:
-        loaded = load_mesh(path)
-    except InvalidInputError as exc:
-        hypothesis.event("refused: " + str(exc).split(": ")[1][:40])
-        assert_clean_error(exc, str(path))
+    loaded = load_or_refuse(path)
+    if loaded is None:
         return
     assert_valid_surface(loaded.mesh)
     assert sum(c.n_faces for c in loaded.components) == loaded.mesh.n_faces
@@ -79,11 +86,8 @@ def test_any_obj_text_loads_cleanly_or_fails_with_one_line(tmp_path_factory, lin
 def test_any_bytes_load_cleanly_or_fail_with_one_line(tmp_path_factory, data, suffix):
     path = tmp_path_factory.mktemp("bytes") / f"model{suffix}"
     path.write_bytes(data)
-    try:
-        loaded = load_mesh(path)
-    except InvalidInputError as exc:
-        hypothesis.event("refused: " + str(exc).split(": ")[1][:40])
-        assert_clean_error(exc, str(path))
+    loaded = load_or_refuse(path)
+    if loaded is None:
         return
     assert_valid_surface(loaded.mesh)
 
@@ -111,11 +115,8 @@ def test_random_soups_are_cleaned_into_valid_surfaces_or_refused(tmp_path_factor
     body += [" ".join(map(repr, v)) for v in vertices.tolist()]
     body += ["3 " + " ".join(map(str, f)) for f in faces.tolist()]
     path.write_text("\n".join(body) + "\n")
-    try:
-        loaded = load_mesh(path)
-    except InvalidInputError as exc:
-        hypothesis.event("refused: " + str(exc).split(": ")[1][:40])
-        assert_clean_error(exc, str(path))
+    loaded = load_or_refuse(path)
+    if loaded is None:
         return
     assert_valid_surface(loaded.mesh)
     for part in loaded.components:  # closed parts face outward
