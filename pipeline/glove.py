@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from knitfab.errors import InvalidInputError
+from knitfab.mesh import TriMesh
 
 log = logging.getLogger(__name__)
 
@@ -270,20 +271,14 @@ def _boundary_loops(faces: np.ndarray) -> list:
 
 
 def _cap(mesh, loops):
-    """Close each boundary loop with a fan round its centroid (its faces continue the loop's side)."""
+    """Close each boundary loop with a fan round its centroid (:func:`knitfab.validate.fill_holes`)."""
     import trimesh
 
-    V = [np.asarray(mesh.vertices)]
-    F = [np.asarray(mesh.faces)]
-    n = len(V[0])
-    for loop in loops:
-        c = V[0][loop].mean(axis=0)
-        V.append(c[None])
-        ring = np.asarray(loop)
-        # the loop runs along the faces' edges a -> b; the cap's faces take b -> a
-        F.append(np.c_[np.roll(ring, -1), ring, np.full(len(ring), n)])
-        n += 1
-    return trimesh.Trimesh(np.concatenate(V), np.concatenate(F), process=True)
+    from knitfab.validate import fill_holes
+
+    capped, _ = fill_holes(TriMesh(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)),
+                           [np.asarray(loop) for loop in loops])
+    return trimesh.Trimesh(capped.vertices, capped.faces, process=True)
 
 
 def _check_hand_size(mesh, path: Path, units: str, scale_to, factor: float) -> None:
