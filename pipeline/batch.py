@@ -521,7 +521,7 @@ def run_batch(inputs: list[Path], output_dir: Path, arguments: list[str], *, job
         if progress is not None:
             progress(len(rows) / total, text)
 
-    running = [t.name for t, _ in tasks]
+    running = [t.name for t, _ in tasks]  # submitted and not finished (running or queued)
     report(f"batch: {done} of {total} models done, {len(tasks)} to run")
     digests = {task.name: digest for task, digest in tasks}
     position = {name: i + 1 for i, name in enumerate(names)}
@@ -540,7 +540,7 @@ def run_batch(inputs: list[Path], output_dir: Path, arguments: list[str], *, job
             if echo is not None:
                 echo(_line(rows[result.name], position[result.name], total))
             report(f"batch: {len(rows)} of {total} models done"
-                   + (f", running {', '.join(running[:3])}{' ...' if len(running) > 3 else ''}" if running else ""))
+                   + (f", left: {', '.join(running[:3])}{' ...' if len(running) > 3 else ''}" if running else ""))
     finally:
         ordered = tuple(rows[n] for n in names if n in rows)
         outputs = (atomic_write(output_dir / SUMMARY_CSV, summary_csv(ordered)),
