@@ -70,7 +70,7 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     info : dict
         ``status`` (HiGHS's model status text), ``optimal``, ``bound`` (the
         dual bound, None when not finite), ``nodes`` (branch-and-bound nodes),
-        ``seconds``.
+        ``iterations`` (simplex), ``seconds``.
 
     Notes
     -----
@@ -121,4 +121,5 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     bound = info.mip_dual_bound if np.isfinite(info.mip_dual_bound) else None
     return values, {"status": h.modelStatusToString(status),
                     "optimal": bool(status == highspy.HighsModelStatus.kOptimal),
-                    "bound": bound, "nodes": int(info.mip_node_count), "seconds": seconds}
+                    "bound": bound, "nodes": int(info.mip_node_count),
+                    "iterations": int(info.simplex_iteration_count), "seconds": seconds}

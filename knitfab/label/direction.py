@@ -66,19 +66,20 @@ ODD_VERTEX_COST = 5.0
 UNMERGED_PAIR_COST = 1.0
 #: how far (in edges) an odd vertex looks for a partner
 SEARCH_RADIUS = 10
-#: branch-and-bound nodes per window program (a work limit: the same input gives the same repair on
-#: any machine under any load); the seconds are only a safety, far above what the nodes take
+#: work limit of a window program, in branch-and-bound nodes: the same input gives the same repair on
+#: any machine under any load; the seconds are only a safety, far above what the nodes take
 WINDOW_NODE_LIMIT = 20
 WINDOW_TIME_LIMIT = 2.0
 #: sweeps over the odd vertices (stopping early when one changes nothing)
 SWEEPS = 3
-#: seconds one repair may spend starting new windows
-REPAIR_BUDGET = 20.0
+#: seconds one repair may spend starting new windows: a safety for very large meshes (a run that
+#: reaches it depends on the machine's speed); bunny at 16K stitches takes about 21 s in all rounds
+REPAIR_BUDGET = 60.0
 #: odd vertices left after the local windows are paired along corridors up to this many edges long,
 #: each worth this much (a seam of mismatches from a lone odd vertex grows with the resolution)
 CORRIDOR_LENGTH = 60
 CORRIDOR_ODD_COST = 100.0
-CORRIDOR_NODE_LIMIT = 50
+CORRIDOR_NODE_LIMIT = 10
 CORRIDOR_TIME_LIMIT = 10.0
 #: a corridor widened by a ring only up to this many triangles (wider programs rarely finish in time)
 CORRIDOR_MAX_TRIANGLES = 200
