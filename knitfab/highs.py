@@ -37,7 +37,7 @@ def quiet_highs():
 
 
 def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start=None, time_limit=10.0,
-                          abs_gap=0.5, integer=None, node_limit=None):
+                          abs_gap=0.5, integer=None):
     """Minimise ``cost @ v`` subject to ``row_lo <= matrix @ v <= row_hi``, ``col_lo <= v <= col_hi``.
 
     Parameters
@@ -55,12 +55,6 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
         below the smallest difference between two objective values.
     integer : (n,) bool, optional
         Integer columns; all of them by default.
-    node_limit : int, optional
-        Branch-and-bound nodes after which HiGHS stops with its incumbent. A
-        solve stopped by the node limit ends the same way on any machine
-        under any load; one stopped by ``time_limit`` does not, so callers
-        that need reproducible results set this and keep ``time_limit`` as a
-        safety well above it.
 
     Returns
     -------
@@ -69,8 +63,7 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
         without either).
     info : dict
         ``status`` (HiGHS's model status text), ``optimal``, ``bound`` (the
-        dual bound, None when not finite), ``nodes`` (branch-and-bound nodes),
-        ``iterations`` (simplex), ``seconds``.
+        dual bound, None when not finite), ``seconds``.
 
     Notes
     -----
@@ -87,8 +80,6 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     h.setOptionValue("mip_rel_gap", 0.0)
     h.setOptionValue("mip_abs_gap", float(abs_gap))
     h.setOptionValue("threads", 1)
-    if node_limit is not None:
-        h.setOptionValue("mip_max_nodes", int(node_limit))
     lp = highspy.HighsLp()
     lp.num_col_ = n
     lp.num_row_ = matrix.shape[0]
@@ -121,5 +112,4 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     bound = info.mip_dual_bound if np.isfinite(info.mip_dual_bound) else None
     return values, {"status": h.modelStatusToString(status),
                     "optimal": bool(status == highspy.HighsModelStatus.kOptimal),
-                    "bound": bound, "nodes": int(info.mip_node_count),
-                    "iterations": int(info.simplex_iteration_count), "seconds": seconds}
+                    "bound": bound, "seconds": seconds}

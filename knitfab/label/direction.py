@@ -66,21 +66,17 @@ ODD_VERTEX_COST = 5.0
 UNMERGED_PAIR_COST = 1.0
 #: how far (in edges) an odd vertex looks for a partner
 SEARCH_RADIUS = 10
-#: work limit of a window program, in branch-and-bound nodes: the same input gives the same repair on
-#: any machine under any load; the seconds are only a safety, far above what the nodes take
-WINDOW_NODE_LIMIT = 20
-WINDOW_TIME_LIMIT = 2.0
+#: seconds per window program
+WINDOW_TIME_LIMIT = 0.05
 #: sweeps over the odd vertices (stopping early when one changes nothing)
 SWEEPS = 3
-#: seconds one repair may spend starting new windows: a safety for very large meshes (a run that
-#: reaches it depends on the machine's speed); bunny at 16K stitches takes about 21 s in all rounds
-REPAIR_BUDGET = 60.0
+#: seconds one repair may spend starting new windows
+REPAIR_BUDGET = 20.0
 #: odd vertices left after the local windows are paired along corridors up to this many edges long,
 #: each worth this much (a seam of mismatches from a lone odd vertex grows with the resolution)
 CORRIDOR_LENGTH = 60
 CORRIDOR_ODD_COST = 100.0
-CORRIDOR_NODE_LIMIT = 10
-CORRIDOR_TIME_LIMIT = 10.0
+CORRIDOR_TIME_LIMIT = 0.3
 #: a corridor widened by a ring only up to this many triangles (wider programs rarely finish in time)
 CORRIDOR_MAX_TRIANGLES = 200
 #: cheapest quick pairings tried before a window program
@@ -243,9 +239,7 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
         half-edge course. Edited in place: quads whose pair leaves the merged
         state are split, labels in the windows change; no other edit.
     budget : float
-        Seconds; past it no new window is tried (what was done is kept). A
-        safety for very large meshes: a run that reaches it
-        (``budget_reached``) depends on the machine's speed.
+        Seconds; past it no new window is tried (what was done is kept).
     alpha, beta : float
         Cost of an odd vertex and of a triangle pair left unmerged.
     radius : int
@@ -282,8 +276,7 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
                 stats["quick"] += 1
                 improved += 1
             elif s not in failed:
-                if _improve_window(work, _window(work, path), alpha, beta, WINDOW_TIME_LIMIT,
-                                   node_limit=WINDOW_NODE_LIMIT):
+                if _improve_window(work, _window(work, path), alpha, beta, WINDOW_TIME_LIMIT):
                     improved += 1
                 else:
                     failed.add(s)
@@ -301,8 +294,7 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
             window = _window(work, path, ring)
             if ring and len(window) > CORRIDOR_MAX_TRIANGLES:
                 break
-            _improve_window(work, window, CORRIDOR_ODD_COST, beta, CORRIDOR_TIME_LIMIT, forbid_fans=False,
-                            node_limit=CORRIDOR_NODE_LIMIT)
+            _improve_window(work, window, CORRIDOR_ODD_COST, beta, CORRIDOR_TIME_LIMIT, forbid_fans=False)
             odd = work.odd()
             if not (odd[path[0]] or odd[path[-1]]):
                 stats["corridors"] += 1
@@ -463,7 +455,7 @@ def _window(work: _Work, path, ring: int = 0) -> list[int]:
 
 
 def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, time_limit: float,
-                    forbid_fans: bool = True, node_limit: int | None = None) -> bool:
+                    forbid_fans: bool = True) -> bool:
     """Re-choose the tokens of the window's triangles; keep the result if it is better and consistent."""
     index = {t: i for i, t in enumerate(window)}
     saved = {t: (work.token[t], list(work.labels[t])) for t in window}
@@ -558,8 +550,7 @@ def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, t
     for _ in range(LAZY_ROUNDS):
         matrix = coo_matrix((vals, (rows, cols)), shape=(r, n_col)).tocsc()
         values, info = solve_integer_program(cost, matrix, np.asarray(lo), np.asarray(hi), col_lo, col_hi,
-                                             start=start, time_limit=time_limit, abs_gap=0.5 * min(alpha, beta),
-                                             node_limit=node_limit)
+                                             start=start, time_limit=time_limit, abs_gap=0.5 * min(alpha, beta))
         if values is None:
             return False
         y = np.rint(values[:n_y]).reshape(-1, 3)

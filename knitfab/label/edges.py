@@ -463,7 +463,7 @@ def _separate_two_wale_triangles(ed: _Editor) -> int:
 # ---------------------------------------------------------------- driver
 
 def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
-                direction_budget: float = 90.0) -> tuple[LabelledMesh, dict]:
+                direction_budget: float = 30.0) -> tuple[LabelledMesh, dict]:
     """Settle disagreements, close boundary rows and post-process.
 
     Parameters

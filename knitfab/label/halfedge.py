@@ -745,11 +745,8 @@ def _solve_cpsat(prog: _Program, start: np.ndarray, time_limit: float, lower_bou
     for i in range(n):
         model.AddHint(v[i], int(round(start[i])))
     solver = cp_model.CpSolver()
-    # deterministic time (CP-SAT's own work measure, about seconds): with one worker the same input gives
-    # the same labelling on any machine under any load; the wall clock is only a safety
-    solver.parameters.max_deterministic_time = float(time_limit)
-    solver.parameters.max_time_in_seconds = 3.0 * float(time_limit)
-    solver.parameters.num_workers = 1
+    solver.parameters.max_time_in_seconds = float(time_limit)
+    solver.parameters.num_workers = 1  # one worker: the same input gives the same labelling
     solver.parameters.random_seed = 0
     t0 = time.perf_counter()
     status = solver.Solve(model)

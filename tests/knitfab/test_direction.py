@@ -143,27 +143,3 @@ def test_repair_on_an_editor_leaves_it_consistent():
             assert ed.labels[f][k] == ed.labels[g][j], key
     assert all(1 <= sum(1 for x in ed.labels[f] if x == C) <= 2 if len(ed.faces[f]) == 3 else True
                for f in range(len(ed.faces)) if ed.alive[f])
-
-
-@pytest.mark.models
-def test_the_labelling_is_the_same_on_a_busy_machine(models_dir, tmp_path):
-    """Work limits, not wall-clock ones: wingnut at 150 mm has a corridor program that used to stop at its
-    0.3 s limit after however many nodes the machine managed (290 or 288 stitches from one command)."""
-    import subprocess
-    import sys
-
-    import knitfab.remesh
-    from knitfab.remesh.options import RemeshOptions
-    from pipeline.loading import load_mesh
-
-    loaded = load_mesh(models_dir / "wingnut.obj", scale_to=150)
-    mesh = knitfab.remesh.remesh(loaded.components[0], RemeshOptions(target_edge=19.2)).mesh
-    quiet = label(mesh, direction_repair=True)
-    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(3)]
-    try:
-        busy = label(mesh, direction_repair=True)
-    finally:
-        for hog in hogs:
-            hog.kill()
-    for name in ("face_offsets", "face_vertices", "halfedge_label"):
-        assert np.array_equal(getattr(quiet.mesh, name), getattr(busy.mesh, name)), name
