@@ -16,6 +16,11 @@ def normalize(v: np.ndarray, eps: float = 1e-300) -> np.ndarray:
     return v / np.maximum(length, eps)[:, None]
 
 
+def loop_length(ring: np.ndarray) -> float:
+    """Length in mm of the closed polygon through the (k, 3) points ``ring`` (last back to first)."""
+    return float(np.linalg.norm(ring - np.roll(ring, -1, axis=0), axis=1).sum())
+
+
 def rowdot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(n,) row-wise dot products of two (n, 3) arrays."""
     return np.einsum("ij,ij->i", a, b)

@@ -88,19 +88,22 @@ def non_manifold_vertices(mesh, topo: EdgeTopology | None = None) -> np.ndarray:
     vertex; a manifold vertex has all its corners in one group. Vertices on a
     non-manifold edge are not repeated here.
     """
-    mesh = as_poly(mesh)
-    topo = topo or edge_topology(mesh)
+    return _fans(as_poly(mesh), topo or edge_topology(mesh))[1]
+
+
+def _fans(mesh, topo: EdgeTopology) -> tuple[np.ndarray, np.ndarray]:
+    """The fan label of every corner (:func:`_corner_fans`) and the non-manifold vertices."""
     if len(mesh.face_vertices) == 0:
-        return np.zeros(0, dtype=np.int32)
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int32)
     labels = _corner_fans(mesh, topo)
-    vertex = mesh.face_vertices
+    n_labels = int(labels.max()) + 1
     # one key per (vertex, fan) pair; a 1-D unique is much faster than unique(axis=0)
-    fan_keys = np.unique(vertex.astype(np.int64) * (int(labels.max()) + 1) + labels)
-    fan_count = np.bincount(fan_keys // (int(labels.max()) + 1), minlength=mesh.n_vertices)
+    fan_keys = np.unique(mesh.face_vertices.astype(np.int64) * n_labels + labels)
+    fan_count = np.bincount(fan_keys // n_labels, minlength=mesh.n_vertices)
     bad = np.flatnonzero(fan_count > 1)
     on_bad_edge = np.zeros(mesh.n_vertices, dtype=bool)
     on_bad_edge[topo.edges[topo.edge_count > 2].ravel()] = True
-    return bad[~on_bad_edge[bad]].astype(np.int32)
+    return labels, bad[~on_bad_edge[bad]].astype(np.int32)
 
 
 def split_non_manifold_vertices(mesh, topo: EdgeTopology | None = None):
@@ -126,22 +129,19 @@ def split_non_manifold_vertices(mesh, topo: EdgeTopology | None = None):
     split : (s,) int32
         The vertices that were split.
     """
-    topo = topo or edge_topology(mesh)
-    bad = non_manifold_vertices(mesh, topo)
+    poly = as_poly(mesh)
+    labels, bad = _fans(poly, topo or edge_topology(mesh))
     faces = np.array(mesh.faces, copy=True)
     if len(bad) == 0:
         return np.asarray(mesh.vertices), faces, bad
-    poly = as_poly(mesh)
-    labels = _corner_fans(poly, topo)
+    n_labels = int(labels.max()) + 1
     vertex = poly.face_vertices.astype(np.int64)
     corners = np.flatnonzero(np.isin(vertex, bad))
     # the fans at each bad vertex in order of their first corner; the first keeps the vertex
-    keys = vertex[corners] * (int(labels.max()) + 1) + labels[corners]
+    keys = vertex[corners] * n_labels + labels[corners]
     unique_keys, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    fan_vertex = unique_keys // (int(labels.max()) + 1)
+    fan_vertex = unique_keys // n_labels
     order = np.lexsort((first, fan_vertex))
-    rank = np.empty(len(order), dtype=np.int64)
-    rank[order] = np.arange(len(order))
     is_first = np.r_[True, fan_vertex[order][1:] != fan_vertex[order][:-1]]
     new_index = np.full(len(unique_keys), -1, dtype=np.int64)
     copies = order[~is_first]

@@ -39,7 +39,7 @@ from enum import Enum
 from pathlib import Path
 
 from knitfab.errors import InvalidInputError
-from pipeline.artifacts import atomic_write, format_json
+from pipeline.artifacts import atomic_write, current_umask, format_json
 from pipeline.runner import RUN_FILE
 from pipeline.stages import STAGE_NAMES
 
@@ -340,10 +340,11 @@ def completed_run(folder: Path) -> dict | None:
     return info
 
 
-def previous_result(folder: Path, input_sha256: str | None, arguments: list[str]) -> dict | None:
-    """The batch.json of an earlier run of the same input with the same options in ``folder``, else None.
+def previous_result(folder: Path, input_sha256: str | None, arguments: list[str]) -> tuple[dict, dict | None] | None:
+    """The batch.json and run.json of an earlier run of the same input with the same options in ``folder``.
 
-    A run that ended ok or failed its check counts only when its run.json is complete.
+    None when there is none. A run that ended ok or failed its check counts only when its run.json
+    is complete (:func:`completed_run`); the run.json is None for a run that did not finish.
     """
     try:
         record = json.loads((folder / BATCH_FILE).read_text(encoding="utf-8"))
@@ -352,9 +353,10 @@ def previous_result(folder: Path, input_sha256: str | None, arguments: list[str]
         return None
     if input_sha256 is None or record.get("input_sha256") != input_sha256 or record.get("arguments") != arguments:
         return None
-    if status in (Status.OK, Status.CHECK_FAILED) and completed_run(folder) is None:
+    info = completed_run(folder)
+    if status in (Status.OK, Status.CHECK_FAILED) and info is None:
         return None
-    return record
+    return record, info
 
 
 def commit(result: ModelResult, output_dir: Path, record: dict) -> Path:
@@ -366,7 +368,7 @@ def commit(result: ModelResult, output_dir: Path, record: dict) -> Path:
             (staging / name).write_bytes(data)
         (staging / LOG_FILE).write_text(result.log, encoding="utf-8")
         (staging / BATCH_FILE).write_text(format_json(record), encoding="utf-8")
-        os.chmod(staging, 0o777 & ~_umask())
+        os.chmod(staging, 0o777 & ~current_umask())
         old = None
         if final.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{result.name}.", suffix=".old", dir=output_dir))
@@ -378,12 +380,6 @@ def commit(result: ModelResult, output_dir: Path, record: dict) -> Path:
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
     return final
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def figures(info: dict | None, record: dict) -> dict:
@@ -501,41 +497,39 @@ def run_batch(inputs: list[Path], output_dir: Path, arguments: list[str], *, job
         raise InvalidInputError(f"{output_dir}: the output folder is a file; choose another -o")
     output_dir.mkdir(parents=True, exist_ok=True)
     names = folder_names(inputs)
-    rows: dict[str, BatchRow] = {}
-    tasks: list[tuple[ModelTask, str | None]] = []
-    for path, name in zip(inputs, names):
-        digest = file_sha256(path)
-        record = previous_result(output_dir / name, digest, arguments)
-        if record is not None and (Status(record["status"]) is Status.OK or not retry_failed):
-            rows[name] = _row(name, path, record, completed_run(output_dir / name), resumed=True)
-            continue
-        tasks.append((ModelTask(name, str(path), tuple(arguments), timeout,
-                                output_folder=str(output_dir / name)), digest))
-    done = len(rows)
+    path_of = dict(zip(names, inputs))
+    position = {name: i + 1 for i, name in enumerate(names)}
     total = len(inputs)
-    for name in names:
-        if name in rows and echo is not None:
-            echo(_line(rows[name], names.index(name) + 1, total))
+    rows: dict[str, BatchRow] = {}
+    tasks: list[ModelTask] = []
+    digests: dict[str, str | None] = {}
+    for path, name in zip(inputs, names):
+        digests[name] = file_sha256(path)
+        earlier = previous_result(output_dir / name, digests[name], arguments)
+        if earlier is not None and (Status(earlier[0]["status"]) is Status.OK or not retry_failed):
+            rows[name] = _row(name, path, *earlier, resumed=True)
+            if echo is not None:
+                echo(_line(rows[name], position[name], total))
+            continue
+        tasks.append(ModelTask(name, str(path), tuple(arguments), timeout, output_folder=str(output_dir / name)))
 
     def report(text: str) -> None:
         if progress is not None:
             progress(len(rows) / total, text)
 
-    running = [t.name for t, _ in tasks]  # submitted and not finished (running or queued)
-    report(f"batch: {done} of {total} models done, {len(tasks)} to run")
-    digests = {task.name: digest for task, digest in tasks}
-    position = {name: i + 1 for i, name in enumerate(names)}
+    running = [t.name for t in tasks]  # submitted and not finished (running or queued)
+    report(f"batch: {len(rows)} of {total} models done, {len(tasks)} to run")
     try:
-        for result in _execute([t for t, _ in tasks], jobs=jobs, scheduler=scheduler):
+        for result in _execute(tasks, jobs=jobs, scheduler=scheduler):
             record = {
-                "format": "knitfab-batch-model", "version": 1, "input": str(inputs[names.index(result.name)]),
+                "format": "knitfab-batch-model", "version": 1, "input": str(path_of[result.name]),
                 "input_sha256": digests[result.name], "arguments": arguments, "status": result.status.value,
                 "exit_code": result.exit_code, "error": result.error, "seconds": result.seconds,
                 "worker": result.worker, "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
             }
             folder = commit(result, output_dir, record)
-            rows[result.name] = _row(result.name, inputs[names.index(result.name)], record,
-                                     completed_run(folder), resumed=False)
+            rows[result.name] = _row(result.name, path_of[result.name], record, completed_run(folder),
+                                     resumed=False)
             running.remove(result.name)
             if echo is not None:
                 echo(_line(rows[result.name], position[result.name], total))

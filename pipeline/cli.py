@@ -330,8 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
                                description="Run the stages in order, up to --until (default: the last).")
     knit.add_argument("input", metavar="INPUT", help="mesh file: .obj, .off, .ply, .stl or .glb")
     knit.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
-    knit.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
-                      help="last stage to run (default: %(default)s)")
+    _until_option(knit)
 
     for i, stage in enumerate(STAGES):
         if i == 0:
@@ -358,8 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
     glove.add_argument("input", metavar="SCAN", help="hand scan: a mesh (.obj, .ply, .stl, .off) or a point "
                                                      "cloud (.ply without faces, .xyz, .pcd), in --units")
     glove.add_argument("-o", "--output", metavar="DIR", required=True, help="output folder")
-    glove.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
-                       help="last stage to run (default: %(default)s)")
+    _until_option(glove)
     glove.add_argument("--ease", metavar="MM", type=_positive(float, zero=True), default=2.0,
                        help="clearance between the hand and the inside of the yarn, mm (default: %(default)s)")
     glove.add_argument("--cut-plane", metavar="X,Y,Z,NX,NY,NZ", type=_cut_plane, default=None,
@@ -395,8 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="a folder (its .obj, .off, .ply, .stl and .glb files), a mesh file, or a text file "
                             "listing one model path per line (relative to the list's folder; # comments)")
     batch.add_argument("-o", "--output", metavar="OUTDIR", required=True, help="output folder of the batch")
-    batch.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
-                       help="last stage to run (default: %(default)s)")
+    _until_option(batch)
     batch.add_argument("--jobs", metavar="N", type=_positive(int), default=1,
                        help="models run at once on this machine (default: %(default)s)")
     batch.add_argument("--scheduler", metavar="ADDRESS", default=None,
@@ -412,9 +409,14 @@ def build_parser() -> argparse.ArgumentParser:
                                            f"--scale-to {DEMO_SCALE_TO:g} unless --scale-to or --units is given.")
     demo.add_argument("-o", "--output", metavar="DIR", default=DEMO_OUTPUT,
                       help="output folder (default: ./%(default)s)")
-    demo.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
-                      help="last stage to run (default: %(default)s)")
+    _until_option(demo)
     return parser
+
+
+def _until_option(parser) -> None:
+    """--until: the last stage of the chain to run."""
+    parser.add_argument("--until", choices=STAGE_NAMES, default=STAGE_NAMES[-1],
+                        help="last stage to run (default: %(default)s)")
 
 
 def _printer_flags(parser, *, profile: str, limits: str) -> None:

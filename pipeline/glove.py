@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from knitfab.errors import InvalidInputError
+from knitfab.geometry import loop_length
 from knitfab.mesh import TriMesh
 
 log = logging.getLogger(__name__)
@@ -439,7 +440,7 @@ def glove_surface(scan: Scan, options: GloveOptions, *, stitch_size: float, diam
         raise InvalidInputError(f"the cut leaves the glove surface with {len(loops)} boundary loops, not the "
                                 f"one cuff; move it with --cut-plane X,Y,Z,NX,NY,NZ")
     cuff = kept.vertices[loops[0]]
-    cuff_length = float(np.linalg.norm(cuff - np.roll(cuff, -1, axis=0), axis=1).sum())
+    cuff_length = loop_length(cuff)
     stats = {"offset_mm": offset, "grid_mm": spacing, "closed_by_mm": closed_by,
              "genus": int((2 - kept.euler_number - len(loops)) // 2), "faces": int(len(kept.faces)), "area_mm2": float(kept.area),
              "boundary_loops": len(loops), "cuff_circumference_mm": cuff_length,

@@ -23,7 +23,6 @@ import numpy as np
 
 import knitfab
 from knitfab.errors import InvalidInputError, KnitfabError
-from knitfab.mesh import TriMesh
 from pipeline.artifacts import atomic_write, format_json
 from pipeline.config import MIN_STITCHES_PER_COMPONENT as MIN_STITCHES
 from pipeline.config import RunConfig, StitchPlan, plan_stitches
@@ -201,7 +200,9 @@ def _prepare_surface(loaded, plan: StitchPlan, fill: bool, source: str):
     run.json.
     """
     from knitfab import topology
+    from knitfab.geometry import loop_length
     from knitfab.validate import clean_and_validate, fill_holes
+    from pipeline.stages import concatenate
 
     warnings = []
     components = list(loaded.components)
@@ -212,7 +213,7 @@ def _prepare_surface(loaded, plan: StitchPlan, fill: bool, source: str):
     perimeters, small, filled = [], [], 0
     for k, part in enumerate(components):
         loops = topology.boundary_loops(part)
-        lengths = [_perimeter(part.vertices[loop]) for loop in loops]
+        lengths = [loop_length(part.vertices[loop]) for loop in loops]
         perimeters += lengths
         tiny = [i for i, length in enumerate(lengths) if length < limit]
         small += [(lengths[i], part.vertices[loops[i]].mean(axis=0)) for i in tiny]
@@ -235,15 +236,9 @@ def _prepare_surface(loaded, plan: StitchPlan, fill: bool, source: str):
         return loaded, figures
     mesh = loaded.mesh
     if plan.debris or filled:
-        offsets = np.cumsum([0] + [c.n_vertices for c in components])
-        mesh = TriMesh(np.concatenate([c.vertices for c in components]),
-                       np.concatenate([c.faces + o for c, o in zip(components, offsets)]))
+        mesh = concatenate([c.as_poly() for c in components]).triangulate()
     return dataclasses.replace(loaded, components=tuple(components), mesh=mesh,
                                warnings=loaded.warnings + tuple(warnings)), figures
-
-
-def _perimeter(ring: np.ndarray) -> float:
-    return float(np.linalg.norm(ring - np.roll(ring, -1, axis=0), axis=1).sum())
 
 
 def _debris_warning(components, plan: StitchPlan) -> str:

@@ -88,16 +88,17 @@ def decimate_for_remesh(mesh: TriMesh, target_edge: float) -> tuple[TriMesh, dic
         return mesh, info
     info.pop("reason", None)
     deviation, _ = cKDTree(mesh.vertices).query(coarse.vertices)
-    info.update(faces_after=coarse.n_faces, kept=True, max_deviation_mm=float(deviation.max()))
+    info.update(kept=True, max_deviation_mm=float(deviation.max()))
     return coarse, info
 
 
 def _topology_problem(mesh: TriMesh, coarse: TriMesh) -> str | None:
     """Why ``coarse`` cannot stand in for ``mesh`` (by its faces' indices), or None."""
-    f = coarse.faces
-    if len(f) == 0 or not np.isfinite(coarse.vertices).all():
+    from knitfab.validate import _repeated_vertex
+
+    if coarse.n_faces == 0 or not np.isfinite(coarse.vertices).all():
         return "the decimation returned no usable faces"
-    if ((f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])).any():
+    if _repeated_vertex(coarse.faces).any():
         return "the decimation returned degenerate faces"
     topo = topology.edge_topology(coarse)
     if len(topology.non_manifold_edges(coarse, topo)) or len(topology.non_manifold_vertices(coarse, topo)):

@@ -368,16 +368,22 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     step_limit = max_step
     halvings = 0
     listed_at = 0   # projection steps taken when the pairs were last listed
+
+    def relist():
+        """The pairs of the samples listed again from here, and the closest of them now."""
+        nonlocal searches, listed_at
+        found = search_samples()
+        wp.copy(X_build, X)
+        searches += 1
+        listed_at = projection_steps
+        return found, closest_now(found)
+
     for step in range(c["final_steps"]):
         if len(pairs[0]) == 0:
             worst = big
             break
         if step and step % guard_every == 0 and not checked():
-            pairs = search_samples()
-            wp.copy(X_build, X)
-            searches += 1
-            listed_at = projection_steps
-            worst = closest_now(pairs)
+            pairs, worst = relist()
         F_r.zero_()
         H_r.zero_()
         near_r.fill_(big)
@@ -407,11 +413,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
                 break
             # the pairs were listed some steps ago, with the neighbours along a yarn by its arc length
             # then: list them again (a pair the moves stretched apart along its yarn is one now)
-            pairs = search_samples()
-            wp.copy(X_build, X)
-            searches += 1
-            listed_at = projection_steps
-            worst = closest_now(pairs)
+            pairs, worst = relist()
             last_gain = step
             if worst >= D:
                 break
@@ -432,11 +434,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             stalled = f"a point would move over {c['final_reach']:g} contact distances"
             break
         if max_moved(X, X_build, dev) > 0.5 * skin - 1.25 * max_step:
-            pairs = search_samples()
-            wp.copy(X_build, X)
-            searches += 1
-            listed_at = projection_steps
-            worst = closest_now(pairs)
+            pairs, worst = relist()
             last_gain = step
     if not checked():
         worst = closest_now(search_samples())
