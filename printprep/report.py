@@ -198,7 +198,7 @@ def render_paths(P: np.ndarray, paths: np.ndarray, Y: np.ndarray, width_mm: floa
     width = max(0.3, width_mm * per_mm)
     palette = plt.get_cmap("tab20")(np.arange(20) % 20)[:, :3]
     shade = 0.45 + 0.55 * (depth - depth.min()) / max(np.ptp(depth), 1e-9)
-    colours = palette[Y % 20] * shade[:, None]
+    colours = np.clip(palette[Y % 20] * shade[:, None], 0.0, 1.0)   # (rounding may pass 1)
     lines = np.stack([x[paths[order]], y[paths[order]]], -1)
     ax.add_collection(LineCollection(lines, colors=colours[order], linewidths=width, capstyle="round",
                                      joinstyle="round"))

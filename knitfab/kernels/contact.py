@@ -67,13 +67,40 @@ def pair_normal(delta: wp.vec3, r: float, scale: float, d1: wp.vec3, d2: wp.vec3
 
 
 @wp.func
-def neighbours_along(ci: int, cj: int, si: float, sj: float, loop_length: float, exclude: float) -> bool:
+def along_yarn(ci: int, cj: int, si: float, sj: float, loop_length: float) -> float:
+    """How far apart along their yarn two segments start (around a closed yarn, the shorter way); -1
+    for segments of different yarns."""
     if ci != cj:
-        return False
+        return -1.0
     along = wp.abs(si - sj)
     if loop_length > 0.0:
         along = wp.min(along, loop_length - along)
-    return along <= exclude
+    return along
+
+
+@wp.func
+def inner_along(si: float, li: float, sj: float, lj: float, loop_length: float) -> float:
+    """How far apart along their yarn the nearest ends of two segments of it are (starts ``si``,
+    ``sj``, lengths ``li``, ``lj``; around a closed yarn, the shorter way)."""
+    a = si
+    la = li
+    b = sj
+    lb = lj
+    if a > b:
+        a = sj
+        la = lj
+        b = si
+        lb = li
+    along = b - a - la
+    if loop_length > 0.0:
+        along = wp.min(along, a + loop_length - b - lb)
+    return along
+
+
+@wp.func
+def neighbours_along(ci: int, cj: int, si: float, sj: float, loop_length: float, exclude: float) -> bool:
+    along = along_yarn(ci, cj, si, sj, loop_length)
+    return along >= 0.0 and along <= exclude
 
 
 @wp.kernel
@@ -81,9 +108,11 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
                 seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
                 seg_curve: wp.array(dtype=wp.int32), seg_s: wp.array(dtype=float),
                 loop_length: wp.array(dtype=float), active: wp.array(dtype=wp.int32),
-                query_radius: float, radius: float, exclude: float, capacity: int,
+                query_radius: float, radius: float, exclude: float, fold_from: float, capacity: int,
                 count: wp.array(dtype=wp.int32), out_i: wp.array(dtype=wp.int32),
                 out_j: wp.array(dtype=wp.int32), out_d: wp.array(dtype=float)):
+    """The pairs closer than ``radius``: the non-neighbouring ones, or with ``fold_from`` >= 0 only the
+    neighbours more than ``fold_from`` apart along their yarn (the parts of a fold)."""
     i = wp.tid()
     if active[i] == 0:
         return
@@ -99,10 +128,16 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
         # the grid returns whole cells: midpoints farther apart than the reach cannot be a pair
         if wp.length(mid[j] - mid[i]) > query_radius:
             continue
-        if neighbours_along(ci, seg_curve[j], seg_s[i], seg_s[j], loop_length[ci], exclude):
-            continue
+        along = along_yarn(ci, seg_curve[j], seg_s[i], seg_s[j], loop_length[ci])
         q0 = X[seg_a[j]]
         q1 = X[seg_b[j]]
+        if fold_from >= 0.0:
+            if along < 0.0 or along > exclude:
+                continue
+            if inner_along(seg_s[i], wp.length(p1 - p0), seg_s[j], wp.length(q1 - q0), loop_length[ci]) <= fold_from:
+                continue
+        elif along >= 0.0 and along <= exclude:
+            continue
         st = segment_closest(p0, p1, q0, q1)
         dist = wp.length((p0 + st[0] * (p1 - p0)) - (q0 + st[1] * (q1 - q0)))
         if dist < radius:
@@ -115,12 +150,13 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
 
 @wp.kernel
 def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
-          pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), target: float,
-          disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float), near: wp.array(dtype=float),
-          closest: wp.array(dtype=float)):
-    """Jacobi sums that push the pairs closer than ``target`` apart (each side half the shortfall,
-    shared by a segment's ends by where its closest point lies), and per point the distance of the
-    closest pair it belongs to."""
+          pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), goal: wp.array(dtype=float),
+          scale: float, ref: float, disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
+          near: wp.array(dtype=float), closest: wp.array(dtype=float)):
+    """Jacobi sums that push the pairs closer than their target (``scale`` times their ``goal``; 0
+    measures only) apart (each side half the shortfall, shared by a segment's ends by where its closest
+    point lies); per point the distance of the closest pair it belongs to, and in ``closest`` the
+    smallest distance as a share of its goal, times ``ref``."""
     m = wp.tid()
     i = pair_i[m]
     j = pair_j[m]
@@ -141,7 +177,8 @@ def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp
     wp.atomic_min(near, a1, r)
     wp.atomic_min(near, b0, r)
     wp.atomic_min(near, b1, r)
-    wp.atomic_min(closest, 0, r)
+    wp.atomic_min(closest, 0, r * ref / goal[m])
+    target = scale * goal[m]
     if r >= target:
         return
     n = pair_normal(delta, r, target, p1 - p0, q1 - q0)
@@ -489,10 +526,13 @@ class ContactSolver:
         return wp.array(np.asarray(X, dtype=np.float32), dtype=wp.vec3, device=self.device)
 
     def close_pairs(self, X, radius: float, exclude: float,
-                    active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    active: np.ndarray | None = None, fold_from: float | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(i, j, distance) of the non-neighbouring segment pairs closer than ``radius``; with
         ``active`` (a mask of segments), only pairs with at least one active segment. ``X``: points,
-        (p, 3) numpy or a warp vec3 array."""
+        (p, 3) numpy or a warp vec3 array. With ``fold_from``, the pairs of one yarn instead that are
+        neighbours (``exclude`` or less apart along it) but more than ``fold_from`` apart (between their
+        nearest ends): the two sides of a fold."""
         if self.n_seg == 0:
             z = np.zeros(0, np.int32)
             return z, z, np.zeros(0, np.float32)
@@ -512,6 +552,7 @@ class ContactSolver:
         dims = [int(max(1, min(128, np.ceil(e / max(query, 1e-12))))) for e in extent]
         grid = wp.HashGrid(*dims, device=d)
         grid.build(points=mid, radius=query)
+        fold = -1.0 if fold_from is None else float(fold_from)
         act = np.ones(self.n_seg, np.int32) if active is None else np.asarray(active, dtype=np.int32)
         act_w = wp.array(act, dtype=wp.int32, device=d)
         while True:
@@ -522,7 +563,7 @@ class ContactSolver:
             wp.launch(_find_pairs, dim=self.n_seg, device=d,
                       inputs=[grid.id, mid, Xw, self.seg_a, self.seg_b, self.seg_curve, self.seg_s,
                               self.loop_length, act_w, float(query), float(radius), float(exclude),
-                              int(self._capacity), count, out_i, out_j, out_d])
+                              fold, int(self._capacity), count, out_i, out_j, out_d])
             n = int(count.numpy()[0])
             if n <= self._capacity:
                 break
@@ -543,8 +584,10 @@ class ContactSolver:
             pi = pair_i if isinstance(pair_i, wp.array) else wp.array(pair_i, dtype=wp.int32, device=d)
             pj = pair_j if isinstance(pair_j, wp.array) else wp.array(pair_j, dtype=wp.int32, device=d)
             Xw = X if isinstance(X, wp.array) else self.points(X)
+            goal = wp.full(len(pi), float(target), dtype=float, device=d)
             wp.launch(_push, dim=len(pi), device=d,
-                      inputs=[Xw, self.seg_a, self.seg_b, pi, pj, float(target), disp, weight, self._near, worst])
+                      inputs=[Xw, self.seg_a, self.seg_b, pi, pj, goal, 1.0, float(target), disp, weight,
+                              self._near, worst])
         return disp, weight, float(worst.numpy()[0])
 
     def step(self, X, X0, pair_i, pair_j, target: float, max_step: float, free, touched,

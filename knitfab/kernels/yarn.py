@@ -79,12 +79,14 @@ def _bend(X: wp.array(dtype=wp.vec3), prev: wp.array(dtype=wp.int32), next: wp.a
 
 @wp.kernel
 def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
-             pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), D: float, k: float,
-             near_reach: float, F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float),
+             pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), goal: wp.array(dtype=float),
+             ref: float, k: float, near_reach: float, F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float),
              energy: wp.array(dtype=float), near: wp.array(dtype=float), closest: wp.array(dtype=float)):
-    """Contact forces of the listed pairs closer than ``D``; ``near`` (per point) and ``closest`` get
-    the distances under ``near_reach`` (only those can limit a step) and under ``D``."""
+    """Contact forces of the listed pairs closer than their contact distance ``goal``; ``near`` (per
+    point) gets the distances under ``near_reach`` (only those can limit a step), ``closest`` the
+    smallest distance under the goal as a share of it, times ``ref``."""
     m = wp.tid()
+    D = goal[m]
     i = pair_i[m]
     j = pair_j[m]
     a0 = seg_a[i]
@@ -112,7 +114,7 @@ def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b:
         wp.atomic_min(near, b1, r)
     if r >= D:
         return
-    wp.atomic_min(closest, 0, r)
+    wp.atomic_min(closest, 0, r * ref / D)
     n = pair_normal(delta, r, D, p1 - p0, q1 - q0)
     q = wp.max(r / D, 1.0e-3)
     q2 = q * q

@@ -163,6 +163,9 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     polygon = ContactSolver(P, dev)
     n, n_r = len(X0), len(R.idx)
     exclude = EXCLUDE_CONTACT * D
+    # folds: parts of one yarn closer along it than `exclude` but over FOLD_FROM diameters apart keep
+    # what a bend of the tube's radius and a little more would leave between them (_fold_distances)
+    fold_from = FOLD_FROM * diameter
     skin = c["skin"] * D
     max_step = c["max_step"] * D
     # a pair limits a point's step only when share x its distance is under max_step
@@ -195,6 +198,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     near_r = wp.zeros(n_r, dtype=float, device=dev)
     energy = wp.zeros(1, dtype=float, device=dev)
     closest = wp.zeros(1, dtype=float, device=dev)
+    closest_f = wp.zeros(1, dtype=float, device=dev)
     moved = wp.zeros(1, dtype=float, device=dev)
     residual = wp.zeros(1, dtype=float, device=dev)
     moving = wp.zeros(1, dtype=wp.int32, device=dev)
@@ -207,27 +211,44 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     free = arr((~pinned).astype(np.int32), wp.int32)
     big = 1.0e30
 
+    def listed(solver, Xs, scale: float, fold_gap: float):
+        """The pairs within ``scale`` D + skin and the folds within their distance times ``scale`` + skin:
+        (i, j, goal) of each as warp arrays, their goals (contact distances) times ``scale``."""
+        i, j, _ = solver.close_pairs(Xs, scale * D + skin, exclude)
+        fi, fj, fd = solver.close_pairs(Xs, scale * D + skin, exclude, fold_from=fold_from)
+        goal_f = _fold_distances(solver.S, Xs.numpy() if isinstance(Xs, wp.array) else Xs, fi, fj,
+                                 0.5 * (diameter + fold_gap * gap), exclude, D)
+        keep = np.flatnonzero(fd < scale * goal_f + skin)
+        return ((arr(i, wp.int32), arr(j, wp.int32), arr(np.full(len(i), scale * D, np.float32), float)),
+                (arr(fi[keep], wp.int32), arr(fj[keep], wp.int32), arr((scale * goal_f[keep]).astype(np.float32), float)))
+
     def search():
-        """Pairs of the control polygon within Dd + skin (the dynamics)."""
-        i, j, _ = polygon.close_pairs(X, Dd + skin, exclude)
-        return arr(i, wp.int32), arr(j, wp.int32)
+        """Pairs and folds of the control polygon, within Dd + skin at most (the dynamics)."""
+        return listed(polygon, X, 1.0 + c["margin"], FOLD_GAP)
 
     def search_samples():
-        """Pairs of curve samples within D + skin (the projection)."""
-        i, j, _ = samples.close_pairs(samples.samples(X), D + skin, exclude)
-        return arr(i, wp.int32), arr(j, wp.int32)
+        """Pairs and folds of the curve samples, within D + skin at most (the projection)."""
+        return listed(samples, samples.samples(X), 1.0, FOLD_GAP_PROJECTION)
+
+    def measure(pairs) -> tuple[float, float]:
+        """(closest listed pair, closest listed fold as a share of its distance times D) on the curves
+        (the listed pairs hold every pair within the skin)."""
+        near_r.fill_(big)
+        Xs = samples.samples(X)
+        out = []
+        for (a, b, goal), dist in zip(pairs, (closest, closest_f)):
+            dist.fill_(big)
+            if len(a):
+                wp.launch(_push, dim=len(a), device=dev,
+                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, 0.0, D, F_r, H_r, near_r, dist])
+            out.append(float(dist.numpy()[0]))
+        return out[0], out[1]
 
     def closest_now(pairs) -> float:
-        """Closest listed pair on the curves (the listed pairs hold every pair within the skin)."""
-        near_r.fill_(big)
-        closest.fill_(big)
-        if len(pairs[0]):
-            wp.launch(_push, dim=len(pairs[0]), device=dev,
-                      inputs=[samples.samples(X), samples.seg_a, samples.seg_b, pairs[0], pairs[1], 0.0,
-                              F_r, H_r, near_r, closest])
-        return float(closest.numpy()[0])
+        """The closest listed pair or fold, as a share of its own distance times D."""
+        return min(measure(pairs))
 
-    first = closest_now(search_samples())
+    first, first_fold = measure(search_samples())
     searches = 1
     # the guard: every guard_every steps the state is checked; when it names points (a stitch that
     # lost its loop), the whole state goes back to the last state that passed, where those points
@@ -284,15 +305,17 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         energy.zero_()
         near.fill_(big)
         closest.fill_(big)
+        closest_f.fill_(big)
         moved.zero_()
         residual.zero_()
         moving.zero_()
         wp.launch(K._stretch, dim=len(P.seg_a), device=dev, inputs=[X, seg_a, seg_b, rest_w, k_s, F, H, energy])
         wp.launch(K._bend, dim=n, device=dev, inputs=[X, prev_w, next_w, bend_ww, F, H, energy])
-        if len(pairs[0]):
-            wp.launch(K._contact, dim=len(pairs[0]), device=dev,
-                      inputs=[X, seg_a, seg_b, pairs[0], pairs[1], Dd, k_c, near_reach, F, H, energy, near,
-                              closest])
+        # contacts (closest: their distance), then folds (closest_f: as a share of theirs, times Dd)
+        for (a, b, goal), dist in zip(pairs, (closest, closest_f)):
+            if len(a):
+                wp.launch(K._contact, dim=len(a), device=dev,
+                          inputs=[X, seg_a, seg_b, a, b, goal, Dd, k_c, near_reach, F, H, energy, near, dist])
         wp.launch(K._anchor, dim=n, device=dev, inputs=[X, X_start, o.anchor_radius * D, k_a, F, H, energy])
         wp.launch(K._step, dim=n, device=dev,
                   inputs=[X, V, F, H, near, free, c["rate"], c["momentum"], max_step, c["polygon_share"],
@@ -357,10 +380,10 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         progress(0.9, "projecting every pair to the contact distance")
     pairs = search_samples()
     searches += 1
-    after_dynamics = closest_now(pairs)
+    after_dynamics, fold_after_dynamics = measure(pairs)
     wp.copy(X_build, X)
     projection_steps = 0
-    worst = after_dynamics
+    worst = min(after_dynamics, fold_after_dynamics)
     X_prev = wp.clone(X)
     X_projected_from = wp.clone(X)
     stalled = None
@@ -368,6 +391,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     step_limit = max_step
     halvings = 0
     listed_at = 0   # projection steps taken when the pairs were last listed
+    frozen = 0      # points the projection stopped at its reach
 
     def relist():
         """The pairs of the samples listed again from here, and the closest of them now."""
@@ -379,7 +403,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         return found, closest_now(found)
 
     for step in range(c["final_steps"]):
-        if len(pairs[0]) == 0:
+        if len(pairs[0][0]) == 0 and len(pairs[1][0]) == 0:
             worst = big
             break
         if step and step % guard_every == 0 and not checked():
@@ -387,11 +411,15 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         F_r.zero_()
         H_r.zero_()
         near_r.fill_(big)
-        closest.fill_(big)
-        wp.launch(_push, dim=len(pairs[0]), device=dev,
-                  inputs=[samples.samples(X), samples.seg_a, samples.seg_b, pairs[0], pairs[1], target,
-                          F_r, H_r, near_r, closest])
-        now = float(closest.numpy()[0])
+        Xs = samples.samples(X)
+        for (a, b, goal), dist in zip(pairs, (closest, closest_f)):
+            dist.fill_(big)
+            if len(a):
+                wp.launch(_push, dim=len(a), device=dev,
+                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, c["final_target"], D, F_r, H_r,
+                                  near_r, dist])
+        # folds count by their own distance: as a share of it, times D
+        now = min(float(closest.numpy()[0]), float(closest_f.numpy()[0]))
         if step and now < min(worst, target) * 0.999:
             # the averaged pushes brought some pair closer: take the step back, and go on with half
             # the step (a few times), where the pushes of neighbouring pairs no longer overshoot
@@ -429,15 +457,20 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
                   inputs=[X, disp, weight, near, free, step_limit, c["share"], moved])
         projection_steps += 1
         if max_moved(X, X_projected_from, dev) > c["final_reach"] * D:
-            # the projection is to finish what the forces did, not to carry yarn away from its shape
-            wp.copy(X, X_prev)
-            stalled = f"a point would move over {c['final_reach']:g} contact distances"
-            break
+            # the projection is to finish what the forces did, not to carry yarn away from its shape:
+            # the points that would go farther stay where they were, and the others go on
+            Xn, Xp = X.numpy(), X_prev.numpy()
+            over = np.linalg.norm(Xn - X_projected_from.numpy(), axis=1) > c["final_reach"] * D
+            Xn[over] = Xp[over]
+            X.assign(Xn)
+            pinned[over] = True
+            free = arr((~pinned).astype(np.int32), wp.int32)
+            frozen += int(over.sum())
         if max_moved(X, X_build, dev) > 0.5 * skin - 1.25 * max_step:
             pairs, worst = relist()
             last_gain = step
-    if not checked():
-        worst = closest_now(search_samples())
+    checked()
+    last, last_fold = measure(search_samples())
     Xn = X.numpy().astype(np.float64)
     still = ~np.any(Xn != X0.astype(np.float32), axis=1)
     Xn[still] = X0[still]
@@ -447,9 +480,11 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         "iterations": iterations, "converged": converged, "stopped": stopped, "searches": searches,
         "energy": {"first": energies[0] if energies else None, "last": energies[-1] if energies else None},
         "closest_before": _ratio(first, D), "closest_after_dynamics": _ratio(after_dynamics, D),
-        "closest_after": _ratio(worst, D), "projection_steps": projection_steps,
+        "closest_after": _ratio(last, D),
+        "fold_closest_before": _ratio(first_fold, D), "fold_closest_after": _ratio(last_fold, D),
+        "fold_bend_radius_mm": round(0.5 * (diameter + FOLD_GAP * gap), 6), "projection_steps": projection_steps,
         "projection_halvings": halvings,
-        "projection_stopped": stalled,
+        "projection_stopped": stalled, "projection_frozen": frozen,
         "held_points": held, "held_in_dynamics": held_in_dynamics, "held_at_end": int(np.sum(pinned & ~user_fixed)),
         "reverts": reverts,
         "closest_polygon_ever": _ratio(min(closest_ever, Dd), D),
@@ -464,6 +499,32 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         "seconds": round(time.perf_counter() - t0, 3),
     }
     return P.split(Xn), stats
+
+
+def _fold_distances(S, X: np.ndarray, i: np.ndarray, j: np.ndarray, radius: float, exclude: float,
+                    far: float) -> np.ndarray:
+    """The distance each fold (segments i, j of one yarn, at most ``exclude`` apart along it) must keep:
+    as far as a bend of ``radius`` would put them (the chord of the circle over the distance ``s``
+    along the yarn between their nearest ends, up to half a turn: then the diameter ``2 radius``),
+    rising to ``far`` at 0.8 ``exclude`` (float64). A curve that bends nowhere tighter than ``radius``
+    keeps them all (Schur's comparison theorem)."""
+    P = np.asarray(X, dtype=np.float64)
+    seg_s, loop = S.arc_lengths(P)
+    length = np.linalg.norm(P[S.seg_b] - P[S.seg_a], axis=1)
+    si, sj = seg_s[i].astype(np.float64), seg_s[j].astype(np.float64)
+    li, lj = length[i], length[j]
+    first = si <= sj
+    a, b = np.where(first, si, sj), np.where(first, sj, si)
+    la, lb = np.where(first, li, lj), np.where(first, lj, li)
+    along = b - a - la
+    L = loop[S.seg_curve[i]].astype(np.float64)
+    along = np.where(L > 0, np.minimum(along, a + L - b - lb), along)
+    along = np.maximum(along, 0.0)
+    half = np.pi * radius
+    chord = 2.0 * radius * np.sin(np.minimum(along, half) / (2.0 * radius))
+    end = max(0.8 * exclude, half + 1e-9)
+    t = np.clip((along - half) / (end - half), 0.0, 1.0)
+    return np.where(along < half, chord, 2.0 * radius + t * (far - 2.0 * radius))
 
 
 def _off_polygon(X: np.ndarray, R, P) -> float:
@@ -596,6 +657,15 @@ CONTACT_TOLERANCE = 0.01
 #: back on itself at the tightest radius that keeps its own gap, half the contact distance, comes
 #: back to the contact distance after pi / 2 of them)
 EXCLUDE_CONTACT = 2.0
+#: folds: two parts of one yarn closer along it than that (between their nearest ends), but more than
+#: this many diameters, keep the distance a bend of radius (diameter + FOLD_GAP gap) / 2 would give them
+#: (the chord over their distance along the yarn; past half a turn, the bend's diameter, rising to the
+#: contact distance towards EXCLUDE_CONTACT). A tube bent tighter than its radius cuts into itself, and
+#: the two sides of a fold are one yarn: the full gap is not asked. The dynamics ask a share of the gap,
+#: the projection only what keeps the tube clear of itself.
+FOLD_FROM = 0.5
+FOLD_GAP = 0.5
+FOLD_GAP_PROJECTION = 0.1
 #: the crossings whose side the stage compares: parts within 1.3 diameters of each other, more than
 #: 45 degrees apart, one over the other (the line between them within 37 degrees of the normal),
 #: followed for 2 samples (half a diameter) along either part

@@ -131,6 +131,7 @@ def test_a_tightening_loop_never_slips_through_the_yarn_it_holds(limited, monkey
         monkeypatch.setitem(sim._SOLVER, "share", 50.0)
         monkeypatch.setitem(sim._SOLVER, "rate", 1.0)
         monkeypatch.setitem(sim._SOLVER, "momentum", 0.0)
+        monkeypatch.setattr(sim, "FOLD_FROM", np.inf)     # and no folds: the ring crumples freely
     loop = ring([0, 0, 0], [1, 0, 0], [0, 1, 0])
     z = np.linspace(-8, 8, 65)
     line = np.c_[np.full_like(z, 2.2), np.zeros_like(z), z]
@@ -143,3 +144,66 @@ def test_a_tightening_loop_never_slips_through_the_yarn_it_holds(limited, monkey
         assert np.linalg.norm(loop2 - loop2.mean(axis=0), axis=1).mean() < 1.5    # it did tighten
     else:   # the check above can fail: unlimited steps pass one yarn through the other
         assert pierces(loop2, line2) == 0
+
+
+def hairpin(width: float, legs: float = 6.0, spacing: float = 0.5) -> np.ndarray:
+    """An open yarn turning back on itself: two straight legs ``width`` apart (centre to centre) joined
+    by a half circle, sampled every ``spacing``."""
+    r = 0.5 * width
+    leg = np.arange(-legs, 0.0, spacing)
+    turn = np.linspace(np.pi, 0.0, max(3, int(np.ceil(np.pi * r / spacing)) + 1))[1:-1]
+    return np.concatenate([np.c_[np.full_like(leg, -r), leg, np.zeros_like(leg)],
+                           np.c_[r * np.cos(turn), r * np.sin(turn), np.zeros_like(turn)],
+                           np.c_[np.full_like(leg, r), leg[::-1], np.zeros_like(leg)]])
+
+
+def tube_touches_itself(curve, diameter: float) -> int:
+    """Sample pairs of the swept centreline closer than the diameter though more than half a turn of the
+    tube's radius apart along it (what the print's self-contact check counts)."""
+    from printprep.sweep import centreline, far_pairs
+
+    P = centreline(np.asarray(curve), False, 0.01 * diameter)[0]
+    return len(far_pairs(P, False, diameter, 0.5 * np.pi * diameter))
+
+
+def test_a_fold_tighter_than_the_yarn_opens_until_its_tube_clears_itself():
+    """The legs of a hairpin 0.6 diameters apart are neighbours along the yarn (no contact between
+    them), yet its tube cuts into itself; the relaxation opens the fold to a bend of about the tube's
+    own radius, and the yarn stays one smooth curve with its point count."""
+    d, gap = 1.0, 0.2
+    pin = hairpin(0.6 * d)
+    assert tube_touches_itself(pin, d) > 0
+    (out,), stats = relax_yarns([pin], [False], d, gap)
+    assert out.shape == pin.shape
+    assert tube_touches_itself(out, d) == 0
+    assert stats["fold_closest_after"] >= 0.99 and stats["fold_closest_before"] < 0.7
+    legs = out[:12]
+    assert np.linalg.norm(legs[:, 0] - out[-12:][::-1, 0], axis=0) / np.sqrt(12) >= d   # the legs parted
+
+
+def test_fold_distances_are_the_chords_of_the_tightest_bend():
+    """On a circle of the bend radius every fold keeps its distance exactly (up to the sampling), so a
+    yarn that bends no tighter is never pushed; past half a turn the diameter is asked, rising to D."""
+    from knitfab.kernels.contact import Segments
+    from knitfab.yarn.simulate import _fold_distances
+
+    rho = 1.1
+    t = np.linspace(0.0, 2 * np.pi, 400, endpoint=False)
+    X, S = Segments.of([np.c_[rho * np.cos(t), rho * np.sin(t), 0 * t]], [True])
+    i, j = np.triu_indices(len(S.seg_a), 3)
+    goal = _fold_distances(S, X, i, j, rho, 4.8, 2.4)
+    from knitfab.yarn.check import segment_distances
+
+    dist, _, _ = segment_distances(X[S.seg_a[i]], X[S.seg_b[i]], X[S.seg_a[j]], X[S.seg_b[j]])
+    short = goal < 2 * rho - 1e-9
+    assert short.any() and np.all(dist[short] >= goal[short] - 1e-3 * rho)
+    # along a straight yarn: the chord, then the bend's diameter, rising to D at 0.8 x exclude
+    z = np.arange(0.0, 8.0, 0.25)
+    X, S = Segments.of([np.c_[0 * z, 0 * z, z]], [False])
+    i, j = np.triu_indices(len(S.seg_a), 2)
+    goal = _fold_distances(S, X, i, j, rho, 4.8, 2.4)
+    along = 0.25 * (j - i - 1)
+    order = np.argsort(along)
+    assert np.all(np.diff(goal[order]) >= -1e-12)
+    assert np.allclose(goal[along >= 0.8 * 4.8], 2.4) and np.allclose(goal[np.isclose(along, 3.5)], 2 * rho, atol=0.03)
+    assert np.all(goal <= along + 1e-9)      # a straight yarn keeps every fold
