@@ -67,18 +67,6 @@ def pair_normal(delta: wp.vec3, r: float, scale: float, d1: wp.vec3, d2: wp.vec3
 
 
 @wp.func
-def along_yarn(ci: int, cj: int, si: float, sj: float, loop_length: float) -> float:
-    """How far apart along their yarn two segments start (around a closed yarn, the shorter way); -1
-    for segments of different yarns."""
-    if ci != cj:
-        return -1.0
-    along = wp.abs(si - sj)
-    if loop_length > 0.0:
-        along = wp.min(along, loop_length - along)
-    return along
-
-
-@wp.func
 def inner_along(si: float, li: float, sj: float, lj: float, loop_length: float) -> float:
     """How far apart along their yarn the nearest ends of two segments of it are (starts ``si``,
     ``sj``, lengths ``li``, ``lj``; around a closed yarn, the shorter way)."""
@@ -99,8 +87,12 @@ def inner_along(si: float, li: float, sj: float, lj: float, loop_length: float) 
 
 @wp.func
 def neighbours_along(ci: int, cj: int, si: float, sj: float, loop_length: float, exclude: float) -> bool:
-    along = along_yarn(ci, cj, si, sj, loop_length)
-    return along >= 0.0 and along <= exclude
+    if ci != cj:
+        return False
+    along = wp.abs(si - sj)
+    if loop_length > 0.0:
+        along = wp.min(along, loop_length - along)
+    return along <= exclude
 
 
 @wp.kernel
@@ -110,9 +102,10 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
                 loop_length: wp.array(dtype=float), active: wp.array(dtype=wp.int32),
                 query_radius: float, radius: float, exclude: float, fold_from: float, capacity: int,
                 count: wp.array(dtype=wp.int32), out_i: wp.array(dtype=wp.int32),
-                out_j: wp.array(dtype=wp.int32), out_d: wp.array(dtype=float)):
-    """The pairs closer than ``radius``: the non-neighbouring ones, or with ``fold_from`` >= 0 only the
-    neighbours more than ``fold_from`` apart along their yarn (the parts of a fold)."""
+                out_j: wp.array(dtype=wp.int32), out_d: wp.array(dtype=float), out_s: wp.array(dtype=float)):
+    """The non-neighbouring pairs closer than ``radius`` (``out_s`` -1) and, with ``fold_from`` >= 0,
+    the neighbours whose nearest ends are more than ``fold_from`` apart along their yarn (the two sides
+    of a fold; ``out_s`` that distance)."""
     i = wp.tid()
     if active[i] == 0:
         return
@@ -128,16 +121,15 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
         # the grid returns whole cells: midpoints farther apart than the reach cannot be a pair
         if wp.length(mid[j] - mid[i]) > query_radius:
             continue
-        along = along_yarn(ci, seg_curve[j], seg_s[i], seg_s[j], loop_length[ci])
         q0 = X[seg_a[j]]
         q1 = X[seg_b[j]]
-        if fold_from >= 0.0:
-            if along < 0.0 or along > exclude:
+        fold = float(-1.0)
+        if neighbours_along(ci, seg_curve[j], seg_s[i], seg_s[j], loop_length[ci], exclude):
+            if fold_from < 0.0:
                 continue
-            if inner_along(seg_s[i], wp.length(p1 - p0), seg_s[j], wp.length(q1 - q0), loop_length[ci]) <= fold_from:
+            fold = inner_along(seg_s[i], wp.length(p1 - p0), seg_s[j], wp.length(q1 - q0), loop_length[ci])
+            if fold <= fold_from:
                 continue
-        elif along >= 0.0 and along <= exclude:
-            continue
         st = segment_closest(p0, p1, q0, q1)
         dist = wp.length((p0 + st[0] * (p1 - p0)) - (q0 + st[1] * (q1 - q0)))
         if dist < radius:
@@ -146,6 +138,7 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
                 out_i[slot] = i
                 out_j[slot] = j
                 out_d[slot] = dist
+                out_s[slot] = fold
 
 
 @wp.kernel
@@ -512,6 +505,7 @@ class ContactSolver:
             self._samples = wp.empty(len(refinement.idx), dtype=wp.vec3, device=d)
         self.n_seg = len(segments.seg_a)
         self._capacity = max(1024, 16 * self.n_seg)
+        self._goal, self._goal_value = None, None   # push_apart's per-pair targets, all one value
 
     def samples(self, X):
         """The positions contacts are measured at: the refinement's samples of control points X (warp),
@@ -526,16 +520,23 @@ class ContactSolver:
         return wp.array(np.asarray(X, dtype=np.float32), dtype=wp.vec3, device=self.device)
 
     def close_pairs(self, X, radius: float, exclude: float,
-                    active: np.ndarray | None = None, fold_from: float | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(i, j, distance) of the non-neighbouring segment pairs closer than ``radius``; with
         ``active`` (a mask of segments), only pairs with at least one active segment. ``X``: points,
-        (p, 3) numpy or a warp vec3 array. With ``fold_from``, the pairs of one yarn instead that are
-        neighbours (``exclude`` or less apart along it) but more than ``fold_from`` apart (between their
-        nearest ends): the two sides of a fold."""
+        (p, 3) numpy or a warp vec3 array."""
+        return self._search(X, radius, exclude, active, -1.0)[:3]
+
+    def pairs_and_folds(self, X, radius: float, exclude: float,
+                        fold_from: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(i, j, distance, along) of the segment pairs closer than ``radius``: the non-neighbouring ones
+        (``along`` -1), and the neighbours (``exclude`` or less apart along one yarn) whose nearest ends
+        are more than ``fold_from`` apart along it, the two sides of a fold (``along`` that distance)."""
+        return self._search(X, radius, exclude, None, float(fold_from))
+
+    def _search(self, X, radius: float, exclude: float, active, fold_from: float):
         if self.n_seg == 0:
             z = np.zeros(0, np.int32)
-            return z, z, np.zeros(0, np.float32)
+            return z, z, np.zeros(0, np.float32), np.zeros(0, np.float32)
         d = self.device
         Xw = X if isinstance(X, wp.array) else self.points(X)
         Xn = Xw.numpy()
@@ -552,7 +553,6 @@ class ContactSolver:
         dims = [int(max(1, min(128, np.ceil(e / max(query, 1e-12))))) for e in extent]
         grid = wp.HashGrid(*dims, device=d)
         grid.build(points=mid, radius=query)
-        fold = -1.0 if fold_from is None else float(fold_from)
         act = np.ones(self.n_seg, np.int32) if active is None else np.asarray(active, dtype=np.int32)
         act_w = wp.array(act, dtype=wp.int32, device=d)
         while True:
@@ -560,15 +560,16 @@ class ContactSolver:
             out_i = wp.empty(self._capacity, dtype=wp.int32, device=d)
             out_j = wp.empty(self._capacity, dtype=wp.int32, device=d)
             out_d = wp.empty(self._capacity, dtype=float, device=d)
+            out_s = wp.empty(self._capacity, dtype=float, device=d)
             wp.launch(_find_pairs, dim=self.n_seg, device=d,
                       inputs=[grid.id, mid, Xw, self.seg_a, self.seg_b, self.seg_curve, self.seg_s,
                               self.loop_length, act_w, float(query), float(radius), float(exclude),
-                              fold, int(self._capacity), count, out_i, out_j, out_d])
+                              fold_from, int(self._capacity), count, out_i, out_j, out_d, out_s])
             n = int(count.numpy()[0])
             if n <= self._capacity:
                 break
             self._capacity = int(1.5 * n) + 1024
-        return out_i.numpy()[:n].copy(), out_j.numpy()[:n].copy(), out_d.numpy()[:n].copy()
+        return out_i.numpy()[:n].copy(), out_j.numpy()[:n].copy(), out_d.numpy()[:n].copy(), out_s.numpy()[:n].copy()
 
     def push_apart(self, X, pair_i, pair_j, target: float):
         """(displacement sums, weights, smallest pair distance): the Jacobi sums that separate the pairs
@@ -584,7 +585,9 @@ class ContactSolver:
             pi = pair_i if isinstance(pair_i, wp.array) else wp.array(pair_i, dtype=wp.int32, device=d)
             pj = pair_j if isinstance(pair_j, wp.array) else wp.array(pair_j, dtype=wp.int32, device=d)
             Xw = X if isinstance(X, wp.array) else self.points(X)
-            goal = wp.full(len(pi), float(target), dtype=float, device=d)
+            if self._goal is None or len(self._goal) != len(pi) or self._goal_value != float(target):
+                self._goal, self._goal_value = wp.full(len(pi), float(target), dtype=float, device=d), float(target)
+            goal = self._goal
             wp.launch(_push, dim=len(pi), device=d,
                       inputs=[Xw, self.seg_a, self.seg_b, pi, pj, goal, 1.0, float(target), disp, weight,
                               self._near, worst])

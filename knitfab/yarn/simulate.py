@@ -212,15 +212,15 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     big = 1.0e30
 
     def listed(solver, Xs, scale: float, fold_gap: float):
-        """The pairs within ``scale`` D + skin and the folds within their distance times ``scale`` + skin:
-        (i, j, goal) of each as warp arrays, their goals (contact distances) times ``scale``."""
-        i, j, _ = solver.close_pairs(Xs, scale * D + skin, exclude)
-        fi, fj, fd = solver.close_pairs(Xs, scale * D + skin, exclude, fold_from=fold_from)
-        goal_f = _fold_distances(solver.S, Xs.numpy() if isinstance(Xs, wp.array) else Xs, fi, fj,
-                                 0.5 * (diameter + fold_gap * gap), exclude, D)
-        keep = np.flatnonzero(fd < scale * goal_f + skin)
-        return ((arr(i, wp.int32), arr(j, wp.int32), arr(np.full(len(i), scale * D, np.float32), float)),
-                (arr(fi[keep], wp.int32), arr(fj[keep], wp.int32), arr((scale * goal_f[keep]).astype(np.float32), float)))
+        """The pairs and the folds within ``scale`` times their distance (D, or the fold's) + skin: two
+        (i, j, goal) of warp arrays, the goals times ``scale``."""
+        i, j, dist, along = solver.pairs_and_folds(Xs, scale * D + skin, exclude, fold_from)
+        fold = along >= 0
+        goal = np.full(len(i), D)
+        goal[fold] = _fold_distances(along[fold], 0.5 * (diameter + fold_gap * gap), exclude, D)
+        keep = dist < scale * goal + skin
+        return tuple((arr(i[m], wp.int32), arr(j[m], wp.int32), arr((scale * goal[m]).astype(np.float32), float))
+                     for m in (keep & ~fold, keep & fold))
 
     def search():
         """Pairs and folds of the control polygon, within Dd + skin at most (the dynamics)."""
@@ -230,9 +230,10 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         """Pairs and folds of the curve samples, within D + skin at most (the projection)."""
         return listed(samples, samples.samples(X), 1.0, FOLD_GAP_PROJECTION)
 
-    def measure(pairs) -> tuple[float, float]:
+    def measure(pairs, scale: float = 0.0) -> tuple[float, float]:
         """(closest listed pair, closest listed fold as a share of its distance times D) on the curves
-        (the listed pairs hold every pair within the skin)."""
+        (the listed pairs hold every pair within the skin); with ``scale``, the pushes to ``scale``
+        times their distances are summed into F_r, H_r on the way."""
         near_r.fill_(big)
         Xs = samples.samples(X)
         out = []
@@ -240,7 +241,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             dist.fill_(big)
             if len(a):
                 wp.launch(_push, dim=len(a), device=dev,
-                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, 0.0, D, F_r, H_r, near_r, dist])
+                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, scale, D, F_r, H_r, near_r, dist])
             out.append(float(dist.numpy()[0]))
         return out[0], out[1]
 
@@ -410,16 +411,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             pairs, worst = relist()
         F_r.zero_()
         H_r.zero_()
-        near_r.fill_(big)
-        Xs = samples.samples(X)
-        for (a, b, goal), dist in zip(pairs, (closest, closest_f)):
-            dist.fill_(big)
-            if len(a):
-                wp.launch(_push, dim=len(a), device=dev,
-                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, c["final_target"], D, F_r, H_r,
-                                  near_r, dist])
         # folds count by their own distance: as a share of it, times D
-        now = min(float(closest.numpy()[0]), float(closest_f.numpy()[0]))
+        now = min(measure(pairs, c["final_target"]))
         if step and now < min(worst, target) * 0.999:
             # the averaged pushes brought some pair closer: take the step back, and go on with half
             # the step (a few times), where the pushes of neighbouring pairs no longer overshoot
@@ -501,25 +494,13 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     return P.split(Xn), stats
 
 
-def _fold_distances(S, X: np.ndarray, i: np.ndarray, j: np.ndarray, radius: float, exclude: float,
-                    far: float) -> np.ndarray:
-    """The distance each fold (segments i, j of one yarn, at most ``exclude`` apart along it) must keep:
-    as far as a bend of ``radius`` would put them (the chord of the circle over the distance ``s``
-    along the yarn between their nearest ends, up to half a turn: then the diameter ``2 radius``),
-    rising to ``far`` at 0.8 ``exclude`` (float64). A curve that bends nowhere tighter than ``radius``
-    keeps them all (Schur's comparison theorem)."""
-    P = np.asarray(X, dtype=np.float64)
-    seg_s, loop = S.arc_lengths(P)
-    length = np.linalg.norm(P[S.seg_b] - P[S.seg_a], axis=1)
-    si, sj = seg_s[i].astype(np.float64), seg_s[j].astype(np.float64)
-    li, lj = length[i], length[j]
-    first = si <= sj
-    a, b = np.where(first, si, sj), np.where(first, sj, si)
-    la, lb = np.where(first, li, lj), np.where(first, lj, li)
-    along = b - a - la
-    L = loop[S.seg_curve[i]].astype(np.float64)
-    along = np.where(L > 0, np.minimum(along, a + L - b - lb), along)
-    along = np.maximum(along, 0.0)
+def _fold_distances(along: np.ndarray, radius: float, exclude: float, far: float) -> np.ndarray:
+    """The distance each fold (two parts of one yarn ``along`` apart along it between their nearest
+    ends, at most ``exclude``) must keep: as far as a bend of ``radius`` would put them (the chord of
+    the circle over ``along``, up to half a turn: then the diameter ``2 radius``), rising to ``far`` at
+    0.8 ``exclude`` (float64). A curve that bends nowhere tighter than ``radius`` keeps them all
+    (Schur's comparison theorem)."""
+    along = np.maximum(np.asarray(along, dtype=np.float64), 0.0)
     half = np.pi * radius
     chord = 2.0 * radius * np.sin(np.minimum(along, half) / (2.0 * radius))
     end = max(0.8 * exclude, half + 1e-9)

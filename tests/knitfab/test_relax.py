@@ -184,25 +184,23 @@ def test_a_fold_tighter_than_the_yarn_opens_until_its_tube_clears_itself():
 def test_fold_distances_are_the_chords_of_the_tightest_bend():
     """On a circle of the bend radius every fold keeps its distance exactly (up to the sampling), so a
     yarn that bends no tighter is never pushed; past half a turn the diameter is asked, rising to D."""
-    from knitfab.kernels.contact import Segments
+    from knitfab.kernels.contact import ContactSolver, Segments
     from knitfab.yarn.simulate import _fold_distances
 
     rho = 1.1
     t = np.linspace(0.0, 2 * np.pi, 400, endpoint=False)
     X, S = Segments.of([np.c_[rho * np.cos(t), rho * np.sin(t), 0 * t]], [True])
-    i, j = np.triu_indices(len(S.seg_a), 3)
-    goal = _fold_distances(S, X, i, j, rho, 4.8, 2.4)
-    from knitfab.yarn.check import segment_distances
-
-    dist, _, _ = segment_distances(X[S.seg_a[i]], X[S.seg_b[i]], X[S.seg_a[j]], X[S.seg_b[j]])
+    # every pair is a fold here (the circle is shorter than twice the 4.8 of neighbours along it)
+    _, _, dist, along = ContactSolver(S).pairs_and_folds(X, 10.0, 4.8, 0.0)
+    assert len(along) and np.all(along > 0)
+    goal = _fold_distances(along, rho, 4.8, 2.4)
     short = goal < 2 * rho - 1e-9
     assert short.any() and np.all(dist[short] >= goal[short] - 1e-3 * rho)
     # along a straight yarn: the chord, then the bend's diameter, rising to D at 0.8 x exclude
     z = np.arange(0.0, 8.0, 0.25)
-    X, S = Segments.of([np.c_[0 * z, 0 * z, z]], [False])
-    i, j = np.triu_indices(len(S.seg_a), 2)
-    goal = _fold_distances(S, X, i, j, rho, 4.8, 2.4)
+    i, j = np.triu_indices(len(z) - 1, 2)
     along = 0.25 * (j - i - 1)
+    goal = _fold_distances(along, rho, 4.8, 2.4)
     order = np.argsort(along)
     assert np.all(np.diff(goal[order]) >= -1e-12)
     assert np.allclose(goal[along >= 0.8 * 4.8], 2.4) and np.allclose(goal[np.isclose(along, 3.5)], 2 * rho, atol=0.03)
