@@ -41,7 +41,7 @@ yarn takes the same path with nothing to pass through.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -881,6 +881,54 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     provenance = Provenance(np.asarray(loops, dtype=np.float64).reshape(-1, 5), own,
                             np.asarray(lengths, dtype=np.float64), sm.stitch.copy())
     return YarnModel(curves, closed, diameter, stats, provenance)
+
+
+def respaced(model: YarnModel, spacing: float, most: float = 1.25) -> tuple[YarnModel, list[int]]:
+    """The model with every curve whose control points have drifted more than ``most`` x ``spacing``
+    apart (the separation pass stretches yarn it pushes out of a crowded place) resampled at
+    ``spacing`` along its own curve, so that every yarn is again sampled at about half a diameter:
+    the relaxation measures clearance on two samples per control interval, and the print check
+    samples an interval longer than a diameter more finely, so that on a stretched yarn the two
+    would measure different polylines. The provenance follows: each loop end and stitch range keeps
+    its place on the curve (its arc length on the moved curve, over the new spacing).
+
+    Returns
+    -------
+    model : YarnModel
+        The same model when no curve needed it.
+    resampled : list of int
+        The curves resampled.
+    """
+    prov = model.provenance
+    curves = list(model.curves)
+    loops = None if prov is None else prov.loops.copy()
+    own = None if prov is None else prov.own.copy()
+    per = None if prov is None else prov.spacing.copy()
+    done = []
+    for c, (P, closed) in enumerate(zip(model.curves, model.closed)):
+        P = np.asarray(P, dtype=np.float64)
+        closed = bool(closed)
+        if len(P) < 3:
+            continue
+        h = np.linalg.norm(np.diff(np.concatenate([P, P[:1]]) if closed else P, axis=0), axis=1)
+        if h.max() <= most * spacing:
+            continue
+        dense = catmull_rom(P, closed, samples=8)
+        s = arc_lengths(dense, closed)
+        new = resample(dense, closed, spacing)
+        if prov is not None:
+            grid = np.arange(len(s), dtype=np.float64)
+            for table in (loops, own):
+                rows = table[:, 0] == c
+                table[rows, 1:3] = np.interp(8 * table[rows, 1:3] / per[c], grid, s)
+            per[c] = s[-1] / (len(new) if closed else max(len(new) - 1, 1))
+        curves[c] = new
+        done.append(c)
+    if not done:
+        return model, done
+    stats = dict(model.stats, control_points=int(sum(len(c) for c in curves)))
+    provenance = None if prov is None else replace(prov, loops=loops, own=own, spacing=per)
+    return replace(model, curves=curves, stats=stats, provenance=provenance), done
 
 
 def _shared_wale(m: _Mesh, f: int, g: int, required: bool = True):

@@ -100,7 +100,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         inside the surface (the message names the first stitch).
     """
     from knitfab.yarn.check import check_topology, min_separation
-    from knitfab.yarn.generate import generate_yarns
+    from knitfab.yarn.generate import generate_yarns, respaced
     from knitfab.yarn.relax import RelaxOptions, edge_length_stats, relax_stitch_mesh, surface_normals, untangle
 
     if not options.diameter > 0:
@@ -204,6 +204,14 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     elif mesh is not relaxed:
         relax_stats = dict(relax_stats, after=edge_length_stats(mesh), used=used)
     relaxed = mesh
+    # a yarn the separation pass stretched is sampled again at half a diameter (kept only while
+    # every loop stays caught)
+    resampled = []
+    again, curves_done = respaced(model, 0.5 * options.diameter)
+    if curves_done:
+        top_again = check_topology(again)
+        if top_again.ok or not top.ok:
+            model, top, resampled = again, top_again, curves_done
     t3 = time.perf_counter()
     say(0.7, "measuring the clearance")
     sep = min_separation(model.curves, model.closed, options.diameter)
@@ -219,6 +227,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
                        "where": sep.where},
         "separation_pass": separation_pass,
         "topology": {"ok": top.ok, "loops": top.loops, "caught": top.caught, "attempts": tried},
+        "resampled_curves": resampled,
         "seconds": {"relaxation": round(t1 - t0, 3), "generation_and_topology": round(t2 - t1, 3),
                     "separation_pass": round(t3 - t2, 3), "clearance": round(t4 - t3, 3)},
     }

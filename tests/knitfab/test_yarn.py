@@ -353,3 +353,40 @@ def test_untangle_unfolds_a_folded_stitch_and_keeps_the_rim():
     # far from the faces named, nothing moves
     far = np.linalg.norm(sm.vertices - sm.vertices[v], axis=1) > 2.5
     np.testing.assert_array_equal(fixed.vertices[far], V[far])
+
+
+def test_respaced_resamples_stretched_yarn_and_keeps_its_loops():
+    from dataclasses import replace
+
+    from knitfab.yarn.check import check_topology
+    from knitfab.yarn.generate import respaced
+
+    y = generate_yarns(knit_grid(12, 5, closed_rows=True, size=1.0), D)
+    spacing = 0.5 * D
+    same, done = respaced(y, spacing)
+    assert same is y and done == []
+    # stretch one row's yarn out radially by 60 %, as a separation pass might push a crowded yarn
+    curves = list(y.curves)
+    curves[2] = curves[2] * [1.6, 1.6, 1.0]
+    stretched = replace(y, curves=curves)
+    out, done = respaced(stretched, spacing)
+    assert done == [2]
+    gaps = np.linalg.norm(np.diff(np.r_[out.curves[2], out.curves[2][:1]], axis=0), axis=1)
+    assert gaps.max() <= 1.05 * spacing and np.median(gaps) == pytest.approx(spacing, rel=0.05)
+    for k in (0, 1, 3, 4):
+        assert out.curves[k] is y.curves[k]
+    assert out.stats["control_points"] == sum(len(c) for c in out.curves)
+
+    # every loop end is where it was on the curve: same point before and after, at its parameter
+    def at(curve, s, per):
+        dense = catmull_rom(curve, True, samples=64)
+        return dense[np.rint(64 * s / per).astype(int) % len(dense)]
+
+    before, after = stretched.provenance, out.provenance
+    rows = before.loops[:, 0] == 2
+    assert rows.any()
+    for col in (1, 2):
+        p = at(stretched.curves[2], before.loops[rows, col], before.spacing[2])
+        q = at(out.curves[2], after.loops[rows, col], after.spacing[2])
+        assert np.abs(p - q).max() < 0.1 * spacing
+    assert check_topology(out).caught == check_topology(stretched).caught
