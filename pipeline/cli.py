@@ -124,8 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     if printed is not None and not printed["pass"]:
         failures = summary.info["stats"]["print"]["failures"]
         print(f"knitfab: {summary.output_dir / 'report.json'}: the print fails its clearance check: {failures[0]}"
-              f"{f' (and {len(failures) - 1} more findings)' if len(failures) > 1 else ''}; see report.html",
-              file=sys.stderr)
+              f"{f' (and {len(failures) - 1} more findings)' if len(failures) > 1 else ''}; see report.html; "
+              f"{_print_advice(summary.info)}", file=sys.stderr)
         return EXIT_CHECK_FAILED
     relax = summary.info["counts"].get("relax")
     if relax is not None and not relax["clearance_ok"]:
@@ -217,6 +217,21 @@ def _error(exc: KnitfabError, debug: bool, progress=None) -> int:
 def _gap(x) -> str:
     """A gap of a report (mm, or None when no pair came within the search) in words."""
     return "none within reach" if x is None else f"{x:.3f} mm"
+
+
+def _print_advice(info: dict) -> str:
+    """What to change when the print of a run fails its check: the levers of the stages that ran."""
+    stages = info["parameters"]["stages"]
+    if "stitchmesh" in stages:
+        held = (info["counts"].get("relax") or {}).get("held_points") or 0
+        why = (f" (the relaxation held {held} yarn points where their loops would have slipped)" if held else "")
+        return (f"the stitch mesh is too crushed or folded there for the yarn to clear{why}; another --seed or "
+                f"--stitch-size gives another stitch mesh, which may clear it")
+    if "relax" in stages:
+        return ("the relaxation could not clear it; a thinner --yarn-diameter or a smaller --gap (not under the "
+                "printer's minimum) leaves the yarn more room")
+    return ("relax the yarns first (knitfab relax), or a thinner --yarn-diameter or a smaller --gap (not under the "
+            "printer's minimum) leaves them more room")
 
 
 def _print_line(c: dict) -> str:

@@ -846,5 +846,23 @@ def test_check_a_yarn_files_clearance(capsys, tmp_path):
     assert len(lines) == 1 and re.match(r"knitfab: .*report\.json: the print fails its clearance check: (1 place "
                                         r"closer than 0\.376 mm|the union of all yarns has 1 body instead of 2: "
                                         r"yarns fuse \(yarns 1 and 2\))", lines[0]), printed.err
+    # and says what to change: yarns from a file have no stitch mesh to change
+    assert lines[0].endswith("; see report.html; relax the yarns first (knitfab relax), or a thinner "
+                             "--yarn-diameter or a smaller --gap (not under the printer's minimum) leaves them more "
+                             "room"), lines[0]
     assert sorted(p.name for p in (tmp_path / "printed").iterdir()) == ["print.3mf", "print.stl", "report.html",
                                                                          "report.json", "run.json"]
+
+
+def test_print_failure_advice_names_the_levers_of_the_stages_that_ran():
+    from pipeline.cli import _print_advice
+
+    knit = {"parameters": {"stages": ["remesh", "stitchmesh", "yarn", "relax", "print"]},
+            "counts": {"relax": {"held_points": 269}}}
+    advice = _print_advice(knit)
+    assert "held 269 yarn points" in advice and "another --seed or --stitch-size" in advice
+    knit["counts"]["relax"]["held_points"] = 0
+    assert "held" not in _print_advice(knit) and "--seed" in _print_advice(knit)
+    relaxed = _print_advice({"parameters": {"stages": ["relax", "print"]}, "counts": {}})
+    assert "--seed" not in relaxed and "--yarn-diameter" in relaxed and "relax the yarns first" not in relaxed
+    assert "relax the yarns first" in _print_advice({"parameters": {"stages": ["print"]}, "counts": {}})
