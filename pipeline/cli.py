@@ -227,11 +227,10 @@ def _print_advice(info: dict) -> str:
         why = (f" (the relaxation held {held} yarn points where their loops would have slipped)" if held else "")
         return (f"the stitch mesh is too crushed or folded there for the yarn to clear{why}; another --seed or "
                 f"--stitch-size gives another stitch mesh, which may clear it")
+    room = "a thinner --yarn-diameter or a smaller --gap (not under the printer's minimum) leaves"
     if "relax" in stages:
-        return ("the relaxation could not clear it; a thinner --yarn-diameter or a smaller --gap (not under the "
-                "printer's minimum) leaves the yarn more room")
-    return ("relax the yarns first (knitfab relax), or a thinner --yarn-diameter or a smaller --gap (not under the "
-            "printer's minimum) leaves them more room")
+        return f"the relaxation could not clear it; {room} the yarn more room"
+    return f"relax the yarns first (knitfab relax), or {room} them more room"
 
 
 def _print_line(c: dict) -> str:

@@ -168,6 +168,9 @@ _CANONICAL = {
     _INC: ((_W, _B, _W, _T, _T), np.array([[-0.5, 1], [0, 0], [1, 0], [1.5, 1], [0.5, 1]], dtype=np.float64)),
     _DEC: ((_W, _B, _B, _W, _T), np.array([[0, 1], [-0.5, 0], [0.5, 0], [1.5, 0], [1, 1]], dtype=np.float64)),
 }
+#: samples per control interval of the dense Catmull-Rom curve a yarn is resampled from
+_DENSE = 8
+
 _ROW_END_SQUARE = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], dtype=np.float64)
 
 
@@ -854,9 +857,9 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
             ends_inside += int(_boundary_wale(m, faces[0], exclude=None) is None) + \
                 int(_boundary_wale(m, faces[-1], exclude=None) is None)
         key = m.resolve(np.asarray(b.points, dtype=np.float64))
-        dense = catmull_rom(key, cyclic, samples=8, alpha=0.5)
+        dense = catmull_rom(key, cyclic, samples=_DENSE, alpha=0.5)
         s_dense = arc_lengths(dense, cyclic)
-        s_key = s_dense[8 * np.arange(len(key))]
+        s_key = s_dense[_DENSE * np.arange(len(key))]
         yi = len(curves)
         ends: dict = {}
         for k, mark in enumerate(b.marks):
@@ -870,8 +873,7 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
             end = s_key[z + 1] if z + 1 < len(key) else (s_dense[-1] if cyclic else s_key[z])
             own[f] = (yi, s_key[a], end)
         curve = resample(dense, cyclic, spacing)
-        # arc length on the built curve -> parameter of the resampled curve (control point index)
-        lengths.append(s_dense[-1] / (len(curve) if cyclic else max(len(curve) - 1, 1)))
+        lengths.append(_parameter_length(s_dense[-1], len(curve), cyclic))
         curves.append(curve)
         closed.append(cyclic)
     closed = np.asarray(closed, dtype=bool)
@@ -910,18 +912,17 @@ def respaced(model: YarnModel, spacing: float, most: float = 1.25) -> tuple[Yarn
         closed = bool(closed)
         if len(P) < 3:
             continue
-        h = np.linalg.norm(np.diff(np.concatenate([P, P[:1]]) if closed else P, axis=0), axis=1)
-        if h.max() <= most * spacing:
+        if np.diff(arc_lengths(P, closed)).max() <= most * spacing:
             continue
-        dense = catmull_rom(P, closed, samples=8)
+        dense = catmull_rom(P, closed, samples=_DENSE)
         s = arc_lengths(dense, closed)
         new = resample(dense, closed, spacing)
         if prov is not None:
             grid = np.arange(len(s), dtype=np.float64)
             for table in (loops, own):
                 rows = table[:, 0] == c
-                table[rows, 1:3] = np.interp(8 * table[rows, 1:3] / per[c], grid, s)
-            per[c] = s[-1] / (len(new) if closed else max(len(new) - 1, 1))
+                table[rows, 1:3] = np.interp(_DENSE * table[rows, 1:3] / per[c], grid, s)
+            per[c] = _parameter_length(s[-1], len(new), closed)
         curves[c] = new
         done.append(c)
     if not done:
@@ -929,6 +930,12 @@ def respaced(model: YarnModel, spacing: float, most: float = 1.25) -> tuple[Yarn
     stats = dict(model.stats, control_points=int(sum(len(c) for c in curves)))
     provenance = None if prov is None else replace(prov, loops=loops, own=own, spacing=per)
     return replace(model, curves=curves, stats=stats, provenance=provenance), done
+
+
+def _parameter_length(total: float, n: int, closed: bool) -> float:
+    """Arc length per unit of the parameter (control point index) of a curve ``total`` long resampled
+    into ``n`` evenly spaced points: arc lengths on it over this are control point parameters."""
+    return total / (n if closed else max(n - 1, 1))
 
 
 def _shared_wale(m: _Mesh, f: int, g: int, required: bool = True):
