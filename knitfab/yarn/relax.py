@@ -156,6 +156,55 @@ class _Closest:
         """Normals of the closest triangles."""
         return self.query(points)["primitive_normals"].numpy().astype(np.float64)
 
+    def thickness(self, points: np.ndarray) -> np.ndarray:
+        """How thick the model is at the surface points closest to ``points``: the distance from each
+        into the model, against its normal, to the next sheet (infinite where the line leaves the
+        model without meeting one, as from an open sheet)."""
+        hit = self.query(points)
+        q = hit["points"].numpy().astype(np.float64)
+        n = hit["primitive_normals"].numpy().astype(np.float64)
+        start = q - 1e-6 * max(1.0, float(np.abs(q).max(initial=0.0))) * n
+        cast = self.scene.cast_rays(self._o3d.core.Tensor(np.hstack([start, -n]).astype(np.float32)))
+        return cast["t_hit"].numpy().astype(np.float64)
+
+    def project_on_side(self, points: np.ndarray, sides: np.ndarray, fallback: np.ndarray,
+                        reach: float = np.inf, crossings: int = 3) -> np.ndarray:
+        """Closest points on the sheet of the surface that faces along ``sides`` (unit, per point).
+        Where the closest point lies on a sheet facing the other way (the far side of a part thinner
+        than the move, or a fold), the point is carried along the line through it in the direction
+        of its side instead, to the nearest of its first ``crossings`` crossings each way (within
+        ``reach``) with a sheet that faces that way; with none, it stays at ``fallback``."""
+        hit = self.query(points)
+        out = hit["points"].numpy().astype(np.float64)
+        facing = hit["primitive_normals"].numpy().astype(np.float64)
+        wrong = np.flatnonzero(np.einsum("ij,ij->i", facing, sides) <= 0)
+        if len(wrong) == 0:
+            return out
+        p, side = points[wrong], sides[wrong]
+        best = np.full(len(wrong), np.inf)
+        where = fallback[wrong].copy()
+        for sign in (1.0, -1.0):
+            travelled = np.zeros(len(wrong))
+            going = np.arange(len(wrong))
+            for _ in range(crossings):
+                origin = p[going] + sign * travelled[going, None] * side[going]
+                rays = np.hstack([origin, sign * side[going]]).astype(np.float32)
+                cast = self.scene.cast_rays(self._o3d.core.Tensor(rays))
+                t = travelled[going] + cast["t_hit"].numpy().astype(np.float64)
+                n = cast["primitive_normals"].numpy().astype(np.float64)
+                ahead = np.isfinite(t) & (t < np.minimum(best[going], reach))
+                ok = ahead & (np.einsum("ij,ij->i", n, side[going]) > 0)
+                best[going[ok]] = t[ok]
+                where[going[ok]] = p[going[ok]] + sign * t[ok, None] * side[going[ok]]
+                # past a sheet facing the other way, look for the next one
+                on = ahead & ~ok
+                travelled[going[on]] = t[on] + 1e-6 * max(1.0, float(np.abs(p).max(initial=0.0)))
+                going = going[on]
+                if len(going) == 0:
+                    break
+        out[wrong] = where
+        return out
+
 
 def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: RelaxOptions | None = None):
     """Even out stitch sizes and shapes on the surface.
@@ -179,6 +228,7 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     options = options or RelaxOptions()
     t0 = time.perf_counter()
     before = edge_length_stats(sm)
+    on_model = surface is not None
     if surface is None:
         surface = sm.mesh().triangulate()
     projector = SurfaceProjector(surface)
@@ -203,8 +253,24 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     for _ in range(options.iterations):
         goal = np.zeros_like(V)
         weight = np.zeros(n)
+        # each face's side. On the model: its surface normals at the face's corners, which lie on the
+        # surface (the point closest to the face's centre can lie on another sheet where the model is
+        # thinner than a face or bends by more than one: the shape was then fitted mirrored, and the
+        # face crushed). On the stitch mesh itself: the normal at the point closest to its centre, which
+        # lies on the face itself (its own plane)
+        vertex_normal = closest.normals(V) if on_model else None
         for kind, _faces, corners in groups:
-            normal = closest.normals(V[corners].mean(axis=1))
+            if on_model:
+                normal = vertex_normal[corners].sum(axis=1)
+                size = np.linalg.norm(normal, axis=1)
+                # corners whose normals (nearly) cancel out, a face round the edge of a thin part: the
+                # normal at its centre
+                normal /= np.maximum(size, 1e-300)[:, None]
+                split = size < 0.25 * corners.shape[1]
+                if split.any():
+                    normal[split] = closest.normals(V[corners[split]].mean(axis=1))
+            else:
+                normal = closest.normals(V[corners].mean(axis=1))
             fitted = _fit(V[corners], targets[kind] * length, normal)
             np.add.at(goal, corners.ravel(), fitted.reshape(-1, 3))
             np.add.at(weight, corners.ravel(), 1.0)
@@ -222,7 +288,10 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
             np.add.at(weight, eb, options.edge_weight)
         moved = V + options.step * (goal / np.maximum(weight, 1)[:, None] - V)
         new = V.copy()
-        new[inner] = closest.project(moved[inner])
+        if on_model:
+            new[inner] = closest.project_on_side(moved[inner], vertex_normal[inner], V[inner], reach=length)
+        else:
+            new[inner] = closest.project(moved[inner])
         if len(rim):
             new[rim], rim_hint = projector.project_boundary(moved[rim], rim_hint)
         # take back the moves around faces that would fold (turn against the surface, where they

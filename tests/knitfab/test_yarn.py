@@ -320,6 +320,77 @@ def test_relaxation_keeps_a_regular_knit():
     assert stats["after"]["cv"] == pytest.approx(0.0, abs=1e-9) and stats["reverted"] == 0
 
 
+def _two_walls(radius: float, wall: float, height: float, around: int = 64, up: int = 8):
+    """Two coaxial open cylinders ``wall`` apart, triangulated, facing away from each other (the
+    outer one outward): the two sides of a part thinner than a stitch."""
+    from knitfab.mesh import TriMesh
+
+    a = 2 * np.pi * np.arange(around) / around
+    rings = [(r, z) for r in (radius, radius - wall) for z in np.linspace(0, height, up + 1)]
+    V = np.array([[r * np.cos(t), r * np.sin(t), z] for r, z in rings for t in a])
+
+    def v(wall_index, level, k):
+        return (wall_index * (up + 1) + level) * around + k % around
+    F = []
+    for w in (0, 1):
+        for j in range(up):
+            for k in range(around):
+                q = [v(w, j, k), v(w, j, k + 1), v(w, j + 1, k + 1), v(w, j + 1, k)]
+                q = q[::-1] if w else q
+                F += [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]
+    return TriMesh(V, np.array(F))
+
+
+@pytest.mark.parametrize("wall", [0.04, 0.002])
+def test_relaxation_on_a_thin_model_takes_each_faces_side_at_its_corners(wall):
+    # a knit tube on the outer wall of a tube whose wall is thinner than a face sags: each face's centre
+    # lies closer to the inner wall, whose normal points the other way. Its side comes from the corners
+    # (on the outer wall), so no face is fitted mirrored and crushed; and a vertex whose move takes it
+    # nearer the inner wall (the thinner wall) goes back onto the outer one
+    from knitfab.yarn.relax import relax_stitch_mesh
+
+    from dataclasses import replace
+
+    grid = knit_grid(8, 4, closed_rows=True)
+    sm = replace(grid, vertices=grid.vertices * [1, -1, 1])   # mirrored: its faces face away from the axis
+    r = 8 / (2 * np.pi)
+    tube = _two_walls(r, wall, 4.0)
+    relaxed, stats = relax_stitch_mesh(sm, tube)
+    poly = relaxed.mesh()
+    area = poly.area_vectors(relaxed.vertices)
+    centre = np.array([relaxed.vertices[relaxed.face_vertices[4 * f:4 * f + 4]].mean(axis=0) for f in range(32)])
+    outward = np.einsum("ij,ij->i", area, centre * [1, 1, 0]) / np.linalg.norm(area, axis=1) / np.linalg.norm(
+        centre[:, :2], axis=1)
+    assert outward.min() > 0.9
+    assert stats["after"]["min"] > 0.8 * stats["after"]["mean"]
+    # inside, on the outer wall (a 64-gon round the circle of radius r), not the inner one (the two
+    # rims go to the nearest rim of the model's)
+    inner = (relaxed.vertices[:, 2] > 0.5) & (relaxed.vertices[:, 2] < 3.5)
+    assert inner.sum() == 24
+    assert np.linalg.norm(relaxed.vertices[inner, :2], axis=1).min() > r * np.cos(np.pi / 64) - 1e-6
+
+
+def test_projection_stays_on_the_sheet_that_faces_the_points_side():
+    from knitfab.mesh import TriMesh
+    from knitfab.yarn.relax import _Closest
+
+    # the two sides of a plate 0.1 thick: the top facing +z, the bottom -z
+    top = [[-5, -5, 0], [5, -5, 0], [5, 5, 0], [-5, 5, 0]]
+    plate = TriMesh(np.array(top + [[x, y, -0.1] for x, y, _ in top], dtype=float),
+                    np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]]))
+    closest = _Closest(plate)
+    points = np.array([[0.0, 0, -0.06], [1.0, 0, 0.2], [2.0, 0, -0.3]])
+    up = np.tile([0.0, 0, 1], (3, 1))
+    # closest points: the bottom for the first (0.04 away) and the third; the top for the second
+    np.testing.assert_allclose(closest.project(points)[:, 2], [-0.1, 0.0, -0.1], atol=1e-6)
+    # on the top's side, each is carried along its side onto the top; a point with no such sheet on
+    # its line stays where it was
+    on_top = closest.project_on_side(points, up, fallback=points - 1)
+    np.testing.assert_allclose(on_top, [[0, 0, 0], [1, 0, 0], [2, 0, 0]], atol=1e-6)
+    outside = np.array([[9.0, 0, -0.06]])
+    np.testing.assert_allclose(closest.project_on_side(outside, up[:1], fallback=outside + 1), outside + 1)
+
+
 def test_untangle_unfolds_a_folded_stitch_and_keeps_the_rim():
     from dataclasses import replace
 
@@ -390,3 +461,4 @@ def test_respaced_resamples_stretched_yarn_and_keeps_its_loops():
         q = at(out.curves[2], after.loops[rows, col], after.spacing[2])
         assert np.abs(p - q).max() < 0.1 * spacing
     assert check_topology(out).caught == check_topology(stretched).caught
+
