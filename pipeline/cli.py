@@ -100,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"yarn: {c['curves']} yarns ({c['closed']} closed), {c['control_points']} control points, "
                   f"yarn diameter {c['diameter_mm']:g} mm, stitch edge-length CV {c['cv_before']:.3f} -> "
                   f"{c['cv_after']:.3f} after relaxation, all {c['loops']} loops caught, closest non-neighbouring "
-                  f"yarn parts {'over 1' if sep is None else f'{sep:.2f}'} x the diameter")
+                  f"yarn parts {'over 1' if sep is None else f'{sep:.2f}'} x the diameter"
+                  f"{_attempts_note(summary.info)}")
         if "stitchmesh" in counts:
             c = counts["stitchmesh"]
             print(f"stitchmesh: {c['faces']} stitches ({c['knit']} knit, {c['increase']} increase, "
@@ -219,12 +220,37 @@ def _gap(x) -> str:
     return "none within reach" if x is None else f"{x:.3f} mm"
 
 
+def _attempts_note(info: dict) -> str:
+    """The yarn line's note on a run that laid the yarn out twice (--layout-surface auto)."""
+    attempts = info.get("attempts") or []
+    if len(attempts) < 2:
+        return ""
+    from pipeline.runner import SURFACE_WORDS
+
+    words = {k: f"the {v}" for k, v in SURFACE_WORDS.items()}
+    first, kept = attempts[0], next(a for a in attempts if a["kept"])
+    why = "stopped" if first["outcome"] == "stopped" else "failed its check"
+    if kept is first:
+        return (f"; laid out over {words[first['layout_surface']]} (over {words[attempts[1]['layout_surface']]}, "
+                f"tried when the first {why}, it came out worse)")
+    return f"; laid out over {words[kept['layout_surface']]} (over {words[first['layout_surface']]}, it {why})"
+
+
 def _print_advice(info: dict) -> str:
     """What to change when the print of a run fails its check: the levers of the stages that ran."""
     stages = info["parameters"]["stages"]
+    thin = ((info.get("stats") or {}).get("print") or {}).get("thin")
+    if thin:
+        from knitfab.yarn.stage import thin_advice
+
+        return (f"at {thin['thin_places']} of the {thin['places']} closest places, "
+                f"{thin_advice(thin).replace(' there,', ',', 1)} (thinnest at "
+                f"({', '.join(f'{v:.4g}' for v in thin['at_mm'])}) mm)")
     if "stitchmesh" in stages:
         held = (info["counts"].get("relax") or {}).get("held_points") or 0
         why = (f" (the relaxation held {held} yarn points where their loops would have slipped)" if held else "")
+        if len(info.get("attempts") or []) > 1:
+            why += ", laid out over the model's surface and over the stitch mesh itself"
         return (f"the stitch mesh is too crushed or folded there for the yarn to clear{why}; another --seed or "
                 f"--stitch-size gives another stitch mesh, which may clear it")
     room = "a thinner --yarn-diameter or a smaller --gap (not under the printer's minimum) leaves"

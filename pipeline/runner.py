@@ -155,25 +155,51 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     }
     written: list[Path] = []
     results: dict = {}
+
+    def run_stage(stage, options, done: dict, label: str = "") -> tuple:
+        """Run one stage after the stages in ``done`` (name -> (options, output, seconds)); returns
+        (options, output, seconds). Writes nothing."""
+        stage_progress = None
+        if progress is not None:
+            def stage_progress(fraction, message, _name=stage.name + label):
+                progress(fraction, f"{_name}: {message}")
+        before = {name: out.value for name, (_, out, _) in done.items()}
+        stats = {name: out.stats for name, (_, out, _) in done.items()}
+        so_far = {**seconds, **{name: sec for name, (_, _, sec) in done.items()}}
+        t = time.perf_counter()
+        output = stage.run(StageContext(loaded, options, config.seed, stage_progress, {**results, **before},
+                                        knitfab.__version__, {**info["stats"], **stats}, so_far))
+        return options, output, time.perf_counter() - t
+
+    def keep(stage, options, output, elapsed) -> None:
+        """Book a stage's result and write its files."""
+        seconds[stage.name] = elapsed
+        results[stage.name] = output.value
+        info["parameters"][stage.name] = _plain(options)
+        info["counts"][stage.name] = output.counts
+        info["stats"][stage.name] = output.stats
+        for name, data in output.files.items():
+            written.append(_write(config.output_dir, name, data))
+            info["outputs"].append(name)
+        log.info("%s: %s done in %.2f s", source, stage.name, elapsed)
+
+    def derived(stage):
+        return stage.derive(config.stage_options.get(stage.name) or stage.options_type(), plan)
+
     try:
-        for stage in stages:
-            options = stage.derive(config.stage_options.get(stage.name) or stage.options_type(), plan)
-            info["parameters"][stage.name] = _plain(options)
-            stage_progress = None
-            if progress is not None:
-                def stage_progress(fraction, message, _name=stage.name):
-                    progress(fraction, f"{_name}: {message}")
-            t = time.perf_counter()
-            output = stage.run(StageContext(loaded, options, config.seed, stage_progress, results,
-                                            knitfab.__version__, info["stats"], dict(seconds)))
-            seconds[stage.name] = time.perf_counter() - t
-            results[stage.name] = output.value
-            info["counts"][stage.name] = output.counts
-            info["stats"][stage.name] = output.stats
-            for name, data in output.files.items():
-                written.append(_write(config.output_dir, name, data))
-                info["outputs"].append(name)
-            log.info("%s: %s done in %.2f s", source, stage.name, seconds[stage.name])
+        # the stages before the yarn stage run once; from the yarn stage on, a run with
+        # --layout-surface auto may lay the yarn out a second time (_attempts)
+        first = next((k for k, s in enumerate(stages) if s.name == "yarn"), len(stages))
+        for stage in stages[:first]:
+            keep(stage, *run_stage(stage, derived(stage), {}))
+        if first < len(stages):
+            info["attempts"] = []
+            chosen = _attempts(stages[first:], derived, run_stage, info["attempts"], source,
+                               model=loaded.stitch_mesh is None)
+            for stage in stages[first:]:
+                keep(stage, *chosen[stage.name])
+            if len(info["attempts"]) < 2:
+                del info["attempts"]
     except BaseException as exc:
         if written:  # what was written must not pass for a complete run
             info["status"] = "failed"
@@ -186,6 +212,79 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     seconds["total"] = time.perf_counter() - started
     written.append(_write(config.output_dir, RUN_FILE, format_json(info)))
     return RunSummary(config.output_dir, tuple(written), info)
+
+
+def _attempts(stages, derived, run_stage, record: list, source: str, *, model: bool = True) -> dict:
+    """Run ``stages`` (the yarn stage and those after it) once per layout surface the yarn options
+    allow: with ``auto``, over the model's surface and, should that fail (the yarn stage stops, or
+    the last stage's check fails), once more over the stitch mesh itself (not when there is no
+    ``model``: a stitch mesh given on its own is all there is of the surface). Returns the chosen
+    attempt (stage name -> (options, output, seconds)): the first that passes, else the one that
+    came closest (the larger smallest gap); ``record`` gets one entry per attempt. Re-raises the
+    first attempt's error when every attempt stopped with one."""
+    from knitfab.errors import StageError
+    from knitfab.yarn.stage import LayoutSurface
+
+    yarn_options = derived(stages[0])
+    wanted = yarn_options.layout_surface
+    if wanted is LayoutSurface.AUTO:
+        surfaces = [LayoutSurface.MODEL, LayoutSurface.STITCHMESH] if model else [LayoutSurface.STITCHMESH]
+    else:
+        surfaces = [wanted]
+    best, best_score, first_error = None, None, None
+    for k, surface in enumerate(surfaces):
+        label = "" if k == 0 else f" (again, over the {SURFACE_WORDS[surface.value]})"
+        done: dict = {}
+        t = time.perf_counter()
+        try:
+            for stage in stages:
+                options = derived(stage)
+                if stage.name == "yarn":
+                    options = dataclasses.replace(options, layout_surface=surface)
+                done[stage.name] = run_stage(stage, options, done, label)
+        except StageError as exc:
+            record.append({"layout_surface": surface.value, "outcome": "stopped", "error": str(exc),
+                           "seconds": round(time.perf_counter() - t, 3)})
+            first_error = first_error or exc
+            if k + 1 < len(surfaces):
+                log.info("%s; laying the yarn out again over the %s", exc, SURFACE_WORDS[surfaces[k + 1].value])
+            continue
+        passed, measure, gap = _outcome(done)
+        record.append({"layout_surface": surface.value, "outcome": "passed" if passed else "check failed",
+                       **({} if measure is None else {measure: gap}), "seconds": round(time.perf_counter() - t, 3)})
+        score = (passed, -np.inf if gap is None else gap)
+        if best is None or score > best_score:
+            best, best_score = done, score
+        if passed:
+            break
+        if k + 1 < len(surfaces):
+            log.info("%s: with the yarn laid out over the %s, the check fails; laying it out again over the %s",
+                     source, SURFACE_WORDS[surface.value], SURFACE_WORDS[surfaces[k + 1].value])
+    if best is None:
+        raise first_error
+    chosen = best["yarn"][0].layout_surface
+    for entry in record:
+        entry["kept"] = entry["layout_surface"] == chosen.value and entry["outcome"] != "stopped"
+    if len(record) > 1:
+        log.info("%s: kept the yarn laid out over the %s", source, SURFACE_WORDS[chosen.value])
+    return best
+
+
+#: what each layout surface is called in messages ("laid out over the ...")
+SURFACE_WORDS = {"model": "model's surface", "stitchmesh": "stitch mesh itself"}
+
+
+def _outcome(done: dict) -> tuple[bool, str | None, float | None]:
+    """Whether an attempt's last check passes, what measures how close it came and that figure: the
+    print's smallest centreline gap (mm), else the relaxation's closest pair (share of the contact
+    distance; None when at least 1); (True, None, None) when the attempt ends with the yarn stage."""
+    if "print" in done:
+        c = done["print"][1].counts
+        return bool(c["pass"]), "min_gap_centreline_mm", c["min_gap_centreline_mm"]
+    if "relax" in done:
+        c = done["relax"][1].counts
+        return bool(c["clearance_ok"]), "min_separation_over_contact", c["min_separation_over_contact"]
+    return True, None, None
 
 
 #: a hole under this many stitches round cannot be knitted as a rim of its own: a warning, or --fill-holes

@@ -19,7 +19,7 @@ from knitfab.mesh import PolyMesh
 from knitfab.remesh.options import RemeshOptions
 from knitfab.stitchmesh.stage import StitchMeshOptions
 from knitfab.yarn.simulate import RelaxYarnOptions
-from knitfab.yarn.stage import YarnOptions
+from knitfab.yarn.stage import LayoutSurface, YarnOptions
 from pipeline.artifacts import format_json, format_obj
 from pipeline.config import StitchPlan
 from printprep.stage import PrintOptions
@@ -252,6 +252,8 @@ def _run_yarn(context: StageContext) -> StageOutput:
 
     sm = context.results.get("stitchmesh")
     surface = context.loaded.mesh
+    if context.options.layout_surface is LayoutSurface.STITCHMESH:
+        surface = None   # relaxed on, and laid out over, the stitch mesh itself
     if sm is None:   # the stage on its own: the runner has made sure the input is a stitch mesh
         sm = context.loaded.stitch_mesh
         surface = None   # the stitch mesh is all there is of the surface
@@ -334,6 +336,17 @@ def _run_print(context: StageContext) -> StageOutput:
     files = {"print.stl": result.stl, "print.3mf": result.threemf, "report.json": format_json(r),
              "report.html": result.html}
     stats = {"seconds": r["seconds"], "sweep": r["sweep"], "failures": r["failures"], "fusion": r["fusion"]}
+    if not r["pass"] and context.results.get("yarn") is not None:
+        # from a model: is it thinner than the knit where the yarns come too close?
+        from knitfab.yarn.stage import thin_places
+
+        places = [v["position_mm"] for v in r["violations"]["centreline"]["listed"]]
+        closest = (r.get("closest") or {}).get("centreline") or {}
+        if closest.get("position_mm") is not None:
+            places.append(closest["position_mm"])
+        thin = thin_places(context.loaded.mesh, places, context.options.diameter) if places else None
+        if thin is not None and 2 * thin["thin_places"] >= thin["places"]:
+            stats["thin"] = thin
     return StageOutput(result, files, counts, stats)
 
 

@@ -8,14 +8,32 @@ over :func:`knitfab.yarn.relax.relax_stitch_mesh`,
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
+from enum import Enum
 
 import numpy as np
 
 from knitfab.errors import StageError
 from knitfab.knitmesh import StitchMesh
 from knitfab.mesh import TriMesh
+
+
+class LayoutSurface(Enum):
+    """The surface the yarn stage relaxes the stitch mesh on and lays the yarn out over.
+
+    ``model``: the input model's surface (its normals give the yarn's depth).
+    ``stitchmesh``: the stitch mesh itself, as the stitch-mesh stage made it
+    (its own vertex normals): smoother than the model wherever the model has
+    detail finer than a stitch. ``auto``: the model's surface; should the run's
+    check then fail (or the yarn stage stop), the run lays the yarn out again
+    over the stitch mesh and keeps the better result (``pipeline.runner``).
+    """
+
+    AUTO = "auto"
+    MODEL = "model"
+    STITCHMESH = "stitchmesh"
 
 
 @dataclass(frozen=True)
@@ -38,6 +56,11 @@ class YarnOptions:
     device : str
         warp device of the yarn kernels (the separation pass and the
         yarn-level relaxation): cpu, cuda or cuda:N.
+    layout_surface : LayoutSurface
+        What the stitch mesh is relaxed on and the yarn laid out over: the
+        model's surface, the stitch mesh itself, or auto (the model's; if the
+        print then fails its check, the stitch mesh's too, keeping the
+        better print).
     """
 
     relax_iterations: int = 30
@@ -45,6 +68,7 @@ class YarnOptions:
     diameter: float = 0.0
     separate: bool = True
     device: str = "cpu"
+    layout_surface: LayoutSurface = LayoutSurface.AUTO
 
 
 @dataclass(frozen=True, eq=False)
@@ -167,6 +191,9 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
             f = top.not_caught[0]
             corners = mesh.vertices[mesh.face_vertices[mesh.face_offsets[f]:mesh.face_offsets[f + 1]]]
             where = " at ({:.4g}, {:.4g}, {:.4g})".format(*corners.mean(axis=0))
+        thin = _too_thin(surface, mesh, top.not_caught, options.diameter)
+        if thin:
+            raise StageError("yarn", f"{top.summary()}{where}: {thin}")
         raise StageError("yarn", f"{top.summary()}{where}: the stitch mesh is too distorted there for the "
                                  f"yarn (a crushed or folded stitch, where the surface has detail or sharp "
                                  f"edges); another --stitch-size or --seed gives another stitch mesh")
@@ -232,6 +259,57 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
                     "separation_pass": round(t3 - t2, 3), "clearance": round(t4 - t3, 3)},
     }
     return YarnResult(model, relaxed, stats)
+
+
+def _too_thin(surface, mesh: StitchMesh, faces, diameter: float) -> str | None:
+    """Why the stitches ``faces`` cannot knit, when it is that the model is thinner there than the
+    knit (:func:`thin_places`): a sentence saying how thin, or None."""
+    if surface is None or not len(faces):
+        return None
+    off = mesh.face_offsets
+    centres = np.array([mesh.vertices[mesh.face_vertices[off[f]:off[f + 1]]].mean(axis=0) for f in faces])
+    thin = thin_places(surface, centres, diameter)
+    return None if thin is None else thin_advice(thin)
+
+
+def thin_places(surface, points, diameter: float) -> dict | None:
+    """Where the model is thinner than a knit of ``diameter`` yarn needs, among the surface points
+    closest to ``points``. The yarn of a stitch lies up to (layout depth + a radius) to either side
+    of the surface, so the knits of the two sides of a thinner part pass through each other.
+
+    Returns
+    -------
+    dict or None
+        ``thickness_mm`` (the thinnest), ``at_mm`` (its point), ``needed_mm``, ``side_mm`` (how far
+        the yarn reaches to one side), ``places`` and ``thin_places`` (how many of ``points`` were
+        measured, and how many of them are too thin); None when none is (or without a surface).
+    """
+    from knitfab.yarn.generate import StitchLayout
+    from knitfab.yarn.relax import _Closest
+
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if surface is None or not len(points):
+        return None
+    thickness = _Closest(surface).thickness(points)
+    side = (StitchLayout().depth + 0.5) * diameter
+    need = 2.0 * side
+    thin = np.isfinite(thickness) & (thickness < need)
+    if not thin.any():
+        return None
+    k = int(np.flatnonzero(thin)[np.argmin(thickness[thin])])
+    return {"thickness_mm": round(float(thickness[k]), 4), "at_mm": [round(float(v), 4) for v in points[k]],
+            "needed_mm": round(need, 4), "side_mm": round(side, 4), "diameter_mm": diameter,
+            "places": len(points), "thin_places": int(thin.sum())}
+
+
+def thin_advice(thin: dict) -> str:
+    """The sentence for a :func:`thin_places` finding: how thin, what the knit needs, what to do."""
+    t, need = thin["thickness_mm"], thin["needed_mm"]
+    return (f"the model is only {t:.2g} mm thick there, and a knit of {thin['diameter_mm']:g} mm yarn needs "
+            f"{need:.2g} mm (its yarn lies up to {thin['side_mm']:.2g} mm to either side of the surface, so the "
+            f"knits of the two sides pass through each other); thicken that part of the model, or scale the "
+            f"model up about {max(2, math.ceil(need / max(t, 1e-9)))} times (--scale-to); another --stitch-size "
+            f"or --seed does not help")
 
 
 def _separate(model, options: YarnOptions, check_topology):

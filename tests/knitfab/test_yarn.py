@@ -462,3 +462,37 @@ def test_respaced_resamples_stretched_yarn_and_keeps_its_loops():
         assert np.abs(p - q).max() < 0.1 * spacing
     assert check_topology(out).caught == check_topology(stretched).caught
 
+
+def _box(x: float, y: float, z: float):
+    import trimesh
+
+    from knitfab.mesh import TriMesh
+
+    b = trimesh.creation.box(extents=[x, y, z])
+    return TriMesh(np.asarray(b.vertices, dtype=float), np.asarray(b.faces))
+
+
+def test_thin_places_are_where_the_model_is_thinner_than_the_knit():
+    from knitfab.yarn.stage import thin_advice, thin_places
+
+    # a 2 mm yarn reaches (0.697 + 0.5) x 2 mm to either side of the surface: a part needs 4.79 mm
+    places = [[0.0, 0.0, 0.25], [5.0, 5.0, -0.1], [15.0, -10.0, 0.0]]
+    thin = thin_places(_box(40, 40, 0.5), places, 2.0)
+    assert thin["thickness_mm"] == pytest.approx(0.5, abs=1e-4)
+    assert thin["needed_mm"] == pytest.approx(4.788, abs=1e-3) and thin["side_mm"] == pytest.approx(2.394)
+    assert (thin["places"], thin["thin_places"]) == (3, 3)
+    advice = thin_advice(thin)
+    assert "only 0.5 mm thick there" in advice and "needs 4.8 mm" in advice and "about 10 times" in advice
+    assert "thicken that part" in advice and "--stitch-size or --seed does not help" in advice
+    # a thick part, an open sheet, no surface: nothing to say
+    assert thin_places(_box(40, 40, 20), places, 2.0) is None
+    assert thin_places(None, places, 2.0) is None
+    half = _box(40, 40, 0.5)
+    top = half.faces[np.all(half.vertices[half.faces][:, :, 2] > 0, axis=1)]
+    from knitfab.mesh import TriMesh
+
+    assert thin_places(TriMesh(half.vertices, top), places, 2.0) is None
+    # just over what the knit needs is enough; a thinner yarn fits a thinner part
+    assert thin_places(_box(40, 40, 5.0), places, 2.0) is None
+    assert thin_places(_box(40, 40, 4.0), places, 2.0)["thickness_mm"] == pytest.approx(4.0, abs=1e-4)
+    assert thin_places(_box(40, 40, 4.0), places, 1.5) is None

@@ -866,3 +866,95 @@ def test_print_failure_advice_names_the_levers_of_the_stages_that_ran():
     relaxed = _print_advice({"parameters": {"stages": ["relax", "print"]}, "counts": {}})
     assert "--seed" not in relaxed and "--yarn-diameter" in relaxed and "relax the yarns first" not in relaxed
     assert "relax the yarns first" in _print_advice({"parameters": {"stages": ["print"]}, "counts": {}})
+    # where the model is thinner than the knit, no other stitch mesh helps: the advice says so
+    thin = {"thickness_mm": 0.4, "at_mm": [1.0, 2.0, 3.0], "needed_mm": 4.788, "side_mm": 2.394, "diameter_mm": 2.0,
+            "places": 5, "thin_places": 4}
+    knit["stats"] = {"print": {"thin": thin}}
+    advice = _print_advice(knit)
+    assert advice.startswith("at 4 of the 5 closest places, the model is only 0.4 mm thick, and a knit of 2 mm "
+                             "yarn needs 4.8 mm"), advice
+    assert "thicken that part" in advice and "--seed does not help" in advice and "(1, 2, 3) mm" in advice
+    assert "gives another stitch mesh" not in advice
+
+
+def _watch_layouts(monkeypatch, fail_with_model=None):
+    """Record, per yarn-stage call, whether the yarn was laid out over the model (True) or over the stitch
+    mesh itself (False); ``fail_with_model="yarn"`` makes the yarn stage stop over the model, "both" over
+    either."""
+    import knitfab.yarn.stage as yarn_stage
+
+    real = yarn_stage.yarn_curves
+    calls = []
+
+    def yarn_curves(sm, surface, options, **kwargs):
+        calls.append(surface is not None)
+        if fail_with_model == "both" or (fail_with_model == "yarn" and surface is not None):
+            raise StageError("yarn", f"made to stop (call {len(calls)})")
+        return real(sm, surface, options, **kwargs)
+
+    monkeypatch.setattr(yarn_stage, "yarn_curves", yarn_curves)
+    return calls
+
+
+def test_a_failed_print_check_lays_the_yarn_out_again_over_the_stitch_mesh(capsys, tmp_path, shapes, obj_file,
+                                                                           monkeypatch):
+    import printprep.stage
+
+    calls = _watch_layouts(monkeypatch)
+    real_print = printprep.stage.print_yarns
+    printed = []
+
+    def print_yarns(*args, **kwargs):   # the first print fails its check, whatever it measured
+        result = real_print(*args, **kwargs)
+        printed.append(result.report["pass"])
+        if len(printed) == 1:
+            report = {**result.report, "pass": False, "failures": ["made to fail"]}
+            result = dataclasses.replace(result, report=report)
+        return result
+
+    monkeypatch.setattr(printprep.stage, "print_yarns", print_yarns)
+    model = obj_file(shapes.sphere())
+    out = tmp_path / "out"
+    result = cli(capsys, "knit", model, "-o", out, "--stitches", "400", "--scale-to", "250")
+    assert result.code == 0, result.err
+    assert calls == [True, False] and printed == [True, True]
+    info = json.loads((out / "run.json").read_text())
+    first, second = info["attempts"]
+    assert (first["layout_surface"], first["outcome"], first["kept"]) == ("model", "check failed", False)
+    assert (second["layout_surface"], second["outcome"], second["kept"]) == ("stitchmesh", "passed", True)
+    assert second["min_gap_centreline_mm"] == info["counts"]["print"]["min_gap_centreline_mm"] > 0.376
+    assert info["parameters"]["yarn"]["layout_surface"] == "stitchmesh" and info["status"] == "ok"
+    assert json.loads((out / "report.json").read_text())["pass"]
+    assert re.search(r"^yarn: .*; laid out over the stitch mesh itself \(over the model's surface, it failed its "
+                     r"check\)$", result.out, re.M), result.out
+    assert info["outputs"].count("yarn.bcc") == 1
+
+    # asked for one surface, the run lays the yarn out once and says the check fails
+    calls.clear(), printed.clear()
+    result = cli(capsys, "knit", model, "-o", tmp_path / "model", "--stitches", "400", "--scale-to", "250",
+                 "--layout-surface", "model")
+    assert result.code == 3 and calls == [True] and len(printed) == 1
+    assert "made to fail" in result.err and "over the stitch mesh itself" not in result.err
+    assert "attempts" not in json.loads((tmp_path / "model" / "run.json").read_text())
+
+
+def test_a_stopped_yarn_stage_lays_the_yarn_out_again_and_the_first_error_stands_when_both_stop(
+        capsys, tmp_path, shapes, obj_file, monkeypatch):
+    model = obj_file(shapes.sphere())
+    calls = _watch_layouts(monkeypatch, fail_with_model="yarn")
+    result = cli(capsys, "knit", model, "-o", tmp_path / "a", "--stitches", "400", "--scale-to", "250",
+                 "--until", "yarn")
+    assert result.code == 0, result.err
+    assert calls == [True, False]
+    info = json.loads((tmp_path / "a" / "run.json").read_text())
+    assert [(a["outcome"], a["kept"]) for a in info["attempts"]] == [("stopped", False), ("passed", True)]
+    assert "made to stop (call 1)" in info["attempts"][0]["error"]
+    assert (tmp_path / "a" / "yarn_initial.bcc").exists()
+
+    calls = _watch_layouts(monkeypatch, fail_with_model="both")
+    result = cli(capsys, "knit", model, "-o", tmp_path / "b", "--stitches", "400", "--scale-to", "250",
+                 "--until", "yarn")
+    assert calls == [True, False]
+    one_error_line(result, r"knitfab: error: .*yarn: made to stop \(call 1\)")
+    failed = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert failed["status"] == "failed" and not (tmp_path / "b" / "yarn_initial.bcc").exists()
