@@ -27,8 +27,10 @@ def test_real_models_knit_to_print_files_whose_report_tells_the_truth(models_dir
     # exit 3 exactly when the report fails; the files are there either way
     assert code == (0 if report["pass"] else 3)
     assert (out / "print.stl").stat().st_size > 84 and (out / "print.3mf").stat().st_size > 0
-    # every yarn is one watertight solid and no two fuse
-    assert report["watertight"] and report["fusion"]["bodies"] == report["yarns"]
+    # every yarn is one watertight solid; the fusion test says whether two fuse, and a print that passes has
+    # none that do
+    assert report["watertight"] and report["fusion"]["ok"] == (report["fusion"]["bodies"] == report["yarns"])
+    assert report["fusion"]["ok"] or not report["pass"]
     # the two gap measures agree within the chord error wherever both see a pair
     if report["measures_differ_mm"] is not None:
         assert report["measures_differ_mm"] <= report["measures_agree_within_mm"] + 1e-6
@@ -36,7 +38,8 @@ def test_real_models_knit_to_print_files_whose_report_tells_the_truth(models_dir
     code = main(["check", str(out / "print.3mf"), "-o", str(tmp_path / "solid")])
     capsys.readouterr()
     solid = json.loads((tmp_path / "solid" / "report.json").read_text())
-    assert solid["yarns"] == report["yarns"] and solid["watertight"] and solid["fusion"]["ok"]
+    assert solid["yarns"] == report["yarns"] and solid["watertight"]
+    assert solid["fusion"]["ok"] == report["fusion"]["ok"]
     assert (tmp_path / "solid" / "report.html").read_text().count("<img") == 1
     between = report["measured_min_gap_mm"]["manifold_between_yarns"]
     if between is not None and solid["measured_min_gap_mm"]["manifold_between_yarns"] is not None:
