@@ -244,7 +244,7 @@ def _print_advice(info: dict) -> str:
         from knitfab.yarn.stage import thin_advice
 
         return (f"at {thin['thin_places']} of the {thin['places']} closest places, "
-                f"{thin_advice(thin).replace(' there,', ',', 1)} (thinnest at "
+                f"{thin_advice(thin, where='')} (thinnest at "
                 f"({', '.join(f'{v:.4g}' for v in thin['at_mm'])}) mm)")
     if "stitchmesh" in stages:
         held = (info["counts"].get("relax") or {}).get("held_points") or 0

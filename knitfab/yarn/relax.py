@@ -163,7 +163,7 @@ class _Closest:
         hit = self.query(points)
         q = hit["points"].numpy().astype(np.float64)
         n = hit["primitive_normals"].numpy().astype(np.float64)
-        start = q - 1e-6 * max(1.0, float(np.abs(q).max(initial=0.0))) * n
+        start = q - _nudge(q) * n
         cast = self.scene.cast_rays(self._o3d.core.Tensor(np.hstack([start, -n]).astype(np.float32)))
         return cast["t_hit"].numpy().astype(np.float64)
 
@@ -198,12 +198,18 @@ class _Closest:
                 where[going[ok]] = p[going[ok]] + sign * t[ok, None] * side[going[ok]]
                 # past a sheet facing the other way, look for the next one
                 on = ahead & ~ok
-                travelled[going[on]] = t[on] + 1e-6 * max(1.0, float(np.abs(p).max(initial=0.0)))
+                travelled[going[on]] = t[on] + _nudge(p)
                 going = going[on]
                 if len(going) == 0:
                     break
         out[wrong] = where
         return out
+
+
+def _nudge(points: np.ndarray) -> float:
+    """A step that takes a ray's start off the sheet it lies on, at the coordinates' scale (the scene
+    is float32)."""
+    return 1e-6 * max(1.0, float(np.abs(points).max(initial=0.0)))
 
 
 def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: RelaxOptions | None = None):

@@ -186,14 +186,14 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     (mesh, model, top, used), smoothings = layout(relaxed, 0, True)
     t2 = time.perf_counter()
     if not top.ok and strict:
-        where = ""
-        if top.not_caught:
-            f = top.not_caught[0]
-            corners = mesh.vertices[mesh.face_vertices[mesh.face_offsets[f]:mesh.face_offsets[f + 1]]]
-            where = " at ({:.4g}, {:.4g}, {:.4g})".format(*corners.mean(axis=0))
-        thin = _too_thin(surface, mesh, top.not_caught, options.diameter)
+        off = mesh.face_offsets
+        centres = np.array([mesh.vertices[mesh.face_vertices[off[f]:off[f + 1]]].mean(axis=0)
+                            for f in top.not_caught]).reshape(-1, 3)
+        where = " at ({:.4g}, {:.4g}, {:.4g})".format(*centres[0]) if len(centres) else ""
+        # the stitches lie on a part thinner than the knit: no other stitch mesh helps
+        thin = thin_places(surface, centres, options.diameter)
         if thin:
-            raise StageError("yarn", f"{top.summary()}{where}: {thin}")
+            raise StageError("yarn", f"{top.summary()}{where}: {thin_advice(thin)}")
         raise StageError("yarn", f"{top.summary()}{where}: the stitch mesh is too distorted there for the "
                                  f"yarn (a crushed or folded stitch, where the surface has detail or sharp "
                                  f"edges); another --stitch-size or --seed gives another stitch mesh")
@@ -261,17 +261,6 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     return YarnResult(model, relaxed, stats)
 
 
-def _too_thin(surface, mesh: StitchMesh, faces, diameter: float) -> str | None:
-    """Why the stitches ``faces`` cannot knit, when it is that the model is thinner there than the
-    knit (:func:`thin_places`): a sentence saying how thin, or None."""
-    if surface is None or not len(faces):
-        return None
-    off = mesh.face_offsets
-    centres = np.array([mesh.vertices[mesh.face_vertices[off[f]:off[f + 1]]].mean(axis=0) for f in faces])
-    thin = thin_places(surface, centres, diameter)
-    return None if thin is None else thin_advice(thin)
-
-
 def thin_places(surface, points, diameter: float) -> dict | None:
     """Where the model is thinner than a knit of ``diameter`` yarn needs, among the surface points
     closest to ``points``. The yarn of a stitch lies up to (layout depth + a radius) to either side
@@ -302,10 +291,11 @@ def thin_places(surface, points, diameter: float) -> dict | None:
             "places": len(points), "thin_places": int(thin.sum())}
 
 
-def thin_advice(thin: dict) -> str:
-    """The sentence for a :func:`thin_places` finding: how thin, what the knit needs, what to do."""
+def thin_advice(thin: dict, where: str = " there") -> str:
+    """The sentence for a :func:`thin_places` finding: how thin (``where``), what the knit needs, what
+    to do."""
     t, need = thin["thickness_mm"], thin["needed_mm"]
-    return (f"the model is only {t:.2g} mm thick there, and a knit of {thin['diameter_mm']:g} mm yarn needs "
+    return (f"the model is only {t:.2g} mm thick{where}, and a knit of {thin['diameter_mm']:g} mm yarn needs "
             f"{need:.2g} mm (its yarn lies up to {thin['side_mm']:.2g} mm to either side of the surface, so the "
             f"knits of the two sides pass through each other); thicken that part of the model, or scale the "
             f"model up about {max(2, math.ceil(need / max(t, 1e-9)))} times (--scale-to); another --stitch-size "
