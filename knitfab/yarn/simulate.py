@@ -86,8 +86,11 @@ class RelaxYarnOptions:
 
 
 #: fixed parameters of the solver (see relax_yarns)
-#: times the projection halves its step where a step brought a pair closer, before it stops
+#: times the projection halves its step where a step brought a pair closer, with no step taken at
+#: the halved size in between, before it stops
 PROJECTION_HALVINGS = 6
+#: steps taken at a halved size before the projection doubles it again (up to the dynamics' step)
+PROJECTION_REGROW = 10
 
 _SOLVER = dict(
     margin=0.05,        # the dynamics' contact distance is D (1 + margin)
@@ -99,7 +102,7 @@ _SOLVER = dict(
     momentum=0.9,
     anchor=0.2,         # anchoring stiffness / (stretching stiffness / diameter)
     final_target=1.003,  # the projection's target, contact distances
-    final_steps=400,
+    final_steps=1000,
     final_reach=0.5,    # the projection moves no point farther than this, contact distances
     settle=3e-3,        # the energy has settled: it fell by less than this share over settle_window steps
     settle_window=100,
@@ -391,6 +394,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     last_gain = 0
     step_limit = max_step
     halvings = 0
+    strikes = 0     # halvings since the last step taken
+    steady = 0      # steps taken since the step size last changed
     listed_at = 0   # projection steps taken when the pairs were last listed
     frozen = 0      # points the projection stopped at its reach
 
@@ -418,11 +423,20 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             # the step (a few times), where the pushes of neighbouring pairs no longer overshoot
             wp.copy(X, X_prev)
             halvings += 1
-            if halvings > PROJECTION_HALVINGS:
+            strikes += 1
+            if strikes > PROJECTION_HALVINGS:
                 stalled = "a step brought a pair closer"
                 break
             step_limit *= 0.5
+            steady = 0
             continue
+        strikes = 0
+        steady += 1
+        if step_limit < max_step and steady >= PROJECTION_REGROW:
+            # a few steps went well at the halved size: the jam that overshot has eased, and the
+            # smallest steps would not reach the target in the steps left
+            step_limit = min(max_step, 2.0 * step_limit)
+            steady = 0
         if now > worst * 1.0001 or step == 0:
             last_gain = step
         elif step - last_gain > 50:
