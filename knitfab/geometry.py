@@ -295,3 +295,99 @@ def closest_per_owner(points: np.ndarray, owner: np.ndarray, q: np.ndarray) -> n
     has = best >= 0
     out[has] = q[best[has]]
     return out
+
+
+class SectionGirth:
+    """How far round a closed surface is at a point: the shortest loop of the surface's sections by
+    planes through the point that contain its normal (a tube's circumference, where the point lies on
+    a tube; a post's perimeter; far more on a broad part).
+
+    Parameters
+    ----------
+    mesh : TriMesh
+        A manifold triangle surface.
+    """
+
+    def __init__(self, mesh: TriMesh):
+        from knitfab.topology import edge_topology
+
+        self.vertices = np.asarray(mesh.vertices, dtype=np.float64)
+        self.faces = np.asarray(mesh.faces, dtype=np.int64)
+        topo = edge_topology(mesh)
+        self.face_edges = topo.halfedge_edge.reshape(-1, 3).astype(np.int64)
+        self.edges = topo.edges.astype(np.int64)
+        # the (up to) two faces of each edge, -1 for none
+        order = np.argsort(topo.halfedge_edge, kind="stable")
+        edge = topo.halfedge_edge[order]
+        first = np.r_[True, edge[1:] != edge[:-1]]
+        self.edge_faces = np.full((len(self.edges), 2), -1, dtype=np.int64)
+        self.edge_faces[edge[first], 0] = order[first] // 3
+        self.edge_faces[edge[~first], 1] = order[~first] // 3
+        corners = self.vertices[self.faces]
+        self._centres = corners.mean(axis=1)
+        self._radii = np.linalg.norm(corners - self._centres[:, None], axis=2).max(axis=1)
+
+    def around(self, points: np.ndarray, normals: np.ndarray, reach: float, planes: int = 12) -> np.ndarray:
+        """(k,) The girth at each surface point, mm: the shortest closed section loop through it among
+        ``planes`` planes that contain its normal, counting only loops that stay within ``reach`` of
+        the point (inf where none does; a loop of length L lies within L / 2 of any of its points)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        normals = normalize(np.asarray(normals, dtype=np.float64).reshape(-1, 3))
+        t1, t2 = tangent_frames(normals)
+        out = np.full(len(points), np.inf)
+        angles = np.linspace(0.0, np.pi, planes, endpoint=False)
+        slot = np.full(len(self.faces), -1, dtype=np.int64)
+        for k, p in enumerate(points):
+            # the faces that come within reach (a face may be far larger than the reach)
+            crop = np.flatnonzero(np.linalg.norm(self._centres - p, axis=1) <= reach + self._radii)
+            tri = self.vertices[self.faces[crop]]
+            q = closest_point_on_triangles(np.broadcast_to(p, (len(crop), 3)), tri[:, 0], tri[:, 1], tri[:, 2])
+            crop = crop[np.einsum("ij,ij->i", q - p, q - p) <= reach * reach]
+            if not len(crop):
+                continue
+            used, local = np.unique(self.face_edges[crop], return_inverse=True)
+            cedges = local.reshape(-1, 3)            # the crop's faces' edges, numbered within the crop
+            ends = self.vertices[self.edges[used]]   # (e, 2, 3)
+            # the crop's faces on each side of its edges (-1: none, or outside the crop)
+            slot[crop] = np.arange(len(crop))
+            sides = self.edge_faces[used]
+            sides = np.where(sides >= 0, slot[np.maximum(sides, 0)], -1)
+            slot[crop] = -1
+            side_ = sides.tolist()
+            for angle in angles:
+                d = np.cos(angle) * t1[k] + np.sin(angle) * t2[k]
+                s = (ends - p) @ d
+                s[s == 0.0] = 1e-12
+                cut = (s[:, 0] > 0) != (s[:, 1] > 0)
+                w = s[:, 0] / np.where(cut, s[:, 0] - s[:, 1], 1.0)
+                point = ends[:, 0] + w[:, None] * (ends[:, 1] - ends[:, 0])
+                crossed = cut[cedges]
+                two = np.flatnonzero(crossed.sum(axis=1) == 2)
+                if not len(two):
+                    continue
+                fe = cedges[two][crossed[two]].reshape(-1, 2)
+                q = closest_point_on_segments(np.broadcast_to(p, (len(two), 3)), point[fe[:, 0]], point[fe[:, 1]])
+                start = int(np.argmin(np.einsum("ij,ij->i", q - p, q - p)))
+                seg = np.linalg.norm(point[fe[:, 0]] - point[fe[:, 1]], axis=1).tolist()
+                at_ = dict(zip(two.tolist(), range(len(two))))
+                fe_ = fe.tolist()
+                first = int(two[start])
+                length, face, edge, closed = seg[start], first, int(fe[start, 1]), False
+                for _ in range(len(two)):
+                    f0, f1 = side_[edge]
+                    nxt = f1 if f0 == face else f0
+                    if nxt not in at_:
+                        break   # the loop leaves the reach (or meets the surface's boundary)
+                    if nxt == first:
+                        closed = True
+                        break
+                    i = at_[nxt]
+                    e0, e1 = fe_[i]
+                    edge = e1 if e0 == edge else e0
+                    length += seg[i]
+                    face = nxt
+                    if length >= out[k]:
+                        break
+                if closed:
+                    out[k] = min(out[k], length)
+        return out

@@ -34,14 +34,13 @@ import numpy as np
 from knitfab.errors import InvalidInputError
 from knitfab.geometry import loop_length
 from knitfab.mesh import TriMesh
+from knitfab.yarn.stage import MIN_STITCHES_AROUND
 
 log = logging.getLogger(__name__)
 
 #: a hand is about this long, mm; a scan may hold part of the forearm too
 HAND_LENGTH = (150.0, 220.0)
 PLAUSIBLE_LENGTH = (100.0, 400.0)
-#: a tube of the knit needs this many stitches around (four remesh faces of two stitches)
-MIN_STITCHES_AROUND = 8
 #: the level set's grid spacing, in stitches, and its bounds in mm
 GRID_PER_STITCH = 1.0 / 5.0
 GRID_MM = (0.75, 1.5)

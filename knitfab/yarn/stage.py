@@ -61,6 +61,9 @@ class YarnOptions:
         model's surface, the stitch mesh itself, or auto (the model's; if the
         print then fails its check, the stitch mesh's too, keeping the
         better print).
+    stitch_size : float
+        The run's stitch size, mm, for what the stage says of a part too narrow
+        round for it (set by the run; 0: the median edge of the stitch mesh).
     """
 
     relax_iterations: int = 30
@@ -69,6 +72,7 @@ class YarnOptions:
     separate: bool = True
     device: str = "cpu"
     layout_surface: LayoutSurface = LayoutSurface.AUTO
+    stitch_size: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -194,6 +198,10 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         thin = thin_places(surface, centres, options.diameter)
         if thin:
             raise StageError("yarn", f"{top.summary()}{where}: {thin_advice(thin)}")
+        # or on a part too narrow round for the stitch, where the stitch mesh folds
+        narrow = narrow_places(surface, centres, options.stitch_size or stitch_length(sm))
+        if narrow is not None and 2 * narrow["narrow_places"] >= narrow["places"]:
+            raise StageError("yarn", f"{top.summary()}{where}: {narrow_advice(narrow)}")
         raise StageError("yarn", f"{top.summary()}{where}: the stitch mesh is too distorted there for the "
                                  f"yarn (a crushed or folded stitch, where the surface has detail or sharp "
                                  f"edges); another --stitch-size or --seed gives another stitch mesh")
@@ -300,6 +308,64 @@ def thin_advice(thin: dict, where: str = " there") -> str:
             f"knits of the two sides pass through each other); thicken that part of the model, or scale the "
             f"model up about {max(2, math.ceil(need / max(t, 1e-9)))} times (--scale-to); another --stitch-size "
             f"or --seed does not help")
+
+
+#: a knitted part needs at least this many stitches round: the remesh's faces are two stitches
+#: wide, and a tube of fewer than four of them folds (a glove finger, pipeline.glove, the same)
+MIN_STITCHES_AROUND = 8
+
+
+def stitch_length(sm: StitchMesh) -> float:
+    """The stitch mesh's stitch size, mm: the median length of its edges."""
+    off, fv = np.asarray(sm.face_offsets), np.asarray(sm.face_vertices)
+    nxt = np.arange(len(fv)) + 1
+    nxt[off[1:] - 1] = off[:-1]               # each face's last corner goes back to its first
+    return float(np.median(np.linalg.norm(sm.vertices[fv[nxt]] - sm.vertices[fv], axis=1)))
+
+
+def narrow_places(surface, points, stitch: float) -> dict | None:
+    """Where the model is too narrow round for a knit of ``stitch`` mm stitches, among the surface
+    points closest to ``points``: a part under MIN_STITCHES_AROUND stitches round (its girth:
+    :class:`knitfab.geometry.SectionGirth`), around which the remesh's faces, two stitches wide,
+    fold onto each other.
+
+    Returns
+    -------
+    dict or None
+        ``girth_mm`` (the narrowest), ``at_mm`` (its point), ``stitches_around``, ``needed_mm``,
+        ``stitch_mm``, ``scale_to_mm`` (the longest side of the model's bounding box that would give
+        its narrowest place the stitches it needs), ``places`` and ``narrow_places``; None when
+        none is narrow (or without a surface).
+    """
+    from knitfab.geometry import SectionGirth
+    from knitfab.yarn.relax import _Closest
+
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if surface is None or not len(points) or not stitch > 0:
+        return None
+    need = MIN_STITCHES_AROUND * stitch
+    closest = _Closest(surface)
+    on, normals = closest.project(points), closest.normals(points)
+    girth = SectionGirth(surface).around(on, normals, reach=0.55 * need)
+    narrow = girth < need
+    if not narrow.any():
+        return None
+    k = int(np.flatnonzero(narrow)[np.argmin(girth[narrow])])
+    extent = float(np.max(np.ptp(np.asarray(surface.vertices), axis=0)))
+    return {"girth_mm": round(float(girth[k]), 3), "at_mm": [round(float(v), 4) for v in on[k]],
+            "stitches_around": round(float(girth[k] / stitch), 2), "needed_mm": round(need, 3),
+            "stitch_mm": round(stitch, 4), "scale_to_mm": math.ceil(extent * need / girth[k] / 10.0) * 10,
+            "places": len(points), "narrow_places": int(narrow.sum())}
+
+
+def narrow_advice(narrow: dict, where: str = " there") -> str:
+    """The sentence for a :func:`narrow_places` finding: how far round (``where``), what the knit
+    needs, what to do."""
+    return (f"the model is only {narrow['girth_mm']:.3g} mm round{where} ({narrow['stitches_around']:.1f} "
+            f"stitches of {narrow['stitch_mm']:.3g} mm), and a knitted part needs at least "
+            f"{MIN_STITCHES_AROUND} stitches round ({narrow['needed_mm']:.3g} mm), or the stitch mesh folds "
+            f"around it; scale the model up to --scale-to {narrow['scale_to_mm']} or more, or knit smaller "
+            f"stitches (a smaller --stitch-size, with a thinner --yarn-diameter)")
 
 
 def _separate(model, options: YarnOptions, check_topology):

@@ -472,6 +472,55 @@ def _box(x: float, y: float, z: float):
     return TriMesh(np.asarray(b.vertices, dtype=float), np.asarray(b.faces))
 
 
+def _tube(radius: float, length: float, edge: float = 2.0):
+    import trimesh
+
+    from knitfab.mesh import TriMesh
+
+    c = trimesh.creation.cylinder(radius=radius, height=length, sections=64)
+    v, f = trimesh.remesh.subdivide_to_size(c.vertices, c.faces, edge)
+    c = trimesh.Trimesh(v, f)
+    c.merge_vertices()
+    return TriMesh(np.asarray(c.vertices, dtype=float), np.asarray(c.faces))
+
+
+def test_girth_is_how_far_round_the_part_is():
+    from knitfab.geometry import SectionGirth
+
+    # a tube's circumference (a 64-gon of radius 10), at any point of its side
+    tube = SectionGirth(_tube(10.0, 200.0))
+    g = tube.around([[10.0, 0.0, 0.0], [0.0, -10.0, 30.0]], [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]], reach=40.0)
+    assert g == pytest.approx(2 * 64 * 10 * np.sin(np.pi / 64), rel=1e-6)
+    # a loop that leaves the reach is not seen
+    assert tube.around([[10.0, 0.0, 0.0]], [[1.0, 0.0, 0.0]], reach=15.0)[0] == np.inf
+    # a post of a CAD model, two triangles a side, each far longer than the reach: its perimeter
+    post = SectionGirth(_box(15.0, 15.0, 200.0))
+    assert post.around([[7.5, 2.0, 10.0]], [[1.0, 0.0, 0.0]], reach=40.0)[0] == pytest.approx(60.0)
+    # broad: a plate's edge-to-edge loop is longer than twice the reach
+    assert SectionGirth(_box(200.0, 200.0, 30.0)).around([[0.0, 0.0, 15.0]], [[0.0, 0.0, 1.0]], 40.0)[0] == np.inf
+
+
+def test_narrow_places_are_parts_too_few_stitches_round():
+    from knitfab.yarn.stage import MIN_STITCHES_AROUND, narrow_advice, narrow_places, stitch_length
+
+    assert stitch_length(knit_grid(5, 4, size=9.6)) == pytest.approx(9.6)
+    model = _tube(10.0, 200.0)
+    places = [[11.0, 0.0, 0.0], [0.0, 10.5, 40.0], [0.0, 0.0, 101.0]]   # two off its side, one off its end
+    narrow = narrow_places(model, places, 9.6)
+    assert narrow["girth_mm"] == pytest.approx(62.8, abs=0.1) and narrow["stitches_around"] == pytest.approx(6.54)
+    assert narrow["needed_mm"] == pytest.approx(MIN_STITCHES_AROUND * 9.6)
+    assert (narrow["places"], narrow["narrow_places"]) == (3, 2)
+    # the longest side (200 mm) grown as much as the girth must grow: 200 x 76.8 / 62.8
+    assert narrow["scale_to_mm"] == 250
+    advice = narrow_advice(narrow)
+    assert "only 62.8 mm round there (6.5 stitches of 9.6 mm)" in advice and "at least 8 stitches" in advice
+    assert "--scale-to 250 or more" in advice
+    # smaller stitches fit; a broad part, or no surface: nothing to say
+    assert narrow_places(model, places, 7.5) is None
+    assert narrow_places(_box(200.0, 200.0, 30.0), [[0.0, 0.0, 16.0]], 9.6) is None
+    assert narrow_places(None, places, 9.6) is None
+
+
 def test_thin_places_are_where_the_model_is_thinner_than_the_knit():
     from knitfab.yarn.stage import thin_advice, thin_places
 
