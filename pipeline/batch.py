@@ -394,6 +394,8 @@ def figures(info: dict | None, record: dict) -> dict:
         "min_gap_mesh_mm": printed.get("min_gap_mesh_mm"),
         "required_gap_mm": printed.get("required_gap_mm"),
         "print_pass": printed.get("pass"),
+        # the seed of the files kept: a run without --seed tries others when its check fails
+        "seed": (info or {}).get("parameters", {}).get("seed"),
     }
     for stage in ("load", *STAGE_NAMES):
         row[f"seconds_{stage}"] = seconds.get(stage)
@@ -402,7 +404,7 @@ def figures(info: dict | None, record: dict) -> dict:
 
 
 SUMMARY_COLUMNS = ("model", "status", "error", "stitches", "yarns", "min_gap_mm", "min_gap_mesh_mm", "required_gap_mm",
-                   "print_pass",
+                   "print_pass", "seed",
                    *(f"seconds_{s}" for s in ("load", *STAGE_NAMES)), "seconds_total", "resumed", "input")
 
 

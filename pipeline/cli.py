@@ -23,7 +23,7 @@ from pathlib import Path
 import knitfab
 from knitfab.errors import KnitfabError
 from pipeline.batch import DEFAULT_TIMEOUT
-from pipeline.config import RunConfig, add_option_flags, options_from_args
+from pipeline.config import SEED_TRIES, RunConfig, add_option_flags, options_from_args
 from pipeline.stages import STAGE_NAMES, STAGES
 from printprep.printers import DEFAULT_PRINTER, PRINTERS, get_printer
 
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             c = counts["remesh"]
             print(f"remesh: {c['faces']} faces ({c['quads']} quads, {c['triangles']} triangles), "
                   f"stitch size {summary.info['parameters']['stitch_size']:.3g} mm, "
-                  f"{summary.info['seconds']['total']:.1f} s")
+                  f"{summary.info['seconds']['total']:.1f} s{_seeds_note(summary.info)}")
     fit = summary.info.get("glove", {}).get("fit")
     if fit is not None and fit["cuts_into_hand"]:
         print(f"knitfab: {summary.output_dir / 'report.json'}: the glove cuts into the hand: its yarn comes "
@@ -223,17 +223,39 @@ def _gap(x) -> str:
 def _attempts_note(info: dict) -> str:
     """The yarn line's note on a run that laid the yarn out twice (--layout-surface auto)."""
     attempts = info.get("attempts") or []
+    kept = next((a for a in attempts if a["kept"]), None)
+    if kept is None:
+        return ""
+    attempts = [a for a in attempts if a.get("seed") == kept.get("seed")]   # the kept stitch mesh's
     if len(attempts) < 2:
         return ""
     from pipeline.runner import SURFACE_WORDS
 
     words = {k: f"the {v}" for k, v in SURFACE_WORDS.items()}
-    first, kept = attempts[0], next(a for a in attempts if a["kept"])
+    first = attempts[0]
     why = "stopped" if first["outcome"] == "stopped" else "failed its check"
     if kept is first:
         return (f"; laid out over {words[first['layout_surface']]} (over {words[attempts[1]['layout_surface']]}, "
                 f"tried when the first {why}, it came out worse)")
     return f"; laid out over {words[kept['layout_surface']]} (over {words[first['layout_surface']]}, it {why})"
+
+
+def _listed(items) -> str:
+    """``[0, 1, 2]`` as "0, 1 and 2"."""
+    words = [str(x) for x in items]
+    return " and ".join(filter(None, (", ".join(words[:-1]), words[-1])))
+
+
+def _seeds_note(info: dict) -> str:
+    """The remesh line's note on a run that tried other seeds (other stitch meshes)."""
+    tried = info["parameters"].get("seeds_tried") or []
+    if len(tried) < 2:
+        return ""
+    seed = info["parameters"]["seed"]
+    listed = _listed(s for s in tried if s != seed)
+    if seed == tried[0]:
+        return f"; --seed {seed} (--seed {listed}, tried when its check failed, came out worse)"
+    return f"; --seed {seed} (--seed {listed} failed)"
 
 
 def _print_advice(info: dict) -> str:
@@ -246,11 +268,25 @@ def _print_advice(info: dict) -> str:
         return (f"at {thin['thin_places']} of the {thin['places']} closest places, "
                 f"{thin_advice(thin, where='')} (thinnest at "
                 f"({', '.join(f'{v:.4g}' for v in thin['at_mm'])}) mm)")
+    narrow = ((info.get("stats") or {}).get("print") or {}).get("narrow")
+    if narrow:
+        from knitfab.yarn.stage import narrow_advice
+
+        return (f"at {narrow['narrow_places']} of the {narrow['places']} closest places, "
+                f"{narrow_advice(narrow, where='')} (narrowest at "
+                f"({', '.join(f'{v:.4g}' for v in narrow['at_mm'])}) mm)")
     if "stitchmesh" in stages:
         held = (info["counts"].get("relax") or {}).get("held_points") or 0
         why = (f" (the relaxation held {held} yarn points where their loops would have slipped)" if held else "")
-        if len(info.get("attempts") or []) > 1:
+        attempts = info.get("attempts") or []
+        kept = next((a for a in attempts if a.get("kept")), {})
+        if sum(1 for a in attempts if a.get("seed") == kept.get("seed")) > 1:
             why += ", laid out over the model's surface and over the stitch mesh itself"
+        tried = info["parameters"].get("seeds_tried") or []
+        if len(tried) > 1:
+            return (f"the stitch meshes of --seed {_listed(tried)} are all too crushed or folded for the yarn to clear (the "
+                    f"files are --seed {info['parameters']['seed']}'s){why}; another --stitch-size gives other stitch "
+                    f"meshes, which may clear it")
         return (f"the stitch mesh is too crushed or folded there for the yarn to clear{why}; another --seed or "
                 f"--stitch-size gives another stitch mesh, which may clear it")
     room = "a thinner --yarn-diameter or a smaller --gap (not under the printer's minimum) leaves"
@@ -495,8 +531,10 @@ def _common_options() -> argparse.ArgumentParser:
                          shared=stage.shared, added=added)
 
     run = common.add_argument_group("run")
-    run.add_argument("--seed", metavar="N", type=_non_negative_int, default=0,
-                     help="seed of every random choice; the same seed gives the same output (default: 0)")
+    run.add_argument("--seed", metavar="N", type=_non_negative_int, default=None,
+                     help="seed of every random choice; the same seed gives the same output (default: 0, and "
+                          f"while the print fails its check for want of another stitch mesh, up to {SEED_TRIES - 1} "
+                          "seeds more)")
     talk = run.add_mutually_exclusive_group()
     talk.add_argument("-q", "--quiet", action="store_true", help="print errors only")
     talk.add_argument("-v", "--verbose", action="count", default=0, help="say more (-vv: debug detail)")
@@ -519,7 +557,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
     }
     return RunConfig(input_path=input_path, output_dir=Path(args.output), until=args.until,
                      units=args.units or "mm", scale_to=scale_to, printer=printer,
-                     stitch_size=args.stitch_size, stitches=args.stitches, seed=args.seed,
+                     stitch_size=args.stitch_size, stitches=args.stitches,
+                     seed=0 if args.seed is None else args.seed, seed_tries=SEED_TRIES if args.seed is None else 1,
                      stage_options=stage_options, start=getattr(args, "start", None),
                      fill_holes=getattr(args, "fill_holes", False))
 

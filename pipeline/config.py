@@ -52,6 +52,12 @@ class RunConfig:
         Target number of stitches over the whole model, instead of ``stitch_size``.
     seed : int
         Seed of every random choice; the same seed gives the same output.
+    seed_tries : int
+        Seeds to try, ``seed`` and those after it, while the print (or the relaxation, when it is
+        the last stage) fails its check for want of another stitch mesh: each seed remeshes anew.
+        Not when a stage stops, nor when the check's diagnosis is that the model is thinner than
+        the knit (no stitch mesh clears that), nor once the run has taken
+        ``pipeline.runner.SEED_RETRY_SECONDS``. 1: the one seed.
     stage_options : dict
         Options dataclass of each stage by stage name; fields the run
         derives (the remesh ``target_edge``) are filled in by the runner.
@@ -71,9 +77,14 @@ class RunConfig:
     stitch_size: float | None = None
     stitches: int | None = None
     seed: int = 0
+    seed_tries: int = 1
     stage_options: dict = field(default_factory=dict)
     start: str | None = None
     fill_holes: bool = False
+
+
+#: seeds the command line tries (``RunConfig.seed_tries``) when no --seed is given
+SEED_TRIES = 3
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import platform
 import time
 from dataclasses import dataclass
@@ -108,7 +109,7 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
              plan.stitch_size, plan.source)
     _check_output_dir(config.output_dir, loaded.path, [name for s in stages for name in s.outputs])
     if any(s.name == "yarn" for s in stages):
-        _check_yarn_fits(plan, source)
+        _check_yarn_fits(plan, source, config, float(np.max(hi - lo)))
     for stage in stages:
         _check_device(stage.name, config.stage_options.get(stage.name))
     if any(s.name == "relax" for s in stages) and config.stage_options.get("relax") is not None:
@@ -156,7 +157,7 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     written: list[Path] = []
     results: dict = {}
 
-    def run_stage(stage, options, done: dict, label: str = "") -> tuple:
+    def run_stage(stage, options, done: dict, label: str = "", seed: int = config.seed) -> tuple:
         """Run one stage after the stages in ``done`` (name -> (options, output, seconds)); returns
         (options, output, seconds). Writes nothing."""
         stage_progress = None
@@ -167,7 +168,7 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         stats = {name: out.stats for name, (_, out, _) in done.items()}
         so_far = {**seconds, **{name: sec for name, (_, _, sec) in done.items()}}
         t = time.perf_counter()
-        output = stage.run(StageContext(loaded, options, config.seed, stage_progress, {**results, **before},
+        output = stage.run(StageContext(loaded, options, seed, stage_progress, {**results, **before},
                                         knitfab.__version__, {**info["stats"], **stats}, so_far))
         return options, output, time.perf_counter() - t
 
@@ -179,15 +180,17 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         info["counts"][stage.name] = output.counts
         info["stats"][stage.name] = output.stats
         for name, data in output.files.items():
-            written.append(_write(config.output_dir, name, data))
-            info["outputs"].append(name)
+            path = _write(config.output_dir, name, data)
+            if name not in info["outputs"]:   # a later seed's stitch mesh writes the file anew
+                written.append(path)
+                info["outputs"].append(name)
         log.info("%s: %s done in %.2f s", source, stage.name, elapsed)
 
     def derived(stage):
         return stage.derive(config.stage_options.get(stage.name) or stage.options_type(), plan)
 
     try:
-        # the stages before the yarn stage run once; from the yarn stage on, a run with
+        # the stages before the yarn stage run once per seed; from the yarn stage on, a run with
         # --layout-surface auto may lay the yarn out a second time (_attempts)
         first = next((k for k, s in enumerate(stages) if s.name == "yarn"), len(stages))
         for stage in stages[:first]:
@@ -195,11 +198,31 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         if first < len(stages):
             info["attempts"] = []
             chosen = _attempts(stages[first:], derived, run_stage, info["attempts"], source,
-                               model=loaded.stitch_mesh is None)
+                               model=loaded.stitch_mesh is None, seed=config.seed)
+            kept_seed = config.seed
+            # another seed, another stitch mesh: while the check fails for want of one (_another_seed)
+            seeds = config.seed_tries if first > 0 and stages[0].name == STAGE_NAMES[0] else 1
+            for seed in range(config.seed + 1, config.seed + seeds):
+                why = _another_seed(chosen, time.perf_counter() - started)
+                if why is None:
+                    break
+                log.info("%s: %s; remeshing with --seed %d", source, why, seed)
+                tried = _seed_attempt(stages, first, derived, run_stage, info["attempts"], source, seed,
+                                      model=loaded.stitch_mesh is None)
+                if tried is not None and _score(tried) > _score(chosen):
+                    chosen, kept_seed = tried, seed
+            for entry in info["attempts"]:
+                entry["kept"] = entry["kept"] and entry["seed"] == kept_seed
+            if kept_seed != config.seed:
+                for stage in stages[:first]:
+                    keep(stage, *chosen[stage.name])
+                info["parameters"]["seed"] = kept_seed
             for stage in stages[first:]:
                 keep(stage, *chosen[stage.name])
             if len(info["attempts"]) < 2:
                 del info["attempts"]
+            elif seeds > 1:
+                info["parameters"]["seeds_tried"] = sorted({a["seed"] for a in info["attempts"]})
     except BaseException as exc:
         if written:  # what was written must not pass for a complete run
             info["status"] = "failed"
@@ -214,14 +237,17 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
     return RunSummary(config.output_dir, tuple(written), info)
 
 
-def _attempts(stages, derived, run_stage, record: list, source: str, *, model: bool = True) -> dict:
+def _attempts(stages, derived, run_stage, record: list, source: str, *, model: bool = True, seed: int = 0,
+              base: dict | None = None) -> dict:
     """Run ``stages`` (the yarn stage and those after it) once per layout surface the yarn options
     allow: with ``auto``, over the model's surface and, should that fail (the yarn stage stops, or
     the last stage's check fails), once more over the stitch mesh itself (not when there is no
     ``model``: a stitch mesh given on its own is all there is of the surface). Returns the chosen
     attempt (stage name -> (options, output, seconds)): the first that passes, else the one that
     came closest (the larger smallest gap); ``record`` gets one entry per attempt. Re-raises the
-    first attempt's error when every attempt stopped with one."""
+    first attempt's error when every attempt stopped with one. Every stage runs with ``seed``;
+    ``base``: the stages before the yarn stage, when not those the run kept (another seed's); the
+    chosen attempt includes them."""
     from knitfab.errors import StageError
     from knitfab.yarn.stage import LayoutSurface
 
@@ -231,28 +257,31 @@ def _attempts(stages, derived, run_stage, record: list, source: str, *, model: b
         surfaces = [LayoutSurface.MODEL, LayoutSurface.STITCHMESH] if model else [LayoutSurface.STITCHMESH]
     else:
         surfaces = [wanted]
+    base = base or {}
     best, best_score, first_error = None, None, None
     for k, surface in enumerate(surfaces):
-        label = "" if k == 0 else f" (again, over the {SURFACE_WORDS[surface.value]})"
-        done: dict = {}
+        notes = ([f"seed {seed}"] if base else []) + ([f"again, over the {SURFACE_WORDS[surface.value]}"] if k else [])
+        label = f" ({', '.join(notes)})" if notes else ""
+        done: dict = dict(base)
         t = time.perf_counter()
         try:
             for stage in stages:
                 options = derived(stage)
                 if stage.name == "yarn":
                     options = dataclasses.replace(options, layout_surface=surface)
-                done[stage.name] = run_stage(stage, options, done, label)
+                done[stage.name] = run_stage(stage, options, done, label, seed=seed)
         except StageError as exc:
-            record.append({"layout_surface": surface.value, "outcome": "stopped", "error": str(exc),
-                           "seconds": round(time.perf_counter() - t, 3)})
+            record.append({"seed": seed, "layout_surface": surface.value, "outcome": "stopped", "error": str(exc),
+                           "seconds": round(time.perf_counter() - t, 3), "kept": False})
             first_error = first_error or exc
             if k + 1 < len(surfaces):
                 log.info("%s; laying the yarn out again over the %s", exc, SURFACE_WORDS[surfaces[k + 1].value])
             continue
         passed, measure, gap = _outcome(done)
-        record.append({"layout_surface": surface.value, "outcome": "passed" if passed else "check failed",
-                       **({} if measure is None else {measure: gap}), "seconds": round(time.perf_counter() - t, 3)})
-        score = (passed, -np.inf if gap is None else gap)
+        record.append({"seed": seed, "layout_surface": surface.value, "outcome": "passed" if passed else "check failed",
+                       **({} if measure is None else {measure: gap}), "seconds": round(time.perf_counter() - t, 3),
+                       "kept": False})
+        score = _score(done)
         if best is None or score > best_score:
             best, best_score = done, score
         if passed:
@@ -264,10 +293,58 @@ def _attempts(stages, derived, run_stage, record: list, source: str, *, model: b
         raise first_error
     chosen = best["yarn"][0].layout_surface
     for entry in record:
-        entry["kept"] = entry["layout_surface"] == chosen.value and entry["outcome"] != "stopped"
+        if entry["seed"] == seed:
+            entry["kept"] = entry["layout_surface"] == chosen.value and entry["outcome"] != "stopped"
     if len(record) > 1:
         log.info("%s: kept the yarn laid out over the %s", source, SURFACE_WORDS[chosen.value])
     return best
+
+
+#: no other seed is tried once a run has taken this long (s): each seed costs about as much again
+SEED_RETRY_SECONDS = 600.0
+
+
+def _score(done: dict) -> tuple:
+    """How good an attempt's result is: passed first, then the larger figure of :func:`_outcome`."""
+    passed, _, gap = _outcome(done)
+    return passed, -np.inf if gap is None else gap
+
+
+def _another_seed(chosen: dict, elapsed: float) -> str | None:
+    """Why another seed (another stitch mesh) may clear what ``chosen`` failed; None when it passed,
+    when its check finds the model thinner than the knit where the yarns come too close (no stitch
+    mesh helps), or when the run has already taken :data:`SEED_RETRY_SECONDS`. A part too narrow
+    round for the stitch is tried again: some stitch meshes fold less there (elephant at the
+    defaults: 4.2 stitches round its legs, the check fails with --seed 0 and 1, passes with 2)."""
+    passed, _, gap = _outcome(chosen)
+    if passed or elapsed > SEED_RETRY_SECONDS:
+        return None
+    if "print" in chosen:
+        if chosen["print"][1].stats.get("thin"):
+            return None
+        return f"the print fails its check (smallest gap {gap:.3f} mm)"
+    return f"the relaxation's clearance check fails (closest pair {gap:.3f} x the contact distance)"
+
+
+def _seed_attempt(stages, first: int, derived, run_stage, record: list, source: str, seed: int, *,
+                  model: bool) -> dict | None:
+    """``stages`` again with ``seed``: those before the yarn stage (index ``first``) once, then the
+    layouts of :func:`_attempts`. Returns the chosen attempt, every stage in it; None when a stage
+    stopped (``record`` says so)."""
+    from knitfab.errors import StageError
+
+    t = time.perf_counter()
+    base: dict = {}
+    try:
+        for stage in stages[:first]:
+            base[stage.name] = run_stage(stage, derived(stage), base, f" (seed {seed})", seed=seed)
+        return _attempts(stages[first:], derived, run_stage, record, source, model=model, seed=seed, base=base)
+    except StageError as exc:
+        if not any(entry["seed"] == seed for entry in record):   # stopped before the yarn stage
+            record.append({"seed": seed, "layout_surface": None, "outcome": "stopped", "error": str(exc),
+                           "seconds": round(time.perf_counter() - t, 3), "kept": False})
+        log.info("%s: with --seed %d: %s", source, seed, exc)
+        return None
 
 
 #: what each layout surface is called in messages ("laid out over the ...")
@@ -366,15 +443,42 @@ def _write(output_dir: Path, name: str, data) -> Path:
 MAX_DIAMETER_PER_STITCH = 0.25
 
 
-def _check_yarn_fits(plan: StitchPlan, source: str) -> None:
-    """Refuse, before any stage runs, stitches too small for the yarn."""
+def _check_yarn_fits(plan: StitchPlan, source: str, config: RunConfig, extent: float) -> None:
+    """Refuse, before any stage runs, stitches too small for the yarn, with the numbers of the
+    options that would fit them (``extent``: the model's longest bounding-box side, mm)."""
     d = plan.yarn_diameter
-    if d > 0 and plan.stitch_size * MAX_DIAMETER_PER_STITCH < d:
-        need = d / MAX_DIAMETER_PER_STITCH
-        raise InvalidInputError(
-            f"{source}: stitches of {plan.stitch_size:.3g} mm ({plan.source}) are too small for a {d:g} mm yarn: "
-            f"the yarn needs stitches of at least {need:.3g} mm; use a larger --stitch-size (the printer's "
-            f"default is 4 x (diameter + gap)), fewer --stitches, a larger --scale-to or a thinner --yarn-diameter")
+    if not (d > 0 and plan.stitch_size * MAX_DIAMETER_PER_STITCH < d):
+        return
+    s, need = plan.stitch_size, d / MAX_DIAMETER_PER_STITCH
+    fixes = []
+    if plan.source == "--stitches":
+        # the stitch grows with the model and shrinks with the count: size ~ extent / sqrt(count)
+        fewer = math.floor(config.stitches * (s / need) ** 2)
+        if fewer >= MIN_STITCHES:
+            fixes.append(f"--stitches {fewer} or fewer")
+        if extent > 0:
+            fixes.append(f"--scale-to {_round_up_to(extent * need / s)} or more")
+    elif plan.source == "--stitch-size":
+        fixes.append(f"--stitch-size {_round_up_to(need, 0.1):g} or more")
+    else:
+        fixes.append("a larger --stitch-size")
+    thinnest = config.printer.min_yarn_diameter
+    fits = math.floor(100 * s * MAX_DIAMETER_PER_STITCH) / 100
+    if fits >= thinnest:
+        fixes.append(f"--yarn-diameter {fits:g} or less")
+    else:
+        fixes.append(f"a thinner yarn than {config.printer.name} prints (its thinnest, {thinnest:g} mm, "
+                     f"needs stitches of {thinnest / MAX_DIAMETER_PER_STITCH:.3g} mm)")
+    last = ", or " if len(fixes) > 2 else " or "
+    raise InvalidInputError(
+        f"{source}: stitches of {s:.3g} mm ({plan.source}) are too small for a {d:g} mm yarn: the yarn needs "
+        f"stitches of at least {need:.3g} mm; use {', '.join(fixes[:-1])}{last if len(fixes) > 1 else ''}{fixes[-1]}")
+
+
+def _round_up_to(x: float, step: float = 10.0):
+    """``x`` rounded up to a multiple of ``step`` (a whole number for steps of 1 or more)."""
+    r = math.ceil(x / step - 1e-9) * step
+    return int(r) if step >= 1 else round(r, 6)
 
 
 def _check_input_kind(first: str, loaded, source: str) -> None:

@@ -91,7 +91,7 @@ def test_batch_knits_each_model_into_its_folder_and_summarises(capsys, tmp_path,
     rows = summary_rows(out)
     assert [rows[n]["status"] for n in ("ball", "ring", "strip")] == ["ok", "ok", "error"]
     assert "not orientable" in rows["strip"]["error"] and str(models / "strip.obj") in rows["strip"]["error"]
-    assert rows["ball"]["error"] == "" and float(rows["ball"]["seconds_remesh"]) > 0
+    assert rows["ball"]["error"] == "" and float(rows["ball"]["seconds_remesh"]) > 0 and rows["ball"]["seed"] == "0"
     # each model's folder: its run's files, its log and how it ended
     ball = out / "ball"
     assert {"remesh.obj", "run.json", "batch.json", "knitfab.log"} <= {p.name for p in ball.iterdir()}

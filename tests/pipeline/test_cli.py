@@ -49,6 +49,7 @@ def one_error_line(result, pattern):
     lines = result.err.strip().splitlines()
     assert len(lines) == 1, result.err
     assert re.match(pattern, lines[0]), lines[0]
+    return lines[0]
 
 
 # --------------------------------------------------------------------------- commands and flags
@@ -808,12 +809,37 @@ def test_yarn_stage_needs_a_stitch_mesh(capsys, tmp_path, shapes, obj_file):
                    r"knitfab: error: .*: knitfab yarn reads a stitch mesh \(stitchmesh\.json")
 
 
-def test_yarn_refuses_stitches_too_small_for_the_yarn_before_anything_runs(capsys, tmp_path, shapes, obj_file):
+def test_yarn_refuses_stitches_too_small_for_the_yarn_before_anything_runs(capsys, tmp_path, shapes, obj_file,
+                                                                          monkeypatch):
     model = obj_file(shapes.sphere())
     result = cli(capsys, "knit", model, "-o", tmp_path / "out", "--until", "yarn", "--stitch-size", "5")
     one_error_line(result, r"knitfab: error: .*: stitches of 5 mm \(--stitch-size\) are too small for a 2 mm yarn: "
-                           r"the yarn needs stitches of at least 8 mm; use a larger --stitch-size")
+                           r"the yarn needs stitches of at least 8 mm; use --stitch-size 8 or more or a thinner "
+                           r"yarn than fdm-pla prints \(its thinnest, 1\.6 mm, needs stitches of 6\.4 mm\)$")
     assert not (tmp_path / "out").exists()
+    # a stitch count: how many fewer, or how much larger the model, with the numbers
+    result = cli(capsys, "knit", model, "-o", tmp_path / "out", "--until", "yarn", "--stitches", "4000",
+                 "--scale-to", "100")
+    line = one_error_line(result, r"knitfab: error: .*: stitches of .* mm \(--stitches\) are too small")
+    fewer, scale = (int(x) for x in re.search(r"use --stitches (\d+) or fewer, --scale-to (\d+) or more, or a "
+                                               r"thinner yarn", line).groups())
+    # each passes the check: the run goes on to the remesh (which stops it here)
+    from knitfab.errors import InvalidInputError
+
+    def stop(*args, **kwargs):
+        raise InvalidInputError("the remesh started")
+    monkeypatch.setattr(knitfab.remesh, "remesh", stop)
+    for args in (["--stitches", str(fewer), "--scale-to", "100"], ["--stitches", "4000", "--scale-to", str(scale)]):
+        went_on = cli(capsys, "knit", model, "-o", tmp_path / "out", "--until", "yarn", *args)
+        assert went_on.code == 1 and "the remesh started" in went_on.err, (args, went_on.err)
+    for args in (["--stitches", str(fewer + 5), "--scale-to", "100"],
+                 ["--stitches", "4000", "--scale-to", str(scale - 10)]):
+        refused = cli(capsys, "knit", model, "-o", tmp_path / "out", "--until", "yarn", *args)
+        assert refused.code == 1 and "too small for a 2 mm yarn" in refused.err, (args, refused.err)
+    monkeypatch.undo()
+    # a thinner yarn that the printer prints
+    result = cli(capsys, "knit", model, "-o", tmp_path / "out", "--until", "yarn", "--stitch-size", "7")
+    one_error_line(result, r".*use --stitch-size 8 or more or --yarn-diameter 1\.75 or less$")
     # a thinner yarn fits
     ok = cli(capsys, "knit", model, "-o", tmp_path / "thin", "--until", "remesh", "--stitch-size", "5",
              "--printer", "sls-pa12", "--yarn-diameter", "1.2")
@@ -863,6 +889,12 @@ def test_print_failure_advice_names_the_levers_of_the_stages_that_ran():
     assert "held 269 yarn points" in advice and "another --seed or --stitch-size" in advice
     knit["counts"]["relax"]["held_points"] = 0
     assert "held" not in _print_advice(knit) and "--seed" in _print_advice(knit)
+    # the run tried other seeds itself: it says which, and leaves --seed out of the levers
+    tried = {**knit, "parameters": {**knit["parameters"], "seed": 1, "seeds_tried": [0, 1, 2]}}
+    advice = _print_advice(tried)
+    assert advice.startswith("the stitch meshes of --seed 0, 1 and 2 are all too crushed or folded for the yarn to "
+                             "clear (the files are --seed 1's)"), advice
+    assert "another --seed" not in advice and "another --stitch-size" in advice
     relaxed = _print_advice({"parameters": {"stages": ["relax", "print"]}, "counts": {}})
     assert "--seed" not in relaxed and "--yarn-diameter" in relaxed and "relax the yarns first" not in relaxed
     assert "relax the yarns first" in _print_advice({"parameters": {"stages": ["print"]}, "counts": {}})
@@ -875,6 +907,35 @@ def test_print_failure_advice_names_the_levers_of_the_stages_that_ran():
                              "yarn needs 4.8 mm"), advice
     assert "thicken that part" in advice and "--seed does not help" in advice and "(1, 2, 3) mm" in advice
     assert "gives another stitch mesh" not in advice
+    # where the model is too narrow round for the stitch, it says by how much to scale it up
+    narrow = {"girth_mm": 40.3, "at_mm": [4.0, 5.0, 6.0], "stitches_around": 4.2, "needed_mm": 76.8,
+              "stitch_mm": 9.6, "scale_to_mm": 290, "places": 8, "narrow_places": 5}
+    knit["stats"] = {"print": {"narrow": narrow}}
+    advice = _print_advice(knit)
+    assert advice.startswith("at 5 of the 8 closest places, the model is only 40.3 mm round (4.2 stitches of "
+                             "9.6 mm), and a knitted part needs at least 8 stitches round (76.8 mm)"), advice
+    assert "--scale-to 290 or more" in advice and "(4, 5, 6) mm" in advice and "--seed" not in advice
+
+
+def test_a_print_that_fails_on_a_part_too_narrow_round_says_so_in_run_json():
+    from knitfab.yarn.generate import YarnModel
+    from pipeline.stages import STAGES, StageContext
+    from printprep.stage import PrintOptions
+    from tests.knitfab.test_yarn import _tube
+    from tests.printprep.yarns import ring
+
+    # two yarns round a tube 20 mm across (62.8 mm round), 0.2 mm apart, in a knit of 9.6 mm stitches
+    yarns = YarnModel([ring(10.0), ring(10.0, centre=(0, 0, 2.2))], np.array([True, True]), 2.0)
+    square = PolyMesh(9.6 * np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]), np.array([0, 4]),
+                      np.arange(4))
+    loaded = SimpleNamespace(mesh=_tube(10.0, 200.0), stitch_mesh=None, path=Path("tube.obj"))
+    context = StageContext(loaded, PrintOptions(printer="fdm-pla", diameter=2.0, gap=0.4), 0, None,
+                           {"stitchmesh": square, "yarn": yarns, "relax": yarns}, "test")
+    out = next(s for s in STAGES if s.name == "print").run(context)
+    assert not out.counts["pass"] and "thin" not in out.stats
+    narrow = out.stats["narrow"]
+    assert narrow["girth_mm"] == pytest.approx(62.8, abs=0.1) and narrow["stitch_mm"] == pytest.approx(9.6)
+    assert narrow["narrow_places"] == narrow["places"] >= 1 and narrow["scale_to_mm"] == 250
 
 
 def _watch_layouts(monkeypatch, fail_with_model=None):
@@ -929,13 +990,72 @@ def test_a_failed_print_check_lays_the_yarn_out_again_over_the_stitch_mesh(capsy
                      r"check\)$", result.out, re.M), result.out
     assert info["outputs"].count("yarn.bcc") == 1
 
-    # asked for one surface, the run lays the yarn out once and says the check fails
+    # asked for one surface (and one seed), the run lays the yarn out once and says the check fails
     calls.clear(), printed.clear()
     result = cli(capsys, "knit", model, "-o", tmp_path / "model", "--stitches", "400", "--scale-to", "250",
-                 "--layout-surface", "model")
+                 "--layout-surface", "model", "--seed", "0")
     assert result.code == 3 and calls == [True] and len(printed) == 1
     assert "made to fail" in result.err and "over the stitch mesh itself" not in result.err
     assert "attempts" not in json.loads((tmp_path / "model" / "run.json").read_text())
+
+
+def test_a_failed_print_check_tries_other_seeds_and_keeps_the_first_that_passes(capsys, tmp_path, shapes,
+                                                                                obj_file, monkeypatch):
+    import printprep.stage
+
+    real_print = printprep.stage.print_yarns
+    printed = []
+
+    def print_yarns(*args, **kwargs):   # the first two prints fail their check, whatever they measured
+        result = real_print(*args, **kwargs)
+        printed.append(result.report["pass"])
+        if len(printed) <= 2:
+            result = dataclasses.replace(result, report={**result.report, "pass": False,
+                                                         "failures": [f"made to fail ({len(printed)})"]})
+        return result
+
+    monkeypatch.setattr(printprep.stage, "print_yarns", print_yarns)
+    model = obj_file(shapes.sphere())
+    knit = ("knit", model, "--stitches", "200", "--scale-to", "200", "--layout-surface", "model")
+    out = tmp_path / "out"
+    result = cli(capsys, *knit, "-o", out)
+    assert result.code == 0, result.err
+    assert printed == [True, True, True]
+    info = json.loads((out / "run.json").read_text())
+    assert info["parameters"]["seed"] == 2 and info["parameters"]["seeds_tried"] == [0, 1, 2]
+    assert [(a["seed"], a["outcome"], a["kept"]) for a in info["attempts"]] == [
+        (0, "check failed", False), (1, "check failed", False), (2, "passed", True)]
+    assert re.search(r"^remesh: .*; --seed 2 \(--seed 0 and 1 failed\)$", result.out, re.M), result.out
+    assert sorted(info["outputs"]) == sorted(set(info["outputs"]))
+    assert json.loads((out / "report.json").read_text())["pass"]
+    # every file is the kept seed's: the same stitch mesh as a run with --seed 2
+    alone = tmp_path / "seed2"
+    assert cli(capsys, *knit, "-o", alone, "--seed", "2", "--until", "stitchmesh").code == 0
+    for name in ("remesh.obj", "stitchmesh.json"):
+        assert (out / name).read_bytes() == (alone / name).read_bytes(), name
+
+    # --seed given: that seed only; the check fails
+    printed.clear()
+    result = cli(capsys, *knit, "-o", tmp_path / "one", "--seed", "0")
+    assert result.code == 3 and len(printed) == 1 and "made to fail (1)" in result.err
+    assert "another --seed or --stitch-size" in result.err
+
+
+def test_another_seed_is_tried_unless_the_check_passed_the_model_is_too_thin_or_time_is_up():
+    from pipeline.runner import SEED_RETRY_SECONDS, _another_seed
+
+    def attempt(passed, gap=0.1, **stats):
+        return {"print": (None, SimpleNamespace(counts={"pass": passed, "min_gap_centreline_mm": gap}, stats=stats),
+                          1.0)}
+
+    assert _another_seed(attempt(False), 10.0) == "the print fails its check (smallest gap 0.100 mm)"
+    assert _another_seed(attempt(True), 10.0) is None
+    assert _another_seed(attempt(False), SEED_RETRY_SECONDS + 1) is None
+    assert _another_seed(attempt(False, thin={"thin_places": 3}), 10.0) is None      # no stitch mesh helps
+    assert _another_seed(attempt(False, narrow={"narrow_places": 3}), 10.0)          # some fold less
+    relaxed = {"relax": (None, SimpleNamespace(counts={"clearance_ok": False, "min_separation_over_contact": 0.9},
+                                               stats={}), 1.0)}
+    assert "clearance check fails (closest pair 0.900" in _another_seed(relaxed, 10.0)
 
 
 def test_a_stopped_yarn_stage_lays_the_yarn_out_again_and_the_first_error_stands_when_both_stop(
