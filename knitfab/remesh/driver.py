@@ -11,10 +11,10 @@ from knitfab.errors import InvalidInputError
 from knitfab.geometry import SurfaceProjector, normalize, rowdot, vertex_normals_and_areas
 from knitfab.mesh import PolyMesh, TriMesh
 from knitfab.remesh.decimate import decimate_for_remesh
-from knitfab.remesh.extract import (cluster_vertices, collapse_edges, collapse_quad_diagonals, improve_valence,
-                                    merge_diagonal_pairs, pair_triangles_along_paths, remove_doublets,
+from knitfab.remesh.extract import (cluster_vertices, collapse_edges, collapse_quad_diagonals, collapse_short_edges,
+                                    improve_valence, merge_diagonal_pairs, pair_triangles_along_paths, remove_doublets,
                                     merge_triangles_through_quads, output_triangles, pair_triangles_along_rows,
-                                    pair_leftover_triangles, project_clusters, smooth_on_surface)
+                                    pair_leftover_triangles, project_clusters, smooth_on_surface, untangle_folds)
 from knitfab.remesh.hierarchy import build_hierarchy, make_level
 from knitfab.remesh.options import RemeshOptions, RemeshResult
 from knitfab.remesh.orientation import smooth_orientation
@@ -56,6 +56,10 @@ PATH_PAIRING_ANGLE = 60.0
 TIP_RATIO = 0.9
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
 CLEANUP_ROUNDS = 1
+#: output edges shorter than this times the target collapse after the clean-up (extract.collapse_short_edges)
+FINAL_SHORT_EDGE_RATIO = 0.25
+#: farthest a vertex moves (target edges) to unfold the faces around it (extract.untangle_folds)
+MAX_UNFOLD_SHIFT = 0.5
 
 
 def _cluster_means(points, label, n_clusters):
@@ -313,6 +317,10 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         n_pairs += n_paths
         quads, rest, n_rot = improve_valence(positions, quads, rest, on_boundary)
         positions, quads, rest, merged = collapse_quad_diagonals(positions, quads, rest, on_boundary)
+        positions, quads, rest, shortened = collapse_short_edges(positions, quads, rest, on_boundary,
+                                                                 min_length=FINAL_SHORT_EDGE_RATIO * h)
+        stats["short_edge_collapses"] = stats.get("short_edge_collapses", 0) + len(shortened)
+        merged = np.vstack([merged, shortened])
         quads, rest, n_doublets = remove_doublets(positions, quads, rest, on_boundary,
                                                   max_distance=DOUBLET_DISTANCE_RATIO * h)
         merged_vertices.append(merged)
@@ -351,6 +359,9 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         pos = out.vertices.copy()
         pos[moved], _ = projector.project(pos[moved], member[merged[:, 0]])
         out = PolyMesh(pos, offsets, flat)
+    positions, (stats["folded_faces"], stats["folded_faces_left"]) = untangle_folds(
+        out, projector, on_boundary[used], member[used], normals, max_shift=MAX_UNFOLD_SHIFT * h)
+    out = PolyMesh(positions, offsets, flat)
     out = _separate_coincident(out, label, used, remap, fine, on_boundary, bverts, h)
     lap("project")
     stats.update(n_faces=out.n_faces, n_quads=int(len(quads)), n_triangles=int(len(rest)),

@@ -17,7 +17,6 @@ import math
 
 import numpy as np
 
-from knitfab.geometry import closest_point_on_triangles
 from knitfab.graph import connected_components
 from knitfab.mesh import PolyMesh, TriMesh
 from knitfab.topology import non_manifold_vertices
@@ -652,6 +651,102 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
     return p
 
 
+def untangle_folds(mesh: PolyMesh, projector, boundary: np.ndarray, hint: np.ndarray, surface_normals: np.ndarray,
+                   max_sweeps: int = 12, max_shift: float | None = None):
+    """Unfold the faces that face away from the surface, moving their corners onto their neighbours' mean.
+
+    A vertex projected outside the polygon its neighbours make folds its faces
+    over their neighbours (a valence-3 vertex beyond one of its edges turns a
+    triangle upside down). The smoothing cannot undo it: it fades out where
+    the faces turn from the vertex normal, to keep tips and ridges, and a
+    fold turns them by up to 180 degrees. Here a face is folded when its
+    normal and the surface's (the sum of ``surface_normals`` at the input
+    vertices nearest its corners; only where each of those lies within 60
+    degrees of their mean, not on a tip, a sharp edge or across a part
+    thinner than a face) point apart. Each sweep moves the interior corners
+    of the folded faces to the mean of their edge neighbours, within the
+    surface's tangent plane, then onto the surface; a sweep is kept only if
+    fewer faces are folded after it, else the next one also moves the
+    vertices one ring farther out (up to two rings).
+
+    Parameters
+    ----------
+    mesh : PolyMesh
+    projector : knitfab.geometry.SurfaceProjector
+    boundary : (n,) bool
+        Vertices on the open boundary (never moved).
+    hint : (n,) int
+        An input vertex near each vertex.
+    surface_normals : (N,) x 3 float64
+        Unit normals of the projector's surface at its vertices.
+    max_shift : float, optional
+        Largest distance a vertex may move, mm.
+
+    Returns
+    -------
+    positions : (n, 3) float64
+    folded : (before, after)
+        Folded faces before and after.
+    """
+    from knitfab.geometry import normalize, rowdot
+
+    he = mesh.halfedges().astype(np.int64)
+    n = mesh.n_vertices
+    corner_face = mesh.corner_face()
+    fv = mesh.face_vertices.astype(np.int64)
+    start = mesh.vertices.copy()
+    p = start.copy()
+    near = projector.nearest_vertex(p, np.asarray(hint, dtype=np.int64))
+
+    def folded(p, near):
+        at = surface_normals[near[fv]]
+        around = np.zeros((mesh.n_faces, 3))
+        np.add.at(around, corner_face, at)
+        # smooth ground only: every corner's normal within 60 degrees of their mean (not a tip, a
+        # sharp edge or a part thinner than a face, where a face may rightly turn from some of them)
+        agree = np.ones(mesh.n_faces)
+        np.minimum.at(agree, corner_face, rowdot(at, normalize(around)[corner_face]))
+        return (agree > 0.5) & (rowdot(mesh.area_vectors(p), around) < 0.0)
+
+    bad = folded(p, near)
+    before = int(bad.sum())
+    rings = 0
+    for _ in range(max_sweeps):
+        if not bad.any():
+            break
+        move = np.zeros(n, dtype=bool)
+        move[fv[bad[corner_face]]] = True
+        for _ in range(rings):
+            move[he[move[he[:, 0]], 1]] = True
+            move[he[move[he[:, 1]], 0]] = True
+        move &= ~boundary
+        if not move.any():
+            break
+        idx = np.flatnonzero(move)
+        acc = np.zeros((n, 3))
+        np.add.at(acc, he[:, 0], p[he[:, 1]])
+        np.add.at(acc, he[:, 1], p[he[:, 0]])
+        deg = np.bincount(he[:, 0], minlength=n) + np.bincount(he[:, 1], minlength=n)
+        d = acc[idx] / np.maximum(deg[idx], 1)[:, None] - p[idx]
+        normal = normalize(surface_normals[near[idx]])
+        d -= normal * rowdot(normal, d)[:, None]
+        moved = p[idx] + d
+        if max_shift is not None:
+            off = moved - start[idx]
+            norm = np.sqrt(np.einsum("ij,ij->i", off, off))
+            moved = start[idx] + off * np.minimum(1.0, max_shift / np.maximum(norm, 1e-300))[:, None]
+        trial, trial_near = p.copy(), near.copy()
+        trial[idx], trial_near[idx] = projector.project(moved, near[idx])
+        trial_bad = folded(trial, trial_near)
+        if trial_bad.sum() < bad.sum():
+            p, near, bad = trial, trial_near, trial_bad
+        elif rings < 2:
+            rings += 1
+        else:
+            break
+    return p, (before, int(bad.sum()))
+
+
 def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
                     max_angle_deviation: float = 60.0, max_steps: int = 100000):
     """Rotate edges to make interior valences closer to 4 (quads) without new triangles.
@@ -1096,18 +1191,125 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
     return vertices, q, t, np.array(merged, dtype=np.int64).reshape(-1, 2)
 
 
+def collapse_short_edges(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
+                         min_length: float, min_cos: float = 0.5):
+    """Collapse the edges shorter than ``min_length``, shortest first, where that keeps a manifold.
+
+    The extraction collapses short edges between cluster centres, where the
+    link condition allows; projecting the clusters onto the surface can still
+    leave one much shorter than the target (a cluster of a single input
+    vertex next to another: on the torus at 410 mm and 4,000 stitches, a
+    1.4 mm edge of a 16 mm target, between a sliver triangle and a quad with a
+    doublet, which crushed the stitches laid over it). Collapsing edge ab
+    merges b into a, at their midpoint (onto the boundary vertex when one of
+    them is on the boundary; never two boundary vertices): a triangle on ab
+    disappears, a quad on ab becomes a triangle. Applied where the link
+    condition holds (a and b share no neighbour but the apexes of their
+    triangles), no face would repeat a vertex, and no face around the merged
+    vertex turns by more than ``arccos(min_cos)`` or degenerates.
+
+    Returns
+    -------
+    vertices : (n, 3) float64
+        Positions (merged vertices moved; the removed ones unused).
+    quads : (q', 4) int64
+    tri : (t', 3) int64
+    merged : (k, 2) int64
+        ``(kept, removed)`` vertex pairs.
+    """
+    fs, _, interior = _editable(quads, tri, boundary)
+    vertices = vertices.copy()
+    vf = fs.vertex_faces()
+    keys = {(min(a, b), max(a, b)) for a, b in fs.half}
+    edges = np.array(sorted(keys), dtype=np.int64).reshape(-1, 2)
+    length = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)
+    short = np.flatnonzero(length < min_length)
+    order = short[np.argsort(length[short], kind="stable")]
+
+    def neighbours(v):
+        out = set()
+        for fi in vf.get(v, ()):
+            f = fs.faces[fi]
+            i = f.index(v)
+            out.add(f[(i + 1) % len(f)])
+            out.add(f[i - 1])
+        return out
+
+    def normal(points):
+        n = np.cross(points, np.roll(points, -1, axis=0)).sum(axis=0)
+        return n, float(np.linalg.norm(n))
+
+    merged = []
+    for a, b in edges[order].tolist():
+        if not fs.has_edge(a, b) or float(np.linalg.norm(vertices[a] - vertices[b])) >= min_length:
+            continue
+        if not interior[a] and not interior[b]:
+            continue
+        if not interior[a] or interior[b]:
+            keep, gone = a, b
+        else:
+            keep, gone = b, a
+        on_edge = vf[a] & vf[b]
+        apexes = {v for fi in on_edge if len(fs.faces[fi]) == 3 for v in fs.faces[fi]} - {a, b}
+        if neighbours(a) & neighbours(b) != apexes:
+            continue
+        spot = 0.5 * (vertices[a] + vertices[b]) if interior[a] and interior[b] else vertices[keep].copy()
+        around = sorted(vf[a] | vf[b])
+        new_faces, ok = [], True
+        for fi in around:
+            g = [keep if v == gone else v for v in fs.faces[fi]]
+            g = [v for k, v in enumerate(g) if v != g[k - 1]]   # the collapsed edge's two ends are one
+            if len(g) < 3:
+                new_faces.append(None)                          # a triangle on ab: gone
+                continue
+            if len(set(g)) != len(g):
+                ok = False
+                break
+            new_faces.append(g)
+        if not ok:
+            continue
+        saved = vertices[keep].copy()
+        for fi, g in zip(around, new_faces):
+            if g is None:
+                continue
+            n0, l0 = normal(vertices[fs.faces[fi]])
+            vertices[keep] = spot
+            n1, l1 = normal(vertices[g])
+            vertices[keep] = saved
+            if l1 <= 1e-12 * max(l0, 1e-300) or float(n0 @ n1) < min_cos * l0 * l1:
+                ok = False
+                break
+        if not ok:
+            continue
+        vertices[keep] = spot
+        for fi in around:
+            for v in fs.faces[fi]:
+                vf[v].discard(fi)
+            fs.remove(fi)
+        for g in new_faces:
+            if g is not None:
+                nf = fs.add(g)
+                for v in g:
+                    vf.setdefault(v, set()).add(nf)
+        vf[gone] = set()
+        merged.append((keep, gone))
+    q, t = fs.arrays()
+    return vertices, q, t, np.array(merged, dtype=np.int64).reshape(-1, 2)
+
+
 def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,
                     max_angle_deviation: float = 60.0, max_distance: float = np.inf):
     """Dissolve interior vertices of valence 2 (doublets) into the face their two faces make.
 
     A doublet ``v`` between faces ``(v, a, x, b)`` and ``(v, b, y, a)``
     leaves the quad ``(a, x, b, y)`` (a triangle when one of the two faces
-    is one); ``a`` and ``b`` lose an edge each. Applied where that lowers the
-    number of irregular interior vertices (the doublet collapse of quad-mesh
-    clean-up, Tarini et al. 2010) and the face left is convex with corners
-    within ``max_angle_deviation`` of 90 degrees (any convex triangle), and
-    ``v`` lies within ``max_distance`` of it (a doublet on a tip holds the
-    tip up).
+    is one); ``a`` and ``b`` lose an edge each. Applied where that does not
+    raise the number of irregular interior vertices (the doublet collapse of
+    quad-mesh clean-up, Tarini et al. 2010), the face left is convex with
+    corners within ``max_angle_deviation`` of 90 degrees (any convex
+    triangle), and ``v`` stands within ``max_distance`` of its plane (a
+    doublet on a tip holds the tip up; one beside the face, in its plane,
+    folds the two faces over each other).
 
     Returns
     -------
@@ -1146,17 +1348,16 @@ def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, bo
             continue
         change = irregular(a, valence[a] - 1) + irregular(b, valence[b] - 1) \
             - irregular(a, valence[a]) - irregular(b, valence[b]) - 1
-        if change >= 0:
+        if change > 0:
             continue
         if len(face) == 4 and _polygon_deviation(vertices[face]) > max_angle_deviation:
             continue
+        # how far v stands off the face: its height over the face's plane (a doublet beside the
+        # face, in its plane, is a fold of the two faces over each other, to be undone as well)
         corners = vertices[face]
-        fan = np.array([[0, 1, 2], [0, 2, 3], [1, 2, 3], [1, 3, 0]][:1 if len(face) == 3 else 4])
-        p = np.repeat(vertices[v][None], len(fan), axis=0)
-        near = closest_point_on_triangles(p, corners[fan[:, 0]], corners[fan[:, 1]], corners[fan[:, 2]])
-        # a quad by both of its diagonals: the face is somewhere between the two
-        gap = np.linalg.norm(near - p, axis=1)
-        if gap.min() if len(face) == 3 else max(gap[:2].min(), gap[2:].min()) > max_distance:
+        normal = np.cross(corners, np.roll(corners, -1, axis=0)).sum(axis=0)
+        size = float(np.linalg.norm(normal))
+        if size == 0.0 or abs(float((vertices[v] - corners.mean(axis=0)) @ normal)) > max_distance * size:
             continue
         for fi in around:
             fs.remove(fi)

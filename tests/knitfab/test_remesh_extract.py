@@ -8,8 +8,8 @@ from conftest import sphere, torus
 from knitfab import topology
 from knitfab.mesh import PolyMesh, TriMesh
 from knitfab.remesh import RemeshOptions, remesh
-from knitfab.remesh.extract import (cluster_vertices, collapse_quad_diagonals, improve_valence,
-                                    output_triangles, pair_triangles_along_rows)
+from knitfab.remesh.extract import (cluster_vertices, collapse_quad_diagonals, collapse_short_edges, improve_valence,
+                                    output_triangles, pair_triangles_along_rows, remove_doublets, untangle_folds)
 
 
 def _poly(vertices, quads, tri) -> PolyMesh:
@@ -171,6 +171,94 @@ def test_a_doublet_holding_up_a_tip_stays():
     boundary[[i for i in range(25) if i % 5 in (0, 4) or i // 5 in (0, 4)]] = True
     q, t, n = remove_doublets(vertices, quads, np.zeros((0, 3), dtype=np.int64), boundary, max_distance=0.2)
     assert n == 0 and len(q) == len(quads)
+
+
+def _grid_boundary():
+    boundary = np.zeros(25, dtype=bool)
+    boundary[[i for i in range(25) if i % 5 in (0, 4) or i // 5 in (0, 4)]] = True
+    return boundary
+
+
+def _with_doublet_beside_a_triangle(v_at):
+    """The 4 x 4 grid with its quad (6, 7, 12, 11) cut along 6-12 into a triangle and, where the
+    other triangle was, a triangle (6, 12, v) and a quad (v, 12, 11, 6) around a valence-2 vertex v."""
+    vertices, quads = _grid(4)
+    v = len(vertices)
+    vertices = np.vstack([vertices, v_at])
+    quads = np.vstack([np.delete(quads, 5, axis=0), [[v, 12, 11, 6]]])
+    return vertices, quads, np.array([[6, 7, 12], [6, 12, v]])
+
+
+def test_a_doublet_beside_a_triangle_dissolves_when_it_lies_on_the_face_or_folds_over_it():
+    for v_at, gone in (([1.4, 1.6, 0.05], True),     # inside, just off the plane
+                       ([1.6, 1.4, 0.0], True),      # across the diagonal: the two faces fold over each other
+                       ([1.4, 1.6, 1.0], False)):    # standing up: a tip
+        vertices, quads, tri = _with_doublet_beside_a_triangle(v_at)
+        boundary = np.r_[_grid_boundary(), False]
+        q, t, n = remove_doublets(vertices, quads, tri, boundary, max_distance=0.2)
+        assert (n == 1) == gone, v_at
+        if gone:
+            after = _poly(vertices, q, t)
+            _valid(after)
+            assert len(q) == 15 and sorted(map(sorted, t.tolist())) == [[6, 7, 12], [6, 11, 12]]
+            assert abs(after.area() - 16.0) < 1e-9
+
+
+def test_short_edges_collapse_keeping_a_manifold():
+    vertices, quads = _grid(4)
+    vertices[12] = [2.95, 2.0, 0.0]      # the middle vertex next to its right neighbour (13)
+    vertices[7] = [2.0, 0.1, 0.0]        # an interior vertex next to the boundary (2)
+    vertices[1] = [1.9, 0.0, 0.0]        # two boundary vertices: they stay
+    no_tri = np.zeros((0, 3), dtype=np.int64)
+    moved, q, t, merged = collapse_short_edges(vertices, quads, no_tri, _grid_boundary(), min_length=0.25)
+    assert sorted(map(tuple, merged.tolist())) == [(2, 7), (12, 13)]
+    after = _poly(moved, q, t)
+    _valid(after)
+    # each collapse turns the two quads on its edge into triangles
+    assert (len(q), len(t)) == (12, 4)
+    assert np.allclose(moved[12], [2.975, 2.0, 0.0]) and np.allclose(moved[2], [2.0, 0.0, 0.0])
+    assert abs(after.area() - 16.0) < 1e-9
+    used = set(q.ravel().tolist()) | set(t.ravel().tolist())
+    assert 13 not in used and 7 not in used and {1, 2} <= used
+    # nothing shorter: nothing changes
+    same, q2, t2, none = collapse_short_edges(vertices, quads, no_tri, _grid_boundary(), min_length=0.04)
+    assert len(none) == 0 and len(q2) == 16 and np.array_equal(same, vertices)
+
+
+def test_a_short_edge_whose_ends_share_another_neighbour_stays():
+    # a and b, 0.1 apart, both joined to c across the triangle (a, b, c) that d splits in three:
+    # collapsing ab would lay (b, c, d) onto (c, a, d)
+    a, b, d, c, p0, p1, p2, p3 = range(8)
+    vertices = np.array([[0, 0, 0], [0.1, 0, 0], [0.05, 0.3, 0], [0.05, 1, 0],
+                         [-1, -1, 0], [1.1, -1, 0], [1.1, 2, 0], [-1, 2, 0]], dtype=np.float64)
+    tri = np.array([[a, b, d], [b, c, d], [c, a, d], [p0, p1, b], [p0, b, a], [p1, p2, c], [p1, c, b],
+                    [p2, p3, c], [p3, a, c], [p3, p0, a]])
+    _valid(_poly(vertices, np.zeros((0, 4), dtype=np.int64), tri))
+    boundary = np.array([False] * 4 + [True] * 4)
+    _, q, t, merged = collapse_short_edges(vertices, np.zeros((0, 4), dtype=np.int64), tri, boundary, min_length=0.25)
+    assert len(merged) == 0 and len(t) == len(tri)
+
+
+def test_a_vertex_beyond_its_neighbours_is_brought_back_and_its_faces_unfold():
+    from knitfab.geometry import SurfaceProjector
+
+    vertices, quads = _grid(4)
+    plane = TriMesh(vertices.copy(), np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]))
+    folded = vertices.copy()
+    folded[12] = [3.6, 2.5, 0.0]          # the middle vertex pushed past its right neighbour
+    mesh = _poly(folded, quads, np.zeros((0, 3), dtype=np.int64))
+    assert (mesh.area_vectors()[:, 2] < 0).sum() == 1
+    up = np.tile([0.0, 0.0, 1.0], (25, 1))
+    hint = np.arange(25)
+    out, (before, after) = untangle_folds(mesh, SurfaceProjector(plane), _grid_boundary(), hint, up)
+    assert (before, after) == (1, 0)
+    assert (mesh.area_vectors(out)[:, 2] > 0).all() and np.allclose(out[:, 2], 0.0)
+    assert np.linalg.norm(out[12] - [2.0, 2.0, 0.0]) < 0.5
+    assert np.array_equal(out[_grid_boundary()], vertices[_grid_boundary()])
+    # a mesh with nothing folded is left as it is
+    same, counts = untangle_folds(_poly(vertices, quads, np.zeros((0, 3), dtype=np.int64)), SurfaceProjector(plane),
+                                  _grid_boundary(), hint, up)
+    assert counts == (0, 0) and np.array_equal(same, vertices)
 
 
 def test_merging_through_a_quad_makes_no_long_edge():
