@@ -532,9 +532,9 @@ def _common_options() -> argparse.ArgumentParser:
 
     run = common.add_argument_group("run")
     run.add_argument("--seed", metavar="N", type=_non_negative_int, default=None,
-                     help="seed of every random choice; the same seed gives the same output (default: 0, and "
-                          f"while the print fails its check for want of another stitch mesh, up to {SEED_TRIES - 1} "
-                          "seeds more)")
+                     help="seed of every random choice; the same seed gives the same output on an idle machine "
+                          "(default: 0, and while the print fails its check for want of another stitch mesh, up to "
+                          f"{SEED_TRIES - 1} seeds more)")
     talk = run.add_mutually_exclusive_group()
     talk.add_argument("-q", "--quiet", action="store_true", help="print errors only")
     talk.add_argument("-v", "--verbose", action="count", default=0, help="say more (-vv: debug detail)")
