@@ -57,7 +57,7 @@ TIP_RATIO = 0.9
 #: alternations of row pairing and edge rotation (rotations move triangles into new rows)
 CLEANUP_ROUNDS = 1
 #: output edges shorter than this times the target collapse after the clean-up (extract.collapse_short_edges)
-FINAL_SHORT_EDGE_RATIO = 0.25
+FINAL_SHORT_EDGE_RATIO = 0.15
 #: farthest a vertex moves (target edges) to unfold the faces around it (extract.untangle_folds)
 MAX_UNFOLD_SHIFT = 0.5
 
