@@ -965,6 +965,16 @@ class _FaceSet:
                     vf.setdefault(v, set()).add(fi)
         return vf
 
+    def neighbours(self, v, vf: dict[int, set[int]]) -> set[int]:
+        """The vertices joined to ``v`` by an edge, from ``vf`` (:meth:`vertex_faces`, kept current)."""
+        out = set()
+        for fi in vf.get(v, ()):
+            f = self.faces[fi]
+            i = f.index(v)
+            out.add(f[(i + 1) % len(f)])
+            out.add(f[i - 1])
+        return out
+
     def valences(self, n: int) -> list[int]:
         """Edges at each of ``n`` vertices (every undirected edge counted once)."""
         valence = [0] * n
@@ -1130,15 +1140,6 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
     def cost(v, val):
         return _valence_cost(interior, v, val)
 
-    def neighbours(v):
-        out = set()
-        for fi in vf.get(v, ()):
-            f = fs.faces[fi]
-            i = f.index(v)
-            out.add(f[(i + 1) % len(f)])
-            out.add(f[i - 1])
-        return out
-
     feature_cos = math.cos(math.radians(feature_angle))
     merged = []
     for qi in range(len(quads)):
@@ -1153,7 +1154,7 @@ def collapse_quad_diagonals(vertices: np.ndarray, quads: np.ndarray, tri: np.nda
             after = cost(a, valence[a] + valence[c] - 2) + cost(b, valence[b] - 1) + cost(d, valence[d] - 1)
             if after >= before or valence[b] <= 2 or valence[d] <= 2:
                 continue
-            if neighbours(a) & neighbours(c) != {b, d}:
+            if fs.neighbours(a, vf) & fs.neighbours(c, vf) != {b, d}:
                 continue
             mid = 0.5 * (vertices[a] + vertices[c])
             around = (vf[a] | vf[c]) - {qi}
@@ -1226,15 +1227,6 @@ def collapse_short_edges(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarra
     short = np.flatnonzero(length < min_length)
     order = short[np.argsort(length[short], kind="stable")]
 
-    def neighbours(v):
-        out = set()
-        for fi in vf.get(v, ()):
-            f = fs.faces[fi]
-            i = f.index(v)
-            out.add(f[(i + 1) % len(f)])
-            out.add(f[i - 1])
-        return out
-
     def normal(points):
         n = np.cross(points, np.roll(points, -1, axis=0)).sum(axis=0)
         return n, float(np.linalg.norm(n))
@@ -1251,7 +1243,7 @@ def collapse_short_edges(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarra
             keep, gone = b, a
         on_edge = vf[a] & vf[b]
         apexes = {v for fi in on_edge if len(fs.faces[fi]) == 3 for v in fs.faces[fi]} - {a, b}
-        if neighbours(a) & neighbours(b) != apexes:
+        if fs.neighbours(a, vf) & fs.neighbours(b, vf) != apexes:
             continue
         spot = 0.5 * (vertices[a] + vertices[b]) if interior[a] and interior[b] else vertices[keep].copy()
         around = sorted(vf[a] | vf[b])
