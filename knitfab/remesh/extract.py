@@ -557,6 +557,22 @@ def _hexagon(quad, qc1, t1, tc1, qc2, t2, tc2):
     return ring
 
 
+def _neighbour_mean(he: np.ndarray, p: np.ndarray, deg: np.ndarray) -> np.ndarray:
+    """(n, 3) The mean of each vertex's edge neighbours over the half-edges ``he`` (both ends
+    counted), ``deg`` the number of them per vertex."""
+    n = len(p)
+    acc = np.stack([np.bincount(he[:, 0], weights=p[he[:, 1], k], minlength=n)
+                    + np.bincount(he[:, 1], weights=p[he[:, 0], k], minlength=n) for k in range(3)], axis=1)
+    return acc / deg[:, None]
+
+
+def _within(moved: np.ndarray, start: np.ndarray, max_shift: float) -> np.ndarray:
+    """``moved`` pulled back to within ``max_shift`` of ``start``, row by row."""
+    off = moved - start
+    norm = np.sqrt(np.einsum("ij,ij->i", off, off))
+    return start + off * np.minimum(1.0, max_shift / np.maximum(norm, 1e-300))[:, None]
+
+
 def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, boundary_hint: np.ndarray,
                       iterations: int = 3, step: float = 0.5, feature_angle: float = 30.0,
                       target_length: float | None = None, max_shift: float | None = None):
@@ -616,9 +632,7 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
     weight = np.clip((bend - feature_cos) / (1.0 - feature_cos), 0.0, 1.0)
     for _ in range(iterations):
         if target_length is None:
-            acc = np.stack([np.bincount(he[:, 0], weights=p[he[:, 1], k], minlength=n)
-                            + np.bincount(he[:, 1], weights=p[he[:, 0], k], minlength=n) for k in range(3)], axis=1)
-            target = acc / deg[:, None]
+            target = _neighbour_mean(he, p, deg)
         else:
             # springs of rest length target_length along the edges
             e = p[he[:, 1]] - p[he[:, 0]]
@@ -636,9 +650,7 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
         moved = p + (step * weight)[:, None] * d
         if max_shift is not None:
             # stay near the extracted position: a vertex that drifts far can uncover a thin feature
-            off = moved - start
-            norm = np.sqrt(np.einsum("ij,ij->i", off, off))
-            moved = start + off * np.minimum(1.0, max_shift / np.maximum(norm, 1e-300))[:, None]
+            moved = _within(moved, start, max_shift)
         out, hint = projector.project(moved, hint)
         if len(bidx):
             out[bidx], bhint = projector.project_boundary(moved[bidx], bhint)
@@ -694,6 +706,7 @@ def untangle_folds(mesh: PolyMesh, projector, boundary: np.ndarray, hint: np.nda
     n = mesh.n_vertices
     corner_face = mesh.corner_face()
     fv = mesh.face_vertices.astype(np.int64)
+    deg = np.maximum(np.bincount(he[:, 0], minlength=n) + np.bincount(he[:, 1], minlength=n), 1).astype(np.float64)
     start = mesh.vertices.copy()
     p = start.copy()
     near = projector.nearest_vertex(p, np.asarray(hint, dtype=np.int64))
@@ -723,18 +736,12 @@ def untangle_folds(mesh: PolyMesh, projector, boundary: np.ndarray, hint: np.nda
         if not move.any():
             break
         idx = np.flatnonzero(move)
-        acc = np.zeros((n, 3))
-        np.add.at(acc, he[:, 0], p[he[:, 1]])
-        np.add.at(acc, he[:, 1], p[he[:, 0]])
-        deg = np.bincount(he[:, 0], minlength=n) + np.bincount(he[:, 1], minlength=n)
-        d = acc[idx] / np.maximum(deg[idx], 1)[:, None] - p[idx]
+        d = _neighbour_mean(he, p, deg)[idx] - p[idx]
         normal = normalize(surface_normals[near[idx]])
         d -= normal * rowdot(normal, d)[:, None]
         moved = p[idx] + d
         if max_shift is not None:
-            off = moved - start[idx]
-            norm = np.sqrt(np.einsum("ij,ij->i", off, off))
-            moved = start[idx] + off * np.minimum(1.0, max_shift / np.maximum(norm, 1e-300))[:, None]
+            moved = _within(moved, start[idx], max_shift)
         trial, trial_near = p.copy(), near.copy()
         trial[idx], trial_near[idx] = projector.project(moved, near[idx])
         trial_bad = folded(trial, trial_near)
