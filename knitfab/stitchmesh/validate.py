@@ -274,8 +274,14 @@ def _face_of(offsets: np.ndarray, i) -> int:
     return int(np.searchsorted(offsets, i, side="right")) - 1
 
 
+#: a closed surface whose mean thickness (2 volume / area) is under this share of its mean edge is flat:
+#: two sheets lying on each other (a blade thinner than a stitch), whose volume's sign is rounding, not
+#: orientation; a surface turned inside out encloses minus its whole volume
+FLAT_THICKNESS_PER_EDGE = 0.05
+
+
 def _check_outward(sm, mesh, corner_face, he_edge, edge_count, found: _Violations) -> None:
-    """Closed components of an oriented manifold must enclose a positive volume."""
+    """Closed components of an oriented manifold must enclose a positive volume (flat ones excepted)."""
     n_components, component = face_components(mesh)
     open_component = np.zeros(n_components, dtype=bool)
     open_component[component[corner_face[edge_count[he_edge] == 1]]] = True
@@ -287,7 +293,16 @@ def _check_outward(sm, mesh, corner_face, he_edge, edge_count, found: _Violation
     volume6 = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2]))
     per_component = np.bincount(component[np.repeat(np.arange(sm.n_faces), sizes)], weights=volume6,
                                 minlength=n_components) / 6.0
-    inside_out = np.flatnonzero(~open_component & (per_component < 0))
+    area = np.bincount(component[np.repeat(np.arange(sm.n_faces), sizes)],
+                       weights=np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1),
+                       minlength=n_components) / 2.0
+    he = mesh.halfedges()
+    he_length = np.linalg.norm(mesh.vertices[he[:, 1]] - mesh.vertices[he[:, 0]], axis=1)
+    he_component = component[corner_face]
+    mean_edge = (np.bincount(he_component, weights=he_length, minlength=n_components)
+                 / np.maximum(np.bincount(he_component, minlength=n_components), 1))
+    flat = 2.0 * np.abs(per_component) < FLAT_THICKNESS_PER_EDGE * mean_edge * area
+    inside_out = np.flatnonzero(~open_component & (per_component < 0) & ~flat)
     first_face = np.full(n_components, sm.n_faces, dtype=np.int64)
     np.minimum.at(first_face, component, np.arange(sm.n_faces))
     found.add("inside-out", inside_out,

@@ -244,6 +244,24 @@ def test_inside_out_torus():
     assert validate_stitchmesh(broken(plane(), edit)).ok
 
 
+@pytest.mark.parametrize("squash, inside_out", [(1e-3, False), (0.2, True)])
+def test_a_flat_closed_surface_has_no_inside(squash, inside_out):
+    """Two sheets lying on each other (a blade thinner than a stitch) enclose ~0 volume of either sign.
+
+    A torus flattened to a thousandth of its height and flipped is not called inside-out; one
+    flattened to a fifth and flipped still is.
+    """
+    def edit(p):
+        p["vertices"] = [[x, y, z * squash] for x, y, z in p["vertices"]]
+        for f in range(len(p["faces"])):
+            p["faces"][f], p["roles"][f] = flipped(p["faces"][f], p["roles"][f])
+    report = validate_stitchmesh(broken(torus(), edit))
+    if inside_out:
+        only(report, "inside-out", 1)
+    else:
+        assert report.ok, report.violations
+
+
 def test_two_quads_touching_at_one_vertex():
     vertices = [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 1, 0], [2, 2, 0], [1, 2, 0]]
     sm = build(vertices, [[0, 1, 2, 3], [2, 4, 5, 6]], [KNIT_ROLES] * 2, [Stitch.KNIT] * 2, [[0], [1]])
