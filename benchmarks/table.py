@@ -30,11 +30,13 @@ def format_table(rows: list[dict], columns: list[tuple], error_prefix=lambda row
     return "\n".join(lines)
 
 
-def save_results(kind: str, rows: list[dict], summary: dict) -> Path:
-    """Write ``{"rows", "summary"}`` to benchmarks/results/<kind>-<date>-<time>.json; print and return the path."""
-    results = Path(__file__).resolve().parent / "results"
-    results.mkdir(parents=True, exist_ok=True)
-    path = results / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}.json"
+def save_results(kind: str, rows: list[dict], summary: dict, path: Path | None = None) -> Path:
+    """Write ``{"rows", "summary"}`` to benchmarks/results/<kind>-<date>-<time>.json, or over ``path``
+    (a benchmark that saves as it goes); print the path the first time and return it."""
+    if path is None:
+        results = Path(__file__).resolve().parent / "results"
+        results.mkdir(parents=True, exist_ok=True)
+        path = results / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        print(f"wrote {path}")
     path.write_text(json.dumps({"rows": rows, "summary": summary}, indent=1, default=float))
-    print(f"wrote {path}")
     return path
