@@ -31,11 +31,16 @@ class StageError(KnitfabError):
     source : str, optional
         The input file the stage was working on; when given, the message
         starts with it (``"<source>: <stage>: <message>"``).
+    another_seed : bool
+        Another stitch mesh (another ``--seed``) may get past this stop: a
+        stitch that came out crushed or folded, not a model thinner than the
+        knit.
     """
 
-    def __init__(self, stage: str, message: str, *, source: str | None = None):
+    def __init__(self, stage: str, message: str, *, source: str | None = None, another_seed: bool = False):
         text = f"{stage}: {message}"
         super().__init__(f"{source}: {text}" if source else text)
         self.stage = stage
         self.detail = message
         self.source = source
+        self.another_seed = another_seed

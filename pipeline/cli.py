@@ -272,8 +272,11 @@ def _print_advice(info: dict) -> str:
     if narrow:
         from knitfab.yarn.stage import narrow_advice
 
+        parameters = info["parameters"]
+        stitches = parameters.get("stitches") if parameters.get("stitch_size_source") == "--stitches" else 0
+        diameter = (parameters.get("printer") or {}).get("yarn_diameter") or 0.0
         return (f"at {narrow['narrow_places']} of the {narrow['places']} closest places, "
-                f"{narrow_advice(narrow, where='')} (narrowest at "
+                f"{narrow_advice(narrow, where='', stitches=stitches or 0, diameter=diameter)} (narrowest at "
                 f"({', '.join(f'{v:.4g}' for v in narrow['at_mm'])}) mm)")
     if "stitchmesh" in stages:
         held = (info["counts"].get("relax") or {}).get("held_points") or 0
@@ -533,8 +536,8 @@ def _common_options() -> argparse.ArgumentParser:
     run = common.add_argument_group("run")
     run.add_argument("--seed", metavar="N", type=_non_negative_int, default=None,
                      help="seed of every random choice; the same seed gives the same output on an idle machine "
-                          "(default: 0, and while the print fails its check for want of another stitch mesh, up to "
-                          f"{SEED_TRIES - 1} seeds more)")
+                          "(default: 0, and while the print fails its check, or the yarn stage stops, for want of another "
+                          f"stitch mesh, up to {SEED_TRIES - 1} seeds more)")
     talk = run.add_mutually_exclusive_group()
     talk.add_argument("-q", "--quiet", action="store_true", help="print errors only")
     talk.add_argument("-v", "--verbose", action="count", default=0, help="say more (-vv: debug detail)")

@@ -102,6 +102,8 @@ class StitchPlan:
         The printer profile's (overrides applied), mm; 0 where unknown.
     printer : str
         The printer profile's name.
+    stitches : int
+        The ``--stitches`` count the stitch size came from (0: it did not).
     debris : tuple of int
         Components (0-based, in the loaded order) too small to knit and
         too small a part of the model to matter, dropped with a warning.
@@ -112,6 +114,7 @@ class StitchPlan:
     yarn_diameter: float = 0.0
     gap: float = 0.0
     printer: str = "fdm-pla"
+    stitches: int = 0
     debris: tuple[int, ...] = ()
 
 
@@ -154,7 +157,7 @@ def plan_stitches(config: RunConfig, components, *, source: str, extent: float) 
     if config.stitch_size is not None:
         plan = StitchPlan(float(config.stitch_size), "--stitch-size")
     elif config.stitches is not None:
-        plan = StitchPlan(math.sqrt(knitted / config.stitches), "--stitches")
+        plan = StitchPlan(math.sqrt(knitted / config.stitches), "--stitches", stitches=config.stitches)
     else:
         plan = StitchPlan(config.printer.default_stitch_size, f"printer {config.printer.name}")
     s = plan.stitch_size

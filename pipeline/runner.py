@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 import knitfab
-from knitfab.errors import InvalidInputError, KnitfabError
+from knitfab.errors import InvalidInputError, KnitfabError, StageError
+from knitfab.yarn.stage import MAX_DIAMETER_PER_STITCH
 from pipeline.artifacts import atomic_write, format_json
 from pipeline.config import MIN_STITCHES_PER_COMPONENT as MIN_STITCHES
 from pipeline.config import RunConfig, StitchPlan, plan_stitches
@@ -197,20 +198,31 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
             keep(stage, *run_stage(stage, derived(stage), {}))
         if first < len(stages):
             info["attempts"] = []
-            chosen = _attempts(stages[first:], derived, run_stage, info["attempts"], source,
-                               model=loaded.stitch_mesh is None, seed=config.seed)
-            kept_seed = config.seed
-            # another seed, another stitch mesh: while the check fails for want of one (_another_seed)
             seeds = config.seed_tries if first > 0 and stages[0].name == STAGE_NAMES[0] else 1
+            stop = None   # the first seed's stop, while no seed has got through
+            try:
+                chosen = _attempts(stages[first:], derived, run_stage, info["attempts"], source,
+                                   model=loaded.stitch_mesh is None, seed=config.seed)
+            except StageError as exc:
+                if not (exc.another_seed and seeds > 1):
+                    raise
+                chosen, stop = None, exc
+            kept_seed = config.seed
+            # another seed, another stitch mesh: while the check fails, or the yarn stage stops, for want
+            # of one (_another_seed)
             for seed in range(config.seed + 1, config.seed + seeds):
-                why = _another_seed(chosen, time.perf_counter() - started)
+                why = _another_seed(chosen, time.perf_counter() - started, stop)
                 if why is None:
                     break
                 log.info("%s: %s; remeshing with --seed %d", source, why, seed)
                 tried = _seed_attempt(stages, first, derived, run_stage, info["attempts"], source, seed,
                                       model=loaded.stitch_mesh is None)
-                if tried is not None and _score(tried) > _score(chosen):
+                if tried is not None and (chosen is None or _score(tried) > _score(chosen)):
                     chosen, kept_seed = tried, seed
+            if chosen is None:
+                tried = sorted({a["seed"] for a in info["attempts"]} - {config.seed})
+                raise StageError(stop.stage, stop.detail + (f" (--seed {' and '.join(map(str, tried))} stopped too)"
+                                                            if tried else ""), source=stop.source)
             for entry in info["attempts"]:
                 entry["kept"] = entry["kept"] and entry["seed"] == kept_seed
             if kept_seed != config.seed:
@@ -248,7 +260,6 @@ def _attempts(stages, derived, run_stage, record: list, source: str, *, model: b
     first attempt's error when every attempt stopped with one. Every stage runs with ``seed``;
     ``base``: the stages before the yarn stage, when not those the run kept (another seed's); the
     chosen attempt includes them."""
-    from knitfab.errors import StageError
     from knitfab.yarn.stage import LayoutSurface
 
     yarn_options = derived(stages[0])
@@ -310,14 +321,20 @@ def _score(done: dict) -> tuple:
     return passed, -np.inf if gap is None else gap
 
 
-def _another_seed(chosen: dict, elapsed: float) -> str | None:
-    """Why another seed (another stitch mesh) may clear what ``chosen`` failed; None when it passed,
-    when its check finds the model thinner than the knit where the yarns come too close (no stitch
-    mesh helps), or when the run has already taken :data:`SEED_RETRY_SECONDS`. A part too narrow
-    round for the stitch is tried again: some stitch meshes fold less there (elephant at the
-    defaults: 4.2 stitches round its legs, the check fails with --seed 0 and 1, passes with 2)."""
+def _another_seed(chosen: dict | None, elapsed: float, stop=None) -> str | None:
+    """Why another seed (another stitch mesh) may clear what ``chosen`` failed, or, with no attempt
+    chosen yet, get past ``stop`` (the first seed's StageError, one whose ``another_seed`` is set);
+    None when it passed, when its check finds the model thinner than the knit where the yarns come
+    too close (no stitch mesh helps), or when the run has already taken :data:`SEED_RETRY_SECONDS`.
+    A part too narrow round for the stitch is tried again: some stitch meshes fold less there
+    (elephant at the defaults: 4.2 stitches round its legs, the check fails with --seed 0 and 1,
+    passes with 2)."""
+    if elapsed > SEED_RETRY_SECONDS:
+        return None
+    if chosen is None:
+        return f"the {stop.stage} stage stops on this stitch mesh"
     passed, _, gap = _outcome(chosen)
-    if passed or elapsed > SEED_RETRY_SECONDS:
+    if passed:
         return None
     if "print" in chosen:
         if chosen["print"][1].stats.get("thin"):
@@ -331,8 +348,6 @@ def _seed_attempt(stages, first: int, derived, run_stage, record: list, source: 
     """``stages`` again with ``seed``: those before the yarn stage (index ``first``) once, then the
     layouts of :func:`_attempts`. Returns the chosen attempt, every stage in it; None when a stage
     stopped (``record`` says so)."""
-    from knitfab.errors import StageError
-
     t = time.perf_counter()
     base: dict = {}
     try:
@@ -439,8 +454,6 @@ def _write(output_dir: Path, name: str, data) -> Path:
         raise KnitfabError(f"{output_dir / name}: cannot write the file ({exc.strerror or exc})") from None
 
 
-#: the yarn layout holds a yarn of up to this fraction of the stitch size (the default is 1 / 4.8)
-MAX_DIAMETER_PER_STITCH = 0.25
 
 
 def _check_yarn_fits(plan: StitchPlan, source: str, config: RunConfig, extent: float) -> None:

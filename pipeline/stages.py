@@ -138,7 +138,8 @@ def _run_remesh(context: StageContext) -> StageOutput:
         try:
             result = knitfab.remesh.remesh(component, context.options, seed=context.seed, progress=progress)
         except StageError as exc:
-            raise StageError(exc.stage, f"{label}: {exc.detail}", source=str(context.loaded.path)) from exc
+            raise StageError(exc.stage, f"{label}: {exc.detail}", source=str(context.loaded.path),
+                             another_seed=exc.another_seed) from exc
         except KnitfabError:
             raise
         except Exception as exc:  # a bug in the remesher: still one line, the traceback with --debug
@@ -211,7 +212,7 @@ def _guarded(stage: str, context: StageContext, fn, *args, **kwargs):
     try:
         return fn(*args, **kwargs)
     except StageError as exc:
-        raise StageError(exc.stage, exc.detail, source=source) from exc
+        raise StageError(exc.stage, exc.detail, source=source, another_seed=exc.another_seed) from exc
     except KnitfabError:
         raise
     except Exception as exc:
@@ -243,7 +244,7 @@ def _run_stitchmesh(context: StageContext) -> StageOutput:
 
 
 def _yarn_diameter(options: YarnOptions, plan: StitchPlan) -> YarnOptions:
-    return replace(options, diameter=plan.yarn_diameter, stitch_size=plan.stitch_size)
+    return replace(options, diameter=plan.yarn_diameter, stitch_size=plan.stitch_size, stitches=plan.stitches)
 
 
 def _run_yarn(context: StageContext) -> StageOutput:
@@ -373,7 +374,7 @@ STAGES: tuple[Stage, ...] = (
           derive=_keep, run=_run_stitchmesh),
     Stage(name="yarn",
           summary="mesh-based relaxation and yarn curves of every stitch (yarn_initial.bcc)",
-          options_type=YarnOptions, derived=("diameter", "stitch_size"), outputs=("yarn_initial.bcc",),
+          options_type=YarnOptions, derived=("diameter", "stitch_size", "stitches"), outputs=("yarn_initial.bcc",),
           derive=_yarn_diameter, run=_run_yarn, shared=("device",)),
     Stage(name="relax",
           summary="yarn-level relaxation to the printer's clearance, keeping the knit (yarn.bcc, yarn.obj)",

@@ -64,6 +64,10 @@ class YarnOptions:
     stitch_size : float
         The run's stitch size, mm, for what the stage says of a part too narrow
         round for it (set by the run; 0: the median edge of the stitch mesh).
+    stitches : int
+        The stitch count the run's stitch size came from (``--stitches``; set
+        by the run), so that the advice for a part too narrow round asks for
+        more stitches rather than a larger model; 0: the stitch size was given.
     """
 
     relax_iterations: int = 30
@@ -73,6 +77,7 @@ class YarnOptions:
     device: str = "cpu"
     layout_surface: LayoutSurface = LayoutSurface.AUTO
     stitch_size: float = 0.0
+    stitches: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -200,11 +205,15 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
             raise StageError("yarn", f"{top.summary()}{where}: {thin_advice(thin)}")
         # or on a part too narrow round for the stitch, where the stitch mesh folds
         narrow = narrow_places(surface, centres, options.stitch_size or stitch_length(sm))
+        # (another stitch mesh may fold less there, or not crush that stitch)
         if narrow is not None and 2 * narrow["narrow_places"] >= narrow["places"]:
-            raise StageError("yarn", f"{top.summary()}{where}: {narrow_advice(narrow)}")
+            raise StageError("yarn", f"{top.summary()}{where}: "
+                                     f"{narrow_advice(narrow, stitches=options.stitches, diameter=options.diameter)}",
+                             another_seed=True)
         raise StageError("yarn", f"{top.summary()}{where}: the stitch mesh is too distorted there for the "
                                  f"yarn (a crushed or folded stitch, where the surface has detail or sharp "
-                                 f"edges); another --stitch-size or --seed gives another stitch mesh")
+                                 f"edges); another --stitch-size or --seed gives another stitch mesh",
+                         another_seed=True)
     separation_pass = None
     if options.separate and top.ok:
         # the pass holds back stitches whose loop would slip (jammed, distorted stitches): the stitch
@@ -313,6 +322,8 @@ def thin_advice(thin: dict, where: str = " there") -> str:
 #: a knitted part needs at least this many stitches round: the remesh's faces are two stitches
 #: wide, and a tube of fewer than four of them folds (a glove finger, pipeline.glove, the same)
 MIN_STITCHES_AROUND = 8
+#: the yarn layout holds a yarn of up to this fraction of the stitch size (the default is 1 / 4.8)
+MAX_DIAMETER_PER_STITCH = 0.25
 
 
 def stitch_length(sm: StitchMesh) -> float:
@@ -332,10 +343,12 @@ def narrow_places(surface, points, stitch: float) -> dict | None:
     Returns
     -------
     dict or None
-        ``girth_mm`` (the narrowest), ``at_mm`` (its point), ``stitches_around``, ``needed_mm``,
+        ``girth_mm`` (the median over the narrow places, so that a spike or a whisker among them, a
+        detail far finer than the part, does not set the advice), ``narrowest_mm`` and ``at_mm``
+        (the narrowest and its point), ``stitches_around`` (at the median), ``needed_mm``,
         ``stitch_mm``, ``scale_to_mm`` (the longest side of the model's bounding box that would give
-        its narrowest place the stitches it needs), ``places`` and ``narrow_places``; None when
-        none is narrow (or without a surface).
+        that girth the stitches it needs), ``extent_mm`` (that side now), ``places`` and
+        ``narrow_places``; None when none is narrow (or without a surface).
     """
     from knitfab.geometry import SectionGirth
     from knitfab.yarn.relax import _Closest
@@ -351,21 +364,45 @@ def narrow_places(surface, points, stitch: float) -> dict | None:
     if not narrow.any():
         return None
     k = int(np.flatnonzero(narrow)[np.argmin(girth[narrow])])
+    typical = float(np.median(girth[narrow]))
     extent = float(np.max(np.ptp(np.asarray(surface.vertices), axis=0)))
-    return {"girth_mm": round(float(girth[k]), 3), "at_mm": [round(float(v), 4) for v in on[k]],
-            "stitches_around": round(float(girth[k] / stitch), 2), "needed_mm": round(need, 3),
-            "stitch_mm": round(stitch, 4), "scale_to_mm": math.ceil(extent * need / girth[k] / 10.0) * 10,
-            "places": len(points), "narrow_places": int(narrow.sum())}
+    return {"girth_mm": round(typical, 3), "narrowest_mm": round(float(girth[k]), 3),
+            "at_mm": [round(float(v), 4) for v in on[k]], "stitches_around": round(typical / stitch, 2),
+            "needed_mm": round(need, 3), "stitch_mm": round(stitch, 4),
+            "scale_to_mm": math.ceil(extent * need / max(typical, 1e-9) / 10.0) * 10,
+            "extent_mm": round(extent, 3), "places": len(points), "narrow_places": int(narrow.sum())}
 
 
-def narrow_advice(narrow: dict, where: str = " there") -> str:
+def narrow_advice(narrow: dict, where: str = " there", *, stitches: int = 0, diameter: float = 0.0) -> str:
     """The sentence for a :func:`narrow_places` finding: how far round (``where``), what the knit
-    needs, what to do."""
-    return (f"the model is only {narrow['girth_mm']:.3g} mm round{where} ({narrow['stitches_around']:.1f} "
-            f"stitches of {narrow['stitch_mm']:.3g} mm), and a knitted part needs at least "
-            f"{MIN_STITCHES_AROUND} stitches round ({narrow['needed_mm']:.3g} mm), or the stitch mesh folds "
-            f"around it; scale the model up to --scale-to {narrow['scale_to_mm']} or more, or knit smaller "
-            f"stitches (a smaller --stitch-size, with a thinner --yarn-diameter)")
+    needs, what to do. With ``stitches`` (the ``--stitches`` count the stitch size came from), a
+    larger model only gets larger stitches: the fix is more stitches, and the model scaled up so that
+    a yarn of ``diameter`` mm still fits them."""
+    narrowest = narrow.get("narrowest_mm", narrow["girth_mm"])
+    spread = (f" at the median ({narrow['stitches_around']:.1f} stitches of {narrow['stitch_mm']:.3g} mm; "
+              f"{narrowest:.3g} mm at the narrowest)" if f"{narrowest:.3g}" != f"{narrow['girth_mm']:.3g}" else
+              f" ({narrow['stitches_around']:.1f} stitches of {narrow['stitch_mm']:.3g} mm)")
+    found = (f"the model is only {narrow['girth_mm']:.3g} mm round{where}{spread}, and a knitted part needs at least "
+             f"{MIN_STITCHES_AROUND} stitches round ({narrow['needed_mm']:.3g} mm), or the stitch mesh folds "
+             f"around it")
+    if not stitches:
+        return (f"{found}; scale the model up to --scale-to {narrow['scale_to_mm']} or more, or knit smaller "
+                f"stitches (a smaller --stitch-size, with a thinner --yarn-diameter)")
+    # with the count fixed, the stitch grows with the model: how many go round does not change
+    more = _round_up_2(stitches * (narrow["needed_mm"] / narrow["girth_mm"]) ** 2)
+    smaller = narrow["stitch_mm"] * math.sqrt(stitches / more)
+    grow = max(1.0, diameter / MAX_DIAMETER_PER_STITCH / smaller) if diameter > 0 else 1.0
+    extent = narrow.get("extent_mm")
+    scale = (f", with --scale-to {math.ceil(extent * grow / 10.0) * 10} or more so that the {diameter:g} mm yarn "
+             f"fits their {smaller:.3g} mm" if grow > 1.0 and extent else "")
+    return (f"{found}; at a fixed --stitches a larger model only gets larger stitches, so knit more, smaller "
+            f"ones: --stitches {more} or more{scale} (or a thinner --yarn-diameter)")
+
+
+def _round_up_2(x: float) -> int:
+    """``x`` rounded up to two significant digits."""
+    step = 10 ** max(int(math.floor(math.log10(max(x, 1.0)))) - 1, 0)
+    return int(math.ceil(x / step) * step)
 
 
 def _separate(model, options: YarnOptions, check_topology):

@@ -515,7 +515,25 @@ def test_narrow_places_are_parts_too_few_stitches_round():
     advice = narrow_advice(narrow)
     assert "only 62.8 mm round there (6.5 stitches of 9.6 mm)" in advice and "at least 8 stitches" in advice
     assert "--scale-to 250 or more" in advice
+    # stitches from --stitches 4000: scaling alone keeps 6.5 round; (76.8 / 62.8)^2 x 4000 = 5,982 stitches
+    # of 9.6 x sqrt(4000 / 6000) = 7.84 mm do it, on a model grown to fit a 2 mm yarn's 8 mm stitch
+    advice = narrow_advice(narrow, stitches=4000, diameter=2.0)
+    assert advice.endswith("larger stitches, so knit more, smaller ones: --stitches 6000 or more, with --scale-to 210 "
+                           "or more so that the 2 mm yarn fits their 7.84 mm (or a thinner --yarn-diameter)"), advice
+    assert "--stitches 6000 or more (or a" in narrow_advice(narrow, stitches=4000, diameter=1.0)
     # smaller stitches fit; a broad part, or no surface: nothing to say
+    # a whisker among the places (a tube 0.3 mm across) is the narrowest, but does not set the advice
+    import trimesh
+
+    from knitfab.mesh import TriMesh
+    whisker = _tube(0.3, 20.0, edge=0.2)
+    both = trimesh.util.concatenate([trimesh.Trimesh(model.vertices, model.faces),
+                                     trimesh.Trimesh(whisker.vertices + [40.0, 0.0, 0.0], whisker.faces)])
+    with_whisker = narrow_places(TriMesh(np.asarray(both.vertices), np.asarray(both.faces)),
+                                 [*places, [0.0, -10.5, -40.0], [40.4, 0.0, 0.0]], 9.6)
+    assert with_whisker["narrow_places"] == 4 and with_whisker["narrowest_mm"] < 2.0
+    assert with_whisker["girth_mm"] == pytest.approx(62.8, abs=0.1) and with_whisker["scale_to_mm"] == 250
+    assert "only 62.8 mm round there at the median (6.5 stitches of 9.6 mm; 1.8" in narrow_advice(with_whisker)
     assert narrow_places(model, places, 7.5) is None
     assert narrow_places(_box(200.0, 200.0, 30.0), [[0.0, 0.0, 16.0]], 9.6) is None
     assert narrow_places(None, places, 9.6) is None

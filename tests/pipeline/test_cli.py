@@ -915,6 +915,11 @@ def test_print_failure_advice_names_the_levers_of_the_stages_that_ran():
     assert advice.startswith("at 5 of the 8 closest places, the model is only 40.3 mm round (4.2 stitches of "
                              "9.6 mm), and a knitted part needs at least 8 stitches round (76.8 mm)"), advice
     assert "--scale-to 290 or more" in advice and "(4, 5, 6) mm" in advice and "--seed" not in advice
+    # with the stitch size from --stitches, scaling up only grows the stitches: it asks for more of them
+    knit["parameters"].update(stitch_size_source="--stitches", stitches=4000, printer={"yarn_diameter": 2.0})
+    advice = _print_advice({**knit, "stats": {"print": {"narrow": {**narrow, "extent_mm": 150.0}}}})
+    assert "--stitches 15000 or more, with --scale-to 250 or more so that the 2 mm yarn fits their 4.96 mm " \
+        "(or a thinner --yarn-diameter) (narrowest at (4, 5, 6) mm)" in advice, advice
 
 
 def test_a_print_that_fails_on_a_part_too_narrow_round_says_so_in_run_json():
@@ -1056,6 +1061,9 @@ def test_another_seed_is_tried_unless_the_check_passed_the_model_is_too_thin_or_
     relaxed = {"relax": (None, SimpleNamespace(counts={"clearance_ok": False, "min_separation_over_contact": 0.9},
                                                stats={}), 1.0)}
     assert "clearance check fails (closest pair 0.900" in _another_seed(relaxed, 10.0)
+    stop = StageError("yarn", "a crushed stitch", another_seed=True)   # no seed got through yet
+    assert _another_seed(None, 10.0, stop) == "the yarn stage stops on this stitch mesh"
+    assert _another_seed(None, SEED_RETRY_SECONDS + 1, stop) is None
 
 
 def test_a_stopped_yarn_stage_lays_the_yarn_out_again_and_the_first_error_stands_when_both_stop(
@@ -1078,3 +1086,49 @@ def test_a_stopped_yarn_stage_lays_the_yarn_out_again_and_the_first_error_stands
     one_error_line(result, r"knitfab: error: .*yarn: made to stop \(call 1\)")
     failed = json.loads((tmp_path / "b" / "run.json").read_text())
     assert failed["status"] == "failed" and not (tmp_path / "b" / "yarn_initial.bcc").exists()
+
+
+def test_a_yarn_stage_stopped_by_a_crushed_stitch_remeshes_with_other_seeds(capsys, tmp_path, shapes, obj_file,
+                                                                            monkeypatch):
+    """A stop that another stitch mesh may get past (``another_seed``) is tried again with seeds 1 and 2;
+    a stop that no stitch mesh helps (a model thinner than the knit), or a run given --seed, is not."""
+    import knitfab.yarn.stage as yarn_stage
+
+    real = yarn_stage.yarn_curves
+    calls, plan = [], {}
+
+    def yarn_curves(sm, surface, options, **kwargs):   # the first plan["stops"] calls stop
+        calls.append(surface is not None)
+        if len(calls) <= plan["stops"]:
+            raise StageError("yarn", f"made to stop (call {len(calls)})", another_seed=plan["another_seed"])
+        return real(sm, surface, options, **kwargs)
+
+    monkeypatch.setattr(yarn_stage, "yarn_curves", yarn_curves)
+    model = obj_file(shapes.sphere())
+    knit = ("knit", model, "--stitches", "400", "--scale-to", "250", "--until", "yarn")
+
+    plan.update(stops=2, another_seed=True)   # seed 0 stops over both surfaces, seed 1 gets through
+    out = tmp_path / "out"
+    result = cli(capsys, *knit, "-o", out)
+    assert result.code == 0, result.err
+    info = json.loads((out / "run.json").read_text())
+    assert [(a["seed"], a["layout_surface"], a["outcome"], a["kept"]) for a in info["attempts"]] == [
+        (0, "model", "stopped", False), (0, "stitchmesh", "stopped", False), (1, "model", "passed", True)]
+    assert info["parameters"]["seed"] == 1 and info["status"] == "ok"
+    alone = tmp_path / "seed1"
+    assert cli(capsys, *knit, "-o", alone, "--seed", "1", "--until", "stitchmesh").code == 0
+    assert (out / "stitchmesh.json").read_bytes() == (alone / "stitchmesh.json").read_bytes()
+
+    calls.clear()
+    plan.update(stops=99)   # every seed stops: seed 0's line, and which seeds were tried besides
+    result = cli(capsys, *knit, "-o", tmp_path / "all")
+    one_error_line(result, r"knitfab: error: .*yarn: made to stop \(call 1\) \(--seed 1 and 2 stopped too\)")
+    assert len(calls) == 6
+    assert json.loads((tmp_path / "all" / "run.json").read_text())["status"] == "failed"
+
+    for stops, another_seed, seed in ((99, False, ()), (99, True, ("--seed", "0"))):
+        calls.clear()
+        plan.update(stops=stops, another_seed=another_seed)
+        result = cli(capsys, *knit, "-o", tmp_path / f"once{another_seed}", *seed)
+        one_error_line(result, r"knitfab: error: .*yarn: made to stop \(call 1\)$")
+        assert len(calls) == 2   # the two layouts of one seed
