@@ -13,7 +13,7 @@ rows as JSON to benchmarks/results/ after every model, so a run cut short keeps 
 Usage::
 
     python benchmarks/advised_scale.py [--stitches 4000] [--jobs 2] [--only NAME[,NAME]]
-                                       [--advice-only] [--timeout S] [-- more knit options]
+                                       [--advice-only] [--keep DIR] [--timeout S] [-- more knit options]
 """
 
 from __future__ import annotations
@@ -70,6 +70,7 @@ def main(argv=None) -> int:
     parser.add_argument("--jobs", type=int, default=2, help="models run at once (default 2)")
     parser.add_argument("--timeout", type=float, default=1800.0, help="seconds one model may run (default 1800)")
     parser.add_argument("--advice-only", action="store_true", help="only read and print the advised scales")
+    parser.add_argument("--keep", type=Path, help="keep each finished run's files in KEEP/<model>/")
     args = parser.parse_args(argv)
     only = None if args.only is None else set(args.only.split(","))
     models = sorted(p for p in args.models.iterdir()
@@ -91,7 +92,8 @@ def main(argv=None) -> int:
             row.update(status="refused", line=line)
             continue
         arguments = [*knit_args, *(["--scale-to", f"{scale:g}"] if scale is not None else []), "-q"]
-        tasks.append(ModelTask(model.stem, str(model), tuple(arguments), args.timeout))
+        tasks.append(ModelTask(model.stem, str(model), tuple(arguments), args.timeout,
+                               output_folder=None if args.keep is None else str(args.keep / model.stem)))
     print("advised scales: " + ", ".join(f"{r['model']} {r['scale_to']:g}" if r["scale_to"] else
                                           f"{r['model']} -" for r in rows.values()), file=sys.stderr)
 
@@ -112,6 +114,11 @@ def main(argv=None) -> int:
                 result = future.result()
                 row = rows[result.name]
                 info = json.loads(result.files["run.json"]) if "run.json" in result.files else None
+                if args.keep is not None and result.files:
+                    folder = args.keep / result.name
+                    folder.mkdir(parents=True, exist_ok=True)
+                    for name, data in result.files.items():
+                        (folder / name).write_bytes(data)
                 row.update(status=result.status.value, line=result.error if result.status is not Status.OK else "",
                            **figures(info, {"seconds": round(result.seconds, 1)}))
                 print(f"{result.name}: {row['status']} in {result.seconds:.0f} s "
