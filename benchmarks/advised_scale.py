@@ -32,9 +32,8 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from remesh import DEFAULT_MODELS  # noqa: E402
-from table import format_table, save_results  # noqa: E402
+from table import format_table, save_results, select_models, split_passthrough  # noqa: E402
 
-MESH_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb")
 SCALE_ADVICE = re.compile(r"--scale-to (\d+(?:\.\d+)?) or more")
 STAGES = ("remesh", "stitchmesh", "yarn", "relax", "print")
 
@@ -58,11 +57,7 @@ def advice(model: Path, knit_args: list[str]) -> tuple[float | None, str]:
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    extra: list[str] = []
-    if "--" in argv:
-        cut = argv.index("--")
-        argv, extra = argv[:cut], argv[cut + 1:]
+    argv, extra = split_passthrough(sys.argv[1:] if argv is None else argv, [])
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS, help="folder of mesh files")
     parser.add_argument("--only", help="comma-separated model names (file stems)")
@@ -72,11 +67,9 @@ def main(argv=None) -> int:
     parser.add_argument("--advice-only", action="store_true", help="only read and print the advised scales")
     parser.add_argument("--keep", type=Path, help="keep each finished run's files in KEEP/<model>/")
     args = parser.parse_args(argv)
-    only = None if args.only is None else set(args.only.split(","))
-    models = sorted(p for p in args.models.iterdir()
-                    if p.suffix.lower() in MESH_SUFFIXES and (only is None or p.stem in only))
+    models = select_models(args.models, args.only)
     if not models:
-        print(f"no models in {args.models}" + (f" named {args.only}" if only else ""), file=sys.stderr)
+        print(f"no models in {args.models}" + (f" named {args.only}" if args.only else ""), file=sys.stderr)
         return 1
 
     from pipeline.batch import ModelTask, Status, figures, run_model

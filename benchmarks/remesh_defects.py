@@ -28,9 +28,8 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from remesh import DEFAULT_MODELS  # noqa: E402
-from table import format_table, save_results  # noqa: E402
+from table import format_table, save_results, select_models, split_passthrough  # noqa: E402
 
-MESH_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb")
 #: refused by the loader (not orientable; non-manifold edges)
 REFUSED = {"moebius", "triple_vierbein"}
 
@@ -49,20 +48,15 @@ def defects(mesh, target_edge: float) -> dict:
 
 
 def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    knit_args = ["--stitches", "4000", "--scale-to", "400", "--seed", "0"]
-    if "--" in argv:
-        cut = argv.index("--")
-        argv, knit_args = argv[:cut], argv[cut + 1:]
+    argv, knit_args = split_passthrough(sys.argv[1:] if argv is None else argv,
+                                        ["--stitches", "4000", "--scale-to", "400", "--seed", "0"])
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--models", type=Path, default=DEFAULT_MODELS, help="folder of mesh files")
     parser.add_argument("--only", help="comma-separated model names (file stems)")
     args = parser.parse_args(argv)
-    only = None if args.only is None else set(args.only.split(","))
-    models = sorted(p for p in args.models.iterdir() if p.suffix.lower() in MESH_SUFFIXES
-                    and p.stem not in REFUSED and (only is None or p.stem in only))
+    models = select_models(args.models, args.only, skip=REFUSED)
     if not models:
-        print(f"no models in {args.models}" + (f" named {args.only}" if only else ""), file=sys.stderr)
+        print(f"no models in {args.models}" + (f" named {args.only}" if args.only else ""), file=sys.stderr)
         return 1
 
     from knitfab.errors import KnitfabError

@@ -40,3 +40,21 @@ def save_results(kind: str, rows: list[dict], summary: dict, path: Path | None =
         print(f"wrote {path}")
     path.write_text(json.dumps({"rows": rows, "summary": summary}, indent=1, default=float))
     return path
+
+
+MESH_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb")
+
+
+def split_passthrough(argv: list[str], default: list[str]) -> tuple[list[str], list[str]]:
+    """The benchmark's own arguments, and the knit options after ``--`` (``default`` without one)."""
+    if "--" not in argv:
+        return argv, list(default)
+    cut = argv.index("--")
+    return argv[:cut], argv[cut + 1:]
+
+
+def select_models(folder: Path, only: str | None, skip=()) -> list[Path]:
+    """The mesh files of ``folder`` by name, those of ``only`` (comma-separated stems) if given, less ``skip``."""
+    wanted = None if only is None else set(only.split(","))
+    return sorted(p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES and p.stem not in skip
+                  and (wanted is None or p.stem in wanted))
