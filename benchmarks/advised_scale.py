@@ -35,7 +35,6 @@ from remesh import DEFAULT_MODELS  # noqa: E402
 from table import format_table, save_results, select_models, split_passthrough  # noqa: E402
 
 SCALE_ADVICE = re.compile(r"--scale-to (\d+(?:\.\d+)?) or more")
-STAGES = ("remesh", "stitchmesh", "yarn", "relax", "print")
 
 
 def advice(model: Path, knit_args: list[str]) -> tuple[float | None, str]:
@@ -72,7 +71,8 @@ def main(argv=None) -> int:
         print(f"no models in {args.models}" + (f" named {args.only}" if args.only else ""), file=sys.stderr)
         return 1
 
-    from pipeline.batch import ModelTask, Status, figures, run_model
+    from pipeline.batch import ModelTask, Status, commit, figures, run_model
+    from pipeline.stages import STAGE_NAMES
 
     knit_args = ["--stitches", str(args.stitches), *extra]
     rows: dict[str, dict] = {}
@@ -102,16 +102,15 @@ def main(argv=None) -> int:
     if not args.advice_only:
         started = time.perf_counter()
         with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-            futures = {pool.submit(run_model, task): task.name for task in tasks}
+            futures = {pool.submit(run_model, task): task.arguments for task in tasks}
             for future in as_completed(futures):
                 result = future.result()
                 row = rows[result.name]
                 info = json.loads(result.files["run.json"]) if "run.json" in result.files else None
                 if args.keep is not None and result.files:
-                    folder = args.keep / result.name
-                    folder.mkdir(parents=True, exist_ok=True)
-                    for name, data in result.files.items():
-                        (folder / name).write_bytes(data)
+                    args.keep.mkdir(parents=True, exist_ok=True)
+                    commit(result, args.keep, {"arguments": list(futures[future]), "status": result.status.value,
+                                               "error": result.error, "seconds": result.seconds})
                 row.update(status=result.status.value, line=result.error if result.status is not Status.OK else "",
                            **figures(info, {"seconds": round(result.seconds, 1)}))
                 print(f"{result.name}: {row['status']} in {result.seconds:.0f} s "
@@ -119,7 +118,7 @@ def main(argv=None) -> int:
                 save()
     columns = [("model", 20, "model", "s"), ("scale", 6, "scale_to", "g"), ("status", 12, "status", "s"),
                ("stitches", 8, "stitches", "d"), ("yarns", 5, "yarns", "d"), ("gap mm", 7, "min_gap_mm", ".3f"),
-               ("seed", 4, "seed", "d"), *((stage, 7, f"seconds_{stage}", ".1f") for stage in STAGES),
+               ("seed", 4, "seed", "d"), *((stage, 7, f"seconds_{stage}", ".1f") for stage in STAGE_NAMES),
                ("s", 6, "seconds_total", ".0f")]
     print(format_table(list(rows.values()), columns))
     for row in rows.values():

@@ -42,8 +42,6 @@ def save_results(kind: str, rows: list[dict], summary: dict, path: Path | None =
     return path
 
 
-MESH_SUFFIXES = (".obj", ".off", ".ply", ".stl", ".glb")
-
 
 def split_passthrough(argv: list[str], default: list[str]) -> tuple[list[str], list[str]]:
     """The benchmark's own arguments, and the knit options after ``--`` (``default`` without one)."""
@@ -55,6 +53,8 @@ def split_passthrough(argv: list[str], default: list[str]) -> tuple[list[str], l
 
 def select_models(folder: Path, only: str | None, skip=()) -> list[Path]:
     """The mesh files of ``folder`` by name, those of ``only`` (comma-separated stems) if given, less ``skip``."""
+    from pipeline.batch import MESH_SUFFIXES
+
     wanted = None if only is None else set(only.split(","))
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in MESH_SUFFIXES and p.stem not in skip
                   and (wanted is None or p.stem in wanted))

@@ -44,3 +44,9 @@ class StageError(KnitfabError):
         self.detail = message
         self.source = source
         self.another_seed = another_seed
+
+    def with_context(self, detail: str | None = None, *, source: str | None = None) -> StageError:
+        """The same stop (stage, ``another_seed``) with another ``detail`` and ``source``: what a
+        caller raises when it adds the input's name or a component's label."""
+        return StageError(self.stage, self.detail if detail is None else detail, source=source,
+                          another_seed=self.another_seed)

@@ -273,10 +273,10 @@ def _print_advice(info: dict) -> str:
         from knitfab.yarn.stage import narrow_advice
 
         parameters = info["parameters"]
-        stitches = parameters.get("stitches") if parameters.get("stitch_size_source") == "--stitches" else 0
+        stitches = (parameters.get("stitches") or 0) if parameters.get("stitch_size_source") == "--stitches" else 0
         diameter = (parameters.get("printer") or {}).get("yarn_diameter") or 0.0
         return (f"at {narrow['narrow_places']} of the {narrow['places']} closest places, "
-                f"{narrow_advice(narrow, where='', stitches=stitches or 0, diameter=diameter)} (narrowest at "
+                f"{narrow_advice(narrow, where='', stitches=stitches, diameter=diameter)} (narrowest at "
                 f"({', '.join(f'{v:.4g}' for v in narrow['at_mm'])}) mm)")
     if "stitchmesh" in stages:
         held = (info["counts"].get("relax") or {}).get("held_points") or 0

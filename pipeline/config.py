@@ -20,6 +20,7 @@ from enum import Enum
 from pathlib import Path
 
 from knitfab.errors import InvalidInputError
+from knitfab.rounding import round_down_2, round_up_2
 from printprep.printers import PrinterProfile, get_printer
 
 #: A component must hold at least this many stitches to be knitted.
@@ -175,28 +176,16 @@ def plan_stitches(config: RunConfig, components, *, source: str, extent: float) 
             f"{len(small)} of {n} components are too small to knit; the smallest, component {worst + 1}")
     grow = math.sqrt(MIN_STITCHES_PER_COMPONENT / capacity[worst])
     if plan.source == "--stitches":
-        fix = f"use --stitches {math.ceil(_round_up(config.stitches * grow**2))} or more"
+        fix = f"use --stitches {math.ceil(round_up_2(config.stitches * grow**2))} or more"
     else:
-        fix = (f"use --scale-to {_round_up(extent * grow):g} or more, or --stitch-size "
-               f"{_round_down(s / grow):g} or less")
+        fix = (f"use --scale-to {round_up_2(extent * grow):g} or more, or --stitch-size "
+               f"{round_down_2(s / grow):g} or less")
     if n > 1:
         fix += " (or remove that part)"
     centre_text = ", ".join(f"{x:.4g}" for x in centre)
     raise InvalidInputError(
         f"{source}: {what} (area {areas[worst]:.4g} mm^2, centred at ({centre_text})) would hold only "
         f"{capacity[worst]:.1f} stitches of {s:.3g} mm (at least {MIN_STITCHES_PER_COMPONENT} needed): {fix}")
-
-
-def _round_up(x: float) -> float:
-    """Round up to two significant digits."""
-    step = 10.0 ** (math.floor(math.log10(x)) - 1)
-    return float(f"{math.ceil(x / step * (1 - 1e-12)) * step:.2g}")
-
-
-def _round_down(x: float) -> float:
-    """Round down to two significant digits."""
-    step = 10.0 ** (math.floor(math.log10(x)) - 1)
-    return float(f"{math.floor(x / step * (1 + 1e-12)) * step:.2g}")
 
 
 # --------------------------------------------------------------------------- options dataclass <-> flags

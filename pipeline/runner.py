@@ -24,6 +24,7 @@ import numpy as np
 
 import knitfab
 from knitfab.errors import InvalidInputError, KnitfabError, StageError
+from knitfab.rounding import round_up_to
 from knitfab.yarn.stage import MAX_DIAMETER_PER_STITCH
 from pipeline.artifacts import atomic_write, format_json
 from pipeline.config import MIN_STITCHES_PER_COMPONENT as MIN_STITCHES
@@ -221,8 +222,8 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
                     chosen, kept_seed = tried, seed
             if chosen is None:
                 tried = sorted({a["seed"] for a in info["attempts"]} - {config.seed})
-                raise StageError(stop.stage, stop.detail + (f" (--seed {' and '.join(map(str, tried))} stopped too)"
-                                                            if tried else ""), source=stop.source)
+                raise stop.with_context(stop.detail + (f" (--seed {' and '.join(map(str, tried))} stopped too)"
+                                                       if tried else ""), source=stop.source)
             for entry in info["attempts"]:
                 entry["kept"] = entry["kept"] and entry["seed"] == kept_seed
             if kept_seed != config.seed:
@@ -454,8 +455,6 @@ def _write(output_dir: Path, name: str, data) -> Path:
         raise KnitfabError(f"{output_dir / name}: cannot write the file ({exc.strerror or exc})") from None
 
 
-
-
 def _check_yarn_fits(plan: StitchPlan, source: str, config: RunConfig, extent: float) -> None:
     """Refuse, before any stage runs, stitches too small for the yarn, with the numbers of the
     options that would fit them (``extent``: the model's longest bounding-box side, mm)."""
@@ -470,9 +469,9 @@ def _check_yarn_fits(plan: StitchPlan, source: str, config: RunConfig, extent: f
         if fewer >= MIN_STITCHES:
             fixes.append(f"--stitches {fewer} or fewer")
         if extent > 0:
-            fixes.append(f"--scale-to {_round_up_to(extent * need / s)} or more")
+            fixes.append(f"--scale-to {round_up_to(extent * need / s)} or more")
     elif plan.source == "--stitch-size":
-        fixes.append(f"--stitch-size {_round_up_to(need, 0.1):g} or more")
+        fixes.append(f"--stitch-size {round_up_to(need, 0.1):g} or more")
     else:
         fixes.append("a larger --stitch-size")
     thinnest = config.printer.min_yarn_diameter
@@ -486,12 +485,6 @@ def _check_yarn_fits(plan: StitchPlan, source: str, config: RunConfig, extent: f
     raise InvalidInputError(
         f"{source}: stitches of {s:.3g} mm ({plan.source}) are too small for a {d:g} mm yarn: the yarn needs "
         f"stitches of at least {need:.3g} mm; use {', '.join(fixes[:-1])}{last if len(fixes) > 1 else ''}{fixes[-1]}")
-
-
-def _round_up_to(x: float, step: float = 10.0):
-    """``x`` rounded up to a multiple of ``step`` (a whole number for steps of 1 or more)."""
-    r = math.ceil(x / step - 1e-9) * step
-    return int(r) if step >= 1 else round(r, 6)
 
 
 def _check_input_kind(first: str, loaded, source: str) -> None:

@@ -138,8 +138,7 @@ def _run_remesh(context: StageContext) -> StageOutput:
         try:
             result = knitfab.remesh.remesh(component, context.options, seed=context.seed, progress=progress)
         except StageError as exc:
-            raise StageError(exc.stage, f"{label}: {exc.detail}", source=str(context.loaded.path),
-                             another_seed=exc.another_seed) from exc
+            raise exc.with_context(f"{label}: {exc.detail}", source=str(context.loaded.path)) from exc
         except KnitfabError:
             raise
         except Exception as exc:  # a bug in the remesher: still one line, the traceback with --debug
@@ -212,7 +211,7 @@ def _guarded(stage: str, context: StageContext, fn, *args, **kwargs):
     try:
         return fn(*args, **kwargs)
     except StageError as exc:
-        raise StageError(exc.stage, exc.detail, source=source, another_seed=exc.another_seed) from exc
+        raise exc.with_context(source=source) from exc
     except KnitfabError:
         raise
     except Exception as exc:

@@ -291,10 +291,9 @@ def _check_outward(sm, mesh, corner_face, he_edge, edge_count, found: _Violation
     tris = mesh.triangulate()
     p = tris.vertices[tris.faces]
     volume6 = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2]))
-    per_component = np.bincount(component[np.repeat(np.arange(sm.n_faces), sizes)], weights=volume6,
-                                minlength=n_components) / 6.0
-    area = np.bincount(component[np.repeat(np.arange(sm.n_faces), sizes)],
-                       weights=np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1),
+    tri_component = component[np.repeat(np.arange(sm.n_faces), sizes)]
+    per_component = np.bincount(tri_component, weights=volume6, minlength=n_components) / 6.0
+    area = np.bincount(tri_component, weights=np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1),
                        minlength=n_components) / 2.0
     he = mesh.halfedges()
     he_length = np.linalg.norm(mesh.vertices[he[:, 1]] - mesh.vertices[he[:, 0]], axis=1)

@@ -18,6 +18,7 @@ import numpy as np
 from knitfab.errors import StageError
 from knitfab.knitmesh import StitchMesh
 from knitfab.mesh import TriMesh
+from knitfab.rounding import round_up_2, round_up_to
 
 
 class LayoutSurface(Enum):
@@ -369,7 +370,7 @@ def narrow_places(surface, points, stitch: float) -> dict | None:
     return {"girth_mm": round(typical, 3), "narrowest_mm": round(float(girth[k]), 3),
             "at_mm": [round(float(v), 4) for v in on[k]], "stitches_around": round(typical / stitch, 2),
             "needed_mm": round(need, 3), "stitch_mm": round(stitch, 4),
-            "scale_to_mm": math.ceil(extent * need / max(typical, 1e-9) / 10.0) * 10,
+            "scale_to_mm": round_up_to(extent * need / max(typical, 1e-9)),
             "extent_mm": round(extent, 3), "places": len(points), "narrow_places": int(narrow.sum())}
 
 
@@ -389,20 +390,14 @@ def narrow_advice(narrow: dict, where: str = " there", *, stitches: int = 0, dia
         return (f"{found}; scale the model up to --scale-to {narrow['scale_to_mm']} or more, or knit smaller "
                 f"stitches (a smaller --stitch-size, with a thinner --yarn-diameter)")
     # with the count fixed, the stitch grows with the model: how many go round does not change
-    more = _round_up_2(stitches * (narrow["needed_mm"] / narrow["girth_mm"]) ** 2)
+    more = math.ceil(round_up_2(stitches * (narrow["needed_mm"] / narrow["girth_mm"]) ** 2))
     smaller = narrow["stitch_mm"] * math.sqrt(stitches / more)
     grow = max(1.0, diameter / MAX_DIAMETER_PER_STITCH / smaller) if diameter > 0 else 1.0
     extent = narrow.get("extent_mm")
-    scale = (f", with --scale-to {math.ceil(extent * grow / 10.0) * 10} or more so that the {diameter:g} mm yarn "
+    scale = (f", with --scale-to {round_up_to(extent * grow)} or more so that the {diameter:g} mm yarn "
              f"fits their {smaller:.3g} mm" if grow > 1.0 and extent else "")
     return (f"{found}; at a fixed --stitches a larger model only gets larger stitches, so knit more, smaller "
             f"ones: --stitches {more} or more{scale} (or a thinner --yarn-diameter)")
-
-
-def _round_up_2(x: float) -> int:
-    """``x`` rounded up to two significant digits."""
-    step = 10 ** max(int(math.floor(math.log10(max(x, 1.0)))) - 1, 0)
-    return int(math.ceil(x / step) * step)
 
 
 def _separate(model, options: YarnOptions, check_topology):
