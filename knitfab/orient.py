@@ -353,6 +353,45 @@ def _depths(parent: np.ndarray) -> np.ndarray:
         depth = nxt
 
 
+def _t_join_by_matching(vertex: np.ndarray, group: np.ndarray, count: np.ndarray, weight: np.ndarray,
+                        odd: np.ndarray):
+    """The first round of :func:`course_row_flips` (vertex rows only): a minimum T-join, by matching.
+
+    ``vertex``, ``group``, ``count``: how many ends of each chain of course
+    edges meet each kept vertex; ``weight``: the chains' lengths (integers,
+    so PyMatching keeps them exactly); ``odd``: the kept vertices' parity. A
+    chain with one odd end runs to an open boundary (a boundary edge of the
+    matching graph), one with none can only add weight. Of parallel chains
+    PyMatching keeps the lightest. Returns ``(values, info)`` as
+    :func:`knitfab.highs.solve_integer_program` does for the chains (no
+    slacks), or None when PyMatching cannot solve it.
+    """
+    import pymatching
+    from scipy.sparse import csc_matrix
+
+    t0 = time.perf_counter()
+    n_g = len(weight)
+    sel = count % 2 == 1
+    ends = np.bincount(group[sel], minlength=n_g)
+    used = np.flatnonzero(ends > 0)
+    if not len(used) or ends.max() > 2 or not np.all(weight == np.rint(weight)):
+        return None
+    column = np.full(n_g, -1, dtype=np.int64)
+    column[used] = np.arange(len(used))
+    H = csc_matrix((np.ones(int(sel.sum()), dtype=np.uint8), (vertex[sel], column[group[sel]])),
+                   shape=(len(odd), len(used)))
+    try:
+        matching = pymatching.Matching.from_check_matrix(H, weights=weight[used])
+        chosen = np.asarray(matching.decode(np.asarray(odd, dtype=np.uint8)), dtype=np.int64) & 1
+    except ValueError:
+        return None
+    values = np.zeros(n_g)
+    values[used] = chosen
+    objective = float(weight @ values)
+    return values, {"status": "Optimal (T-join)", "optimal": True, "bound": objective,
+                    "seconds": time.perf_counter() - t0}
+
+
 def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray, u: np.ndarray,
                      v: np.ndarray, free: np.ndarray, time_limit: float = 10.0, max_cuts_per_round: int = 32):
     """One binary per row minimising mismatched course edges, as a T-join on the mesh.
@@ -383,8 +422,10 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         (edges between a row side and itself that cannot match),
         ``odd_vertices`` (where an odd number of mismatches must meet),
         ``solver``: ``status`` (``"none"`` when a 2-colouring matches every
-        edge, else HiGHS's last status), ``objective``, ``bound``, ``rounds``
-        and ``cuts`` (cycle rows added), ``seconds``.
+        edge, else the last program's status), ``objective``, ``bound``,
+        ``rounds`` and ``cuts`` (cycle rows added), ``first_round``
+        (``"matching"``, or ``"highs"`` where PyMatching refused the vertex
+        rows), ``seconds``.
 
     Notes
     -----
@@ -395,9 +436,10 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
     of the meta-graph, i.e. by the boundary of a set of whole rows, which is
     a cycle of course edges; on a sphere every such cycle is one. So the best
     choice is a minimum T-join over the course edges (T the odd vertices),
-    posed with one binary per edge and an integer slack per vertex, which
-    HiGHS solves fast with a strong bound (the program of the half-edge
-    labelling, here without triangles). Rows then follow by propagation.
+    found exactly by a minimum-weight perfect matching (PyMatching, on the
+    chains of course edges between vertices of more than two, weighted by
+    their lengths: :func:`_t_join_by_matching`). Rows then follow by
+    propagation.
 
     On a surface with handles or several boundary loops some cycles of
     course edges bound no set of rows; a T-join made of such a cycle cannot
@@ -405,7 +447,10 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
     the spanning-forest path between its rows form a cycle of the meta-graph
     whose mismatches must have the parity of its edges' ``parity``, and that
     row is added to the program (a lazy constraint) until the propagation
-    succeeds. Every row added is valid, so the program's bound stays a bound.
+    succeeds: an integer program now (one binary per chain and an integer
+    slack per vertex and per cycle row), which HiGHS solves, warm-started
+    from the best so far. Every row added is valid, so the program's bound
+    stays a bound.
     """
     t0 = time.perf_counter()
     a = np.asarray(a, dtype=np.int64)
@@ -449,6 +494,7 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         best_x = x.copy()
         bound = None
         rounds = 0
+        first_round = None
         while True:
             rounds += 1
             n_r = len(verts) + len(cuts)
@@ -465,10 +511,16 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
             start = np.zeros(n_g)
             start[group] = best
             start_slack = (matrix[:, :n_g] @ start - rhs) / 2.0
-            values, info = solve_integer_program(
-                np.r_[weight, np.zeros(n_r)], matrix, rhs, rhs, np.zeros(n_g + n_r),
-                np.r_[np.ones(n_g), np.floor((span - rhs) / 2.0)], start=np.r_[start, start_slack],
-                time_limit=max(0.05, time_limit - (time.perf_counter() - t0)), abs_gap=0.5)
+            solved = None if cuts else _t_join_by_matching(keys // n_g, keys % n_g, counts, weight, odd[verts])
+            if solved is not None:
+                values, info = solved
+                first_round = "matching"
+            else:
+                first_round = first_round or "highs"
+                values, info = solve_integer_program(
+                    np.r_[weight, np.zeros(n_r)], matrix, rhs, rhs, np.zeros(n_g + n_r),
+                    np.r_[np.ones(n_g), np.floor((span - rhs) / 2.0)], start=np.r_[start, start_slack],
+                    time_limit=max(0.05, time_limit - (time.perf_counter() - t0)), abs_gap=0.5)
             status = info["status"]
             if info["bound"] is not None:
                 bound = int(np.ceil(info["bound"] - 1e-6))
@@ -494,7 +546,8 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         comp = np.isin(root, bad_roots)
         x[comp] = best_x[comp]
         solver = {"status": "optimal" if optimal else status, "objective": objective, "bound": bound,
-                  "rounds": rounds, "cuts": len(cuts), "seconds": round(time.perf_counter() - t0, 4)}
+                  "rounds": rounds, "cuts": len(cuts), "first_round": first_round,
+                  "seconds": round(time.perf_counter() - t0, 4)}
     x = x ^ x[root]
     mismatches = int(np.sum((x[a] ^ x[b]) != parity))
     return x, {"components": n_components, "solved_components": len(bad_roots), "mismatches": mismatches,

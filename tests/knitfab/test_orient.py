@@ -389,6 +389,8 @@ def test_tjoin_matches_the_meta_graph_program(name):
     stats = res.stats
     assert stats["solver"]["status"] in ("none", "optimal")
     assert stats["mismatches"] == meta_graph_optimum(res)
+    # the vertex rows go to the matching (HiGHS only for the cycle rows of later rounds)
+    assert stats["solver"]["status"] == "none" or stats["solver"]["first_round"] == "matching"
     if stats["solver"]["status"] == "optimal":
         assert stats["solver"]["bound"] == stats["solver"]["objective"]
     # every vertex where an odd number of mismatches must meet has one
