@@ -360,7 +360,8 @@ def remesh(mesh: TriMesh, options: RemeshOptions | None = None, *, seed: int = 0
         pos[moved], _ = projector.project(pos[moved], member[merged[:, 0]])
         out = PolyMesh(pos, offsets, flat)
     positions, (stats["folded_faces"], stats["folded_faces_left"]) = untangle_folds(
-        out, projector, on_boundary[used], member[used], normals, max_shift=MAX_UNFOLD_SHIFT * h)
+        out, projector, on_boundary[used], member[used], normals, max_shift=MAX_UNFOLD_SHIFT * h,
+        cover=(fine.vertices, TIP_RATIO * h))
     out = PolyMesh(positions, offsets, flat)
     out = _separate_coincident(out, label, used, remap, fine, on_boundary, bverts, h)
     lap("project")

@@ -664,7 +664,7 @@ def smooth_on_surface(mesh, projector, boundary: np.ndarray, hint: np.ndarray, b
 
 
 def untangle_folds(mesh: PolyMesh, projector, boundary: np.ndarray, hint: np.ndarray, surface_normals: np.ndarray,
-                   max_sweeps: int = 12, max_shift: float | None = None):
+                   max_sweeps: int = 12, max_shift: float | None = None, cover: tuple | None = None):
     """Unfold the faces that face away from the surface, moving their corners onto their neighbours' mean.
 
     A vertex projected outside the polygon its neighbours make folds its faces
@@ -693,6 +693,13 @@ def untangle_folds(mesh: PolyMesh, projector, boundary: np.ndarray, hint: np.nda
         Unit normals of the projector's surface at its vertices.
     max_shift : float, optional
         Largest distance a vertex may move, mm.
+    cover : (points, reach), optional
+        Input points ((N, 3) float64) that must keep an output vertex within
+        ``reach`` mm if they have one now: a vertex whose move would leave
+        such a point farther from every output vertex stays where it is (the
+        dragon at 1,000 faces: moving a vertex 0.48 target edges onto its
+        neighbours' mean, to unfold a face, left a ridge 1.13 target edges
+        from the output surface).
 
     Returns
     -------
@@ -744,6 +751,8 @@ def untangle_folds(mesh: PolyMesh, projector, boundary: np.ndarray, hint: np.nda
             moved = _within(moved, start[idx], max_shift)
         trial, trial_near = p.copy(), near.copy()
         trial[idx], trial_near[idx] = projector.project(moved, near[idx])
+        if cover is not None:
+            trial[idx], trial_near[idx] = _keep_cover(p, near, trial, trial_near, idx, *cover)
         trial_bad = folded(trial, trial_near)
         if trial_bad.sum() < bad.sum():
             p, near, bad = trial, trial_near, trial_bad
@@ -752,6 +761,36 @@ def untangle_folds(mesh: PolyMesh, projector, boundary: np.ndarray, hint: np.nda
         else:
             break
     return p, (before, int(bad.sum()))
+
+
+def _keep_cover(p, near, trial, trial_near, idx, points, reach: float):
+    """Positions of the moved vertices ``idx``, less the moves that uncover an input point.
+
+    A point of ``points`` within ``reach`` of some vertex of ``p`` must stay
+    within ``reach`` of some vertex of ``trial``; where it does not, the moved
+    vertex that was nearest it goes back, until none is left uncovered.
+    """
+    from scipy.spatial import cKDTree
+
+    moved, moved_near = trial[idx].copy(), trial_near[idx].copy()
+    lo, hi = moved.min(axis=0) - 2 * reach, moved.max(axis=0) + 2 * reach
+    local = points[np.all((points >= lo) & (points <= hi), axis=1)]
+    if not len(local):
+        return moved, moved_near
+    covered = cKDTree(p).query(local, distance_upper_bound=reach)[0] <= reach
+    local = local[covered]
+    kept = np.ones(len(idx), dtype=bool)
+    for _ in range(len(idx)):
+        now = trial.copy()
+        now[idx[kept]], now[idx[~kept]] = moved[kept], p[idx[~kept]]
+        lost = cKDTree(now).query(local, distance_upper_bound=reach)[0] > reach
+        if not lost.any() or not kept.any():
+            break
+        # the moved vertices nearest the uncovered points, as they were, go back
+        back = np.unique(cKDTree(p[idx[kept]]).query(local[lost])[1])
+        kept[np.flatnonzero(kept)[back]] = False
+    moved[~kept], moved_near[~kept] = p[idx[~kept]], near[idx[~kept]]
+    return moved, moved_near
 
 
 def improve_valence(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,

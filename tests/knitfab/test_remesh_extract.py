@@ -261,6 +261,26 @@ def test_a_vertex_beyond_its_neighbours_is_brought_back_and_its_faces_unfold():
     assert counts == (0, 0) and np.array_equal(same, vertices)
 
 
+def test_unfolding_never_uncovers_the_input():
+    from knitfab.geometry import SurfaceProjector
+
+    vertices, quads = _grid(4)
+    plane = TriMesh(vertices.copy(), np.vstack([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]))
+    folded = vertices.copy()
+    folded[12] = [3.6, 2.5, 0.0]
+    mesh = _poly(folded, quads, np.zeros((0, 3), dtype=np.int64))
+    up = np.tile([0.0, 0.0, 1.0], (25, 1))
+    # an input point that only the folded vertex comes within 0.3 of (a ridge it holds up): it stays
+    ridge = np.array([[3.6, 2.5, 0.0]])
+    out, counts = untangle_folds(mesh, SurfaceProjector(plane), _grid_boundary(), np.arange(25), up,
+                                 cover=(ridge, 0.3))
+    assert counts == (1, 1) and np.array_equal(out, folded)
+    # one that the vertex's neighbours cover too does not hold it
+    out, counts = untangle_folds(mesh, SurfaceProjector(plane), _grid_boundary(), np.arange(25), up,
+                                 cover=(np.array([[3.0, 2.0, 0.0]]), 0.3))
+    assert counts == (1, 0)
+
+
 def test_merging_through_a_quad_makes_no_long_edge():
     from knitfab.remesh.extract import merge_triangles_through_quads
 
