@@ -593,8 +593,10 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
     Notes
     -----
     Paper, Section 5.1, solved exactly through the parity program of the
-    module docstring with HiGHS (highspy), warm-started from
-    :func:`greedy_labels`.
+    module docstring: its vertex rows, whose optimum a minimum-weight T-join
+    proves and HiGHS then reaches from :func:`greedy_labels`
+    (:func:`_solve_relaxation`), and, when that optimum breaks a generator
+    row, the whole program with CP-SAT, warm-started and bounded by it.
     """
     options = options or HalfedgeOptions()
     t0 = time.perf_counter()
@@ -614,7 +616,7 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
         raise AssertionError("greedy labelling produced an invalid face")
     start = _variables_from_labels(he, prog, greedy)
     # phase 1: local parity only (a lower bound, and often already the answer)
-    solution, info = _solve(prog, start, options.time_limit, with_generators=False)
+    solution, info = _solve_relaxation(he, prog, start, options.time_limit)
     bound = _disagreement_bound(info["bound"], boundary_weight)
     label = _solution_labels(he, prog, solution, order, parent, via)
     phases = [info]
@@ -773,11 +775,139 @@ def _disagreement_bound(bound, boundary_weight: float):
     return int(np.floor(bound + 1e-7)) if boundary_weight > 0 else int(np.ceil(bound - 1e-7))
 
 
-def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators: bool = True):
+#: PyMatching's largest integer edge weight kept exactly (2**24 - 1)
+MATCHING_MAX_WEIGHT = (1 << 24) - 1
+
+
+def _solve_matching(he: _Halfedges, prog: _Program, start: np.ndarray):
+    """The vertex rows only (the relaxation of phase 1), exactly, as a minimum-weight T-join.
+
+    The program without generator rows is a parity problem on a graph: the
+    mesh's edges, whose weights are their costs, and one node per triangle
+    joined to its three corners by edges of weight 1/2. Choose a set of those
+    edges (disagreeing edges, and the triangles' non-flip corners) such that
+    every vertex with an odd number of face corners, and every triangle node,
+    meets an odd number of them: a T-join, which a minimum-weight perfect
+    matching finds (PyMatching's sparse blossom). A triangle node may meet all
+    three of its edges; the two to corners ``b`` and ``c`` then weigh as much
+    as the triangle's edge ``bc`` (1), and one is traded for the other
+    (toggling ``bc``) without raising the cost. So the T-join's optimum, less
+    ``1/2`` per triangle, is the relaxation's optimum, and the traded solution
+    reaches it.
+
+    Returns ``(values, info)`` as :func:`_solve`, or None when PyMatching
+    cannot solve it (it then goes to HiGHS).
+    """
+    import pymatching
+    from scipy.sparse import csc_matrix
+
+    t0 = time.perf_counter()
+    mesh = he.mesh
+    n_v, n_e = mesh.n_vertices, prog.n_x
+    tris = prog.tri_faces
+    n_t = len(tris)
+    # integer weights, so PyMatching does not rescale them: 2BK per unit of cost, BK per star edge, and
+    # one more on the star edges the warm start does not use: among the optima, the one nearest the
+    # start's non-flip corners (K > 3/2 triangles, so those extra units never outweigh a boundary edge)
+    boundary = he.edge_count == 1
+    b_cost = float(prog.x_cost[boundary].max()) if boundary.any() else 0.0
+    b_units = int(round(1.0 / b_cost)) if b_cost > 0 else 1
+    tie = 3 * n_t // 2 + 1
+    if 2 * b_units * tie > MATCHING_MAX_WEIGHT:
+        tie = 0
+    scale = 2 * b_units * max(tie, 1)
+    weights_x = np.rint(prog.x_cost * scale)
+    if not np.allclose(weights_x, prog.x_cost * scale) or scale > MATCHING_MAX_WEIGHT:
+        return None
+    preferred = np.rint(start[prog.n_x:prog.n_x + prog.n_y]) == 1
+    corner_vertex = mesh.face_vertices[mesh.face_offsets[tris][:, None] + np.arange(3)]   # (t, 3)
+    rows = np.concatenate([he.edges[:, 0], he.edges[:, 1], corner_vertex.ravel(), n_v + np.repeat(np.arange(n_t), 3)])
+    cols = np.concatenate([np.arange(n_e), np.arange(n_e), n_e + np.arange(3 * n_t), n_e + np.arange(3 * n_t)])
+    H = csc_matrix((np.ones(len(rows), dtype=np.uint8), (rows, cols)), shape=(n_v + n_t, n_e + 3 * n_t))
+    weights = np.concatenate([weights_x, scale // 2 + np.where(preferred | (tie == 0), 0, 1)])
+    syndrome = np.concatenate([prog.rhs[0].astype(np.uint8), np.ones(n_t, dtype=np.uint8)])
+    try:
+        matching = pymatching.Matching.from_check_matrix(H, weights=weights)
+        chosen, weight = matching.decode(syndrome, return_weight=True)
+    except ValueError:   # no T-join (a component with an odd number of odd nodes): not a valid input here
+        return None
+    chosen = np.asarray(chosen, dtype=np.int64) & 1
+    x = chosen[:n_e].copy()
+    y = chosen[n_e:].reshape(-1, 3).copy()
+    # triangles whose node met all three corners: keep one corner, toggle the edge opposite it
+    opposite = np.empty((n_t, 3), dtype=np.int64)   # edge between corners c+1 and c+2
+    key = {(int(a), int(b)): e for e, (a, b) in enumerate(np.sort(he.edges, axis=1).tolist())}
+    for t in np.flatnonzero(y.sum(axis=1) == 3).tolist():
+        cv = corner_vertex[t]
+        for c in range(3):
+            a, b = sorted((int(cv[(c + 1) % 3]), int(cv[(c + 2) % 3])))
+            opposite[t, c] = key[(a, b)]
+        # the cheapest trade: an edge already chosen is dropped
+        gain = [weights_x[opposite[t, c]] * (1 if x[opposite[t, c]] else -1) for c in range(3)]
+        c = int(np.argmax(gain))
+        y[t] = 0
+        y[t, c] = 1
+        x[opposite[t, c]] ^= 1
+    if not np.all(y.sum(axis=1) == 1):
+        return None
+    values = np.concatenate([x, y.ravel()]).astype(np.float64)
+    A, rhs, _, _ = _matrix(prog, with_slacks=False)
+    A = A[:prog.n_vertex_rows]
+    row_sum = A @ values
+    if np.any((row_sum - rhs[:prog.n_vertex_rows]) % 2 != 0):
+        return None
+    objective = float(prog.x_cost @ x)
+    # the traded solution is the matching's weight less the triangles' half-units (and the tie-break), or less
+    if objective * scale + n_t * (scale // 2) > float(weight) + 0.5:
+        return None
+    slacks = np.zeros(len(start) - len(values))
+    slacks[:prog.n_vertex_rows] = (row_sum - rhs[:prog.n_vertex_rows]) / 2.0
+    slacks[prog.n_vertex_rows:] = start[len(values) + prog.n_vertex_rows:]
+    return np.concatenate([values, slacks]), {"status": "Optimal (T-join)", "optimal": True, "bound": objective,
+                                              "seconds": time.perf_counter() - t0}
+
+
+def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_limit: float):
+    """Phase 1, the vertex rows only: their optimum by matching, a labelling that reaches it by HiGHS.
+
+    The matching (:func:`_solve_matching`) proves the optimum in a tenth of a
+    second. HiGHS, warm-started from the greedy labelling and told the
+    optimum (a row ``cost @ x >= optimum``, so its bound is there at once),
+    then only has to find a solution that reaches it: 0.3 s instead of 2.7 s
+    on the bunny at 4,000 faces. Its solution is kept rather than the
+    matching's because the direction repair (knitfab.label.direction) does
+    better from it: on that bunny, 68-108 mismatches against 294 (the two
+    are equally good labellings; the repair's windows and corridors are
+    local). Where HiGHS does not reach the optimum in time, the matching's
+    solution is used; where PyMatching refuses the graph, HiGHS solves the
+    rows alone.
+    """
+    matched = _solve_matching(he, prog, start)
+    if matched is None:
+        return _solve(prog, start, time_limit, with_generators=False)
+    optimum = matched[1]["bound"]
+    t0 = time.perf_counter()
+    values, info = _solve(prog, start, time_limit, with_generators=False, objective_floor=optimum)
+    x = values[:prog.n_x]
+    y = values[prog.n_x:prog.n_x + prog.n_y].reshape(-1, 3)
+    A, rhs, _, _ = _matrix(prog, with_slacks=False)
+    rows = (A[:prog.n_vertex_rows] @ np.rint(values[:prog.n_x + prog.n_y]) - rhs[:prog.n_vertex_rows]) % 2
+    reached = (info["optimal"] and abs(float(prog.x_cost @ x) - optimum) < 1e-6 and not np.any(rows)
+               and np.all(np.rint(y).sum(axis=1) == 1))
+    seconds = matched[1]["seconds"] + time.perf_counter() - t0
+    if not reached:
+        values, info = matched
+    return values, {"status": f"Optimal (T-join; labels by {'HiGHS' if reached else 'the matching'})",
+                    "optimal": True, "bound": optimum, "seconds": seconds}
+
+
+def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators: bool = True,
+           objective_floor: float | None = None):
     """Solve the program with HiGHS; returns (solution, info).
 
     Without generators only the vertex rows are kept (a relaxation); the
-    returned vector still has the full program's length.
+    returned vector still has the full program's length. ``objective_floor``
+    (a known lower bound on the objective) is added as a row.
     """
     A, rhs, lo, hi = _matrix(prog)
     n_base = prog.n_x + prog.n_y
@@ -796,10 +926,14 @@ def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators
     n_t = len(prog.tri_faces)
     T = csr_matrix((np.ones(3 * n_t), (np.repeat(np.arange(n_t), 3), prog.n_x + np.arange(3 * n_t))),
                    shape=(n_t, n))
+    cost = np.concatenate([prog.x_cost, np.zeros(prog.n_y), np.zeros(n_s)])
     M = vstack([A, T]).tocsc()
     row_lo = np.concatenate([rhs, np.ones(n_t)])
     row_hi = row_lo.copy()
-    cost = np.concatenate([prog.x_cost, np.zeros(prog.n_y), np.zeros(n_s)])
+    if objective_floor is not None:
+        M = vstack([M, csr_matrix(cost.reshape(1, -1))]).tocsc()
+        row_lo = np.r_[row_lo, objective_floor - 1e-6]
+        row_hi = np.r_[row_hi, np.inf]
     col_lo = np.concatenate([np.zeros(n_base), lo])
     col_hi = np.concatenate([np.ones(n_base), hi])
 

@@ -317,6 +317,50 @@ def test_halfedges_on_remeshed_surfaces(name):
     assert res.stats["odd_vertices"] > 0 or name == "cylinder"
 
 
+@pytest.mark.parametrize("name,seed", [("sphere", 0), ("sphere", 1), ("torus", 0), ("plane", 0), ("cylinder", 0)])
+@pytest.mark.parametrize("boundary_weight", [0.0, None])
+def test_the_t_join_reaches_the_relaxations_optimum(name, seed, boundary_weight):
+    # phase 1 (vertex rows only) by matching against the same program solved by HiGHS
+    mesh, _, _ = H.triangulate_odd_singularities(remeshed(name, seed))
+    he = H._Halfedges.of(mesh)
+    n_boundary = int(np.sum(he.edge_count == 1))
+    weight = 1.0 / (n_boundary + 1) if boundary_weight is None and n_boundary else 0.0
+    prog = H._build_program(he, weight, [])
+    start = H._variables_from_labels(he, prog, H.greedy_labels(he, weight > 0))
+    by_matching = H._solve_matching(he, prog, start)
+    assert by_matching is not None
+    values, info = by_matching
+    reference, ref_info = H._solve(prog, start, 60.0, with_generators=False)
+    assert ref_info["optimal"]
+    n_base = prog.n_x + prog.n_y
+    assert prog.x_cost @ values[:prog.n_x] == pytest.approx(prog.x_cost @ reference[:prog.n_x])
+    assert info["bound"] == pytest.approx(prog.x_cost @ values[:prog.n_x])
+    # a solution of the program: every vertex row holds, one non-flip corner per triangle
+    A, rhs, _, _ = H._matrix(prog, with_slacks=False)
+    assert np.all((A @ values[:n_base] - rhs) % 2 == 0)
+    assert np.all(values[prog.n_x:n_base].reshape(-1, 3).sum(axis=1) == 1)
+    assert len(values) == len(start)
+
+
+@pytest.mark.parametrize("name", ["sphere", "plane"])
+def test_label_halfedges_proves_the_relaxation_by_matching(name):
+    res = label_halfedges(remeshed(name))
+    assert res.stats["status"].startswith("Optimal (T-join; labels by ") and res.stats["optimal"]
+
+
+def test_the_relaxation_falls_back_to_the_matchings_labels(monkeypatch):
+    # HiGHS stopped before it reaches the optimum: the matching's labelling is used, still optimal
+    def stopped(prog, start, time_limit, with_generators=True, objective_floor=None):
+        return start.copy(), {"status": "Time limit reached", "optimal": False, "bound": None, "seconds": 0.0}
+
+    mesh = remeshed("sphere")
+    monkeypatch.setattr(H, "_solve", stopped)
+    res = label_halfedges(mesh)
+    check_halfedge_result(mesh, res)
+    assert res.stats["status"] == "Optimal (T-join; labels by the matching)" and res.stats["optimal"]
+    assert res.stats["disagreements"] == res.stats["bound"]
+
+
 def test_halfedges_remeshed_without_triangulation():
     # seed 1: with seed 0 the remesh of this torus (since the remesh clean-up of
     # 2026-12-12) is an instance the exact labelling does not prove within 30 s
