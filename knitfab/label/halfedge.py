@@ -620,8 +620,21 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
     bound = _disagreement_bound(info["bound"], boundary_weight)
     label = _solution_labels(he, prog, solution, order, parent, via)
     phases = [info]
-    if prog.generators and _check_labels(he, label, _rounded_x(prog, solution)):
-        # the relaxed optimum is in the wrong homology class: repair it, then solve the whole program
+    homology = bool(prog.generators) and bool(_check_labels(he, label, _rounded_x(prog, solution)))
+    if homology:
+        # the relaxed optimum is in the wrong homology class: walk it round the handles
+        t_moves = time.perf_counter()
+        moved = _homology_by_token_moves(he, prog, solution)
+        if moved is not None:
+            moved_label = _solution_labels(he, prog, moved, order, parent, via)
+            if not _check_labels(he, moved_label, _rounded_x(prog, moved)) and _valid_faces(he, moved_label).all():
+                label = moved_label     # in the right class: the optimum, or phase 2's start
+                if info["optimal"] and float(prog.x_cost @ moved[:prog.n_x]) <= info["bound"] + 1e-6:
+                    solution, homology = moved, False
+                    phases.append({"status": "Optimal (moves round the handles)", "optimal": True,
+                                   "bound": info["bound"], "seconds": time.perf_counter() - t_moves})
+    if homology:
+        # no walk reaches the bound: solve the whole program
         label = improve_labels(he, label, options.boundary_course)
         start = _variables_from_labels(he, prog, label)
         remaining = max(1.0, options.time_limit - info["seconds"])
@@ -865,6 +878,140 @@ def _solve_matching(he: _Halfedges, prog: _Program, start: np.ndarray):
     slacks[prog.n_vertex_rows:] = start[len(values) + prog.n_vertex_rows:]
     return np.concatenate([values, slacks]), {"status": "Optimal (T-join)", "optimal": True, "bound": objective,
                                               "seconds": time.perf_counter() - t0}
+
+
+#: cover graphs (2**m copies of the mesh's vertices, m generators) of at most this many nodes: the
+#: search takes about 1.1 s at 256K nodes (fertility at 1,000 faces, genus 4) and 6.3 s at 1M (4,000 faces)
+TOKEN_MOVE_MAX_NODES = 1_200_000
+#: vertices a closed walk is searched from
+TOKEN_MOVE_SOURCES = 12
+
+
+def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarray):
+    """The relaxation's optimum moved into the right homology class as cheaply as found, or None.
+
+    A triangle's non-flip corner (its token) moved from corner ``a`` to
+    corner ``b`` changes the parity of ``a`` and ``b`` and nothing else, at
+    no cost; toggling an edge's disagreement changes the parity of its two
+    ends, at its cost (or saves it, for an edge that disagrees now). A closed
+    walk of such steps keeps every vertex row and changes the generator rows
+    by the cycles it winds round. The cheapest walk from ``(a, 0)`` to
+    ``(a, wrong)`` in the cover graph of the generator rows' parities
+    (``2**m`` copies of the vertices; Dijkstra, an edge that disagrees now
+    counted free) fixes every broken generator row; it is searched from a
+    few vertices on the generators' paths, and the cheapest valid result is
+    returned. When it adds nothing, the solution reaches the relaxation's
+    bound and is optimal; else it is a start for the whole program. None
+    when no walk is found or the cover graph is too large
+    (``TOKEN_MOVE_MAX_NODES``).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    m = prog.generators
+    if not m or he.mesh.n_vertices << m > TOKEN_MOVE_MAX_NODES:
+        return None
+    A, rhs, _, _ = _matrix(prog, with_slacks=False)
+    gen = A[prog.n_vertex_rows:]
+    n_base = prog.n_x + prog.n_y
+    base = np.rint(solution[:n_base])
+    wrong_bits = np.rint(gen @ base - rhs[prog.n_vertex_rows:]).astype(np.int64) % 2
+    wrong = int(np.sum(wrong_bits << np.arange(m)))
+    if wrong == 0:
+        return None
+    mesh = he.mesh
+    tris = prog.tri_faces
+    n_t, n_v, n_e = len(tris), mesh.n_vertices, prog.n_x
+    token = np.argmax(base[prog.n_x:].reshape(-1, 3), axis=1)
+    corner_vertex = mesh.face_vertices[mesh.face_offsets[tris][:, None] + np.arange(3)]
+    coef = np.abs(gen.toarray()).astype(np.int64) % 2                               # (m, n_base)
+    bits = np.sum(coef << np.arange(m)[:, None], axis=0)                            # class bits per column
+    y_bits = bits[prog.n_x:].reshape(-1, 3)
+    # steps: a token moved (two per triangle), or an edge toggled
+    hop_t = np.repeat(np.arange(n_t), 2)
+    other = np.stack([(token + 1) % 3, (token + 2) % 3], axis=1).ravel()
+    step_u = np.r_[corner_vertex[hop_t, np.repeat(token, 2)], he.edges[:, 0]]
+    step_v = np.r_[corner_vertex[hop_t, other], he.edges[:, 1]]
+    step_bits = np.r_[y_bits[hop_t, np.repeat(token, 2)] ^ y_bits[hop_t, other], bits[:n_e]]
+    x_now = base[:n_e] > 0.5
+    step_cost = np.r_[np.full(len(hop_t), 1e-6), np.where(x_now, 1e-6, prog.x_cost + 1e-6)]
+    layers = 1 << m
+    s = np.arange(layers)
+    src = (step_u[:, None] * layers + s[None, :]).ravel()
+    dst = (step_v[:, None] * layers + (s[None, :] ^ step_bits[:, None])).ravel()
+    w = np.repeat(step_cost, layers)
+    n_nodes = n_v * layers
+    # parallel steps (a token move and the edge between the same corners) keep the cheapest: a sparse
+    # matrix would add their weights
+    a_, b_, w_ = np.r_[src, dst], np.r_[dst, src], np.r_[w, w]
+    order = np.lexsort((w_, b_, a_))
+    a_, b_, w_ = a_[order], b_[order], w_[order]
+    first = np.r_[True, (a_[1:] != a_[:-1]) | (b_[1:] != b_[:-1])]
+    graph = coo_matrix((w_[first], (a_[first], b_[first])), shape=(n_nodes, n_nodes)).tocsr()
+    # sources: vertices of the edges and triangles the generators pass
+    on_path = np.flatnonzero(bits[:n_e])
+    sources = np.unique(he.edges[on_path].ravel())[:TOKEN_MOVE_SOURCES]
+    if not len(sources):
+        return None
+    dist, pred = dijkstra(graph, directed=False, indices=sources * layers, return_predecessors=True)
+    # a step between two nodes of the cover -> which step (the cheapest of parallel ones)
+    step_of = {}
+    for k in np.argsort(-step_cost, kind="stable").tolist():
+        u, v = int(step_u[k]), int(step_v[k])
+        step_of[(min(u, v), max(u, v), int(step_bits[k]))] = k
+
+    def step_between(prev: int, node: int) -> int:
+        u, v = prev // layers, node // layers
+        return step_of[(min(u, v), max(u, v), (prev % layers) ^ (node % layers))]
+    # the cheapest closed walk of each class (over the sources), then the cheapest set of them whose
+    # classes add up to the wrong one (walks round different handles need not meet)
+    closed = dist[:, sources[:, None] * layers + s[None, :]][np.arange(len(sources)), np.arange(len(sources))]
+    single = closed.min(axis=0)                     # (layers,)
+    single_from = closed.argmin(axis=0)
+    single[0] = np.inf
+    f = np.full(layers, np.inf)
+    f[0] = 0.0
+    choice = [[] for _ in range(layers)]
+    for _ in range(m):
+        g = f.copy()
+        for c in np.flatnonzero(np.isfinite(single)).tolist():
+            cand = f + single[c]
+            idx = s ^ c
+            better = cand < g[idx]
+            for k in np.flatnonzero(better).tolist():
+                g[k ^ c] = cand[k]
+                choice[k ^ c] = choice[k] + [c]
+        f = g
+    if not np.isfinite(f[wrong]):
+        return None
+    toggled = np.zeros(len(step_cost), dtype=np.int64)
+    for c in choice[wrong]:
+        i = int(single_from[c])
+        a = int(sources[i])
+        node = a * layers + c
+        while node != a * layers:
+            prev = int(pred[i, node])
+            if prev < 0:
+                return None
+            toggled[step_between(prev, node)] ^= 1
+            node = prev
+    best = base.copy()
+    for k in np.flatnonzero(toggled).tolist():
+        if k < len(hop_t):
+            t = hop_t[k]
+            best[prog.n_x + 3 * t + token[t]] = 1 - best[prog.n_x + 3 * t + token[t]]
+            best[prog.n_x + 3 * t + other[k]] = 1 - best[prog.n_x + 3 * t + other[k]]
+        else:
+            best[k - len(hop_t)] = 1 - best[k - len(hop_t)]
+    y = best[prog.n_x:].reshape(-1, 3)
+    if not np.all(y.sum(axis=1) == 1) or np.any(np.rint(A @ best - rhs).astype(np.int64) % 2):
+        best = None
+    if best is None:
+        return None
+    full = solution.copy()
+    full[:n_base] = best
+    full[n_base:] = np.rint(A @ best - rhs) / 2.0     # slacks from the row sums, as a warm start has them
+    return full
 
 
 def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_limit: float):

@@ -573,6 +573,26 @@ def test_homology_repair_phase_on_a_split_ring():
     res = label_halfedges(mesh, EXACT)
     check_halfedge_result(mesh, res, EXACT)
     assert res.stats["disagreements"] == 0
+    # the tokens moved round the ring put it in the right class at no cost: no phase 2 needed
+    assert res.stats["status"] == "Optimal (moves round the handles)"
+
+
+def test_moves_round_the_handles_fix_a_ring_of_disagreements():
+    # x = 1 on a ring round a pure quad torus: the vertex rows hold, a generator row does not; the
+    # walk that fixes it can only use edges (no triangles), and the result satisfies every row
+    n_u, n_v = 5, 6
+    mesh = quad_torus(n_u, n_v)
+    he, prog, _, _ = program_of(mesh)
+    ring = {(min(a, b), max(a, b)) for a, b in ((i * n_v, ((i + 1) % n_u) * n_v) for i in range(n_u))}
+    x = np.array([int((int(a), int(b)) in ring) for a, b in he.edges], dtype=np.float64)
+    A, rhs, _, _ = H._matrix(prog, with_slacks=False)
+    solution = np.r_[x, np.zeros(A.shape[0])]
+    residual = np.rint(A @ x - rhs).astype(int) % 2
+    assert not residual[:prog.n_vertex_rows].any() and residual[prog.n_vertex_rows:].any()
+    moved = H._homology_by_token_moves(he, prog, solution)
+    assert moved is not None
+    assert not (np.rint(A @ moved[:prog.n_x] - rhs).astype(int) % 2).any()
+    assert prog.x_cost @ moved[:prog.n_x] <= prog.x_cost @ x
 
 
 # --------------------------------------------------------------------------- 4. label() end to end
