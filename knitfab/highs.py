@@ -37,7 +37,7 @@ def quiet_highs():
 
 
 def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start=None, time_limit=10.0,
-                          abs_gap=0.5, integer=None, feasibility_jump=True):
+                          abs_gap=0.5, integer=None):
     """Minimise ``cost @ v`` subject to ``row_lo <= matrix @ v <= row_hi``, ``col_lo <= v <= col_hi``.
 
     Parameters
@@ -55,12 +55,6 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
         below the smallest difference between two objective values.
     integer : (n,) bool, optional
         Integer columns; all of them by default.
-    feasibility_jump : bool
-        Run HiGHS's feasibility-jump heuristic before the root. Off, a program
-        of a few dozen binaries solves in half the time (4-5 ms instead of
-        9-10: the direction repair's windows, where the heuristic never found
-        what the root did not); on, it is what finds the improvements of
-        larger programs stopped by their time limit.
 
     Returns
     -------
@@ -86,8 +80,6 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     h.setOptionValue("mip_rel_gap", 0.0)
     h.setOptionValue("mip_abs_gap", float(abs_gap))
     h.setOptionValue("threads", 1)
-    if not feasibility_jump:   # an unknown option (HiGHS before 1.10) is refused quietly
-        h.setOptionValue("mip_heuristic_run_feasibility_jump", False)
     lp = highspy.HighsLp()
     lp.num_col_ = n
     lp.num_row_ = matrix.shape[0]

@@ -294,8 +294,7 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
             window = _window(work, path, ring)
             if ring and len(window) > CORRIDOR_MAX_TRIANGLES:
                 break
-            _improve_window(work, window, CORRIDOR_ODD_COST, beta, CORRIDOR_TIME_LIMIT, forbid_fans=False,
-                            feasibility_jump=True)
+            _improve_window(work, window, CORRIDOR_ODD_COST, beta, CORRIDOR_TIME_LIMIT, forbid_fans=False)
             odd = work.odd()
             if not (odd[path[0]] or odd[path[-1]]):
                 stats["corridors"] += 1
@@ -456,13 +455,8 @@ def _window(work: _Work, path, ring: int = 0) -> list[int]:
 
 
 def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, time_limit: float,
-                    forbid_fans: bool = True, feasibility_jump: bool = False) -> bool:
-    """Re-choose the tokens of the window's triangles; keep the result if it is better and consistent.
-
-    ``feasibility_jump``: HiGHS's heuristic, which doubles the time of the
-    local windows (solved at the root anyway, to the same optima) but finds
-    the corridors' improvements within their time limit.
-    """
+                    forbid_fans: bool = True) -> bool:
+    """Re-choose the tokens of the window's triangles; keep the result if it is better and consistent."""
     index = {t: i for i, t in enumerate(window)}
     saved = {t: (work.token[t], list(work.labels[t])) for t in window}
     verts = sorted({v for t in window for v in work.tris[t]})
@@ -556,8 +550,7 @@ def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, t
     for _ in range(LAZY_ROUNDS):
         matrix = coo_matrix((vals, (rows, cols)), shape=(r, n_col)).tocsc()
         values, info = solve_integer_program(cost, matrix, np.asarray(lo), np.asarray(hi), col_lo, col_hi,
-                                             start=start, time_limit=time_limit, abs_gap=0.5 * min(alpha, beta),
-                                             feasibility_jump=feasibility_jump)
+                                             start=start, time_limit=time_limit, abs_gap=0.5 * min(alpha, beta))
         if values is None:
             return False
         y = np.rint(values[:n_y]).reshape(-1, 3)
