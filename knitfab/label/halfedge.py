@@ -788,6 +788,19 @@ def _disagreement_bound(bound, boundary_weight: float):
     return int(np.floor(bound + 1e-7)) if boundary_weight > 0 else int(np.ceil(bound - 1e-7))
 
 
+def _odd_rows(prog: _Program, values: np.ndarray, vertex_rows_only: bool = False) -> np.ndarray:
+    """(r,) int64: 1 where a parity row (all, or the vertex rows only) does not hold for ``values``."""
+    A, rhs, _, _ = _matrix(prog, with_slacks=False)
+    if vertex_rows_only:
+        A, rhs = A[:prog.n_vertex_rows], rhs[:prog.n_vertex_rows]
+    return np.rint(A @ np.rint(values[:prog.n_x + prog.n_y]) - rhs).astype(np.int64) % 2
+
+
+def _triangle_corners(he: _Halfedges, prog: _Program) -> np.ndarray:
+    """(t, 3) int64: the corner indices (into the mesh's flat corners) of each triangle of the program."""
+    return he.mesh.face_offsets[prog.tri_faces][:, None] + np.arange(3)
+
+
 #: PyMatching's largest integer edge weight kept exactly (2**24 - 1)
 MATCHING_MAX_WEIGHT = (1 << 24) - 1
 
@@ -833,7 +846,8 @@ def _solve_matching(he: _Halfedges, prog: _Program, start: np.ndarray):
     if not np.allclose(weights_x, prog.x_cost * scale) or scale > MATCHING_MAX_WEIGHT:
         return None
     preferred = np.rint(start[prog.n_x:prog.n_x + prog.n_y]) == 1
-    corner_vertex = mesh.face_vertices[mesh.face_offsets[tris][:, None] + np.arange(3)]   # (t, 3)
+    corners = _triangle_corners(he, prog)
+    corner_vertex = mesh.face_vertices[corners]   # (t, 3)
     rows = np.concatenate([he.edges[:, 0], he.edges[:, 1], corner_vertex.ravel(), n_v + np.repeat(np.arange(n_t), 3)])
     cols = np.concatenate([np.arange(n_e), np.arange(n_e), n_e + np.arange(3 * n_t), n_e + np.arange(3 * n_t)])
     H = csc_matrix((np.ones(len(rows), dtype=np.uint8), (rows, cols)), shape=(n_v + n_t, n_e + 3 * n_t))
@@ -847,28 +861,22 @@ def _solve_matching(he: _Halfedges, prog: _Program, start: np.ndarray):
     chosen = np.asarray(chosen, dtype=np.int64) & 1
     x = chosen[:n_e].copy()
     y = chosen[n_e:].reshape(-1, 3).copy()
-    # triangles whose node met all three corners: keep one corner, toggle the edge opposite it
-    opposite = np.empty((n_t, 3), dtype=np.int64)   # edge between corners c+1 and c+2
-    key = {(int(a), int(b)): e for e, (a, b) in enumerate(np.sort(he.edges, axis=1).tolist())}
+    # triangles whose node met all three corners: keep one corner, toggle the edge opposite it (the
+    # edge of the half-edge that starts at the next corner)
+    opposite = he.edge[np.roll(corners, -1, axis=1)]   # (t, 3)
     for t in np.flatnonzero(y.sum(axis=1) == 3).tolist():
-        cv = corner_vertex[t]
-        for c in range(3):
-            a, b = sorted((int(cv[(c + 1) % 3]), int(cv[(c + 2) % 3])))
-            opposite[t, c] = key[(a, b)]
         # the cheapest trade: an edge already chosen is dropped
-        gain = [weights_x[opposite[t, c]] * (1 if x[opposite[t, c]] else -1) for c in range(3)]
-        c = int(np.argmax(gain))
+        c = int(np.argmax(weights_x[opposite[t]] * np.where(x[opposite[t]], 1, -1)))
         y[t] = 0
         y[t, c] = 1
         x[opposite[t, c]] ^= 1
     if not np.all(y.sum(axis=1) == 1):
         return None
     values = np.concatenate([x, y.ravel()]).astype(np.float64)
-    A, rhs, _, _ = _matrix(prog, with_slacks=False)
-    A = A[:prog.n_vertex_rows]
-    row_sum = A @ values
-    if np.any((row_sum - rhs[:prog.n_vertex_rows]) % 2 != 0):
+    if _odd_rows(prog, values, vertex_rows_only=True).any():
         return None
+    A, rhs, _, _ = _matrix(prog, with_slacks=False)
+    row_sum = A[:prog.n_vertex_rows] @ values
     objective = float(prog.x_cost @ x)
     # the traded solution is the matching's weight less the triangles' half-units (and the tie-break), or less
     if objective * scale + n_t * (scale // 2) > float(weight) + 0.5:
@@ -915,15 +923,14 @@ def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarra
     gen = A[prog.n_vertex_rows:]
     n_base = prog.n_x + prog.n_y
     base = np.rint(solution[:n_base])
-    wrong_bits = np.rint(gen @ base - rhs[prog.n_vertex_rows:]).astype(np.int64) % 2
-    wrong = int(np.sum(wrong_bits << np.arange(m)))
+    wrong = int(np.sum(_odd_rows(prog, base)[prog.n_vertex_rows:] << np.arange(m)))
     if wrong == 0:
         return None
     mesh = he.mesh
     tris = prog.tri_faces
     n_t, n_v, n_e = len(tris), mesh.n_vertices, prog.n_x
     token = np.argmax(base[prog.n_x:].reshape(-1, 3), axis=1)
-    corner_vertex = mesh.face_vertices[mesh.face_offsets[tris][:, None] + np.arange(3)]
+    corner_vertex = mesh.face_vertices[_triangle_corners(he, prog)]
     coef = np.abs(gen.toarray()).astype(np.int64) % 2                               # (m, n_base)
     bits = np.sum(coef << np.arange(m)[:, None], axis=0)                            # class bits per column
     y_bits = bits[prog.n_x:].reshape(-1, 3)
@@ -995,18 +1002,14 @@ def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarra
                 return None
             toggled[step_between(prev, node)] ^= 1
             node = prev
-    best = base.copy()
-    for k in np.flatnonzero(toggled).tolist():
-        if k < len(hop_t):
-            t = hop_t[k]
-            best[prog.n_x + 3 * t + token[t]] = 1 - best[prog.n_x + 3 * t + token[t]]
-            best[prog.n_x + 3 * t + other[k]] = 1 - best[prog.n_x + 3 * t + other[k]]
-        else:
-            best[k - len(hop_t)] = 1 - best[k - len(hop_t)]
-    y = best[prog.n_x:].reshape(-1, 3)
-    if not np.all(y.sum(axis=1) == 1) or np.any(np.rint(A @ best - rhs).astype(np.int64) % 2):
-        best = None
-    if best is None:
+    # each step toggles two columns: a triangle's corners (its token's and the other), or one edge
+    moves = np.flatnonzero(toggled[:len(hop_t)])
+    flip = np.zeros(n_base, dtype=np.int64)
+    np.add.at(flip, prog.n_x + 3 * hop_t[moves] + token[hop_t[moves]], 1)
+    np.add.at(flip, prog.n_x + 3 * hop_t[moves] + other[moves], 1)
+    flip[:n_e] += toggled[len(hop_t):]
+    best = np.abs(base - flip % 2)
+    if not np.all(best[prog.n_x:].reshape(-1, 3).sum(axis=1) == 1) or _odd_rows(prog, best).any():
         return None
     full = solution.copy()
     full[:n_base] = best
@@ -1035,11 +1038,9 @@ def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_li
     optimum = matched[1]["bound"]
     t0 = time.perf_counter()
     values, info = _solve(prog, start, time_limit, with_generators=False, objective_floor=optimum)
-    x = values[:prog.n_x]
     y = values[prog.n_x:prog.n_x + prog.n_y].reshape(-1, 3)
-    A, rhs, _, _ = _matrix(prog, with_slacks=False)
-    rows = (A[:prog.n_vertex_rows] @ np.rint(values[:prog.n_x + prog.n_y]) - rhs[:prog.n_vertex_rows]) % 2
-    reached = (info["optimal"] and abs(float(prog.x_cost @ x) - optimum) < 1e-6 and not np.any(rows)
+    reached = (info["optimal"] and abs(float(prog.x_cost @ values[:prog.n_x]) - optimum) < 1e-6
+               and not _odd_rows(prog, values, vertex_rows_only=True).any()
                and np.all(np.rint(y).sum(axis=1) == 1))
     seconds = matched[1]["seconds"] + time.perf_counter() - t0
     if not reached:

@@ -534,15 +534,20 @@ def test_generator_rows_are_needed(mesh_fn, generators):
         assert ok == (_inconsistent(he, tree, x, nonflip) == 0)
 
 
+def ring_of_disagreements(n_u: int = 5, n_v: int = 6):
+    """A quad torus and x = 1 on one ring of edges round it: (mesh, he, prog, tree, x)."""
+    mesh = quad_torus(n_u, n_v)
+    he, prog, tree, _ = program_of(mesh)
+    ring = {(min(a, b), max(a, b)) for a, b in ((i * n_v, ((i + 1) % n_u) * n_v) for i in range(n_u))}
+    x = np.array([int((int(a), int(b)) in ring) for a, b in he.edges], dtype=np.int64)
+    return mesh, he, prog, tree, x
+
+
 def test_quad_torus_ring_of_disagreements_is_rejected_by_the_generators():
     # x = 1 on one ring of edges around the torus: every vertex sees an even number of them, so the
     # vertex rows hold, but a walk across the ring flips the labels once: no labelling has it.
-    n_u, n_v = 5, 6
-    mesh = quad_torus(n_u, n_v)
-    he, prog, tree, cycles = program_of(mesh)
-    ring = {(min(a, b), max(a, b)) for a, b in ((i * n_v, ((i + 1) % n_u) * n_v) for i in range(n_u))}
-    x = np.array([int((int(a), int(b)) in ring) for a, b in he.edges], dtype=np.int64)
-    assert x.sum() == n_u
+    mesh, he, prog, tree, x = ring_of_disagreements(5, 6)
+    assert x.sum() == 5
     A, rhs = parity_matrix(prog)
     residual = (A.astype(np.int64) @ x) % 2 != rhs
     assert not residual[:prog.n_vertex_rows].any()
@@ -580,11 +585,8 @@ def test_homology_repair_phase_on_a_split_ring():
 def test_moves_round_the_handles_fix_a_ring_of_disagreements():
     # x = 1 on a ring round a pure quad torus: the vertex rows hold, a generator row does not; the
     # walk that fixes it can only use edges (no triangles), and the result satisfies every row
-    n_u, n_v = 5, 6
-    mesh = quad_torus(n_u, n_v)
-    he, prog, _, _ = program_of(mesh)
-    ring = {(min(a, b), max(a, b)) for a, b in ((i * n_v, ((i + 1) % n_u) * n_v) for i in range(n_u))}
-    x = np.array([int((int(a), int(b)) in ring) for a, b in he.edges], dtype=np.float64)
+    _, he, prog, _, x = ring_of_disagreements(5, 6)
+    x = x.astype(np.float64)
     A, rhs, _, _ = H._matrix(prog, with_slacks=False)
     solution = np.r_[x, np.zeros(A.shape[0])]
     residual = np.rint(A @ x - rhs).astype(int) % 2
