@@ -5,6 +5,8 @@ Every function works on stacked arrays: ``(n, 3)`` float64 points or vectors.
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
 from knitfab.mesh import TriMesh
@@ -271,6 +273,68 @@ def _argmin_groups(owner, value, n):
     first = hit[np.r_[True, run[hit][1:] != run[hit][:-1]]]
     out[owner[first]] = first
     return out
+
+
+def pairs_within(a: np.ndarray, b: np.ndarray, r: float):
+    """Every pair of points of ``a`` and ``b`` at most ``r`` apart.
+
+    A uniform grid of cells at least ``r`` wide over ``b``, searched in the 27
+    cells around each point of ``a``; plain numpy, so a stage that needs a
+    few neighbour queries does not pay scipy.spatial's import (about 0.3 s).
+
+    Parameters
+    ----------
+    a : (k, 3) float64
+    b : (m, 3) float64
+    r : float
+        Largest distance, > 0.
+
+    Returns
+    -------
+    ia, ib : (p,) int64
+        The pairs, in ascending ``ia``.
+    d2 : (p,) float64
+        Their squared distances.
+    """
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
+    empty = np.zeros(0, dtype=np.int64)
+    if not len(a) or not len(b):
+        return empty, empty.copy(), np.zeros(0)
+    lo = np.minimum(a.min(axis=0), b.min(axis=0))
+    extent = float(np.max(np.maximum(a.max(axis=0), b.max(axis=0)) - lo))
+    cell = max(float(r), extent / 2**20)  # at most 2^20 cells a side: the keys fit in int64
+    ca = np.floor((a - lo) / cell).astype(np.int64) + 1
+    cb = np.floor((b - lo) / cell).astype(np.int64) + 1
+    dims = np.maximum(ca.max(axis=0), cb.max(axis=0)) + 2
+
+    def key(c):
+        return (c[:, 0] * dims[1] + c[:, 1]) * dims[2] + c[:, 2]
+
+    kb = key(cb)
+    order = np.argsort(kb, kind="stable")
+    sorted_keys = kb[order]
+    ia, ib = [], []
+    for offset in itertools.product((-1, 0, 1), repeat=3):
+        k = key(ca + np.asarray(offset))
+        first = np.searchsorted(sorted_keys, k, side="left")
+        count = np.searchsorted(sorted_keys, k, side="right") - first
+        total = int(count.sum())
+        if not total:
+            continue
+        owner = np.repeat(np.arange(len(a)), count)
+        at = np.arange(total) - np.repeat(np.cumsum(count) - count - first, count)
+        ia.append(owner)
+        ib.append(order[at])
+    if not ia:
+        return empty, empty.copy(), np.zeros(0)
+    ia, ib = np.concatenate(ia), np.concatenate(ib)
+    d = a[ia] - b[ib]
+    d2 = np.einsum("ij,ij->i", d, d)
+    keep = d2 <= float(r) * float(r)
+    ia, ib, d2 = ia[keep], ib[keep], d2[keep]
+    by_a = np.argsort(ia, kind="stable")
+    return ia[by_a], ib[by_a], d2[by_a]
 
 
 def closest_per_owner(points: np.ndarray, owner: np.ndarray, q: np.ndarray) -> np.ndarray:

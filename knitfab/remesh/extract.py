@@ -13,6 +13,7 @@ this are split again. Finally triangle pairs across diagonals become quads.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -357,14 +358,14 @@ def collapse_edges(tri: np.ndarray, n_vertices: int, candidates: np.ndarray, bou
     """
     if len(candidates) == 0:
         return tri, np.arange(n_vertices)
-    tri = tri.copy()
+    rows = tri.tolist()
     alive = np.ones(len(tri), dtype=bool)
     vt: dict[int, set[int]] = {}  # incident triangles of each vertex
-    for f, (a, b, c) in enumerate(tri.tolist()):
+    for f, (a, b, c) in enumerate(rows):
         for v in (a, b, c):
             vt.setdefault(v, set()).add(f)
-    parent = np.arange(n_vertices)
-    boundary = boundary.copy()
+    parent = list(range(n_vertices))
+    boundary = boundary.tolist()
 
     def find(v):
         while parent[v] != v:
@@ -375,7 +376,7 @@ def collapse_edges(tri: np.ndarray, n_vertices: int, candidates: np.ndarray, bou
     def neighbours(v):
         out = set()
         for f in vt.get(v, ()):
-            out.update(tri[f].tolist())
+            out.update(rows[f])
         out.discard(v)
         return out
 
@@ -389,7 +390,7 @@ def collapse_edges(tri: np.ndarray, n_vertices: int, candidates: np.ndarray, bou
             continue
         apex = set()
         for f in shared:
-            apex.update(tri[f].tolist())
+            apex.update(rows[f])
         apex -= {a, b}
         common = neighbours(a) & neighbours(b)
         if common != apex:
@@ -402,17 +403,16 @@ def collapse_edges(tri: np.ndarray, n_vertices: int, candidates: np.ndarray, bou
         # collapse b into a
         for f in shared:
             alive[f] = False
-            for v in tri[f].tolist():
+            for v in rows[f]:
                 vt[v].discard(f)
         for f in list(vb for vb in vt.get(b, ())):
-            row = tri[f]
-            row[row == b] = a
+            rows[f] = [a if v == b else v for v in rows[f]]
             vt[a].add(f)
         vt[b] = set()
         parent[b] = a
         boundary[a] = boundary[a] or boundary[b]
     merged = np.array([find(v) for v in range(n_vertices)])
-    return tri[alive], merged
+    return np.array(rows, dtype=np.int64).reshape(-1, 3)[alive], merged
 
 
 def _corner_angle_deviation(p: np.ndarray) -> np.ndarray:
@@ -431,30 +431,37 @@ def _corner_angle_deviation(p: np.ndarray) -> np.ndarray:
 def _polygon_deviation(points) -> float:
     """Largest |corner angle - 90| in degrees of one small polygon, inf when not convex.
 
-    Pure Python: for the sequential clean-up, where numpy's per-call cost dominates.
+    Pure Python (``points`` a (k, 3) array or k triples): for the sequential
+    clean-up, where numpy's per-call cost dominates. At a corner whose sides
+    meet at cosine ``c``, ``|acos(c) - 90| = asin(|c|)``: one ``asin`` for the
+    polygon.
     """
-    k = len(points)
-    pts = [tuple(p) for p in points]
-    normals = []
-    worst = 0.0
+    pts = points.tolist() if isinstance(points, np.ndarray) else points
+    k = len(pts)
+    edges = []
     for i in range(k):
-        px, py, pz = pts[i]
-        ax, ay, az = (pts[i - 1][0] - px, pts[i - 1][1] - py, pts[i - 1][2] - pz)
-        bx, by, bz = (pts[(i + 1) % k][0] - px, pts[(i + 1) % k][1] - py, pts[(i + 1) % k][2] - pz)
-        la = math.sqrt(ax * ax + ay * ay + az * az)
-        lb = math.sqrt(bx * bx + by * by + bz * bz)
-        if la == 0.0 or lb == 0.0:
+        x0, y0, z0 = pts[i - 1]
+        x1, y1, z1 = pts[i]
+        dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if length == 0.0:
             return math.inf
-        c = (ax * bx + ay * by + az * bz) / (la * lb)
-        angle = math.degrees(math.acos(max(-1.0, min(1.0, c))))
-        worst = max(worst, abs(angle - 90.0))
-        normals.append((by * az - bz * ay, bz * ax - bx * az, bx * ay - by * ax))
+        edges.append((dx, dy, dz, length))
+    worst = 0.0
+    normals = []
+    ax, ay, az, la = edges[-1]
+    for bx, by, bz, lb in edges:  # the corner between edge a (in) and edge b (out)
+        c = abs(ax * bx + ay * by + az * bz) / (la * lb)
+        if c > worst:
+            worst = c
+        normals.append((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx))
+        ax, ay, az, la = bx, by, bz, lb
     sx = sum(n[0] for n in normals)
     sy = sum(n[1] for n in normals)
     sz = sum(n[2] for n in normals)
     if any(n[0] * sx + n[1] * sy + n[2] * sz <= 0.0 for n in normals):
         return math.inf
-    return worst
+    return math.degrees(math.asin(min(1.0, worst)))
 
 
 def merge_triangles_through_quads(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray,
@@ -501,33 +508,49 @@ def merge_triangles_through_quads(vertices: np.ndarray, quads: np.ndarray, tri: 
     qid_sorted = quad_id[by_quad]
     starts = np.flatnonzero(np.r_[True, qid_sorted[1:] != qid_sorted[:-1]])
     ends = np.r_[starts[1:], len(by_quad)]
+    # every hexagon (a quad and two of its triangles) first, so that their splits are scored
+    # in one numpy call; the choice below then only checks the new diagonals
+    qlist, tlist = quads.tolist(), tri.tolist()
+    tri_id_l, tri_corner_l, quad_corner_l = tri_id.tolist(), tri_corner.tolist(), quad_corner.tolist()
+    rings, pairs = [], {}
     for s, e in zip(starts.tolist(), ends.tolist()):
-        if e - s < 2:
-            continue
+        members = by_quad[s:e].tolist()
         qi = int(qid_sorted[s])
-        members = by_quad[s:e]
-        best = None
         for x in range(len(members)):
             for y in range(x + 1, len(members)):
                 m1, m2 = members[x], members[y]
-                t1, t2 = int(tri_id[m1]), int(tri_id[m2])
-                if t1 == t2 or used_t[t1] or used_t[t2]:
+                t1, t2 = tri_id_l[m1], tri_id_l[m2]
+                if t1 == t2:
                     continue
-                ring = _hexagon(quads[qi], int(quad_corner[m1]), tri[t1], int(tri_corner[m1]),
-                                int(quad_corner[m2]), tri[t2], int(tri_corner[m2]))
-                if ring is None:
-                    continue
-                splits = np.array([[ring[(k + i) % 6] for i in range(4)] + [ring[(k + i) % 6] for i in (3, 4, 5, 0)]
-                                   for k in range(3)]).reshape(3, 2, 4)
-                score = _corner_angle_deviation(vertices[splits]).max(axis=1)
-                for k in range(3):  # the new diagonal must not duplicate an edge, nor be long
-                    a, b = ring[k], ring[k + 3]
-                    if (min(a, b), max(a, b)) in existing or \
-                            math.dist(vertices[a], vertices[b]) > max_length:
-                        score[k] = np.inf
-                k = int(np.argmin(score))
-                if score[k] <= max_angle_deviation and (best is None or score[k] < best[0]):
-                    best = (score[k], t1, t2, splits[k])
+                ring = _hexagon(qlist[qi], quad_corner_l[m1], tlist[t1], tri_corner_l[m1],
+                                quad_corner_l[m2], tlist[t2], tri_corner_l[m2])
+                if ring is not None:
+                    pairs.setdefault(qi, []).append((t1, t2, len(rings)))
+                    rings.append(ring)
+    if not rings:
+        return quads, tri
+    ring_arr = np.array(rings, dtype=np.int64)
+    split_index = np.array([[(k + i) % 6 for i in range(4)] + [(k + i) % 6 for i in (3, 4, 5, 0)]
+                            for k in range(3)]).reshape(3, 2, 4)
+    all_splits = ring_arr[:, split_index]  # (r, 3, 2, 4)
+    all_scores = _corner_angle_deviation(vertices[all_splits]).max(axis=2).tolist()
+    diagonal = np.linalg.norm(vertices[ring_arr[:, :3]] - vertices[ring_arr[:, 3:]], axis=2)
+    too_long = (diagonal > max_length).tolist()
+    for s in starts.tolist():
+        qi = int(qid_sorted[s])
+        best = None
+        for t1, t2, r in pairs.get(qi, ()):
+            if used_t[t1] or used_t[t2]:
+                continue
+            ring = rings[r]
+            score = list(all_scores[r])
+            for k in range(3):  # the new diagonal must not duplicate an edge, nor be long
+                a, b = ring[k], ring[k + 3]
+                if (min(a, b), max(a, b)) in existing or too_long[r][k]:
+                    score[k] = math.inf
+            k = min(range(3), key=score.__getitem__)
+            if score[k] <= max_angle_deviation and (best is None or score[k] < best[0]):
+                best = (score[k], t1, t2, all_splits[r, k])
         if best is not None and not used_q[qi]:
             _, t1, t2, pair = best
             used_q[qi] = True
@@ -768,26 +791,31 @@ def _keep_cover(p, near, trial, trial_near, idx, points, reach: float):
 
     A point of ``points`` within ``reach`` of some vertex of ``p`` must stay
     within ``reach`` of some vertex of ``trial``; where it does not, the moved
-    vertex that was nearest it goes back, until none is left uncovered.
+    vertex that was nearest it goes back, until none is left uncovered. Only
+    the points within ``reach`` of a moved vertex's old place can lose their
+    cover (the others keep the unmoved vertex that covers them), so only
+    those are checked.
     """
-    from scipy.spatial import cKDTree
+    from knitfab.geometry import _argmin_groups, pairs_within
 
     moved, moved_near = trial[idx].copy(), trial_near[idx].copy()
-    lo, hi = moved.min(axis=0) - 2 * reach, moved.max(axis=0) + 2 * reach
-    local = points[np.all((points >= lo) & (points <= hi), axis=1)]
+    local = points[np.unique(pairs_within(p[idx], points, reach)[1])]
     if not len(local):
         return moved, moved_near
-    covered = cKDTree(p).query(local, distance_upper_bound=reach)[0] <= reach
-    local = local[covered]
     kept = np.ones(len(idx), dtype=bool)
     for _ in range(len(idx)):
         now = trial.copy()
         now[idx[kept]], now[idx[~kept]] = moved[kept], p[idx[~kept]]
-        lost = cKDTree(now).query(local, distance_upper_bound=reach)[0] > reach
+        lost = np.bincount(pairs_within(local, now, reach)[0], minlength=len(local)) == 0
         if not lost.any() or not kept.any():
             break
-        # the moved vertices nearest the uncovered points, as they were, go back
-        back = np.unique(cKDTree(p[idx[kept]]).query(local[lost])[1])
+        # the moved vertices nearest the uncovered points, as they were, go back (every such
+        # point had one within reach: an unmoved vertex would still cover it)
+        ia, ib, d2 = pairs_within(local[lost], p[idx[kept]], reach)
+        best = _argmin_groups(ia, d2, int(lost.sum()))
+        back = np.unique(ib[best[best >= 0]])
+        if not len(back):
+            break
         kept[np.flatnonzero(kept)[back]] = False
     moved[~kept], moved_near[~kept] = p[idx[~kept]], near[idx[~kept]]
     return moved, moved_near
@@ -969,11 +997,15 @@ class _FaceSet:
     """A small mutable polygon mesh for sequential local edits (lists and dicts)."""
 
     def __init__(self, quads: np.ndarray, tri: np.ndarray):
-        self.faces = [list(f) for f in quads.tolist()] + [list(f) for f in tri.tolist()]
+        quads = np.asarray(quads, dtype=np.int64).reshape(-1, 4)
+        tri = np.asarray(tri, dtype=np.int64).reshape(-1, 3)
+        self.faces = quads.tolist() + tri.tolist()
         self.alive = [True] * len(self.faces)
-        self.half = {}  # directed edge (a, b) -> face
-        for fi, f in enumerate(self.faces):
-            self._link(fi, f)
+        # directed edge (a, b) -> face, built in one go (the same insertion order as face by face)
+        a = np.r_[quads.ravel(), tri.ravel()]
+        b = np.r_[np.roll(quads, -1, axis=1).ravel(), np.roll(tri, -1, axis=1).ravel()]
+        face = np.r_[np.repeat(np.arange(len(quads)), 4), np.repeat(np.arange(len(tri)) + len(quads), 3)]
+        self.half = dict(zip(zip(a.tolist(), b.tolist()), face.tolist()))
 
     def _link(self, fi, f):
         for k in range(len(f)):
@@ -1008,7 +1040,10 @@ class _FaceSet:
         for fi, f in enumerate(self.faces):
             if self.alive[fi]:
                 for v in f:
-                    vf.setdefault(v, set()).add(fi)
+                    if v in vf:
+                        vf[v].add(fi)
+                    else:
+                        vf[v] = {fi}
         return vf
 
     def neighbours(self, v, vf: dict[int, set[int]]) -> set[int]:
@@ -1023,12 +1058,12 @@ class _FaceSet:
 
     def valences(self, n: int) -> list[int]:
         """Edges at each of ``n`` vertices (every undirected edge counted once)."""
-        valence = [0] * n
-        for x, y in self.half:
-            if x < y or (y, x) not in self.half:
-                valence[x] += 1
-                valence[y] += 1
-        return valence
+        if not self.half:
+            return [0] * n
+        ends = np.fromiter(itertools.chain.from_iterable(self.half), dtype=np.int64, count=2 * len(self.half))
+        a, b = ends[0::2], ends[1::2]
+        key = np.unique(np.minimum(a, b) * n + np.maximum(a, b))
+        return np.bincount(np.r_[key // n, key % n], minlength=n).tolist()
 
     def arrays(self):
         live = [f for f, ok in zip(self.faces, self.alive) if ok]

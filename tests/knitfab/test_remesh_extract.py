@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from conftest import sphere, torus
 from knitfab import topology
@@ -279,6 +280,22 @@ def test_unfolding_never_uncovers_the_input():
     out, counts = untangle_folds(mesh, SurfaceProjector(plane), _grid_boundary(), np.arange(25), up,
                                  cover=(np.array([[3.0, 2.0, 0.0]]), 0.3))
     assert counts == (1, 0)
+
+
+@pytest.mark.parametrize("radius", [0.03, 0.2, 0.9])
+def test_pairs_within_finds_every_pair_a_brute_force_finds(radius):
+    from knitfab.geometry import pairs_within
+
+    rng = np.random.default_rng(7)
+    a, b = rng.random((200, 3)), rng.random((300, 3)) * [1.0, 1.0, 0.1]
+    ia, ib, d2 = pairs_within(a, b, radius)
+    d = np.linalg.norm(a[:, None] - b[None], axis=2)
+    want = set(zip(*np.nonzero(d <= radius)))
+    assert set(zip(ia.tolist(), ib.tolist())) == want and len(ia) == len(want)
+    assert np.all(np.diff(ia) >= 0)
+    assert np.allclose(np.sqrt(d2), d[ia, ib])
+    empty = pairs_within(a[:0], b, radius)
+    assert all(len(x) == 0 for x in empty)
 
 
 def test_merging_through_a_quad_makes_no_long_edge():

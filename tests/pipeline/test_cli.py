@@ -528,6 +528,19 @@ def test_remesh_path_imports_no_heavy_module(tmp_path, shapes, obj_file):
     assert result.stdout.strip() == "0 []", result.stderr
 
 
+def test_remesh_of_the_built_in_model_imports_no_scipy_spatial(tmp_path):
+    # scipy.spatial costs about 0.3 s to import, a fifth of a 4,000-face remesh; at this density the
+    # built-in model has folded faces, so the unfolding and its cover check run too
+    model = REPO / "knitfab" / "data" / "spot.obj"
+    code = ("import sys; from pipeline.cli import main; "
+            f"code = main(['remesh', {str(model)!r}, '-o', {str(tmp_path / 'out')!r}, '-q', '--stitches', '16000']); "
+            "print(code, 'scipy.spatial' in sys.modules)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
+    assert result.stdout.strip() == "0 False", result.stderr
+    stats = json.loads((tmp_path / "out" / "run.json").read_text())["stats"]["remesh"][0]
+    assert stats["folded_faces"] > 0
+
+
 def test_cli_import_does_not_import_trimesh():
     code = "import pipeline.cli, sys; print('trimesh' in sys.modules)"
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
