@@ -8,7 +8,7 @@ import time
 import numpy as np
 
 from knitfab.errors import InvalidInputError
-from knitfab.geometry import SurfaceProjector, normalize, rowdot, vertex_normals_and_areas
+from knitfab.geometry import SurfaceProjector, normalize, pairs_within, rowdot, vertex_normals_and_areas
 from knitfab.mesh import PolyMesh, TriMesh
 from knitfab.remesh.decimate import decimate_for_remesh
 from knitfab.remesh.extract import (cluster_vertices, collapse_edges, collapse_quad_diagonals, collapse_short_edges,
@@ -125,6 +125,11 @@ def _keep_tips(positions, label, points, on_boundary, reach: float):
     d = np.linalg.norm(points - positions[label], axis=1)
     far = np.flatnonzero(d > reach)
     far = far[~on_boundary[label[far]]]
+    if len(far) == 0:
+        return positions, 0
+    # the members with no output vertex within reach (a grid search), then how far they are
+    covered = np.bincount(pairs_within(points[far], positions, reach)[0], minlength=len(far)) > 0
+    far = far[~covered]
     if len(far) == 0:
         return positions, 0
     gap = np.empty(len(far))

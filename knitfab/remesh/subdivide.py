@@ -111,12 +111,20 @@ def split_long_edges(mesh: TriMesh, max_length: float, max_passes: int = 40) -> 
 
 
 def _shape(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unit normals, twice the areas, and longest edge squared over twice the area, per triangle."""
-    p = vertices[faces]
-    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
-    area2 = np.linalg.norm(normal, axis=1)
-    normal /= np.maximum(area2, 1e-300)[:, None]
-    longest = np.max(np.sum((p - p[:, [1, 2, 0]]) ** 2, axis=2), axis=1)
+    """Unit normals, twice the areas, and longest edge squared over twice the area, per triangle.
+
+    Column by column (np.cross and np.linalg.norm on (m, 3) arrays cost four
+    times as much; this runs before every refinement pass).
+    """
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    ux, uy, uz = (b - a).T
+    vx, vy, vz = (c - a).T
+    wx, wy, wz = (c - b).T
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    area2 = np.sqrt(nx * nx + ny * ny + nz * nz)
+    normal = np.stack([nx, ny, nz], axis=1) / np.maximum(area2, 1e-300)[:, None]
+    longest = np.maximum(np.maximum(ux * ux + uy * uy + uz * uz, wx * wx + wy * wy + wz * wz),
+                         vx * vx + vy * vy + vz * vz)
     return normal, area2, longest / np.maximum(area2, 1e-300)
 
 
