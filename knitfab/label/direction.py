@@ -50,6 +50,7 @@ ends, increases and decreases).
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections import deque
 
@@ -379,31 +380,57 @@ def _quick_pair(work: _Work, u: int, w: int, alpha: float, beta: float) -> bool:
 
 def _long_pairs(work: _Work, max_length: int) -> list[list[int]]:
     """Shortest paths pairing the odd vertices greedily, closest pairs first (a boundary vertex is a
-    partner for anyone)."""
+    partner for anyone).
+
+    One breadth-first search per odd vertex over the whole vertex graph, in C
+    (scipy's ``breadth_first_order`` visits the neighbours in the order of
+    ``work.adjacent``, as :func:`_breadth_first` does, so the trees and the
+    paths are the same), cut at ``max_length`` edges.
+    """
+    from scipy.sparse.csgraph import breadth_first_order, shortest_path
+
     odd = work.odd()
+    graph = _adjacency_matrix(work)
     candidates = []
     trees = {}
     for u in np.flatnonzero(odd).tolist():
-        prev: dict = {}
-        found_boundary = False
-        for a, d in _breadth_first(work, u, max_length, prev):
-            if odd[a] and a > u:
-                candidates.append((d, u, a))
-            if work.boundary[a] and not found_boundary:
-                candidates.append((d, u, -1 - a))
-                found_boundary = True
-        trees[u] = prev
+        order, pred = breadth_first_order(graph, u, directed=True, return_predecessors=True)
+        depth = shortest_path(graph, method="D", unweighted=True, indices=u)
+        order = order[1:][depth[order[1:]] <= max_length]
+        d = depth[order].astype(np.int64)
+        hit = odd[order] & (order > u)
+        candidates += list(zip(d[hit].tolist(), [u] * int(hit.sum()), order[hit].tolist()))
+        at_boundary = np.flatnonzero(work.boundary[order])
+        if len(at_boundary):
+            b = int(at_boundary[0])
+            candidates.append((int(d[b]), u, -1 - int(order[b])))
+        trees[u] = pred
     candidates.sort()
     matched = set()
     paths = []
     for _, u, w in candidates:
         if u in matched or (w >= 0 and w in matched):
             continue
-        paths.append(_walk_back(trees[u], w if w >= 0 else -1 - w))
+        v = w if w >= 0 else -1 - w
+        path = [v]
+        while v != u:
+            v = int(trees[u][v])
+            path.append(v)
+        paths.append(path)
         matched.add(u)
         if w >= 0:
             matched.add(w)
     return paths
+
+
+def _adjacency_matrix(work: _Work):
+    """``work.adjacent`` as a CSR matrix whose rows keep the lists' order."""
+    from scipy.sparse import csr_matrix
+
+    lengths = np.fromiter((len(a) for a in work.adjacent), dtype=np.int64, count=work.n_v)
+    indptr = np.r_[0, np.cumsum(lengths)]
+    indices = np.fromiter(itertools.chain.from_iterable(work.adjacent), dtype=np.int32, count=int(indptr[-1]))
+    return csr_matrix((np.ones(len(indices)), indices, indptr), shape=(work.n_v, work.n_v))
 
 
 def _path_to_partner(work: _Work, s: int, radius: int):
