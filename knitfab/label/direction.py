@@ -404,6 +404,8 @@ def _long_pairs(work: _Work, max_length: int) -> list[list[int]]:
         if len(at_boundary):
             b = int(at_boundary[0])
             candidates.append((int(d[b]), u, -1 - int(order[b])))
+        pred = pred.tolist()
+        pred[u] = -1    # scipy marks the root -9999; _walk_back stops at -1
         trees[u] = pred
     candidates.sort()
     matched = set()
@@ -411,12 +413,7 @@ def _long_pairs(work: _Work, max_length: int) -> list[list[int]]:
     for _, u, w in candidates:
         if u in matched or (w >= 0 and w in matched):
             continue
-        v = w if w >= 0 else -1 - w
-        path = [v]
-        while v != u:
-            v = int(trees[u][v])
-            path.append(v)
-        paths.append(path)
+        paths.append(_walk_back(trees[u], w if w >= 0 else -1 - w))
         matched.add(u)
         if w >= 0:
             matched.add(w)
@@ -460,7 +457,8 @@ def _breadth_first(work: _Work, s: int, radius: int, prev: dict):
                 queue.append((w, d + 1))
 
 
-def _walk_back(prev: dict, v: int) -> list[int]:
+def _walk_back(prev, v: int) -> list[int]:
+    """The path from ``v`` back to the root of a search tree (``prev``: dict or list, -1 at the root)."""
     path = []
     while v != -1:
         path.append(v)

@@ -536,10 +536,9 @@ def merge_triangles_through_quads(vertices: np.ndarray, quads: np.ndarray, tri: 
     all_scores = _corner_angle_deviation(vertices[all_splits]).max(axis=2).tolist()
     diagonal = np.linalg.norm(vertices[ring_arr[:, :3]] - vertices[ring_arr[:, 3:]], axis=2)
     too_long = (diagonal > max_length).tolist()
-    for s in starts.tolist():
-        qi = int(qid_sorted[s])
+    for qi, options in pairs.items():   # the quads in the same order as before
         best = None
-        for t1, t2, r in pairs.get(qi, ()):
+        for t1, t2, r in options:
             if used_t[t1] or used_t[t2]:
                 continue
             ring = rings[r]
