@@ -78,6 +78,10 @@ REPAIR_BUDGET = 20.0
 CORRIDOR_LENGTH = 60
 CORRIDOR_ODD_COST = 100.0
 CORRIDOR_TIME_LIMIT = 0.3
+#: a corridor's token flow: the cost of a move that breaks or completes no pair (short chains first), and
+#: the seconds its LP may take
+FLOW_MOVE_COST = 0.01
+FLOW_TIME_LIMIT = 0.5
 #: a corridor widened by a ring only up to this many triangles (wider programs rarely finish in time)
 CORRIDOR_MAX_TRIANGLES = 200
 #: cheapest quick pairings tried before a window program
@@ -259,7 +263,7 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
     deadline = t0 + budget
     work = _Work(ed)
     stats = {"odd_before": int(work.odd().sum()), "windows": 0, "improved": 0, "quick": 0, "corridors": 0,
-             "budget_reached": False}
+             "flow_corridors": 0, "budget_reached": False}
     failed: set = set()    # odd vertices whose window program found nothing: not retried
     for _ in range(SWEEPS):
         improved = 0
@@ -291,6 +295,10 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
         if time.perf_counter() > deadline:
             stats["budget_reached"] = True
             break
+        if _flow_corridor(work, path, beta):
+            stats["corridors"] += 1
+            stats["flow_corridors"] += 1
+            continue
         for ring in (0, 1):   # the triangles along the path; failing that, one ring wider
             window = _window(work, path, ring)
             if ring and len(window) > CORRIDOR_MAX_TRIANGLES:
@@ -306,6 +314,95 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
     return stats
 
 
+def _flow_corridor(work: _Work, path: list[int], beta: float, rings=(1, 2)) -> bool:
+    """Cancel the odd ends of ``path`` by chains of token moves, found as a flow program.
+
+    A triangle's token moving from its corner a to its corner b carries one
+    unit of flow from a to b, and each triangle moves at most once. The two
+    ends change their token count by 2 modulo 4 (which flips their parity),
+    every other vertex by a multiple of 4 (mostly 0: chains pass through),
+    so no other vertex changes. Without the multiples of 4 this is a network
+    flow (two units from one end to the other); with them, two ends that hold
+    fewer than two tokens each can still be cancelled. A move costs ``beta``
+    where it breaks a merged pair, earns ``beta`` where it completes one,
+    and a little otherwise (short chains); a vertex whose count changes by 4
+    costs a little too. Wale fans are allowed, as in the corridor programs:
+    their separation leaves two neighbouring odd vertices, one mismatch,
+    where the seam was as long as the corridor.
+    """
+    u, w = path[-1], path[0]
+    if work.boundary[w]:
+        ways = [(-2, 2)]
+    else:   # two tokens leave the end that has them (if neither has two, the corridor programs try)
+        ways = [way for way, src in (((-2, 2), u), ((2, -2), w)) if work.T[src] >= 2]
+    for ring in rings:
+        window = _window(work, path, ring)
+        for way in ways:
+            new_token = _token_flow(work, window, u, w, way, beta)
+            if new_token is not None and _try(work, window, new_token, CORRIDOR_ODD_COST, beta,
+                                              forbid_fans=False):
+                odd = work.odd()
+                if not (odd[u] or odd[w]):
+                    return True
+    return False
+
+
+def _token_flow(work: _Work, window: list[int], u: int, w: int, way: tuple[int, int], beta: float):
+    """New tokens for the window's triangles that change the token counts of u and w by ``way`` and
+    no other vertex's, or None."""
+    from scipy.sparse import csc_matrix
+
+    verts = sorted({v for t in window for v in work.tris[t]})
+    vi = {v: i for i, v in enumerate(verts)}
+    cols_t, cols_dst, cost = [], [], []
+    for t in window:
+        tok = work.token[t]
+        i = work.pair_of[t]
+        merged_now = i >= 0 and work.merged(i)
+        for b in work.tris[t]:
+            if b == tok:
+                continue
+            c = FLOW_MOVE_COST
+            if merged_now:
+                c += beta
+            elif i >= 0:
+                t1, t2 = work.pairs[i]
+                a, _, cc = work.diagonal(i)
+                if {b, work.token[t2 if t == t1 else t1]} == {a, cc}:
+                    c -= beta
+            cols_t.append(t)
+            cols_dst.append(b)
+            cost.append(c)
+    n_m = len(cols_t)
+    if not n_m:
+        return None
+    index = {t: k for k, t in enumerate(window)}
+    n_w = len(verts)
+    # rows: the vertex balances (in - out), then one move per triangle
+    rows = np.concatenate([[vi[d] for d in cols_dst], [vi[work.token[t]] for t in cols_t],
+                           [n_w + index[t] for t in cols_t]])
+    vals = np.concatenate([np.ones(n_m), -np.ones(n_m), np.ones(n_m)])
+    matrix = csc_matrix((vals, (rows, np.tile(np.arange(n_m), 3))), shape=(n_w + len(window), n_m))
+    demand = np.zeros(n_w)
+    demand[vi[u]], demand[vi[w]] = way
+    lo = np.concatenate([demand, np.zeros(len(window))])
+    hi = np.concatenate([demand, np.ones(len(window))])
+    free = np.flatnonzero(work.boundary[verts])
+    lo[free], hi[free] = -np.inf, np.inf
+    # a network matrix (a triangle's two moves share its token): the LP optimum is integral
+    values, info = solve_integer_program(np.asarray(cost), matrix, lo, hi, np.zeros(n_m), np.ones(n_m),
+                                         time_limit=FLOW_TIME_LIMIT, integer=np.zeros(n_m, dtype=bool))
+    if values is None or not info["optimal"] or np.abs(values - np.rint(values)).max() > 1e-6:
+        return None
+    x = np.rint(values[:n_m])
+    if not x.any():
+        return None
+    new_token = {}
+    for k in np.flatnonzero(x > 0.5).tolist():
+        new_token[cols_t[k]] = cols_dst[k]
+    return new_token
+
+
 def _move_cost(work: _Work, t: int, dst: int, beta: float) -> float:
     i = work.pair_of[t]
     if i < 0 or not work.merged(i):
@@ -313,7 +410,8 @@ def _move_cost(work: _Work, t: int, dst: int, beta: float) -> float:
     return beta
 
 
-def _try(work: _Work, window: list[int], new_token: dict, alpha: float, beta: float) -> bool:
+def _try(work: _Work, window: list[int], new_token: dict, alpha: float, beta: float,
+         forbid_fans: bool = True, max_new_fans: int | None = None) -> bool:
     """Apply new tokens in the window if that lowers the score and leaves every edge agreeing."""
     pairs = sorted({work.pair_of[t] for t in window if work.pair_of[t] >= 0})
     for i in pairs:
@@ -328,9 +426,33 @@ def _try(work: _Work, window: list[int], new_token: dict, alpha: float, beta: fl
     changed = _apply(work, window, new_token)
     if changed is None:
         return False
-    if _wale_fans(work, changed):
+    if forbid_fans and _wale_fans(work, changed):
         _restore(work, window, saved, changed)
         return False
+    if max_new_fans is not None and not _few_new_fans(work, window, saved, changed, max_new_fans):
+        return False
+    return True
+
+
+def _few_new_fans(work: _Work, window, saved, changed, limit: int) -> bool:
+    """Keep a change that made fewer than ``limit`` new wale fans; else undo it and return False.
+
+    Fans can only appear or vanish where a token or a label changed, so the
+    fans counted on those triangles before and after the change differ by
+    the fans it made.
+    """
+    touched = sorted(set(window) | set(changed))
+    after = {t: (work.token[t], list(work.labels[t])) for t in touched}
+    made = len(_wale_fans(work, touched))
+    _restore(work, window, saved, changed)
+    made -= len(_wale_fans(work, touched))
+    if made >= limit:
+        return False
+    for t, (tok, lab) in after.items():
+        work.T[work.token[t]] -= 1
+        work.token[t] = tok
+        work.T[tok] += 1
+        work.labels[t] = lab
     return True
 
 
@@ -480,7 +602,7 @@ def _window(work: _Work, path, ring: int = 0) -> list[int]:
 
 
 def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, time_limit: float,
-                    forbid_fans: bool = True) -> bool:
+                    forbid_fans: bool = True, max_new_fans: int | None = None) -> bool:
     """Re-choose the tokens of the window's triangles; keep the result if it is better and consistent."""
     index = {t: i for i, t in enumerate(window)}
     saved = {t: (work.token[t], list(work.labels[t])) for t in window}
@@ -589,7 +711,7 @@ def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, t
             return False
         fans = _wale_fans(work, changed) if forbid_fans else []
         if not fans:
-            return True
+            return max_new_fans is None or _few_new_fans(work, window, saved, changed, max_new_fans)
         # two increase/decrease triangles on one wale edge with their tokens on one vertex: the
         # separation of Section 5.3 would make that edge's ends odd again. Undo, forbid, solve again.
         _restore(work, window, saved, changed)

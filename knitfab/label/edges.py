@@ -502,6 +502,11 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
         repairs.append(repair_directions(ed, budget=max(0.0, deadline - time.perf_counter())))
 
     if direction_repair:
+        # wale fans left by the labelling would be separated after the repair, each making two odd
+        # vertices: separate them first, so the repair sees those vertices
+        _merge_pass(ed)
+        _separate_two_wale_triangles(ed)
+        _merge_pass(ed)
         repair()
     _merge_pass(ed)
     _course_flip_pass(ed, keep_parity=direction_repair)

@@ -148,3 +148,83 @@ def test_repair_on_an_editor_leaves_it_consistent():
             assert ed.labels[f][k] == ed.labels[g][j], key
     assert all(1 <= sum(1 for x in ed.labels[f] if x == C) <= 2 if len(ed.faces[f]) == 3 else True
                for f in range(len(ed.faces)) if ed.alive[f])
+
+
+def _sphere_work():
+    from knitfab.label import label_halfedges
+    from knitfab.label.direction import _Work
+
+    mesh = remeshed("sphere", 3)
+    half = label_halfedges(mesh)
+    assert half.stats["disagreements"] == 0     # the repair starts from agreeing edges
+    off = half.mesh.face_offsets.tolist()
+    lab = half.halfedge_label.tolist()
+    ed = _Editor(half.mesh.vertices, half.mesh.faces(), [lab[off[f]:off[f + 1]] for f in range(half.mesh.n_faces)])
+    return ed, _Work(ed)
+
+
+def test_token_flow_moves_two_tokens_between_far_odd_vertices_and_changes_no_other_count():
+    from knitfab.label.direction import _long_pairs, _token_flow, _window
+
+    ed, work = _sphere_work()
+    paths = [p for p in _long_pairs(work, 60) if len(p) > 4 and not work.boundary[p[0]]]
+    assert paths, "the sphere's labelling should leave odd vertices several edges apart"
+    flows = 0
+    for path in paths:
+        u, w = path[-1], path[0]
+        for way, src in (((-2, 2), u), ((2, -2), w)):
+            if work.T[src] < 2:
+                continue
+            new_token = _token_flow(work, _window(work, path, 1), u, w, way, beta=1.0)
+            if new_token is None:
+                continue
+            flows += 1
+            change = np.zeros(work.n_v, dtype=np.int64)
+            for t, b in new_token.items():
+                assert b in work.tris[t] and b != work.token[t]     # a move to another corner of t
+                change[work.token[t]] -= 1
+                change[b] += 1
+            expected = np.zeros(work.n_v, dtype=np.int64)
+            expected[u], expected[w] = way
+            assert np.array_equal(change, expected)
+    assert flows
+
+
+def test_flow_corridor_cancels_both_ends_and_keeps_every_edge_agreeing():
+    from knitfab.label.direction import _flow_corridor, _long_pairs
+
+    ed, work = _sphere_work()
+    odd_before = work.odd().copy()
+    done = 0
+    for path in _long_pairs(work, 60):
+        if len(path) <= 4 or not (work.odd()[path[0]] and work.odd()[path[-1]]):
+            continue
+        keep = work.odd().copy()
+        keep[[path[0], path[-1]]] = False
+        if _flow_corridor(work, path, beta=1.0):
+            done += 1
+            odd = work.odd()
+            assert not odd[path[0]] and not odd[path[-1]]
+            assert np.array_equal(odd & keep, keep) and not (odd & ~keep).any()   # no other vertex changed
+    assert done
+    assert work.odd().sum() == odd_before.sum() - 2 * done
+    for t in range(len(work.tris)):    # every edge agrees, every triangle's token sits where its labels say
+        for k in range(3):
+            nb = work.neighbour(t, k)
+            assert nb is None or work.labels[nb[0]][nb[1]] == work.labels[t][k]
+        assert work.tris[t][token_corner(work.labels[t])] == work.token[t]
+
+
+@pytest.mark.models
+def test_bunny_at_four_thousand_faces_has_at_most_two_percent_mismatches(models_dir):
+    # the flows that join far odd vertices and the separation of the labelling's own increase/decrease
+    # fans before the repair: 228 mismatches (5.7 % of the course edges) before them, 59 (1.4 %) after
+    from knitfab.remesh import RemeshOptions, remesh
+    from pipeline.loading import load_mesh
+
+    mesh = load_mesh(models_dir / "bunny.obj").mesh
+    h = float(np.sqrt(mesh.area() / 4000))
+    quad = remesh(mesh, RemeshOptions(target_edge=h), seed=0).mesh
+    res = label(quad, direction_repair=True)
+    stats = assign_directions(res.mesh).stats
+    assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
