@@ -108,3 +108,28 @@ def bfs_forest(n: int, indptr: np.ndarray, indices: np.ndarray) -> tuple[np.ndar
             parent_entry[nb] = entry[first]
             frontier = nb
     return parent, parent_entry
+
+
+def cycle_closing_edges(n: int, i, j) -> list[int]:
+    """Edges that close a cycle with the edges before them (union-find, in the given order).
+
+    The other edges form a spanning forest of the ``n`` nodes; each returned
+    edge closes one independent cycle with it.
+    """
+    parent = list(range(n))
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    closing = []
+    for e, (u, v) in enumerate(zip(np.asarray(i).tolist(), np.asarray(j).tolist())):
+        a, b = find(u), find(v)
+        if a == b:
+            closing.append(e)
+        else:
+            parent[a] = b
+    return closing
+

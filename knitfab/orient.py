@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from knitfab.errors import InvalidInputError
-from knitfab.graph import bfs_forest, connected_components, csr
+from knitfab.graph import bfs_forest, connected_components, csr, cycle_closing_edges
 from knitfab.highs import solve_integer_program
 from knitfab.knitmesh import Label, LabelledMesh, Role
 from knitfab.topology import edge_topology, halfedge_twins, interior_halfedge_pairs
@@ -47,6 +47,12 @@ from knitfab.topology import edge_topology, halfedge_twins, interior_halfedge_pa
 log = logging.getLogger(__name__)
 
 _W, _C = int(Label.WALE), int(Label.COURSE)
+
+
+#: the handle step of the knitting directions runs where the cover graph (vertices x 2**generators) has at
+#: most this many nodes, from at most this many start vertices
+HOMOLOGY_MAX_NODES = 1_200_000
+HOMOLOGY_MAX_STARTS = 48
 
 
 @dataclass(frozen=True)
@@ -353,6 +359,123 @@ def _depths(parent: np.ndarray) -> np.ndarray:
         depth = nxt
 
 
+def homology_crossings(he: _Halfedges, faces_of_corner: np.ndarray, next_corner: np.ndarray,
+                       course_corners: np.ndarray) -> list[np.ndarray] | None:
+    """Which course edges each generator loop of a closed surface crosses (tree-cotree), or None.
+
+    Parameters
+    ----------
+    he : _Halfedges
+    faces_of_corner : (c,) int
+        The vertex each corner starts at.
+    next_corner : (c,) int
+        The next corner round its face.
+    course_corners : (k,) int
+        One corner per interior course edge (the meta-graph's edges, in order).
+
+    Returns
+    -------
+    list of (j,) int64 arrays, or None
+        One per generator (2 per handle): the indices into ``course_corners``
+        of the course edges the loop crosses an odd number of times. None on
+        a surface with a boundary (the generators would need the relative
+        cycles between boundary loops too).
+
+    Notes
+    -----
+    A spanning forest of the faces (dual), then one of the vertices over the
+    edges it left; each edge neither forest took closes a loop of faces in
+    the dual forest, and those loops generate the surface's cycles. A set of
+    course edges that meets every vertex an even number of times changes the
+    row 2-colouring's condition round loop i by how often it crosses it.
+    """
+    twin = he.twin
+    if np.any(twin < 0):
+        return None
+    n_c = len(twin)
+    face = he.corner_face
+    n_f = len(he.size)
+    first = np.flatnonzero(np.arange(n_c) < twin)            # one corner per edge
+    edge_of = np.empty(n_c, dtype=np.int64)
+    edge_of[first] = np.arange(len(first))
+    edge_of[twin[first]] = edge_of[first]
+    fa, fb = face[first], face[twin[first]]
+    n_e = len(first)
+    indptr, indices, (eid,) = csr(n_f, np.r_[fa, fb], np.r_[fb, fa], np.r_[np.arange(n_e), np.arange(n_e)])
+    parent, parent_entry = bfs_forest(n_f, indptr, indices)
+    up_edge = np.where(parent_entry >= 0, eid[np.maximum(parent_entry, 0)], -1)
+    in_dual = np.zeros(n_e, dtype=bool)
+    in_dual[up_edge[up_edge >= 0]] = True
+    # vertex forest over the edges the dual forest left; each edge it leaves closes a generator loop
+    left = np.flatnonzero(~in_dual)
+    leftover = left[cycle_closing_edges(int(faces_of_corner.max()) + 1, faces_of_corner[first[left]],
+                                        faces_of_corner[next_corner[first[left]]])].tolist()
+    if not leftover:
+        return []
+    depth = _depths(parent)
+    course_index = np.full(n_e, -1, dtype=np.int64)
+    course_index[edge_of[course_corners]] = np.arange(len(course_corners))
+    out = []
+    for e in leftover:
+        crossed = _tree_cycle(e, fa, fb, parent, up_edge, depth)
+        idx = course_index[np.asarray(crossed, dtype=np.int64)]
+        idx, times = np.unique(idx[idx >= 0], return_counts=True)
+        out.append(idx[times % 2 == 1])
+    return out
+
+
+def _handle_fix(z: np.ndarray, ep: np.ndarray, eu: np.ndarray, ev: np.ndarray, crossed: list[np.ndarray],
+                n_v: int) -> np.ndarray | None:
+    """Mismatches ``z`` plus the shortest closed walk of course edges that puts every generator loop's
+    condition right, or None (nothing to fix, too large, or no such walk).
+
+    ``z``, ``ep``, ``eu``, ``ev``: per course edge, its mismatch, parity and ends; ``crossed``: per
+    generator, the indices of the course edges its loop crosses. Loop i's condition holds when the
+    crossed edges' ``ep ^ z`` sum to 0 (mod 2); a closed walk changes it by how often it crosses
+    the loop, and meets every vertex an even number of times, so the vertex conditions stay.
+    """
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import breadth_first_order, shortest_path
+
+    m = len(crossed)
+    if not m or n_v << m > HOMOLOGY_MAX_NODES:
+        return None
+    bits = np.zeros(len(z), dtype=np.int64)
+    want = 0
+    for i, idx in enumerate(crossed):
+        bits[idx] |= 1 << i
+        if int(np.sum(ep[idx] ^ z[idx])) % 2:
+            want |= 1 << i
+    if not want:
+        return None
+    copies = 1 << m
+    p = np.arange(copies, dtype=np.int64)
+    src = (eu[:, None] * copies + p[None, :]).ravel()
+    dst = (ev[:, None] * copies + (p[None, :] ^ bits[:, None])).ravel()
+    n = n_v * copies
+    graph = csr_matrix((np.ones(2 * len(src)), (np.r_[src, dst], np.r_[dst, src])), shape=(n, n))
+    # a walk whose class has bit i crosses loop i: it passes an end of one of the edges loop i crosses
+    i = min((i for i in range(m) if want >> i & 1), key=lambda i: len(crossed[i]))
+    starts = np.unique(np.r_[eu[crossed[i]], ev[crossed[i]]])[:HOMOLOGY_MAX_STARTS]
+    dist = shortest_path(graph, method="D", unweighted=True, indices=starts * copies)
+    reach = dist[np.arange(len(starts)), starts * copies + want]
+    if not np.isfinite(reach).any():
+        return None
+    s = int(starts[int(np.argmin(reach))])
+    _, pred = breadth_first_order(graph, s * copies, directed=False, return_predecessors=True)
+    edge_at = {}
+    for e, (a, b) in enumerate(zip(eu.tolist(), ev.tolist())):
+        edge_at[(min(a, b), max(a, b), int(bits[e]))] = e
+    fixed = z.copy()
+    node = s * copies + want
+    while node != s * copies:
+        prev = int(pred[node])
+        a, b = node // copies, prev // copies
+        fixed[edge_at[(min(a, b), max(a, b), (node ^ prev) % copies)]] ^= 1
+        node = prev
+    return fixed
+
+
 def _t_join_by_matching(vertex: np.ndarray, group: np.ndarray, count: np.ndarray, weight: np.ndarray,
                         odd: np.ndarray):
     """The first round of :func:`course_row_flips` (vertex rows only): a minimum T-join, by matching.
@@ -393,7 +516,8 @@ def _t_join_by_matching(vertex: np.ndarray, group: np.ndarray, count: np.ndarray
 
 
 def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray, u: np.ndarray,
-                     v: np.ndarray, free: np.ndarray, time_limit: float = 10.0, max_cuts_per_round: int = 32):
+                     v: np.ndarray, free: np.ndarray, time_limit: float = 10.0, max_cuts_per_round: int = 32,
+                     crossings: list[np.ndarray] | None = None):
     """One binary per row minimising mismatched course edges, as a T-join on the mesh.
 
     Parameters
@@ -412,6 +536,12 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         Seconds for all the integer programs together.
     max_cuts_per_round : int
         Cycle rows added per round at most.
+    crossings : list of (j,) int arrays, optional
+        Per generator loop of a closed surface, the edges (indices into
+        ``a``) it crosses (:func:`homology_crossings`). With them, a matching
+        that breaks a loop's condition is first put right by the shortest
+        closed walk of course edges of the right class (:func:`_handle_fix`),
+        and the integer program starts from that.
 
     Returns
     -------
@@ -477,6 +607,9 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         n_v = len(free)
         odd = np.bincount(ends, weights=np.r_[mis[sel], mis[sel]], minlength=n_v).astype(np.int64) % 2
         n_odd = int(odd[~free].sum())
+        position = np.full(len(a), -1, dtype=np.int64)
+        position[sel] = np.arange(k)
+        handle_walk = None
         # chains: through an even interior vertex with two course edges both edges are in M or neither
         degree = np.bincount(ends, minlength=n_v)
         through = (degree == 2) & (odd == 0) & ~free
@@ -531,6 +664,14 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
             got = ((xs[ea] ^ xs[eb]) != ep).astype(np.int64)   # what the propagated flips really give
             if got.sum() < best.sum() or not len(wrong):
                 best, best_x = got, xs
+            if len(wrong) and rounds == 1 and crossings is not None and not free[ends].any():
+                fixed = _handle_fix(z, ep, eu, ev, [position[c][position[c] >= 0] for c in crossings], n_v)
+                if fixed is not None:
+                    xh = _colour(n_rows, ea, eb, ep ^ fixed)[0]
+                    if np.all((xh[ea] ^ xh[eb]) == (ep ^ fixed)):
+                        handle_walk = int(fixed.sum())
+                        if fixed.sum() < best.sum():
+                            best, best_x = fixed, xh
             if not len(wrong) or not info["optimal"] or time.perf_counter() - t0 > time_limit:
                 break
             depth = _depths(parent)
@@ -546,7 +687,7 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         comp = np.isin(root, bad_roots)
         x[comp] = best_x[comp]
         solver = {"status": "optimal" if optimal else status, "objective": objective, "bound": bound,
-                  "rounds": rounds, "cuts": len(cuts), "first_round": first_round,
+                  "rounds": rounds, "cuts": len(cuts), "first_round": first_round, "handle_walk": handle_walk,
                   "seconds": round(time.perf_counter() - t0, 4)}
     x = x ^ x[root]
     mismatches = int(np.sum((x[a] ^ x[b]) != parity))
@@ -621,7 +762,9 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
     open_ = np.flatnonzero(he.twin < 0)
     free[faces[open_]] = True
     free[faces[nxt[open_]]] = True
-    x, info = course_row_flips(n_rows, ra, rb, parity, faces[ca], faces[nxt[ca]], free, options.time_limit)
+    crossings = homology_crossings(he, faces, nxt, ca)
+    x, info = course_row_flips(n_rows, ra, rb, parity, faces[ca], faces[nxt[ca]], free, options.time_limit,
+                               crossings=crossings)
 
     role = np.full(len(he.label), int(Role.WALE), dtype=np.int8)
     top = (side.astype(np.int64) ^ x[face_row[he.corner_face]]) == 1

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from knitfab.errors import StageError
+from knitfab.graph import cycle_closing_edges
 from knitfab.highs import solve_integer_program
 from knitfab.knitmesh import Label
 from knitfab.mesh import PolyMesh
@@ -331,23 +332,7 @@ def _dual_spanning_tree(he: _Halfedges):
 
     # primal spanning forest over vertices on the edges the dual tree leaves
     free = np.flatnonzero(~tree_edge)
-    n_v = mesh.n_vertices
-    vparent = np.arange(n_v)
-
-    def find(a):
-        while vparent[a] != a:
-            vparent[a] = vparent[vparent[a]]
-            a = vparent[a]
-        return a
-
-    leftover = []
-    edges = he.edges
-    for e in free.tolist():
-        a, b = find(edges[e, 0]), find(edges[e, 1])
-        if a == b:
-            leftover.append(e)
-        else:
-            vparent[a] = b
+    leftover = free[cycle_closing_edges(mesh.n_vertices, he.edges[free, 0], he.edges[free, 1])].tolist()
 
     cycles = []
     for e in leftover:

@@ -81,3 +81,18 @@ def test_bfs_forest_spans_each_component_with_tree_edges():
     for _ in range(n):
         anc = parent[anc]
     assert np.all(parent[anc] == anc)
+
+
+def test_cycle_closing_edges_leave_a_spanning_forest():
+    from knitfab.graph import cycle_closing_edges
+
+    # a square with a diagonal, plus a separate triangle and an isolated node: two independent cycles
+    # in the square, one in the triangle
+    i = np.array([0, 1, 2, 3, 0, 4, 5, 6])
+    j = np.array([1, 2, 3, 0, 2, 5, 6, 4])
+    closing = cycle_closing_edges(8, i, j)
+    assert closing == [3, 4, 7]
+    keep = np.setdiff1d(np.arange(len(i)), closing)
+    n, _ = connected_components(8, i[keep], j[keep])
+    assert n == 8 - len(keep)            # the edges kept are a forest: each joins two components
+    assert cycle_closing_edges(3, [], []) == []

@@ -418,3 +418,60 @@ def test_tjoin_on_a_torus_needs_cycle_rows():
     assert info["mismatches"] == int(np.sum((x[a] ^ x[b]) != parity)) == 2
     assert info["odd_vertices"] == 0
     assert info["solver"]["status"] == "optimal" and info["solver"]["cuts"] >= 1
+
+
+def test_handle_walk_puts_the_torus_class_right():
+    """The same torus, with its generator loop given: the shortest closed walk of course edges that
+    crosses it once (one of the course loops, two edges) is the optimum."""
+    from knitfab.orient import course_row_flips
+
+    a = np.array([0, 1, 2, 3] * 2)
+    b = np.array([1, 2, 3, 0] * 2)
+    parity = np.array([1, 1, 1, 0] * 2)
+    u = np.r_[np.arange(0, 8, 2), np.arange(1, 8, 2)]
+    v = np.r_[np.arange(1, 8, 2), np.arange(0, 8, 2)]
+    free = np.zeros(8, dtype=bool)
+    # the loop round the ring of rows crosses one edge of each course loop; the other generator
+    # runs along the course loops and crosses none
+    x, info = course_row_flips(4, a, b, parity, u, v, free, crossings=[np.array([0, 1, 2, 3]), np.array([], int)])
+    assert info["solver"]["handle_walk"] == 2
+    assert info["mismatches"] == int(np.sum((x[a] ^ x[b]) != parity)) == 2
+
+
+def test_homology_crossings_two_loops_per_handle():
+    from knitfab.orient import _halfedges, homology_crossings
+
+    def crossings(mesh):
+        he = _halfedges(mesh)
+        poly = mesh.mesh()
+        off = poly.face_offsets.astype(np.int64)
+        nxt = off[he.corner_face] + (he.local + 1) % he.size[he.corner_face]
+        ca = np.flatnonzero((he.label == int(Label.COURSE)) & (he.twin >= 0))
+        ca = ca[ca < he.twin[ca]]
+        return homology_crossings(he, poly.face_vertices.astype(np.int64), nxt, ca), ca, poly.face_vertices
+
+    n_u, n_v = 8, 6
+    loops, ca, fv = crossings(torus_grid(n_u, n_v))
+    assert len(loops) == 2
+    # the course edges run round u in n_v closed loops; each goes round the handle (crosses some
+    # generator an odd number of times) and any two of them bound an annulus (cross each the same)
+    ring = fv[ca] % n_v      # the course edge from vertex (i, j) to (i + 1, j) lies on loop j
+    vectors = {tuple(int(np.isin(np.flatnonzero(ring == j), g).sum() % 2) for g in loops) for j in range(n_v)}
+    assert len(vectors) == 1 and vectors != {(0, 0)}
+    assert crossings(cylinder_band())[0] is None            # a boundary: not handled here
+    from test_label import remeshed
+    from knitfab.label import label
+    assert crossings(label(remeshed("sphere")).mesh)[0] == []
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_handle_walk_is_a_valid_colouring_on_remeshed_tori(seed):
+    from test_label import remeshed
+    from knitfab.label import label
+
+    stats = assign_directions(label(remeshed("torus", seed), direction_repair=False).mesh).stats["solver"]
+    if stats["cuts"]:
+        assert stats["handle_walk"] is not None
+        assert stats["handle_walk"] >= stats["objective"]
+        if stats["status"] == "optimal":
+            assert stats["bound"] == stats["objective"]
