@@ -53,6 +53,8 @@ _W, _C = int(Label.WALE), int(Label.COURSE)
 #: most this many nodes, from at most this many start vertices
 HOMOLOGY_MAX_NODES = 1_200_000
 HOMOLOGY_MAX_STARTS = 48
+#: the walk's price of a step along an edge that is mismatched already (the step removes it)
+HOMOLOGY_MISMATCH_STEP = 0.01
 
 
 @dataclass(frozen=True)
@@ -435,7 +437,7 @@ def _handle_fix(z: np.ndarray, ep: np.ndarray, eu: np.ndarray, ev: np.ndarray, c
     the loop, and meets every vertex an even number of times, so the vertex conditions stay.
     """
     from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import breadth_first_order, shortest_path
+    from scipy.sparse.csgraph import shortest_path
 
     m = len(crossed)
     if not m or n_v << m > HOMOLOGY_MAX_NODES:
@@ -453,16 +455,18 @@ def _handle_fix(z: np.ndarray, ep: np.ndarray, eu: np.ndarray, ev: np.ndarray, c
     src = (eu[:, None] * copies + p[None, :]).ravel()
     dst = (ev[:, None] * copies + (p[None, :] ^ bits[:, None])).ravel()
     n = n_v * copies
-    graph = csr_matrix((np.ones(2 * len(src)), (np.r_[src, dst], np.r_[dst, src])), shape=(n, n))
+    # an edge already mismatched leaves the set when the walk takes it (it saves one): nearly free
+    w = np.repeat(np.where(z > 0, HOMOLOGY_MISMATCH_STEP, 1.0), copies)
+    graph = csr_matrix((np.r_[w, w], (np.r_[src, dst], np.r_[dst, src])), shape=(n, n))
     # a walk whose class has bit i crosses loop i: it passes an end of one of the edges loop i crosses
     i = min((i for i in range(m) if want >> i & 1), key=lambda i: len(crossed[i]))
     starts = np.unique(np.r_[eu[crossed[i]], ev[crossed[i]]])[:HOMOLOGY_MAX_STARTS]
-    dist = shortest_path(graph, method="D", unweighted=True, indices=starts * copies)
+    dist, pred = shortest_path(graph, method="D", indices=starts * copies, return_predecessors=True)
     reach = dist[np.arange(len(starts)), starts * copies + want]
     if not np.isfinite(reach).any():
         return None
-    s = int(starts[int(np.argmin(reach))])
-    _, pred = breadth_first_order(graph, s * copies, directed=False, return_predecessors=True)
+    best = int(np.argmin(reach))
+    s, pred = int(starts[best]), pred[best]
     edge_at = {}
     for e, (a, b) in enumerate(zip(eu.tolist(), ev.tolist())):
         edge_at[(min(a, b), max(a, b), int(bits[e]))] = e
