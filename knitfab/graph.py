@@ -132,4 +132,3 @@ def cycle_closing_edges(n: int, i, j) -> list[int]:
         else:
             parent[a] = b
     return closing
-

@@ -521,7 +521,7 @@ def _t_join_by_matching(vertex: np.ndarray, group: np.ndarray, count: np.ndarray
 
 def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray, u: np.ndarray,
                      v: np.ndarray, free: np.ndarray, time_limit: float = 10.0, max_cuts_per_round: int = 32,
-                     crossings: list[np.ndarray] | None = None):
+                     crossings=None):
     """One binary per row minimising mismatched course edges, as a T-join on the mesh.
 
     Parameters
@@ -540,12 +540,13 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         Seconds for all the integer programs together.
     max_cuts_per_round : int
         Cycle rows added per round at most.
-    crossings : list of (j,) int arrays, optional
+    crossings : list of (j,) int arrays, or a function returning it, optional
         Per generator loop of a closed surface, the edges (indices into
-        ``a``) it crosses (:func:`homology_crossings`). With them, a matching
-        that breaks a loop's condition is first put right by the shortest
-        closed walk of course edges of the right class (:func:`_handle_fix`),
-        and the integer program starts from that.
+        ``a``) it crosses (:func:`homology_crossings`); a function is called
+        only when needed. With them, a matching that breaks a loop's
+        condition is first put right by the shortest closed walk of course
+        edges of the right class (:func:`_handle_fix`), and the integer
+        program starts from that.
 
     Returns
     -------
@@ -611,8 +612,6 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         n_v = len(free)
         odd = np.bincount(ends, weights=np.r_[mis[sel], mis[sel]], minlength=n_v).astype(np.int64) % 2
         n_odd = int(odd[~free].sum())
-        position = np.full(len(a), -1, dtype=np.int64)
-        position[sel] = np.arange(k)
         handle_walk = None
         # chains: through an even interior vertex with two course edges both edges are in M or neither
         degree = np.bincount(ends, minlength=n_v)
@@ -668,8 +667,13 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
             got = ((xs[ea] ^ xs[eb]) != ep).astype(np.int64)   # what the propagated flips really give
             if got.sum() < best.sum() or not len(wrong):
                 best, best_x = got, xs
+            loops = None
             if len(wrong) and rounds == 1 and crossings is not None and not free[ends].any():
-                fixed = _handle_fix(z, ep, eu, ev, [position[c][position[c] >= 0] for c in crossings], n_v)
+                loops = crossings() if callable(crossings) else crossings
+            if loops:
+                position = np.full(len(a), -1, dtype=np.int64)
+                position[sel] = np.arange(k)
+                fixed = _handle_fix(z, ep, eu, ev, [position[c][position[c] >= 0] for c in loops], n_v)
                 if fixed is not None:
                     xh = _colour(n_rows, ea, eb, ep ^ fixed)[0]
                     if np.all((xh[ea] ^ xh[eb]) == (ep ^ fixed)):
@@ -766,9 +770,8 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
     open_ = np.flatnonzero(he.twin < 0)
     free[faces[open_]] = True
     free[faces[nxt[open_]]] = True
-    crossings = homology_crossings(he, faces, nxt, ca)
     x, info = course_row_flips(n_rows, ra, rb, parity, faces[ca], faces[nxt[ca]], free, options.time_limit,
-                               crossings=crossings)
+                               crossings=lambda: homology_crossings(he, faces, nxt, ca))
 
     role = np.full(len(he.label), int(Role.WALE), dtype=np.int8)
     top = (side.astype(np.int64) ^ x[face_row[he.corner_face]]) == 1

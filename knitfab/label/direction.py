@@ -315,20 +315,18 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
 
 
 def _flow_corridor(work: _Work, path: list[int], beta: float, rings=(1, 2)) -> bool:
-    """Cancel the odd ends of ``path`` by chains of token moves, found as a flow program.
+    """Cancel the odd ends of ``path`` by two chains of token moves, found as a network flow.
 
     A triangle's token moving from its corner a to its corner b carries one
-    unit of flow from a to b, and each triangle moves at most once. The two
-    ends change their token count by 2 modulo 4 (which flips their parity),
-    every other vertex by a multiple of 4 (mostly 0: chains pass through),
-    so no other vertex changes. Without the multiples of 4 this is a network
-    flow (two units from one end to the other); with them, two ends that hold
-    fewer than two tokens each can still be cancelled. A move costs ``beta``
-    where it breaks a merged pair, earns ``beta`` where it completes one,
-    and a little otherwise (short chains); a vertex whose count changes by 4
-    costs a little too. Wale fans are allowed, as in the corridor programs:
-    their separation leaves two neighbouring odd vertices, one mismatch,
-    where the seam was as long as the corridor.
+    unit of flow from a to b, and each triangle moves at most once. Two units
+    go from the end that holds two tokens to the other (or to the boundary),
+    so both ends change their count by 2, which flips their parity, and every
+    vertex between keeps its count. Where neither end holds two tokens the
+    corridor programs try instead. A move costs ``beta`` where it breaks a
+    merged pair, earns ``beta`` where it completes one, and a little
+    otherwise (short chains). Wale fans are allowed, as in the corridor
+    programs: their separation leaves two neighbouring odd vertices, one
+    mismatch, where the seam was as long as the corridor.
     """
     u, w = path[-1], path[0]
     if work.boundary[w]:
@@ -358,18 +356,16 @@ def _token_flow(work: _Work, window: list[int], u: int, w: int, way: tuple[int, 
     for t in window:
         tok = work.token[t]
         i = work.pair_of[t]
-        merged_now = i >= 0 and work.merged(i)
+        breaks = _move_cost(work, t, tok, beta)      # beta where the pair is merged now
         for b in work.tris[t]:
             if b == tok:
                 continue
-            c = FLOW_MOVE_COST
-            if merged_now:
-                c += beta
-            elif i >= 0:
+            c = FLOW_MOVE_COST + breaks
+            if i >= 0 and not breaks:
                 t1, t2 = work.pairs[i]
                 a, _, cc = work.diagonal(i)
                 if {b, work.token[t2 if t == t1 else t1]} == {a, cc}:
-                    c -= beta
+                    c -= beta                          # the move completes the pair
             cols_t.append(t)
             cols_dst.append(b)
             cost.append(c)
@@ -394,13 +390,8 @@ def _token_flow(work: _Work, window: list[int], u: int, w: int, way: tuple[int, 
                                          time_limit=FLOW_TIME_LIMIT, integer=np.zeros(n_m, dtype=bool))
     if values is None or not info["optimal"] or np.abs(values - np.rint(values)).max() > 1e-6:
         return None
-    x = np.rint(values[:n_m])
-    if not x.any():
-        return None
-    new_token = {}
-    for k in np.flatnonzero(x > 0.5).tolist():
-        new_token[cols_t[k]] = cols_dst[k]
-    return new_token
+    moved = np.flatnonzero(values > 0.5).tolist()
+    return {cols_t[k]: cols_dst[k] for k in moved} or None
 
 
 def _move_cost(work: _Work, t: int, dst: int, beta: float) -> float:
@@ -411,7 +402,7 @@ def _move_cost(work: _Work, t: int, dst: int, beta: float) -> float:
 
 
 def _try(work: _Work, window: list[int], new_token: dict, alpha: float, beta: float,
-         forbid_fans: bool = True, max_new_fans: int | None = None) -> bool:
+         forbid_fans: bool = True) -> bool:
     """Apply new tokens in the window if that lowers the score and leaves every edge agreeing."""
     pairs = sorted({work.pair_of[t] for t in window if work.pair_of[t] >= 0})
     for i in pairs:
@@ -429,30 +420,6 @@ def _try(work: _Work, window: list[int], new_token: dict, alpha: float, beta: fl
     if forbid_fans and _wale_fans(work, changed):
         _restore(work, window, saved, changed)
         return False
-    if max_new_fans is not None and not _few_new_fans(work, window, saved, changed, max_new_fans):
-        return False
-    return True
-
-
-def _few_new_fans(work: _Work, window, saved, changed, limit: int) -> bool:
-    """Keep a change that made fewer than ``limit`` new wale fans; else undo it and return False.
-
-    Fans can only appear or vanish where a token or a label changed, so the
-    fans counted on those triangles before and after the change differ by
-    the fans it made.
-    """
-    touched = sorted(set(window) | set(changed))
-    after = {t: (work.token[t], list(work.labels[t])) for t in touched}
-    made = len(_wale_fans(work, touched))
-    _restore(work, window, saved, changed)
-    made -= len(_wale_fans(work, touched))
-    if made >= limit:
-        return False
-    for t, (tok, lab) in after.items():
-        work.T[work.token[t]] -= 1
-        work.token[t] = tok
-        work.T[tok] += 1
-        work.labels[t] = lab
     return True
 
 
@@ -602,7 +569,7 @@ def _window(work: _Work, path, ring: int = 0) -> list[int]:
 
 
 def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, time_limit: float,
-                    forbid_fans: bool = True, max_new_fans: int | None = None) -> bool:
+                    forbid_fans: bool = True) -> bool:
     """Re-choose the tokens of the window's triangles; keep the result if it is better and consistent."""
     index = {t: i for i, t in enumerate(window)}
     saved = {t: (work.token[t], list(work.labels[t])) for t in window}
@@ -711,7 +678,7 @@ def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, t
             return False
         fans = _wale_fans(work, changed) if forbid_fans else []
         if not fans:
-            return max_new_fans is None or _few_new_fans(work, window, saved, changed, max_new_fans)
+            return True
         # two increase/decrease triangles on one wale edge with their tokens on one vertex: the
         # separation of Section 5.3 would make that edge's ends odd again. Undo, forbid, solve again.
         _restore(work, window, saved, changed)
