@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from knitfab.errors import StageError
-from knitfab.graph import cycle_closing_edges
+from knitfab.graph import connected_components, cycle_closing_edges
 from knitfab.highs import solve_integer_program
 from knitfab.knitmesh import Label
 from knitfab.mesh import PolyMesh
@@ -607,9 +607,21 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
     phases = [info]
     homology = bool(prog.generators) and bool(_check_labels(he, label, _rounded_x(prog, solution)))
     if homology:
+        # the relaxed optimum breaks rows that only relate boundary loops' rims: complement whole rims
+        t_loops = time.perf_counter()
+        looped = _homology_by_boundary_loops(he, prog, solution)
+        if looped is not None:
+            looped_label = _solution_labels(he, prog, looped, order, parent, via)
+            if not _check_labels(he, looped_label, _rounded_x(prog, looped)) and _valid_faces(he, looped_label).all():
+                solution, label, homology = looped, looped_label, False
+                phases.append({"status": "Optimal (boundary loops complemented)", "optimal": True,
+                               "bound": info["bound"], "seconds": time.perf_counter() - t_loops})
+    if homology:
         # the relaxed optimum is in the wrong homology class: walk it round the handles
         t_moves = time.perf_counter()
         moved = _homology_by_token_moves(he, prog, solution)
+        if moved is None:
+            moved = _homology_by_row_groups(he, prog, solution)
         if moved is not None:
             moved_label = _solution_labels(he, prog, moved, order, parent, via)
             if not _check_labels(he, moved_label, _rounded_x(prog, moved)) and _valid_faces(he, moved_label).all():
@@ -873,14 +885,100 @@ def _solve_matching(he: _Halfedges, prog: _Program, start: np.ndarray):
                                               "seconds": time.perf_counter() - t0}
 
 
+#: null-space combinations of complemented boundary loops compared by their boundary cost, at most
+BOUNDARY_LOOP_MAX_CHOICES = 4096
+
+
+def _homology_by_boundary_loops(he: _Halfedges, prog: _Program, solution: np.ndarray):
+    """The relaxation's optimum put right by complementing whole boundary loops, or None.
+
+    Every boundary half-edge is glued to one extra node whose half-edges are
+    all course, so a generator row may run from one boundary loop through
+    that node to another: it says that both loops' rims are course, or both
+    wale, relative to each other. The vertex rows alone (the relaxation)
+    leave that free. Complementing the boundary variables of a whole loop
+    (wale rim <-> course rim) keeps every vertex row (each boundary vertex
+    has two boundary edges of its loop) and changes no interior
+    disagreement; it flips the generator rows that cross that loop an odd
+    number of times. So when the broken generator rows are a sum of such
+    loop effects (always, on a surface of genus 0), the labelling reaches
+    the relaxation's interior optimum, which is then proven; among the loop
+    sets that do it, the one with fewest wale boundary half-edges is taken.
+    None when no generator row is broken or the broken ones need a handle
+    walk (:func:`_homology_by_token_moves`).
+    """
+    m = prog.generators
+    boundary = np.flatnonzero(he.edge_count == 1)
+    if not m or not len(boundary):
+        return None
+    A, rhs, _, _ = _matrix(prog, with_slacks=False)
+    n_base = prog.n_x + prog.n_y
+    base = np.rint(solution[:n_base])
+    wrong = _odd_rows(prog, base)[prog.n_vertex_rows:]
+    if not wrong.any():
+        return None
+    _, comp = connected_components(he.mesh.n_vertices, he.edges[boundary, 0], he.edges[boundary, 1])
+    loops, loop_of = np.unique(comp[he.edges[boundary, 0]], return_inverse=True)
+    gen = (np.abs(A[prog.n_vertex_rows:][:, boundary].toarray()).astype(np.int64) % 2)     # (m, nb)
+    effect = np.zeros((m, len(loops)), dtype=np.int64)
+    np.add.at(effect.T, loop_of, gen.T)
+    bits = [int(np.sum((effect[:, L] % 2).astype(object) << np.arange(m).astype(object))) for L in range(len(loops))]
+    target = int(np.sum(wrong.astype(object) << np.arange(m).astype(object)))
+    # Gaussian elimination over GF(2), vectors as integers: basis[pivot] = (vector, loops combined)
+    basis: dict = {}
+    null = []
+    for L, v in enumerate(bits):
+        comb = 1 << L
+        while v:
+            p = v.bit_length() - 1
+            if p not in basis:
+                basis[p] = (v, comb)
+                break
+            v, comb = v ^ basis[p][0], comb ^ basis[p][1]
+        if not v:
+            null.append(comb)
+    chosen = 0
+    while target:
+        p = target.bit_length() - 1
+        if p not in basis:
+            return None
+        target, chosen = target ^ basis[p][0], chosen ^ basis[p][1]
+    # cost of complementing loop L: its edges' weights, signed by whether they disagree now
+    x = base[boundary]
+    delta = np.bincount(loop_of, weights=prog.x_cost[boundary] * (1.0 - 2.0 * x), minlength=len(loops))
+
+    def cost(c: int) -> float:
+        return float(sum(delta[L] for L in range(len(loops)) if c >> L & 1))
+    null = null[:max(0, int(np.log2(BOUNDARY_LOOP_MAX_CHOICES)))]
+    best_c, best_cost = chosen, cost(chosen)
+    for k in range(1, 1 << len(null)):
+        c = chosen
+        for i, n_c in enumerate(null):
+            if k >> i & 1:
+                c ^= n_c
+        if cost(c) < best_cost - 1e-12:
+            best_c, best_cost = c, cost(c)
+    flip = np.array([best_c >> int(L) & 1 for L in loop_of], dtype=np.int64)
+    best = base.copy()
+    best[boundary] = np.abs(x - flip)
+    if _odd_rows(prog, best).any():
+        return None
+    full = solution.copy()
+    full[:n_base] = best
+    full[n_base:] = np.rint(A @ best - rhs) / 2.0     # slacks from the row sums, as a warm start has them
+    return full
+
+
 #: cover graphs (2**m copies of the mesh's vertices, m generators) of at most this many nodes: the
 #: search takes about 1.1 s at 256K nodes (fertility at 1,000 faces, genus 4) and 6.3 s at 1M (4,000 faces)
 TOKEN_MOVE_MAX_NODES = 1_200_000
 #: vertices a closed walk is searched from
 TOKEN_MOVE_SOURCES = 12
+#: searches for walks that do not move one triangle's token to two corners
+TOKEN_MOVE_ATTEMPTS = 3
 
 
-def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarray):
+def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarray, rows=None):
     """The relaxation's optimum moved into the right homology class as cheaply as found, or None.
 
     A triangle's non-flip corner (its token) moved from corner ``a`` to
@@ -897,18 +995,22 @@ def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarra
     bound and is optimal; else it is a start for the whole program. None
     when no walk is found or the cover graph is too large
     (``TOKEN_MOVE_MAX_NODES``).
+
+    ``rows`` (generator row indices) tracks only those rows: the walk puts
+    them right and may break the others (see :func:`_homology_by_row_groups`).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
 
-    m = prog.generators
+    rows = np.arange(prog.generators) if rows is None else np.asarray(rows, dtype=np.int64)
+    m = len(rows)
     if not m or he.mesh.n_vertices << m > TOKEN_MOVE_MAX_NODES:
         return None
     A, rhs, _, _ = _matrix(prog, with_slacks=False)
-    gen = A[prog.n_vertex_rows:]
+    gen = A[prog.n_vertex_rows + rows]
     n_base = prog.n_x + prog.n_y
     base = np.rint(solution[:n_base])
-    wrong = int(np.sum(_odd_rows(prog, base)[prog.n_vertex_rows:] << np.arange(m)))
+    wrong = int(np.sum(_odd_rows(prog, base)[prog.n_vertex_rows + rows] << np.arange(m)))
     if wrong == 0:
         return None
     mesh = he.mesh
@@ -927,66 +1029,93 @@ def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarra
     step_bits = np.r_[y_bits[hop_t, np.repeat(token, 2)] ^ y_bits[hop_t, other], bits[:n_e]]
     x_now = base[:n_e] > 0.5
     step_cost = np.r_[np.full(len(hop_t), 1e-6), np.where(x_now, 1e-6, prog.x_cost + 1e-6)]
-    layers = 1 << m
-    s = np.arange(layers)
-    src = (step_u[:, None] * layers + s[None, :]).ravel()
-    dst = (step_v[:, None] * layers + (s[None, :] ^ step_bits[:, None])).ravel()
-    w = np.repeat(step_cost, layers)
-    n_nodes = n_v * layers
-    # parallel steps (a token move and the edge between the same corners) keep the cheapest: a sparse
-    # matrix would add their weights
-    a_, b_, w_ = np.r_[src, dst], np.r_[dst, src], np.r_[w, w]
-    order = np.lexsort((w_, b_, a_))
-    a_, b_, w_ = a_[order], b_[order], w_[order]
-    first = np.r_[True, (a_[1:] != a_[:-1]) | (b_[1:] != b_[:-1])]
-    graph = coo_matrix((w_[first], (a_[first], b_[first])), shape=(n_nodes, n_nodes)).tocsr()
-    # sources: vertices of the edges and triangles the generators pass
-    on_path = np.flatnonzero(bits[:n_e])
-    sources = np.unique(he.edges[on_path].ravel())[:TOKEN_MOVE_SOURCES]
-    if not len(sources):
-        return None
-    dist, pred = dijkstra(graph, directed=False, indices=sources * layers, return_predecessors=True)
-    # a step between two nodes of the cover -> which step (the cheapest of parallel ones)
-    step_of = {}
-    for k in np.argsort(-step_cost, kind="stable").tolist():
-        u, v = int(step_u[k]), int(step_v[k])
-        step_of[(min(u, v), max(u, v), int(step_bits[k]))] = k
+    if m < prog.generators:
+        # a step that crosses a loop of a row not tracked breaks that row: among walks of equal cost
+        # (free token moves), take the one that crosses fewest
+        untracked = np.setdiff1d(np.arange(prog.generators), rows)
+        crossed = np.abs(A[prog.n_vertex_rows + untracked].toarray()).astype(np.int64) % 2
+        y_crossed = crossed[:, prog.n_x:].reshape(len(untracked), -1, 3)
+        step_cost = step_cost + UNTRACKED_ROW_STEP_COST * np.r_[
+            np.sum(y_crossed[:, hop_t, np.repeat(token, 2)] ^ y_crossed[:, hop_t, other], axis=0),
+            crossed[:, :n_e].sum(axis=0)]
 
-    def step_between(prev: int, node: int) -> int:
-        u, v = prev // layers, node // layers
-        return step_of[(min(u, v), max(u, v), (prev % layers) ^ (node % layers))]
-    # the cheapest closed walk of each class (over the sources), then the cheapest set of them whose
-    # classes add up to the wrong one (walks round different handles need not meet)
-    closed = dist[:, sources[:, None] * layers + s[None, :]][np.arange(len(sources)), np.arange(len(sources))]
-    single = closed.min(axis=0)                     # (layers,)
-    single_from = closed.argmin(axis=0)
-    single[0] = np.inf
-    f = np.full(layers, np.inf)
-    f[0] = 0.0
-    choice = [[] for _ in range(layers)]
-    for _ in range(m):
-        g = f.copy()
-        for c in np.flatnonzero(np.isfinite(single)).tolist():
-            cand = f + single[c]
-            idx = s ^ c
-            better = cand < g[idx]
-            for k in np.flatnonzero(better).tolist():
-                g[k ^ c] = cand[k]
-                choice[k ^ c] = choice[k] + [c]
-        f = g
-    if not np.isfinite(f[wrong]):
+    def closed_walks(step_cost):
+        """The steps (toggled) of the cheapest closed walks whose classes add up to the wrong one, or None."""
+        layers = 1 << m
+        s = np.arange(layers)
+        src = (step_u[:, None] * layers + s[None, :]).ravel()
+        dst = (step_v[:, None] * layers + (s[None, :] ^ step_bits[:, None])).ravel()
+        w = np.repeat(step_cost, layers)
+        n_nodes = n_v * layers
+        # parallel steps (a token move and the edge between the same corners) keep the cheapest: a sparse
+        # matrix would add their weights
+        a_, b_, w_ = np.r_[src, dst], np.r_[dst, src], np.r_[w, w]
+        order = np.lexsort((w_, b_, a_))
+        a_, b_, w_ = a_[order], b_[order], w_[order]
+        first = np.r_[True, (a_[1:] != a_[:-1]) | (b_[1:] != b_[:-1])]
+        graph = coo_matrix((w_[first], (a_[first], b_[first])), shape=(n_nodes, n_nodes)).tocsr()
+        # sources: vertices of the edges and triangles the generators pass
+        on_path = np.flatnonzero(bits[:n_e])
+        sources = np.unique(he.edges[on_path].ravel())[:TOKEN_MOVE_SOURCES]
+        if not len(sources):
+            return None
+        dist, pred = dijkstra(graph, directed=False, indices=sources * layers, return_predecessors=True)
+        # a step between two nodes of the cover -> which step (the cheapest of parallel ones)
+        step_of = {}
+        for k in np.argsort(-step_cost, kind="stable").tolist():
+            u, v = int(step_u[k]), int(step_v[k])
+            step_of[(min(u, v), max(u, v), int(step_bits[k]))] = k
+
+        def step_between(prev: int, node: int) -> int:
+            u, v = prev // layers, node // layers
+            return step_of[(min(u, v), max(u, v), (prev % layers) ^ (node % layers))]
+        # the cheapest closed walk of each class (over the sources), then the cheapest set of them whose
+        # classes add up to the wrong one (walks round different handles need not meet)
+        closed = dist[:, sources[:, None] * layers + s[None, :]][np.arange(len(sources)), np.arange(len(sources))]
+        single = closed.min(axis=0)                     # (layers,)
+        single_from = closed.argmin(axis=0)
+        single[0] = np.inf
+        f = np.full(layers, np.inf)
+        f[0] = 0.0
+        choice = [[] for _ in range(layers)]
+        for _ in range(m):
+            g = f.copy()
+            for c in np.flatnonzero(np.isfinite(single)).tolist():
+                cand = f + single[c]
+                idx = s ^ c
+                better = cand < g[idx]
+                for k in np.flatnonzero(better).tolist():
+                    g[k ^ c] = cand[k]
+                    choice[k ^ c] = choice[k] + [c]
+            f = g
+        if not np.isfinite(f[wrong]):
+            return None
+        toggled = np.zeros(len(step_cost), dtype=np.int64)
+        for c in choice[wrong]:
+            i = int(single_from[c])
+            a = int(sources[i])
+            node = a * layers + c
+            while node != a * layers:
+                prev = int(pred[i, node])
+                if prev < 0:
+                    return None
+                toggled[step_between(prev, node)] ^= 1
+                node = prev
+        return toggled
+
+    for _ in range(TOKEN_MOVE_ATTEMPTS):
+        toggled = closed_walks(step_cost)
+        if toggled is None:
+            return None
+        # a walk through a triangle's token corner from one of its other corners to the other would move
+        # the token to both: make its second move dear and search again
+        both = np.flatnonzero(toggled[0:len(hop_t):2] & toggled[1:len(hop_t):2])
+        if not len(both):
+            break
+        step_cost = step_cost.copy()
+        step_cost[2 * both + 1] += 1.0
+    else:
         return None
-    toggled = np.zeros(len(step_cost), dtype=np.int64)
-    for c in choice[wrong]:
-        i = int(single_from[c])
-        a = int(sources[i])
-        node = a * layers + c
-        while node != a * layers:
-            prev = int(pred[i, node])
-            if prev < 0:
-                return None
-            toggled[step_between(prev, node)] ^= 1
-            node = prev
     # each step toggles two columns: a triangle's corners (its token's and the other), or one edge
     moves = np.flatnonzero(toggled[:len(hop_t)])
     flip = np.zeros(n_base, dtype=np.int64)
@@ -994,12 +1123,58 @@ def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarra
     np.add.at(flip, prog.n_x + 3 * hop_t[moves] + other[moves], 1)
     flip[:n_e] += toggled[len(hop_t):]
     best = np.abs(base - flip % 2)
-    if not np.all(best[prog.n_x:].reshape(-1, 3).sum(axis=1) == 1) or _odd_rows(prog, best).any():
+    odd = _odd_rows(prog, best)
+    if not np.all(best[prog.n_x:].reshape(-1, 3).sum(axis=1) == 1) or odd[:prog.n_vertex_rows].any() \
+            or odd[prog.n_vertex_rows + rows].any():
         return None
     full = solution.copy()
     full[:n_base] = best
     full[n_base:] = np.rint(A @ best - rhs) / 2.0     # slacks from the row sums, as a warm start has them
     return full
+
+
+#: generator rows one walk of :func:`_homology_by_row_groups` tracks, at most, and its passes over them
+ROW_GROUP_SIZE = 4
+ROW_GROUP_ROUNDS = 4
+#: what a walk pays per untracked generator loop a step crosses (a free token move costs 1e-6, an
+#: edge's disagreement 1, a boundary edge's at least 1 / boundary edges)
+UNTRACKED_ROW_STEP_COST = 1e-4
+
+
+def _homology_by_row_groups(he: _Halfedges, prog: _Program, solution: np.ndarray):
+    """Broken generator rows put right a few at a time, where all at once is too large a cover graph.
+
+    On a surface of many handles (boot, genus 12: 24 generator rows, 2**24
+    copies of the vertices) the walk of :func:`_homology_by_token_moves`
+    cannot track every row. Here it tracks up to ``ROW_GROUP_SIZE`` broken
+    rows at a time (topped up with rows broken before); a walk may break
+    rows it does not track (it crosses their loops), which a later group
+    puts right, for up to
+    ``ROW_GROUP_ROUNDS`` passes over the rows. Returns a solution that keeps
+    every row, or None. Not the cheapest walk in general: it is proven
+    optimal only where it adds nothing to the relaxation's optimum.
+    """
+    m = prog.generators
+    current = solution
+    before: list = []          # rows broken before, most recent first
+    for _ in range(ROW_GROUP_ROUNDS * -(-m // ROW_GROUP_SIZE)):
+        broken = np.flatnonzero(_odd_rows(prog, current)[prog.n_vertex_rows:]).tolist()
+        if not broken:
+            return current
+        # a short group also keeps the rows the last walks broke: a handle's two loops cross, and a
+        # walk that puts one right alone breaks the other
+        group = (broken + [r for r in before if r not in broken])[:ROW_GROUP_SIZE]
+        moved = _homology_by_token_moves(he, prog, current, rows=group)
+        if moved is None:
+            return None
+        before = broken + [r for r in before if r not in broken]
+        current = moved
+    return None
+
+
+#: seconds HiGHS may take to find labels that reach the matching's optimum (it needs 0.1-10 s on the
+#: benchmark's models; where it does not find them in 30 s it did not at all: dragon, boot, plane_holes)
+RELAXATION_LABELS_TIME_LIMIT = 12.0
 
 
 def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_limit: float):
@@ -1022,7 +1197,8 @@ def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_li
         return _solve(prog, start, time_limit, with_generators=False)
     optimum = matched[1]["bound"]
     t0 = time.perf_counter()
-    values, info = _solve(prog, start, time_limit, with_generators=False, objective_floor=optimum)
+    values, info = _solve(prog, start, min(time_limit, RELAXATION_LABELS_TIME_LIMIT), with_generators=False,
+                          objective_floor=optimum)
     y = values[prog.n_x:prog.n_x + prog.n_y].reshape(-1, 3)
     reached = (info["optimal"] and abs(float(prog.x_cost @ values[:prog.n_x]) - optimum) < 1e-6
                and not _odd_rows(prog, values, vertex_rows_only=True).any()

@@ -597,6 +597,52 @@ def test_moves_round_the_handles_fix_a_ring_of_disagreements():
     assert prog.x_cost @ moved[:prog.n_x] <= prog.x_cost @ x
 
 
+def holed_grid(n: int = 9, holes=((2, 2), (6, 2), (4, 6))) -> PolyMesh:
+    """An n x n quad grid with single faces removed: one outer loop and one loop per hole."""
+    points = np.array([[x, y, 0.0] for x in range(n + 1) for y in range(n + 1)])
+    faces = [[x * (n + 1) + y, (x + 1) * (n + 1) + y, (x + 1) * (n + 1) + y + 1, x * (n + 1) + y + 1]
+             for x in range(n) for y in range(n) if (x, y) not in holes]
+    return PolyMesh.from_faces(points, faces)
+
+
+def test_complemented_rims_fix_the_generator_rows_between_boundary_loops():
+    # x = 1 on every edge of one hole's rim: each vertex row still holds (two rim edges per rim vertex),
+    # but the rows that join that loop to the others through the boundary node break. Complementing
+    # whole rims puts them right without touching an interior edge, and picks the course rims.
+    mesh = holed_grid()
+    he, prog, _, cycles = program_of(mesh)
+    assert prog.generators == len(cycles) == 3
+    labels = H.greedy_labels(he, True)
+    good = H._disagreement_vector(he, labels).astype(np.float64)       # a real labelling: every row holds
+    A, rhs, _, _ = H._matrix(prog, with_slacks=False)
+    assert not (np.rint(A @ good - rhs).astype(int) % 2).any()
+    hole = {(min(a, b), max(a, b)) for a, b in ((22, 32), (32, 33), (33, 23), (23, 22))}
+    rim = np.array([(int(a), int(b)) in hole for a, b in he.edges])
+    assert rim.sum() == 4 and np.all(he.edge_count[rim] == 1)
+    x = np.abs(good - rim)
+    residual = np.rint(A @ x - rhs).astype(int) % 2
+    assert not residual[:prog.n_vertex_rows].any() and residual[prog.n_vertex_rows:].any()
+    fixed = H._homology_by_boundary_loops(he, prog, np.r_[x, np.zeros(A.shape[0])])
+    assert fixed is not None
+    assert not (np.rint(A @ fixed[:prog.n_x] - rhs).astype(int) % 2).any()
+    assert np.array_equal(fixed[:prog.n_x], good)      # the rim complemented back; nothing else changed
+    # nothing broken: nothing to do
+    assert H._homology_by_boundary_loops(he, prog, np.r_[good, np.zeros(A.shape[0])]) is None
+
+
+def test_labelling_a_surface_with_many_holes_is_proven_optimal():
+    # the relaxation's optimum is exact on a genus-0 surface with holes: the boundary loops' rows are
+    # put right by complementing rims, with no second phase (CP-SAT stopped at its limit before)
+    rng = np.random.default_rng(3)
+    mesh = split_quads(holed_grid(12, ((2, 2), (6, 2), (4, 6), (9, 9), (2, 9))),
+                       {int(f): int(rng.integers(2)) for f in rng.choice(139, 30, replace=False)})
+    res = label_halfedges(mesh)
+    check_halfedge_result(mesh, res)
+    assert res.stats["generators"] == 5
+    assert res.stats["optimal"], res.stats
+    assert res.stats["status"] == "Optimal (boundary loops complemented)"
+
+
 # --------------------------------------------------------------------------- 4. label() end to end
 
 def check_labelled(result: LabelledMesh, source: PolyMesh) -> dict:
@@ -822,3 +868,22 @@ def test_merge_pass_rejects_an_invalid_pair():
     ed = _Editor(points, [[0, 1, 2], [2, 3, 0]], [[C, C, W], [W, C, W]])   # merged: C, C, W, C
     assert _merge_pass(ed) == 0
     assert sum(ed.alive) == 2
+
+
+@pytest.mark.models
+@pytest.mark.parametrize("name,faces,status", [
+    ("plane_holes.obj", 1000, "Optimal (boundary loops complemented)"),   # 27 boundary loops
+    ("boot.obj", 4000, "Optimal (moves round the handles)"),              # genus 12: walks by row groups
+])
+def test_many_generator_rows_are_solved_to_proven_optimality(models_dir, name, faces, status):
+    # both went to CP-SAT, which stopped at its 30 s limit unproven (plane_holes 67 against a bound of
+    # 5, boot 8 against 6)
+    from pipeline.loading import load_mesh
+
+    mesh = load_mesh(models_dir / name).mesh
+    quad = remesh(mesh, RemeshOptions(target_edge=float(np.sqrt(mesh.area() / faces))), seed=0).mesh
+    res = label_halfedges(quad)
+    check_halfedge_result(quad, res)
+    assert res.stats["generators"] > 20
+    assert res.stats["optimal"], res.stats
+    assert res.stats["status"] == status
