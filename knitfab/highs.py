@@ -37,7 +37,7 @@ def quiet_highs():
 
 
 def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start=None, time_limit=10.0,
-                          abs_gap=0.5, integer=None):
+                          abs_gap=0.5, integer=None, feasibility_jump=True):
     """Minimise ``cost @ v`` subject to ``row_lo <= matrix @ v <= row_hi``, ``col_lo <= v <= col_hi``.
 
     Parameters
@@ -55,6 +55,12 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
         below the smallest difference between two objective values.
     integer : (n,) bool, optional
         Integer columns; all of them by default.
+    feasibility_jump : bool
+        Whether HiGHS runs its feasibility-jump heuristic at the root node. It
+        runs even when ``start`` is given; on small programs that start from a
+        good incumbent it was half of each solve (the direction repair's
+        windows: 11 -> 5 ms, same optima), while the larger labelling
+        programs needed it (bunny at 4,000 faces: 4 -> 30 s without).
 
     Returns
     -------
@@ -80,6 +86,8 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     h.setOptionValue("mip_rel_gap", 0.0)
     h.setOptionValue("mip_abs_gap", float(abs_gap))
     h.setOptionValue("threads", 1)
+    if not feasibility_jump:
+        h.setOptionValue("mip_heuristic_run_feasibility_jump", False)
     lp = highspy.HighsLp()
     lp.num_col_ = n
     lp.num_row_ = matrix.shape[0]

@@ -89,7 +89,8 @@ QUICK_TRIES = 12
 #: triangles beyond the window a relabelling may flood, and seeds tried
 FLOOD_LIMIT = 400
 FLOOD_SEEDS = 2
-#: solves per window, each forbidding the wale fans the previous one made
+#: solves per window, each forbidding the wale fans the previous one made (the second: every fan on
+#: an edge inside the window)
 LAZY_ROUNDS = 2
 
 
@@ -631,22 +632,7 @@ def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, t
             r += 1
     if forbid_fans:
         # no two triangles on a wale edge with both tokens on one of its ends, unless they are so now
-        for t in window:
-            tri = work.tris[t]
-            for kk in range(3):
-                nb = work.neighbour(t, kk)
-                if work.labels[t][kk] != WALE or nb is None or nb[0] not in index or nb[0] < t:
-                    continue
-                g = nb[0]
-                for v in (tri[kk], tri[(kk + 1) % 3]):
-                    if work.token[t] == v and work.token[g] == v:
-                        continue
-                    rows += [r, r]
-                    cols += [3 * index[t] + tri.index(v), 3 * index[g] + work.tris[g].index(v)]
-                    vals += [1.0, 1.0]
-                    lo.append(-np.inf)
-                    hi.append(1.0)
-                    r += 1
+        r = _forbid_fans(work, window, index, rows, cols, vals, lo, hi, r, any_label=False)
     col_lo = np.zeros(n_col)
     col_hi = np.ones(n_col)
     cost = np.concatenate([np.zeros(n_y), [ch[2] for ch in choices], np.full(len(pairs), -beta)])
@@ -661,10 +647,12 @@ def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, t
         start[c_u + m] = float(j == tokens_at[i])
     for j, i in enumerate(pairs):
         start[c_mu + j] = float(work.merged(i))
+    strict = False
     for _ in range(LAZY_ROUNDS):
         matrix = coo_matrix((vals, (rows, cols)), shape=(r, n_col)).tocsc()
         values, info = solve_integer_program(cost, matrix, np.asarray(lo), np.asarray(hi), col_lo, col_hi,
-                                             start=start, time_limit=time_limit, abs_gap=0.5 * min(alpha, beta))
+                                             start=start, time_limit=time_limit, abs_gap=0.5 * min(alpha, beta),
+                                             feasibility_jump=False)
         if values is None:
             return False
         y = np.rint(values[:n_y]).reshape(-1, 3)
@@ -682,6 +670,11 @@ def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, t
         # two increase/decrease triangles on one wale edge with their tokens on one vertex: the
         # separation of Section 5.3 would make that edge's ends odd again. Undo, forbid, solve again.
         _restore(work, window, saved, changed)
+        if not strict:
+            # the first solve's moves relabelled edges into new fans: the next one forbids two tokens on
+            # one end of any edge inside the window (course or wale; unless they are there now)
+            strict = True
+            r = _forbid_fans(work, window, index, rows, cols, vals, lo, hi, r, any_label=True)
         for t1, t2, v in fans:
             terms = [3 * index[t] + work.tris[t].index(v) for t in (t1, t2) if t in index]
             rows += [r] * len(terms)
@@ -691,6 +684,31 @@ def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, t
             hi.append(float(len(terms) - 1))
             r += 1
     return False
+
+
+def _forbid_fans(work: _Work, window, index: dict, rows, cols, vals, lo, hi, r: int, any_label: bool) -> int:
+    """Rows (appended in place) that keep two window triangles on one edge from putting both tokens at one end.
+
+    Only on wale edges unless ``any_label``; pairs that are so now stay
+    allowed. Returns the next row index.
+    """
+    for t in window:
+        tri = work.tris[t]
+        for kk in range(3):
+            nb = work.neighbour(t, kk)
+            if (not any_label and work.labels[t][kk] != WALE) or nb is None or nb[0] not in index or nb[0] < t:
+                continue
+            g = nb[0]
+            for v in (tri[kk], tri[(kk + 1) % 3]):
+                if work.token[t] == v and work.token[g] == v:
+                    continue
+                rows += [r, r]
+                cols += [3 * index[t] + tri.index(v), 3 * index[g] + work.tris[g].index(v)]
+                vals += [1.0, 1.0]
+                lo.append(-np.inf)
+                hi.append(1.0)
+                r += 1
+    return r
 
 
 def _wale_fans(work: _Work, window) -> list:
