@@ -40,6 +40,7 @@ from pathlib import Path
 
 from knitfab.errors import InvalidInputError
 from pipeline.artifacts import atomic_write, current_umask, format_json
+from pipeline.config import DEFAULT_TIMEOUT
 from pipeline.runner import RUN_FILE
 from pipeline.stages import STAGE_NAMES
 
@@ -49,8 +50,6 @@ BATCH_FILE = "batch.json"
 LOG_FILE = "knitfab.log"
 SUMMARY_CSV = "summary.csv"
 SUMMARY_HTML = "summary.html"
-#: default wall-clock limit of one model, seconds
-DEFAULT_TIMEOUT = 1800.0
 
 
 class Status(Enum):

@@ -22,8 +22,7 @@ from pathlib import Path
 
 import knitfab
 from knitfab.errors import KnitfabError
-from pipeline.batch import DEFAULT_TIMEOUT
-from pipeline.config import SEED_TRIES, RunConfig, add_option_flags, options_from_args
+from pipeline.config import DEFAULT_TIMEOUT, SEED_TRIES, RunConfig, add_option_flags, options_from_args
 from pipeline.stages import STAGE_NAMES, STAGES
 from printprep.printers import DEFAULT_PRINTER, PRINTERS, get_printer
 

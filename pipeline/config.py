@@ -87,6 +87,8 @@ class RunConfig:
 
 #: seeds the command line tries (``RunConfig.seed_tries``) when no --seed is given
 SEED_TRIES = 3
+#: default wall-clock limit of one model in a batch, seconds
+DEFAULT_TIMEOUT = 1800.0
 
 
 @dataclass(frozen=True)

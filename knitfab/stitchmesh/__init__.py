@@ -1,8 +1,24 @@
 """The stitch mesh (paper, Section 7): its file formats and its validity rules (SPEC.md, stitchmesh.json)."""
 
-from knitfab.stitchmesh.io import stitchmesh_from_json, stitchmesh_to_json, stitchmesh_to_obj
-from knitfab.stitchmesh.subdivide import build_stitch_mesh
-from knitfab.stitchmesh.validate import StitchMeshReport, validate_stitchmesh
+#: the package's names and the submodules that define them, imported on first use: the command line
+#: imports StitchMeshOptions (knitfab.stitchmesh.stage) at start-up, and a remesh run needs none of these
+_EXPORTS = {
+    "stitchmesh_from_json": "knitfab.stitchmesh.io",
+    "stitchmesh_to_json": "knitfab.stitchmesh.io",
+    "stitchmesh_to_obj": "knitfab.stitchmesh.io",
+    "StitchMeshReport": "knitfab.stitchmesh.validate",
+    "validate_stitchmesh": "knitfab.stitchmesh.validate",
+    "build_stitch_mesh": "knitfab.stitchmesh.subdivide",
+}
+__all__ = list(_EXPORTS)
 
-__all__ = ["stitchmesh_from_json", "stitchmesh_to_json", "stitchmesh_to_obj", "StitchMeshReport",
-           "validate_stitchmesh", "build_stitch_mesh"]
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value

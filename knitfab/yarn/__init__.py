@@ -7,9 +7,28 @@ knit topology, crossing order); :mod:`knitfab.yarn.stage` runs them as the
 ``yarn`` stage.
 """
 
-from knitfab.yarn.bcc import polylines_obj, read_bcc, write_bcc
-from knitfab.yarn.check import Separation, min_separation
-from knitfab.yarn.generate import StitchLayout, YarnModel, generate_yarns
+#: the package's names and the submodules that define them, imported on first use: the command line
+#: imports the yarn stage's options (knitfab.yarn.stage) at start-up, and runs before the yarn stage need
+#: neither the generator nor the checks
+_EXPORTS = {
+    "StitchLayout": "knitfab.yarn.generate",
+    "YarnModel": "knitfab.yarn.generate",
+    "generate_yarns": "knitfab.yarn.generate",
+    "write_bcc": "knitfab.yarn.bcc",
+    "read_bcc": "knitfab.yarn.bcc",
+    "polylines_obj": "knitfab.yarn.bcc",
+    "Separation": "knitfab.yarn.check",
+    "min_separation": "knitfab.yarn.check",
+}
+__all__ = list(_EXPORTS)
 
-__all__ = ["StitchLayout", "YarnModel", "generate_yarns", "write_bcc", "read_bcc", "polylines_obj",
-           "Separation", "min_separation"]
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
