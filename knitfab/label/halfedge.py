@@ -29,6 +29,7 @@ faces, and every edge is checked against it.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
 from collections import deque
@@ -200,6 +201,7 @@ class _Program:
     slack_bounds: list       # (lo, hi) per slack
     x_cost: np.ndarray
     generators: int = 0
+    matrices: dict = field(default_factory=dict, repr=False)     # _matrix's, by with_slacks
 
     @property
     def n_y(self) -> int:
@@ -533,6 +535,16 @@ def _variables_from_labels(he: _Halfedges, prog: _Program, label: np.ndarray) ->
 
 
 def _matrix(prog: _Program, with_slacks: bool = True):
+    """(A, rhs, slack lo, slack hi) of the complete program; built once per program and kept.
+
+    The callers (row checks, walks, solvers) only read them.
+    """
+    if with_slacks not in prog.matrices:
+        prog.matrices[with_slacks] = _build_matrix(prog, with_slacks)
+    return prog.matrices[with_slacks]
+
+
+def _build_matrix(prog: _Program, with_slacks: bool):
     from scipy.sparse import coo_matrix
 
     rows = np.concatenate(prog.rows)
@@ -606,30 +618,38 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
     label = _solution_labels(he, prog, solution, order, parent, via)
     phases = [info]
     homology = bool(prog.generators) and bool(_check_labels(he, label, _rounded_x(prog, solution)))
+
+    def labels_of(candidate):
+        """The candidate's labels when they keep every row and make every face valid, else None."""
+        if candidate is None:
+            return None
+        labels = _solution_labels(he, prog, candidate, order, parent, via)
+        if _check_labels(he, labels, _rounded_x(prog, candidate)) or not _valid_faces(he, labels).all():
+            return None
+        return labels
+
     if homology:
         # the relaxed optimum breaks rows that only relate boundary loops' rims: complement whole rims
         t_loops = time.perf_counter()
         looped = _homology_by_boundary_loops(he, prog, solution)
-        if looped is not None:
-            looped_label = _solution_labels(he, prog, looped, order, parent, via)
-            if not _check_labels(he, looped_label, _rounded_x(prog, looped)) and _valid_faces(he, looped_label).all():
-                solution, label, homology = looped, looped_label, False
-                phases.append({"status": "Optimal (boundary loops complemented)", "optimal": True,
-                               "bound": info["bound"], "seconds": time.perf_counter() - t_loops})
+        looped_label = labels_of(looped)
+        if looped_label is not None:
+            solution, label, homology = looped, looped_label, False
+            phases.append({"status": "Optimal (boundary loops complemented)", "optimal": True,
+                           "bound": info["bound"], "seconds": time.perf_counter() - t_loops})
     if homology:
         # the relaxed optimum is in the wrong homology class: walk it round the handles
         t_moves = time.perf_counter()
         moved = _homology_by_token_moves(he, prog, solution)
         if moved is None:
             moved = _homology_by_row_groups(he, prog, solution)
-        if moved is not None:
-            moved_label = _solution_labels(he, prog, moved, order, parent, via)
-            if not _check_labels(he, moved_label, _rounded_x(prog, moved)) and _valid_faces(he, moved_label).all():
-                label = moved_label     # in the right class: the optimum, or phase 2's start
-                if info["optimal"] and float(prog.x_cost @ moved[:prog.n_x]) <= info["bound"] + 1e-6:
-                    solution, homology = moved, False
-                    phases.append({"status": "Optimal (moves round the handles)", "optimal": True,
-                                   "bound": info["bound"], "seconds": time.perf_counter() - t_moves})
+        moved_label = labels_of(moved)
+        if moved_label is not None:
+            label = moved_label     # in the right class: the optimum, or phase 2's start
+            if info["optimal"] and float(prog.x_cost @ moved[:prog.n_x]) <= info["bound"] + 1e-6:
+                solution, homology = moved, False
+                phases.append({"status": "Optimal (moves round the handles)", "optimal": True,
+                               "bound": info["bound"], "seconds": time.perf_counter() - t_moves})
     if homology:
         # no walk reaches the bound: solve the whole program
         label = improve_labels(he, label, options.boundary_course)
@@ -885,6 +905,11 @@ def _solve_matching(he: _Halfedges, prog: _Program, start: np.ndarray):
                                               "seconds": time.perf_counter() - t0}
 
 
+def _bits(flags: np.ndarray) -> int:
+    """A 0/1 vector as an integer, bit i for entry i."""
+    return sum(1 << int(i) for i in np.flatnonzero(flags))
+
+
 #: null-space combinations of complemented boundary loops compared by their boundary cost, at most
 BOUNDARY_LOOP_MAX_CHOICES = 4096
 
@@ -922,13 +947,12 @@ def _homology_by_boundary_loops(he: _Halfedges, prog: _Program, solution: np.nda
     gen = (np.abs(A[prog.n_vertex_rows:][:, boundary].toarray()).astype(np.int64) % 2)     # (m, nb)
     effect = np.zeros((m, len(loops)), dtype=np.int64)
     np.add.at(effect.T, loop_of, gen.T)
-    bits = [int(np.sum((effect[:, L] % 2).astype(object) << np.arange(m).astype(object))) for L in range(len(loops))]
-    target = int(np.sum(wrong.astype(object) << np.arange(m).astype(object)))
+    n_loops = len(loops)
     # Gaussian elimination over GF(2), vectors as integers: basis[pivot] = (vector, loops combined)
     basis: dict = {}
     null = []
-    for L, v in enumerate(bits):
-        comb = 1 << L
+    for L in range(n_loops):
+        v, comb = _bits(effect[:, L] % 2), 1 << L
         while v:
             p = v.bit_length() - 1
             if p not in basis:
@@ -937,28 +961,23 @@ def _homology_by_boundary_loops(he: _Halfedges, prog: _Program, solution: np.nda
             v, comb = v ^ basis[p][0], comb ^ basis[p][1]
         if not v:
             null.append(comb)
-    chosen = 0
+    target, chosen = _bits(wrong), 0
     while target:
         p = target.bit_length() - 1
         if p not in basis:
             return None
         target, chosen = target ^ basis[p][0], chosen ^ basis[p][1]
-    # cost of complementing loop L: its edges' weights, signed by whether they disagree now
+    # every loop set that puts the rows right: the one found plus any sum of null-space vectors; the
+    # cheapest by the boundary edges' weights, signed by whether they disagree now
     x = base[boundary]
-    delta = np.bincount(loop_of, weights=prog.x_cost[boundary] * (1.0 - 2.0 * x), minlength=len(loops))
+    delta = np.bincount(loop_of, weights=prog.x_cost[boundary] * (1.0 - 2.0 * x), minlength=n_loops)
 
-    def cost(c: int) -> float:
-        return float(sum(delta[L] for L in range(len(loops)) if c >> L & 1))
-    null = null[:max(0, int(np.log2(BOUNDARY_LOOP_MAX_CHOICES)))]
-    best_c, best_cost = chosen, cost(chosen)
-    for k in range(1, 1 << len(null)):
-        c = chosen
-        for i, n_c in enumerate(null):
-            if k >> i & 1:
-                c ^= n_c
-        if cost(c) < best_cost - 1e-12:
-            best_c, best_cost = c, cost(c)
-    flip = np.array([best_c >> int(L) & 1 for L in loop_of], dtype=np.int64)
+    def mask(c: int) -> np.ndarray:
+        return (c >> np.arange(n_loops)) & 1
+    null = np.array([mask(c) for c in null[:int(np.log2(BOUNDARY_LOOP_MAX_CHOICES))]]).reshape(-1, n_loops)
+    sums = np.array(list(itertools.product((0, 1), repeat=len(null))), dtype=np.int64).reshape(-1, len(null))
+    sets = (sums @ null + mask(chosen)) % 2
+    flip = sets[int(np.argmin(sets @ delta))][loop_of]
     best = base.copy()
     best[boundary] = np.abs(x - flip)
     if _odd_rows(prog, best).any():
@@ -1010,7 +1029,7 @@ def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarra
     gen = A[prog.n_vertex_rows + rows]
     n_base = prog.n_x + prog.n_y
     base = np.rint(solution[:n_base])
-    wrong = int(np.sum(_odd_rows(prog, base)[prog.n_vertex_rows + rows] << np.arange(m)))
+    wrong = _bits(_odd_rows(prog, base)[prog.n_vertex_rows + rows])
     if wrong == 0:
         return None
     mesh = he.mesh
@@ -1039,14 +1058,20 @@ def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarra
             np.sum(y_crossed[:, hop_t, np.repeat(token, 2)] ^ y_crossed[:, hop_t, other], axis=0),
             crossed[:, :n_e].sum(axis=0)]
 
+    # the cover graph's steps (their weights change between attempts, not their ends)
+    layers = 1 << m
+    s = np.arange(layers)
+    src = (step_u[:, None] * layers + s[None, :]).ravel()
+    dst = (step_v[:, None] * layers + (s[None, :] ^ step_bits[:, None])).ravel()
+    n_nodes = n_v * layers
+    # sources: vertices of the edges and triangles the generators pass
+    sources = np.unique(he.edges[np.flatnonzero(bits[:n_e])].ravel())[:TOKEN_MOVE_SOURCES]
+    if not len(sources):
+        return None
+
     def closed_walks(step_cost):
         """The steps (toggled) of the cheapest closed walks whose classes add up to the wrong one, or None."""
-        layers = 1 << m
-        s = np.arange(layers)
-        src = (step_u[:, None] * layers + s[None, :]).ravel()
-        dst = (step_v[:, None] * layers + (s[None, :] ^ step_bits[:, None])).ravel()
         w = np.repeat(step_cost, layers)
-        n_nodes = n_v * layers
         # parallel steps (a token move and the edge between the same corners) keep the cheapest: a sparse
         # matrix would add their weights
         a_, b_, w_ = np.r_[src, dst], np.r_[dst, src], np.r_[w, w]
@@ -1054,11 +1079,6 @@ def _homology_by_token_moves(he: _Halfedges, prog: _Program, solution: np.ndarra
         a_, b_, w_ = a_[order], b_[order], w_[order]
         first = np.r_[True, (a_[1:] != a_[:-1]) | (b_[1:] != b_[:-1])]
         graph = coo_matrix((w_[first], (a_[first], b_[first])), shape=(n_nodes, n_nodes)).tocsr()
-        # sources: vertices of the edges and triangles the generators pass
-        on_path = np.flatnonzero(bits[:n_e])
-        sources = np.unique(he.edges[on_path].ravel())[:TOKEN_MOVE_SOURCES]
-        if not len(sources):
-            return None
         dist, pred = dijkstra(graph, directed=False, indices=sources * layers, return_predecessors=True)
         # a step between two nodes of the cover -> which step (the cheapest of parallel ones)
         step_of = {}
@@ -1163,12 +1183,10 @@ def _homology_by_row_groups(he: _Halfedges, prog: _Program, solution: np.ndarray
             return current
         # a short group also keeps the rows the last walks broke: a handle's two loops cross, and a
         # walk that puts one right alone breaks the other
-        group = (broken + [r for r in before if r not in broken])[:ROW_GROUP_SIZE]
-        moved = _homology_by_token_moves(he, prog, current, rows=group)
-        if moved is None:
-            return None
         before = broken + [r for r in before if r not in broken]
-        current = moved
+        current = _homology_by_token_moves(he, prog, current, rows=before[:ROW_GROUP_SIZE])
+        if current is None:
+            return None
     return None
 
 

@@ -1,5 +1,7 @@
 """The stitch mesh (paper, Section 7): its file formats and its validity rules (SPEC.md, stitchmesh.json)."""
 
+from knitfab.lazy import lazy_exports
+
 #: the package's names and the submodules that define them, imported on first use: the command line
 #: imports StitchMeshOptions (knitfab.stitchmesh.stage) at start-up, and a remesh run needs none of these
 _EXPORTS = {
@@ -12,13 +14,4 @@ _EXPORTS = {
 }
 __all__ = list(_EXPORTS)
 
-
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_exports(globals(), _EXPORTS)

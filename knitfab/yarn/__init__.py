@@ -7,6 +7,8 @@ knit topology, crossing order); :mod:`knitfab.yarn.stage` runs them as the
 ``yarn`` stage.
 """
 
+from knitfab.lazy import lazy_exports
+
 #: the package's names and the submodules that define them, imported on first use: the command line
 #: imports the yarn stage's options (knitfab.yarn.stage) at start-up, and runs before the yarn stage need
 #: neither the generator nor the checks
@@ -22,13 +24,4 @@ _EXPORTS = {
 }
 __all__ = list(_EXPORTS)
 
-
-def __getattr__(name: str):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_exports(globals(), _EXPORTS)
