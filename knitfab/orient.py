@@ -67,9 +67,15 @@ class OrientOptions:
         Seconds the integer program may run (only meta-graph components that
         cannot be 2-coloured without a mismatch reach it); past it, the best
         solution found is used and the stats say so. Default 10.
+    handle_walk : bool
+        On a closed surface with handles, first put a matching that breaks a
+        handle's condition right by the shortest closed walk of the right
+        class (:func:`_handle_fix`); it needs up to ~20 s on genus 4 at
+        4,000 faces. Without it only the integer program tries.
     """
 
     time_limit: float = 10.0
+    handle_walk: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -703,6 +709,20 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
                "forced": forced, "odd_vertices": n_odd, "solver": solver}
 
 
+def mismatched_edges(result: OrientResult) -> np.ndarray:
+    """(k, 2) int64: the two mesh vertices of every interior course edge whose sides both read bottom
+    or both top (each edge once, in the direction of its lower half-edge)."""
+    mesh = result.mesh
+    he = _halfedges(mesh)
+    role = result.halfedge_role
+    h = np.flatnonzero((he.twin > np.arange(len(he.twin))) & (he.label == _C))
+    h = h[role[h] == role[he.twin[h]]]
+    off = mesh.face_offsets.astype(np.int64)
+    nxt = off[he.corner_face[h]] + (he.local[h] + 1) % he.size[he.corner_face[h]]
+    faces = mesh.face_vertices.astype(np.int64)
+    return np.stack([faces[h], faces[nxt]], axis=1)
+
+
 def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) -> OrientResult:
     """Give every row of a labelled mesh a wale direction (bottom and top sides).
 
@@ -771,7 +791,7 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
     free[faces[open_]] = True
     free[faces[nxt[open_]]] = True
     x, info = course_row_flips(n_rows, ra, rb, parity, faces[ca], faces[nxt[ca]], free, options.time_limit,
-                               crossings=lambda: homology_crossings(he, faces, nxt, ca))
+                               crossings=(lambda: homology_crossings(he, faces, nxt, ca)) if options.handle_walk else None)
 
     role = np.full(len(he.label), int(Role.WALE), dtype=np.int8)
     top = (side.astype(np.int64) ^ x[face_row[he.corner_face]]) == 1

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from knitfab.collector import fewer_collections
 from knitfab.knitmesh import Label, LabelledMesh
 from knitfab.label.edges import label_edges
 from knitfab.label.halfedge import HalfedgeLabelling, HalfedgeOptions, label_halfedges
@@ -71,7 +72,9 @@ def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_r
     off = halfedges.mesh.face_offsets.tolist()
     flat = labels.tolist()
     per_face = [flat[off[f]:off[f + 1]] for f in range(halfedges.mesh.n_faces)]
-    labelled, edge_stats = label_edges(halfedges.mesh.vertices, faces, per_face, direction_repair=direction_repair)
+    with fewer_collections():
+        labelled, edge_stats = label_edges(halfedges.mesh.vertices, faces, per_face,
+                                           direction_repair=direction_repair)
     edge_stats["seconds"] = round(time.perf_counter() - t1, 3)
     stats = {"halfedge": halfedges.stats, "edges": edge_stats, "seconds": round(time.perf_counter() - t0, 3)}
     return LabelResult(labelled, halfedges, stats)

@@ -84,6 +84,18 @@ FLOW_MOVE_COST = 0.01
 FLOW_TIME_LIMIT = 0.5
 #: a corridor widened by a ring only up to this many triangles (wider programs rarely finish in time)
 CORRIDOR_MAX_TRIANGLES = 200
+#: a seam of mismatches is cancelled by a token flow along a band of this many rings round it, in which a
+#: token moves between places along the seam at most this far apart (so the flow follows the seam);
+#: seams shorter than this many edges are left
+SEAM_RINGS = (1, 2)
+SEAM_STEP = 12
+SEAM_MIN_EDGES = 4
+#: solves per seam band, each forbidding the wale fans the previous one made
+SEAM_LAZY_ROUNDS = 4
+#: seconds per seam flow program
+SEAM_TIME_LIMIT = 2.0
+#: a wale fan is undone by a token circulation within this many rings of its vertex
+FAN_RINGS = (1, 2)
 #: cheapest quick pairings tried before a window program
 QUICK_TRIES = 12
 #: triangles beyond the window a relabelling may flood, and seeds tried
@@ -124,7 +136,7 @@ class _Work:
         self.pairs: list[tuple[int, int]] = []
         fixed_corners = {}
         existing = set(ed.edge_map().keys())
-        points = ed.points
+        points = np.asarray(ed.points).tolist()
         for f in range(len(ed.faces)):
             if not ed.alive[f]:
                 continue
@@ -134,8 +146,9 @@ class _Work:
                 self.tris.append(list(face))
                 self.labels.append(list(lab))
                 continue
-            d02 = float(np.linalg.norm(points[face[0]] - points[face[2]]))
-            d13 = float(np.linalg.norm(points[face[1]] - points[face[3]]))
+            p0, p1, p2, p3 = (points[v] for v in face)
+            d02 = (p0[0] - p2[0]) ** 2 + (p0[1] - p2[1]) ** 2 + (p0[2] - p2[2]) ** 2
+            d13 = (p1[0] - p3[0]) ** 2 + (p1[1] - p3[1]) ** 2 + (p1[2] - p3[2]) ** 2
             for r in ((0, 1) if d02 <= d13 else (1, 0)):
                 a, b, c, d = face[r], face[r + 1], face[(r + 2) % 4], face[(r + 3) % 4]
                 if _key(a, c) in existing:
@@ -160,18 +173,15 @@ class _Work:
                 self.edges.setdefault(_key(tri[k], tri[(k + 1) % 3]), []).append((t, k))
         self._pair_triangles()
         self.token = [tri[token_corner(lab)] for tri, lab in zip(self.tris, self.labels)]
-        self.k = np.zeros(n_v, dtype=np.int64)
-        self.T = np.zeros(n_v, dtype=np.int64)
-        for tri, tok in zip(self.tris, self.token):
-            for v in tri:
-                self.k[v] += 1
-            self.T[tok] += 1
+        corners = np.fromiter(itertools.chain.from_iterable(self.tris), dtype=np.int64, count=3 * len(self.tris))
+        self.k = np.bincount(corners, minlength=n_v).astype(np.int64)
+        self.T = np.bincount(np.asarray(self.token, dtype=np.int64), minlength=n_v).astype(np.int64)
         for v, c in fixed_corners.items():
             self.k[v] += c
         self.boundary = np.zeros(n_v, dtype=bool)
-        for (a, b), sides in ed.edge_map().items():
-            if len(sides) == 1:
-                self.boundary[a] = self.boundary[b] = True
+        rim = [key for key, sides in ed.edge_map().items() if len(sides) == 1]
+        if rim:
+            self.boundary[np.asarray(rim, dtype=np.int64).ravel()] = True
         self.pair_of = [-1] * len(self.tris)
         for i, (t1, t2) in enumerate(self.pairs):
             self.pair_of[t1] = self.pair_of[t2] = i
@@ -235,7 +245,8 @@ class _Work:
 
 
 def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_VERTEX_COST,
-                      beta: float = UNMERGED_PAIR_COST, radius: int = SEARCH_RADIUS) -> dict:
+                      beta: float = UNMERGED_PAIR_COST, radius: int = SEARCH_RADIUS,
+                      corridors: bool = True) -> dict:
     """Move token corners so fewer interior vertices force a wale-direction mismatch.
 
     Parameters
@@ -250,6 +261,9 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
         Cost of an odd vertex and of a triangle pair left unmerged.
     radius : int
         Edges an odd vertex looks for a partner within, in the local sweeps.
+    corridors : bool
+        Whether odd vertices left far apart are joined along corridors
+        (which may make wale fans), or left.
 
     Returns
     -------
@@ -292,7 +306,7 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
     # what is left are mostly the field's own half-turn singularities, far apart: join them in pairs
     # (or to the boundary) along corridors of triangles; that costs short rows but saves a seam of
     # mismatches as long as the corridor, or longer
-    for path in _long_pairs(work, CORRIDOR_LENGTH):
+    for path in _long_pairs(work, CORRIDOR_LENGTH) if corridors else ():
         if time.perf_counter() > deadline:
             stats["budget_reached"] = True
             break
@@ -349,17 +363,110 @@ def _flow_corridor(work: _Work, path: list[int], beta: float, rings=(1, 2)) -> b
 def _token_flow(work: _Work, window: list[int], u: int, w: int, way: tuple[int, int], beta: float):
     """New tokens for the window's triangles that change the token counts of u and w by ``way`` and
     no other vertex's, or None."""
-    from scipy.sparse import csc_matrix
+    cols_t, cols_dst, cost = _moves(work, window, beta)
+    if not cols_t:
+        return None
+    matrix, n_w, vi = _flow_matrix(work, window, cols_t, cols_dst)
+    demand = np.zeros(n_w)
+    demand[vi[u]], demand[vi[w]] = way
+    lo = np.concatenate([demand, np.zeros(len(window))])
+    hi = np.concatenate([demand, np.ones(len(window))])
+    free = np.flatnonzero(work.boundary[sorted(vi)])
+    lo[free], hi[free] = -np.inf, np.inf
+    # a network matrix (a triangle's two moves share its token): the LP optimum is integral
+    n_m = len(cols_t)
+    values, info = solve_integer_program(np.asarray(cost), matrix, lo, hi, np.zeros(n_m), np.ones(n_m),
+                                         time_limit=FLOW_TIME_LIMIT, integer=np.zeros(n_m, dtype=bool))
+    if values is None or not info["optimal"] or np.abs(values - np.rint(values)).max() > 1e-6:
+        return None
+    moved = np.flatnonzero(values > 0.5).tolist()
+    return {cols_t[k]: cols_dst[k] for k in moved} or None
 
-    verts = sorted({v for t in window for v in work.tris[t]})
-    vi = {v: i for i, v in enumerate(verts)}
+
+def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, beta: float, forbid: list):
+    """New tokens for the window's triangles: two units of token flow along the seam ``walk``, or None.
+
+    Every window vertex gets a place along the walk (that of its nearest walk
+    vertex) and a token moves only between places a few apart, so the flow
+    follows the seam. The places are cyclic; a move from the last places to
+    the first crosses the seam's start. An open seam's two ends change their
+    token count by 2 or -2 each and the flow crosses the start 0 times net (so
+    where the ends are close it still goes the long way, along the seam); a
+    closed seam's flow crosses it twice, either way. Every other vertex
+    keeps its count (or gives four, which keeps its parity). Each
+    ``(t1, t2, v)`` of ``forbid`` keeps triangles t1 and t2 from both having
+    their token on v.
+    """
+    from scipy.sparse import csc_matrix, hstack, vstack
+
+    place = _places(work, window, walk)
+    period = len(walk)
+    reach = max(3, min(SEAM_STEP, period // 3))
+    cross = {}
+
+    def along(tok, b):
+        if tok not in place or b not in place:
+            return False
+        step = place[b] - place[tok]
+        wrap = 0
+        if abs(step) > period // 2:
+            wrap = 1 if step < 0 else -1
+            step += wrap * period
+        cross[(tok, b)] = wrap
+        return abs(step) <= reach
+
+    cols_t, cols_dst, cost = _moves(work, window, beta, along)
+    if not cols_t:
+        return None
+    matrix, n_w, vi = _flow_matrix(work, window, cols_t, cols_dst)
+    n_m, n_t = len(cols_t), len(window)
+    verts = sorted(vi)
+    ends = set() if closed else {walk[0], walk[-1]}
+    # one binary b per vertex: balance = 2 - 4 b at an open seam's ends (2 or -2), and where neither
+    # end holds two tokens to give (both then take two), -4 b at a vertex between that holds four (its
+    # parity stays); 0 at every other. Four tokens into or out of any vertex would keep its parity too,
+    # but such binaries everywhere weaken the relaxation: HiGHS ran out of time on 200-row programs.
+    # The crossing row likewise: 2 - 4 q (2 or -2) round a closed seam, 0 along an open one
+    end = np.array([v in ends for v in verts])
+    free = work.boundary[verts]
+    tokens = work.T[verts]
+    source = ~end & ~free & (tokens >= 4) & (len(ends) == 2 and not (end & (tokens >= 2)).any())
+    rhs = np.where(end & ~free, 2.0, 0.0)
+    crossing = np.array([cross[(work.token[t], d)] for t, d in zip(cols_t, cols_dst)], dtype=np.float64)
+    rows_hi: list = []
+    forbid_rows = _forbid_rows(work, forbid, cols_t, cols_dst, rows_hi)
+    b_block = csc_matrix((np.full(n_w, 4.0), (np.arange(n_w), np.arange(n_w))), shape=(n_w + n_t, n_w))
+    parts = [hstack([matrix, b_block, csc_matrix((n_w + n_t, 1))]),
+             csc_matrix(np.r_[crossing, np.zeros(n_w), 4.0][None, :])]
+    if forbid_rows:
+        parts.append(csc_matrix(np.hstack([np.vstack(forbid_rows), np.zeros((len(forbid_rows), n_w + 1))])))
+    full = vstack(parts).tocsc()
+    target = 2.0 if closed else 0.0
+    lo = np.r_[rhs, np.zeros(n_t), target, np.full(len(forbid_rows), -np.inf)]
+    hi = np.r_[rhs, np.ones(n_t), target, rows_hi]
+    lo[np.flatnonzero(free)], hi[np.flatnonzero(free)] = -np.inf, np.inf
+    col_lo = np.zeros(n_m + n_w + 1)
+    col_hi = np.r_[np.ones(n_m), np.where((end & ~free) | source, 1.0, 0.0), 1.0 if closed else 0.0]
+    c = np.r_[cost, np.where(source, 4 * FLOW_MOVE_COST, 0.0), 0.0]
+    values, info = solve_integer_program(c, full, lo, hi, col_lo, col_hi, time_limit=SEAM_TIME_LIMIT,
+                                         abs_gap=FLOW_MOVE_COST / 2)
+    if values is None or not info["optimal"]:
+        return None
+    moved = np.flatnonzero(values[:n_m] > 0.5).tolist()
+    return {cols_t[k]: cols_dst[k] for k in moved} or None
+
+
+def _moves(work: _Work, window: list[int], beta: float, allowed=None):
+    """Every token move of the window's triangles, ``allowed(from, to)`` where given, as (triangles,
+    destinations, costs): ``FLOW_MOVE_COST``, plus ``beta`` where it breaks a merged pair, less
+    ``beta`` where it completes one."""
     cols_t, cols_dst, cost = [], [], []
     for t in window:
         tok = work.token[t]
         i = work.pair_of[t]
         breaks = _move_cost(work, t, tok, beta)      # beta where the pair is merged now
         for b in work.tris[t]:
-            if b == tok:
+            if b == tok or (allowed is not None and not allowed(tok, b)):
                 continue
             c = FLOW_MOVE_COST + breaks
             if i >= 0 and not breaks:
@@ -370,29 +477,44 @@ def _token_flow(work: _Work, window: list[int], u: int, w: int, way: tuple[int, 
             cols_t.append(t)
             cols_dst.append(b)
             cost.append(c)
-    n_m = len(cols_t)
-    if not n_m:
-        return None
+    return cols_t, cols_dst, cost
+
+
+def _flow_matrix(work: _Work, window: list[int], cols_t: list[int], cols_dst: list[int]):
+    """Rows: each window vertex's balance (tokens in - out), then each triangle's one move at most.
+    Returns (matrix, number of vertices, vertex -> row)."""
+    from scipy.sparse import csc_matrix
+
+    verts = sorted({v for t in window for v in work.tris[t]})
+    vi = {v: i for i, v in enumerate(verts)}
     index = {t: k for k, t in enumerate(window)}
-    n_w = len(verts)
-    # rows: the vertex balances (in - out), then one move per triangle
+    n_m, n_w = len(cols_t), len(verts)
     rows = np.concatenate([[vi[d] for d in cols_dst], [vi[work.token[t]] for t in cols_t],
                            [n_w + index[t] for t in cols_t]])
     vals = np.concatenate([np.ones(n_m), -np.ones(n_m), np.ones(n_m)])
     matrix = csc_matrix((vals, (rows, np.tile(np.arange(n_m), 3))), shape=(n_w + len(window), n_m))
-    demand = np.zeros(n_w)
-    demand[vi[u]], demand[vi[w]] = way
-    lo = np.concatenate([demand, np.zeros(len(window))])
-    hi = np.concatenate([demand, np.ones(len(window))])
-    free = np.flatnonzero(work.boundary[verts])
-    lo[free], hi[free] = -np.inf, np.inf
-    # a network matrix (a triangle's two moves share its token): the LP optimum is integral
-    values, info = solve_integer_program(np.asarray(cost), matrix, lo, hi, np.zeros(n_m), np.ones(n_m),
-                                         time_limit=FLOW_TIME_LIMIT, integer=np.zeros(n_m, dtype=bool))
-    if values is None or not info["optimal"] or np.abs(values - np.rint(values)).max() > 1e-6:
-        return None
-    moved = np.flatnonzero(values > 0.5).tolist()
-    return {cols_t[k]: cols_dst[k] for k in moved} or None
+    return matrix, n_w, vi
+
+
+def _forbid_rows(work: _Work, forbid: list, cols_t: list[int], cols_dst: list[int], hi: list) -> list:
+    """Dense rows over the moves, one per ``(t1, t2, v)``: not both tokens on v; their upper bounds
+    are appended to ``hi``."""
+    moves: dict = {}
+    for k, t in enumerate(cols_t):
+        moves.setdefault(t, []).append(k)
+    out = []
+    for t1, t2, v in forbid:
+        row = np.zeros(len(cols_t))
+        bound = 1.0
+        for x in (t1, t2):
+            if work.token[x] == v:      # stays there unless it moves
+                bound -= 1.0
+                row[moves.get(x, [])] -= 1.0
+            else:
+                row[[k for k in moves.get(x, []) if cols_dst[k] == v]] += 1.0
+        out.append(row)
+        hi.append(bound)
+    return out
 
 
 def _move_cost(work: _Work, t: int, dst: int, beta: float) -> float:
@@ -444,6 +566,184 @@ def _chains(work: _Work, u: int, w: int, away: bool) -> list[list[tuple]]:
                 if t2 != t and work.token[t2] == p and dst in work.tris[t2]:
                     out.append([(t, src, p), (t2, p, dst)])
     return out
+
+
+def seam_walks(edges) -> list[tuple[list[int], bool]]:
+    """The simple seams among mismatched edges: ``(vertices in order, closed)`` per connected group
+    of edges in which no vertex has more than two (groups that branch are left out)."""
+    adjacent: dict = {}
+    for a, b in edges:
+        adjacent.setdefault(int(a), []).append(int(b))
+        adjacent.setdefault(int(b), []).append(int(a))
+    seen: set = set()
+    walks = []
+    for s in sorted(adjacent, key=lambda v: (len(adjacent[v]) != 1, v)):   # path ends first
+        if s in seen:
+            continue
+        group, stack = {s}, [s]
+        while stack:
+            for w in adjacent[stack.pop()]:
+                if w not in group:
+                    group.add(w)
+                    stack.append(w)
+        seen |= group
+        if any(len(adjacent[v]) > 2 for v in group):
+            continue
+        walk, prev = [s], None
+        while True:
+            nxt = [w for w in adjacent[walk[-1]] if w != prev]
+            if not nxt or nxt[0] == s:
+                break
+            prev = walk[-1]
+            walk.append(nxt[0])
+        walks.append((walk, len(adjacent[s]) == 2))
+    return walks
+
+
+def cancel_seam(ed, walk: list[int], closed: bool, beta: float = UNMERGED_PAIR_COST) -> bool:
+    """Move token corners along a band round one seam of mismatches so the seam's cause moves away.
+
+    A seam runs between two odd vertices, or round a handle, where the wale
+    direction turns over: two units of token flow from one end to the other
+    (or round the handle) along the seam flip both ends' parity and the
+    direction's turn across the seam, which is what the seam was there for.
+    The flow follows the seam (:func:`_seam_flow`) and
+    costs ``beta`` per triangle pair it takes out of the merged state (two
+    more row-end, increase or decrease triangles instead of a quad). Wale
+    fans are allowed. ``ed`` is edited only on success (labels, split quads).
+
+    Returns whether the tokens moved.
+    """
+    work = _Work(ed)
+    if not closed and work.boundary[walk[0]] and work.boundary[walk[-1]]:
+        return False
+    fewest = None     # (fans, window, tokens) of the try with fewest wale fans
+    for ring in SEAM_RINGS:
+        window = _window(work, walk, ring)
+        forbid: list = []
+        for _ in range(SEAM_LAZY_ROUNDS):
+            new_token = _seam_flow(work, window, walk, closed, beta, forbid)
+            if new_token is None:
+                break
+            for t in window:
+                new_token.setdefault(t, work.token[t])
+            saved = {t: (work.token[t], list(work.labels[t])) for t in window}
+            changed = _apply(work, window, new_token)
+            if changed is None:
+                break
+            fans = _wale_fans(work, changed)
+            if not fans:
+                _write_back(work)
+                return True
+            _restore(work, window, saved, changed)
+            if fewest is None or len(fans) < fewest[0]:
+                fewest = (len(fans), window, new_token)
+            fans = [f for f in fans if f[0] in saved and f[1] in saved]
+            if not fans:
+                break
+            forbid += fans
+    if fewest is not None and _apply(work, fewest[1], fewest[2]) is not None:
+        _write_back(work)     # the fans' separations cost a mismatch each; the caller counts them
+        return True
+    return False
+
+
+def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST) -> int:
+    """Take wale fans apart by small circulations of tokens, so no vertex changes parity.
+
+    A wale fan (two increase/decrease triangles on one wale edge with both
+    tokens on one end v) is separated by turning the edge course (paper,
+    5.3), which moves both tokens to its other end and so makes both ends odd:
+    a mismatch. Here both triangles move their tokens away from v instead and
+    two other tokens come in round a small loop (a network flow in the
+    triangles within ``FAN_RINGS`` rings of v: every vertex keeps its count,
+    each triangle moves at most once, ``beta`` per merged pair broken), and
+    the result is kept only where it makes no new fan. Returns the fans undone;
+    ``ed`` is edited only where one was.
+    """
+    work = _Work(ed)
+    undone = 0
+    fans = _real_fans(work, range(len(work.tris)))
+    done: set = set()
+    for t1, t2, v in fans:
+        if t1 in done or t2 in done or work.token[t1] != v or work.token[t2] != v:
+            continue
+        for ring in FAN_RINGS:
+            window = _window(work, [v], ring)
+            changed = _circulate(work, window, (t1, t2), beta)
+            if changed is not None:
+                done.update((t1, t2))
+                undone += 1
+                break
+    if undone:
+        _write_back(work)
+    return undone
+
+
+def _circulate(work: _Work, window: list[int], must_move, beta: float):
+    """Move the tokens of ``must_move`` by a token circulation inside the window that makes no wale
+    fan (lazily forbidden); returns the triangles whose labels changed, or None (nothing changed).
+
+    Every vertex keeps its count (a network flow, a MIP once fans are
+    forbidden). Letting a vertex take or give four tokens as well (which keeps
+    its parity) undid a few more fans but, as a MIP for every fan the flow
+    cannot undo, took the 46 benchmark runs' labelling from 575 to 975 s for
+    no fewer mismatches (1,365 against 1,339).
+    """
+    from scipy.sparse import csc_matrix, vstack
+
+    cols_t, cols_dst, cost = _moves(work, window, beta)
+    if not cols_t:
+        return None
+    matrix, n_w, vi = _flow_matrix(work, window, cols_t, cols_dst)
+    n_m, n_t = len(cols_t), len(window)
+    index = {t: k for k, t in enumerate(window)}
+    free = np.flatnonzero(work.boundary[sorted(vi)])
+    forbid: list = []
+    for _ in range(SEAM_LAZY_ROUNDS):
+        lo = np.zeros(n_w + n_t)
+        hi = np.r_[np.zeros(n_w), np.ones(n_t)]
+        lo[[n_w + index[t] for t in must_move]] = 1.0
+        lo[free], hi[free] = -np.inf, np.inf
+        rows_hi: list = []
+        rows = _forbid_rows(work, forbid, cols_t, cols_dst, rows_hi)
+        full = vstack([matrix, csc_matrix(np.vstack(rows))]).tocsc() if rows else matrix
+        lo, hi = np.r_[lo, np.full(len(rows), -np.inf)], np.r_[hi, rows_hi]
+        values, info = solve_integer_program(np.asarray(cost), full, lo, hi, np.zeros(n_m), np.ones(n_m),
+                                             time_limit=FLOW_TIME_LIMIT, abs_gap=FLOW_MOVE_COST / 2,
+                                             integer=np.full(n_m, bool(rows)), feasibility_jump=False)
+        if values is None or not info["optimal"] or np.abs(values - np.rint(values)).max() > 1e-6:
+            return None
+        new_token = {t: work.token[t] for t in window}
+        for k in np.flatnonzero(values > 0.5).tolist():
+            new_token[cols_t[k]] = cols_dst[k]
+        saved = {t: (work.token[t], list(work.labels[t])) for t in window}
+        changed = _apply(work, window, new_token)
+        if changed is None:
+            return None
+        fans = _real_fans(work, changed)
+        if not fans:
+            return changed
+        _restore(work, window, saved, changed)
+        fans = [f for f in fans if f[0] in saved and f[1] in saved]
+        if not fans:
+            return None
+        forbid += fans
+    return None
+
+
+def _places(work: _Work, window: list[int], walk: list[int]) -> dict:
+    """Every window vertex's place along the walk: that of the nearest walk vertex (breadth first)."""
+    inside = {v for t in window for v in work.tris[t]}
+    place = {v: i for i, v in enumerate(walk)}
+    queue = deque(walk)
+    while queue:
+        v = queue.popleft()
+        for x in work.adjacent[v]:
+            if x in inside and x not in place:
+                place[x] = place[v]
+                queue.append(x)
+    return place
 
 
 def _quick_pair(work: _Work, u: int, w: int, alpha: float, beta: float) -> bool:
@@ -726,6 +1026,14 @@ def _wale_fans(work: _Work, window) -> list:
             if work.token[nb[0]] == tok:
                 fans.append((t, nb[0], tok))
     return fans
+
+
+def _real_fans(work: _Work, tris) -> list:
+    """:func:`_wale_fans` between triangles that stay triangles (in no merged pair)."""
+    def single(t):
+        i = work.pair_of[t]
+        return i < 0 or not work.merged(i)
+    return [f for f in _wale_fans(work, tris) if single(f[0]) and single(f[1])]
 
 
 def _restore(work: _Work, window, saved, changed) -> None:

@@ -33,7 +33,8 @@ import numpy as np
 
 from knitfab.errors import StageError
 from knitfab.knitmesh import Label, LabelledMesh
-from knitfab.label.direction import repair_directions, token_corner
+from knitfab.label.direction import (SEAM_MIN_EDGES, cancel_seam, repair_directions, seam_walks, token_corner,
+                                     undo_wale_fans)
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,10 @@ WALE, COURSE = int(Label.WALE), int(Label.COURSE)
 
 #: rounds of separating two-wale triangles and repairing what that made odd
 DIRECTION_ROUNDS = 3
+#: seconds the knitting directions may take each time the seams are counted, and seconds the seam
+#: flows may start new seams in (after the repairs, which have their own budget)
+SEAM_ORIENT_TIME_LIMIT = 2.0
+SEAM_BUDGET = 15.0
 
 
 class _Editor:
@@ -440,6 +445,15 @@ def _two_wale(labels) -> bool:
     return len(labels) == 3 and sum(1 for x in labels if x == WALE) == 2
 
 
+def _separate_fans(ed: _Editor, undo: bool) -> int:
+    """Separate the wale fans (:func:`_separate_two_wale_triangles`), first undoing those that token
+    circulations can (``undo``: :func:`knitfab.label.direction.undo_wale_fans`, no vertex turns odd).
+    Returns the edges turned course."""
+    if undo and undo_wale_fans(ed):
+        _merge_pass(ed)
+    return _separate_two_wale_triangles(ed)
+
+
 def _separate_two_wale_triangles(ed: _Editor) -> int:
     """A wale edge between two triangles with two wale edges each becomes course (paper, 5.3).
 
@@ -458,6 +472,82 @@ def _separate_two_wale_triangles(ed: _Editor) -> int:
             turned += 1
             break
     return turned
+
+
+# ---------------------------------------------------------------- seams
+
+def _labelled(ed: _Editor) -> LabelledMesh:
+    keep = [f for f in range(len(ed.faces)) if ed.alive[f]]
+    return LabelledMesh.from_lists(np.asarray(ed.points), [ed.faces[f] for f in keep],
+                                   [ed.labels[f] for f in keep])
+
+
+def _mismatches(ed: _Editor):
+    """The knitting directions' mismatched edges on the editor's mesh now, as (count, edges)."""
+    from knitfab.orient import OrientOptions, assign_directions, mismatched_edges
+
+    options = OrientOptions(time_limit=SEAM_ORIENT_TIME_LIMIT, handle_walk=False)
+    edges = mismatched_edges(assign_directions(_labelled(ed), options))
+    return len(edges), edges
+
+
+def _snapshot(ed: _Editor):
+    return list(ed.faces), [list(lab) for lab in ed.labels], list(ed.alive), len(ed.points), dict(ed.stats)
+
+
+def _restore_editor(ed: _Editor, saved) -> None:
+    ed.faces, ed.labels, ed.alive, n_points, ed.stats = saved
+    del ed.points[n_points:]
+    ed._map = None
+
+
+def _cancel_seams(ed: _Editor, deadline: float) -> dict:
+    """Cancel the longest seams of mismatches one by one by token flows along them; keep each that
+    lowers the count of mismatches (:func:`knitfab.label.direction.cancel_seam`).
+
+    The repairs pair odd vertices by shortest paths, which on a surface with
+    handles can leave the wale direction turned over round a handle: the
+    knitting directions then need a seam right round it. A seam also joins
+    odd vertices the repairs could not pair. Returns ``tried``, ``kept``,
+    ``mismatches`` (before, after), ``seconds``.
+    """
+    t0 = time.perf_counter()
+    count, edges = _mismatches(ed)
+    before, tried, kept = count, 0, 0
+    failed: set = set()
+    while time.perf_counter() < deadline:
+        walks = [(walk, closed) for walk, closed in seam_walks(edges)
+                 if len(walk) - (not closed) >= SEAM_MIN_EDGES and frozenset(walk) not in failed]
+        if not walks:
+            break
+        walk, closed = max(walks, key=lambda wc: len(wc[0]))
+        failed.add(frozenset(walk))
+        tried += 1
+        saved = _snapshot(ed)
+        if not cancel_seam(ed, walk, closed):
+            continue
+        _merge_pass(ed)
+        _separate_fans(ed, True)
+        _merge_pass(ed)
+        new_count, new_edges = _mismatches(ed)
+        if new_count < count:
+            count, edges, kept = new_count, new_edges, kept + 1
+            continue
+        _restore_editor(ed, saved)
+    if kept and time.perf_counter() < deadline:
+        # the flows' wale fans were separated into neighbouring odd vertices: pair what windows can
+        saved = _snapshot(ed)
+        repair_directions(ed, budget=max(0.0, deadline - time.perf_counter()), corridors=False)
+        _merge_pass(ed)
+        _separate_fans(ed, True)
+        _merge_pass(ed)
+        new_count, _ = _mismatches(ed)
+        if new_count < count:
+            count = new_count
+        else:
+            _restore_editor(ed, saved)
+    return {"tried": tried, "kept": kept, "mismatches": [before, count],
+            "seconds": round(time.perf_counter() - t0, 3)}
 
 
 # ---------------------------------------------------------------- driver
@@ -505,13 +595,13 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
         # wale fans left by the labelling would be separated after the repair, each making two odd
         # vertices: separate them first, so the repair sees those vertices
         _merge_pass(ed)
-        _separate_two_wale_triangles(ed)
+        _separate_fans(ed, direction_repair)
         _merge_pass(ed)
         repair()
     _merge_pass(ed)
     _course_flip_pass(ed, keep_parity=direction_repair)
     _merge_pass(ed)
-    turned = _separate_two_wale_triangles(ed)
+    turned = _separate_fans(ed, direction_repair)
     _merge_pass(ed)
     for _ in range(DIRECTION_ROUNDS - 1):
         if not (direction_repair and turned):
@@ -521,8 +611,9 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
         # mismatch each)
         repair()
         _merge_pass(ed)
-        turned = _separate_two_wale_triangles(ed)
+        turned = _separate_fans(ed, direction_repair)
         _merge_pass(ed)
+    seams = _cancel_seams(ed, time.perf_counter() + SEAM_BUDGET) if direction_repair else {}
     keep = [f for f in range(len(ed.faces)) if ed.alive[f]]
     out_faces = [ed.faces[f] for f in keep]
     out_labels = [ed.labels[f] for f in keep]
@@ -542,5 +633,6 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
                       "corridors": sum(r["corridors"] for r in repairs),
                       "split_quads": sum(r["split_quads"] for r in repairs),
                       "budget_reached": any(r["budget_reached"] for r in repairs),
-                      "seconds": round(sum(r["seconds"] for r in repairs), 3)}})
+                      "seconds": round(sum(r["seconds"] for r in repairs), 3)},
+                  "seams": seams})
     return result, stats

@@ -33,9 +33,10 @@ class StitchMeshOptions:
         Split the quads around odd-valence vertices before labelling (paper, Fig. 5).
     direction_repair : bool
         Among the labellings with fewest disagreements, move toward one whose
-        rows admit a consistent wale direction (:mod:`knitfab.label.direction`):
-        a median 3.3 % of course edges are mismatched instead of 12 %, for
-        1-19 s more labelling.
+        rows admit a consistent wale direction (:mod:`knitfab.label.direction`:
+        odd vertices paired, wale fans undone, seams cancelled by token
+        flows): over the 46 benchmark runs a median 1.0 % of course edges
+        are mismatched instead of about 12 %, for 2-45 s more labelling.
     """
 
     label_time_limit: float = 30.0

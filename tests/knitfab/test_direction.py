@@ -74,28 +74,27 @@ def test_repair_lowers_odd_vertices_and_mismatches(name, seed):
     check_labelled(fixed.mesh, mesh)
     assert fixed.halfedges.stats["disagreements"] == plain.halfedges.stats["disagreements"]
     a, b = assign_directions(plain.mesh).stats, assign_directions(fixed.mesh).stats
-    assert b["odd_vertices"] <= a["odd_vertices"]
-    if a["odd_vertices"]:
-        assert b["odd_vertices"] < a["odd_vertices"]
+    # the seam flows trade a long seam for a few neighbouring odd vertices, so only the mismatches
+    # must go down (the odd vertices nearly always do too)
     assert b["mismatches"] <= a["mismatches"]
+    if a["mismatches"]:
+        assert b["mismatches"] < a["mismatches"]
     repair = fixed.stats["edges"]["direction_repair"]
     assert repair["rounds"] >= 1 and repair["odd_vertices"][0][0] >= repair["odd_vertices"][0][1]
     assert "direction_repair" not in plain.stats["edges"] or plain.stats["edges"]["direction_repair"]["rounds"] == 0
 
 
 def test_repaired_spheres_have_few_mismatches():
-    # a closed genus-0 surface needs no mismatch; what the repair leaves is mostly the pairs of odd
-    # vertices its last separations of increase/decrease triangles made, one mismatch each. Over six
-    # remeshes: one sphere's count depends on which of its equally good labellings the solver
-    # returns (2-20 odd vertices; unrepaired 20-30, 15% of the course edges mismatched)
-    odd, mismatches, course = [], 0, 0
+    # a closed genus-0 surface needs no mismatch; what the repair leaves is mostly pairs of neighbouring
+    # odd vertices, one mismatch each (separated increase/decrease fans that no token circulation could
+    # undo). Over six 300-face remeshes: 42 mismatches of 1,945 course edges, 0-24 odd vertices each
+    # (unrepaired 20-30 odd vertices, 15 % of the course edges mismatched)
+    mismatches, course = 0, 0
     for seed in range(6):
         res = label(remeshed("sphere", seed), direction_repair=True)
         stats = assign_directions(res.mesh).stats
-        odd.append(stats["odd_vertices"])
         mismatches += stats["mismatches"]
         course += stats["course_edges"]
-    assert np.mean(odd) <= 10, odd
     assert mismatches <= 0.03 * course, (mismatches, course)
 
 
@@ -227,4 +226,101 @@ def test_bunny_at_four_thousand_faces_has_at_most_two_percent_mismatches(models_
     quad = remesh(mesh, RemeshOptions(target_edge=h), seed=0).mesh
     res = label(quad, direction_repair=True)
     stats = assign_directions(res.mesh).stats
+    assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
+
+
+def test_seam_walks_order_paths_and_cycles_and_leave_branches_out():
+    from knitfab.label.direction import seam_walks
+
+    path = [(3, 2), (0, 1), (2, 1)]
+    cycle = [(10, 11), (12, 13), (11, 12), (13, 10)]
+    branch = [(20, 21), (21, 22), (21, 23)]
+    walks = seam_walks(np.array(path + cycle + branch))
+    assert len(walks) == 2
+    (p, p_closed), (c, c_closed) = sorted(walks, key=lambda wc: wc[1])
+    assert not p_closed and p in ([0, 1, 2, 3], [3, 2, 1, 0])
+    assert c_closed and sorted(c) == [10, 11, 12, 13]
+    assert all({c[i], c[(i + 1) % 4]} in [set(e) for e in cycle] for i in range(4))
+
+
+@pytest.mark.parametrize("name", ["sphere", "torus"])
+def test_mismatched_edges_meet_exactly_the_odd_vertices(name):
+    from knitfab.orient import mismatched_edges
+
+    res = label(remeshed(name), direction_repair=False)
+    directed = assign_directions(res.mesh)
+    edges = mismatched_edges(directed)
+    assert len(edges) == directed.stats["mismatches"] > 0
+    degree = np.bincount(edges.ravel(), minlength=len(res.mesh.vertices))
+    assert np.array_equal(degree % 2 == 1, predicted_odd(res.mesh))
+
+
+def _repaired_editor(name, seed):
+    from knitfab.label import label_halfedges
+    from knitfab.label.direction import repair_directions
+
+    half = label_halfedges(remeshed(name, seed))
+    off = half.mesh.face_offsets.tolist()
+    lab = half.halfedge_label.tolist()
+    ed = _Editor(half.mesh.vertices, half.mesh.faces(), [lab[off[f]:off[f + 1]] for f in range(half.mesh.n_faces)])
+    repair_directions(ed)      # its corridors leave wale fans
+    return ed
+
+
+def _check_editor(ed):
+    for key, sides in ed.edge_map().items():
+        if len(sides) == 2:
+            (f, k), (g, j) = sides
+            assert ed.labels[f][k] == ed.labels[g][j], key
+    for f in range(len(ed.faces)):
+        if ed.alive[f] and len(ed.faces[f]) == 3:
+            assert 1 <= ed.labels[f].count(C) <= 2, f
+
+
+@pytest.mark.parametrize("name,seed", [("sphere", 1), ("torus", 1)])
+def test_undoing_wale_fans_keeps_every_vertex_parity(name, seed):
+    from knitfab.label.direction import _real_fans, _Work, undo_wale_fans
+
+    ed = _repaired_editor(name, seed)
+    work = _Work(ed)
+    fans = {frozenset(f[:2]) for f in _real_fans(work, range(len(work.tris)))}
+    odd = work.odd().copy()
+    undone = undo_wale_fans(ed)
+    assert undone > 0
+    _check_editor(ed)
+    after = _Work(ed)
+    assert np.array_equal(after.odd(), odd)      # a circulation changes no vertex's token count
+    left = {frozenset(f[:2]) for f in _real_fans(after, range(len(after.tris)))}
+    assert len(left) <= len(fans) - undone
+
+
+def test_a_seam_round_the_handle_is_cancelled_by_a_token_circulation(monkeypatch):
+    import knitfab.label.edges as E
+    from knitfab.label.direction import cancel_seam, seam_walks
+
+    monkeypatch.setattr(E, "_cancel_seams", lambda ed, deadline: {})
+    res = label(remeshed("torus"), direction_repair=True)
+    faces, labels = res.mesh.to_lists()
+    ed = _Editor(res.mesh.vertices, faces, labels)
+    count, edges = E._mismatches(ed)
+    walk, closed = max(seam_walks(edges), key=lambda wc: len(wc[0]))
+    assert closed and len(walk) >= 8      # the wale direction turns over round the tube
+    assert cancel_seam(ed, walk, closed)
+    E._separate_fans(ed, True)
+    _check_editor(ed)
+    after, _ = E._mismatches(ed)
+    assert after < count - len(walk) // 2, (count, after)
+
+
+@pytest.mark.models
+def test_kitten_at_a_thousand_faces_has_at_most_two_percent_mismatches(models_dir):
+    # genus 1: the repair's shortest-path pairings left the wale direction turned over round the
+    # handle, a 69-edge seam; the seam flows and the fans' circulations: 95 mismatches (9.1 %) -> 9
+    from knitfab.remesh import RemeshOptions, remesh
+    from pipeline.loading import load_mesh
+
+    mesh = load_mesh(models_dir / "kitten.obj").mesh
+    h = float(np.sqrt(mesh.area() / 1000))
+    quad = remesh(mesh, RemeshOptions(target_edge=h), seed=0).mesh
+    stats = assign_directions(label(quad, direction_repair=True).mesh).stats
     assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
