@@ -10,17 +10,17 @@ from __future__ import annotations
 import importlib
 
 
-def lazy_exports(namespace: dict, exports: dict[str, str]):
-    """A module ``__getattr__`` that imports each of ``exports`` (name -> submodule) on first use.
+def lazy_exports(namespace: dict, by_module: dict[str, tuple[str, ...]]):
+    """A module ``__getattr__`` that imports each name of ``by_module`` (submodule -> names) on first
+    use, and the names, for ``__all__``.
 
     The value is then kept in ``namespace`` (the package's ``globals()``), so
     later lookups do not come here. Usage, in a package's ``__init__``::
 
-        _EXPORTS = {"read_bcc": "knitfab.yarn.bcc", ...}
-        __all__ = list(_EXPORTS)
-        __getattr__ = lazy_exports(globals(), _EXPORTS)
+        __getattr__, __all__ = lazy_exports(globals(), {"knitfab.yarn.bcc": ("read_bcc", ...), ...})
     """
     package = namespace["__name__"]
+    exports = {name: module for module, names in by_module.items() for name in names}
 
     def __getattr__(name: str):
         module = exports.get(name)
@@ -30,4 +30,4 @@ def lazy_exports(namespace: dict, exports: dict[str, str]):
         namespace[name] = value
         return value
 
-    return __getattr__
+    return __getattr__, list(exports)

@@ -113,6 +113,9 @@ class OrientResult:
         ``odd_vertices`` (where an odd number of mismatches must meet, fixed
         by the labelling), ``solver`` (see :func:`course_row_flips`; status
         ``"none"`` when no component needed it), ``seconds``.
+    mismatched_edges : (k, 2) int64
+        The two mesh vertices of every mismatched interior course edge (each
+        edge once, in the direction of its lower half-edge).
     """
 
     mesh: LabelledMesh
@@ -123,6 +126,7 @@ class OrientResult:
     row_closed: np.ndarray
     face_row: np.ndarray
     stats: dict = field(default_factory=dict)
+    mismatched_edges: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
 
     @property
     def n_rows(self) -> int:
@@ -709,20 +713,6 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
                "forced": forced, "odd_vertices": n_odd, "solver": solver}
 
 
-def mismatched_edges(result: OrientResult) -> np.ndarray:
-    """(k, 2) int64: the two mesh vertices of every interior course edge whose sides both read bottom
-    or both top (each edge once, in the direction of its lower half-edge)."""
-    mesh = result.mesh
-    he = _halfedges(mesh)
-    role = result.halfedge_role
-    h = np.flatnonzero((he.twin > np.arange(len(he.twin))) & (he.label == _C))
-    h = h[role[h] == role[he.twin[h]]]
-    off = mesh.face_offsets.astype(np.int64)
-    nxt = off[he.corner_face[h]] + (he.local[h] + 1) % he.size[he.corner_face[h]]
-    faces = mesh.face_vertices.astype(np.int64)
-    return np.stack([faces[h], faces[nxt]], axis=1)
-
-
 def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) -> OrientResult:
     """Give every row of a labelled mesh a wale direction (bottom and top sides).
 
@@ -790,8 +780,11 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
     open_ = np.flatnonzero(he.twin < 0)
     free[faces[open_]] = True
     free[faces[nxt[open_]]] = True
+    crossings = (lambda: homology_crossings(he, faces, nxt, ca)) if options.handle_walk else None
     x, info = course_row_flips(n_rows, ra, rb, parity, faces[ca], faces[nxt[ca]], free, options.time_limit,
-                               crossings=(lambda: homology_crossings(he, faces, nxt, ca)) if options.handle_walk else None)
+                               crossings=crossings)
+    bad = ca[(x[ra] ^ x[rb]) != parity]
+    mismatched = np.stack([faces[bad], faces[nxt[bad]]], axis=1)
 
     role = np.full(len(he.label), int(Role.WALE), dtype=np.int8)
     top = (side.astype(np.int64) ^ x[face_row[he.corner_face]]) == 1
@@ -806,4 +799,4 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
         "mismatch_percent": round(100.0 * info["mismatches"] / n_course, 3) if n_course else 0.0,
         "solver": info["solver"], "seconds": round(time.perf_counter() - t0, 4),
     }
-    return OrientResult(mesh, role, row_offsets, row_faces, row_entry, row_closed, face_row, stats)
+    return OrientResult(mesh, role, row_offsets, row_faces, row_entry, row_closed, face_row, stats, mismatched)

@@ -620,28 +620,13 @@ def cancel_seam(ed, walk: list[int], closed: bool, beta: float = UNMERGED_PAIR_C
     fewest = None     # (fans, window, tokens) of the try with fewest wale fans
     for ring in SEAM_RINGS:
         window = _window(work, walk, ring)
-        forbid: list = []
-        for _ in range(SEAM_LAZY_ROUNDS):
-            new_token = _seam_flow(work, window, walk, closed, beta, forbid)
-            if new_token is None:
-                break
-            for t in window:
-                new_token.setdefault(t, work.token[t])
-            saved = {t: (work.token[t], list(work.labels[t])) for t in window}
-            changed = _apply(work, window, new_token)
-            if changed is None:
-                break
-            fans = _wale_fans(work, changed)
-            if not fans:
-                _write_back(work)
-                return True
-            _restore(work, window, saved, changed)
-            if fewest is None or len(fans) < fewest[0]:
-                fewest = (len(fans), window, new_token)
-            fans = [f for f in fans if f[0] in saved and f[1] in saved]
-            if not fans:
-                break
-            forbid += fans
+        changed, least = _apply_forbidding_fans(
+            work, window, lambda forbid: _seam_flow(work, window, walk, closed, beta, forbid), _wale_fans)
+        if changed is not None:
+            _write_back(work)
+            return True
+        if least is not None and (fewest is None or least[0] < fewest[0]):
+            fewest = (least[0], window, least[1])
     if fewest is not None and _apply(work, fewest[1], fewest[2]) is not None:
         _write_back(work)     # the fans' separations cost a mismatch each; the caller counts them
         return True
@@ -680,6 +665,40 @@ def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST) -> int:
     return undone
 
 
+def _apply_forbidding_fans(work: _Work, window: list[int], solve, find_fans):
+    """Apply ``solve(forbid)``'s new tokens (a dict, or None) to the window; where that makes wale
+    fans (``find_fans(work, changed)``), undo it and solve again with them forbidden, up to
+    ``SEAM_LAZY_ROUNDS`` times.
+
+    Returns ``(changed, None)`` on a try without fans, else ``(None, least)``
+    with ``least`` = (fans, tokens) of the try with fewest fans (None if no
+    try applied).
+    """
+    forbid: list = []
+    least = None
+    for _ in range(SEAM_LAZY_ROUNDS):
+        new_token = solve(forbid)
+        if new_token is None:
+            break
+        for t in window:
+            new_token.setdefault(t, work.token[t])
+        saved = {t: (work.token[t], list(work.labels[t])) for t in window}
+        changed = _apply(work, window, new_token)
+        if changed is None:
+            break
+        fans = find_fans(work, changed)
+        if not fans:
+            return changed, None
+        _restore(work, window, saved, changed)
+        if least is None or len(fans) < least[0]:
+            least = (len(fans), new_token)
+        fans = [f for f in fans if f[0] in saved and f[1] in saved]
+        if not fans:
+            break
+        forbid += fans
+    return None, least
+
+
 def _circulate(work: _Work, window: list[int], must_move, beta: float):
     """Move the tokens of ``must_move`` by a token circulation inside the window that makes no wale
     fan (lazily forbidden); returns the triangles whose labels changed, or None (nothing changed).
@@ -699,8 +718,8 @@ def _circulate(work: _Work, window: list[int], must_move, beta: float):
     n_m, n_t = len(cols_t), len(window)
     index = {t: k for k, t in enumerate(window)}
     free = np.flatnonzero(work.boundary[sorted(vi)])
-    forbid: list = []
-    for _ in range(SEAM_LAZY_ROUNDS):
+
+    def solve(forbid):
         lo = np.zeros(n_w + n_t)
         hi = np.r_[np.zeros(n_w), np.ones(n_t)]
         lo[[n_w + index[t] for t in must_move]] = 1.0
@@ -714,22 +733,9 @@ def _circulate(work: _Work, window: list[int], must_move, beta: float):
                                              integer=np.full(n_m, bool(rows)), feasibility_jump=False)
         if values is None or not info["optimal"] or np.abs(values - np.rint(values)).max() > 1e-6:
             return None
-        new_token = {t: work.token[t] for t in window}
-        for k in np.flatnonzero(values > 0.5).tolist():
-            new_token[cols_t[k]] = cols_dst[k]
-        saved = {t: (work.token[t], list(work.labels[t])) for t in window}
-        changed = _apply(work, window, new_token)
-        if changed is None:
-            return None
-        fans = _real_fans(work, changed)
-        if not fans:
-            return changed
-        _restore(work, window, saved, changed)
-        fans = [f for f in fans if f[0] in saved and f[1] in saved]
-        if not fans:
-            return None
-        forbid += fans
-    return None
+        return {cols_t[k]: cols_dst[k] for k in np.flatnonzero(values > 0.5).tolist()}
+
+    return _apply_forbidding_fans(work, window, solve, _real_fans)[0]
 
 
 def _places(work: _Work, window: list[int], walk: list[int]) -> dict:

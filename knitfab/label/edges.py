@@ -104,6 +104,21 @@ class _Editor:
                 return g, j
         return None
 
+    def snapshot(self):
+        """What :meth:`restore` needs to put faces, labels and stats back as they are now."""
+        return list(self.faces), [list(lab) for lab in self.labels], list(self.alive), len(self.points), \
+            dict(self.stats)
+
+    def restore(self, saved) -> None:
+        self.faces, self.labels, self.alive, n_points, self.stats = saved
+        del self.points[n_points:]
+        self._map = None
+
+    def alive_lists(self) -> tuple[list, list]:
+        """The faces alive now and their labels."""
+        keep = [f for f in range(len(self.faces)) if self.alive[f]]
+        return [self.faces[f] for f in keep], [self.labels[f] for f in keep]
+
     def has_edge(self, a: int, b: int) -> bool:
         return (min(a, b), max(a, b)) in self.edge_map()
 
@@ -446,12 +461,16 @@ def _two_wale(labels) -> bool:
 
 
 def _separate_fans(ed: _Editor, undo: bool) -> int:
-    """Separate the wale fans (:func:`_separate_two_wale_triangles`), first undoing those that token
-    circulations can (``undo``: :func:`knitfab.label.direction.undo_wale_fans`, no vertex turns odd).
-    Returns the edges turned course."""
+    """Merge, separate the wale fans (:func:`_separate_two_wale_triangles`), merge again; first
+    undoing the fans that token circulations can (``undo``:
+    :func:`knitfab.label.direction.undo_wale_fans`, no vertex turns odd). Returns the edges turned
+    course."""
+    _merge_pass(ed)
     if undo and undo_wale_fans(ed):
         _merge_pass(ed)
-    return _separate_two_wale_triangles(ed)
+    turned = _separate_two_wale_triangles(ed)
+    _merge_pass(ed)
+    return turned
 
 
 def _separate_two_wale_triangles(ed: _Editor) -> int:
@@ -476,29 +495,25 @@ def _separate_two_wale_triangles(ed: _Editor) -> int:
 
 # ---------------------------------------------------------------- seams
 
-def _labelled(ed: _Editor) -> LabelledMesh:
-    keep = [f for f in range(len(ed.faces)) if ed.alive[f]]
-    return LabelledMesh.from_lists(np.asarray(ed.points), [ed.faces[f] for f in keep],
-                                   [ed.labels[f] for f in keep])
-
-
 def _mismatches(ed: _Editor):
     """The knitting directions' mismatched edges on the editor's mesh now, as (count, edges)."""
-    from knitfab.orient import OrientOptions, assign_directions, mismatched_edges
+    from knitfab.orient import OrientOptions, assign_directions
 
+    faces, labels = ed.alive_lists()
     options = OrientOptions(time_limit=SEAM_ORIENT_TIME_LIMIT, handle_walk=False)
-    edges = mismatched_edges(assign_directions(_labelled(ed), options))
+    edges = assign_directions(LabelledMesh.from_lists(np.asarray(ed.points), faces, labels), options).mismatched_edges
     return len(edges), edges
 
 
-def _snapshot(ed: _Editor):
-    return list(ed.faces), [list(lab) for lab in ed.labels], list(ed.alive), len(ed.points), dict(ed.stats)
-
-
-def _restore_editor(ed: _Editor, saved) -> None:
-    ed.faces, ed.labels, ed.alive, n_points, ed.stats = saved
-    del ed.points[n_points:]
-    ed._map = None
+def _keep_if_fewer(ed: _Editor, saved, count: int):
+    """Separate what an edit made and count the mismatches: ``(count, edges)`` if fewer than
+    ``count``, else None with ``ed`` restored to ``saved``."""
+    _separate_fans(ed, True)
+    new_count, edges = _mismatches(ed)
+    if new_count < count:
+        return new_count, edges
+    ed.restore(saved)
+    return None
 
 
 def _cancel_seams(ed: _Editor, deadline: float) -> dict:
@@ -523,29 +538,15 @@ def _cancel_seams(ed: _Editor, deadline: float) -> dict:
         walk, closed = max(walks, key=lambda wc: len(wc[0]))
         failed.add(frozenset(walk))
         tried += 1
-        saved = _snapshot(ed)
-        if not cancel_seam(ed, walk, closed):
-            continue
-        _merge_pass(ed)
-        _separate_fans(ed, True)
-        _merge_pass(ed)
-        new_count, new_edges = _mismatches(ed)
-        if new_count < count:
-            count, edges, kept = new_count, new_edges, kept + 1
-            continue
-        _restore_editor(ed, saved)
+        saved = ed.snapshot()
+        if cancel_seam(ed, walk, closed) and (better := _keep_if_fewer(ed, saved, count)):
+            (count, edges), kept = better, kept + 1
     if kept and time.perf_counter() < deadline:
         # the flows' wale fans were separated into neighbouring odd vertices: pair what windows can
-        saved = _snapshot(ed)
+        saved = ed.snapshot()
         repair_directions(ed, budget=max(0.0, deadline - time.perf_counter()), corridors=False)
-        _merge_pass(ed)
-        _separate_fans(ed, True)
-        _merge_pass(ed)
-        new_count, _ = _mismatches(ed)
-        if new_count < count:
-            count = new_count
-        else:
-            _restore_editor(ed, saved)
+        if better := _keep_if_fewer(ed, saved, count):
+            count = better[0]
     return {"tried": tried, "kept": kept, "mismatches": [before, count],
             "seconds": round(time.perf_counter() - t0, 3)}
 
@@ -594,15 +595,11 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
     if direction_repair:
         # wale fans left by the labelling would be separated after the repair, each making two odd
         # vertices: separate them first, so the repair sees those vertices
-        _merge_pass(ed)
         _separate_fans(ed, direction_repair)
-        _merge_pass(ed)
         repair()
     _merge_pass(ed)
     _course_flip_pass(ed, keep_parity=direction_repair)
-    _merge_pass(ed)
     turned = _separate_fans(ed, direction_repair)
-    _merge_pass(ed)
     for _ in range(DIRECTION_ROUNDS - 1):
         if not (direction_repair and turned):
             break
@@ -610,14 +607,10 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
         # them, separate what that made, and so on a few rounds (the last separations stay, one
         # mismatch each)
         repair()
-        _merge_pass(ed)
         turned = _separate_fans(ed, direction_repair)
-        _merge_pass(ed)
     seams = _cancel_seams(ed, time.perf_counter() + SEAM_BUDGET) if direction_repair else {}
-    keep = [f for f in range(len(ed.faces)) if ed.alive[f]]
-    out_faces = [ed.faces[f] for f in keep]
-    out_labels = [ed.labels[f] for f in keep]
-    bad = [f for f, lab in zip(keep, out_labels) if not _valid(lab)]
+    out_faces, out_labels = ed.alive_lists()
+    bad = [f for f, lab in enumerate(out_labels) if not _valid(lab)]
     if bad:
         raise StageError("stitchmesh", f"{len(bad)} faces are labelled invalidly after the edge labelling "
                                        f"(this is a bug; please report it with the output of --debug)")

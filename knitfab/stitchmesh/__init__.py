@@ -2,16 +2,10 @@
 
 from knitfab.lazy import lazy_exports
 
-#: the package's names and the submodules that define them, imported on first use: the command line
-#: imports StitchMeshOptions (knitfab.stitchmesh.stage) at start-up, and a remesh run needs none of these
-_EXPORTS = {
-    "stitchmesh_from_json": "knitfab.stitchmesh.io",
-    "stitchmesh_to_json": "knitfab.stitchmesh.io",
-    "stitchmesh_to_obj": "knitfab.stitchmesh.io",
-    "StitchMeshReport": "knitfab.stitchmesh.validate",
-    "validate_stitchmesh": "knitfab.stitchmesh.validate",
-    "build_stitch_mesh": "knitfab.stitchmesh.subdivide",
-}
-__all__ = list(_EXPORTS)
-
-__getattr__ = lazy_exports(globals(), _EXPORTS)
+#: the package's names, imported on first use: the command line imports StitchMeshOptions
+#: (knitfab.stitchmesh.stage) at start-up, and a remesh run needs none of these
+__getattr__, __all__ = lazy_exports(globals(), {
+    "knitfab.stitchmesh.io": ("stitchmesh_from_json", "stitchmesh_to_json", "stitchmesh_to_obj"),
+    "knitfab.stitchmesh.validate": ("StitchMeshReport", "validate_stitchmesh"),
+    "knitfab.stitchmesh.subdivide": ("build_stitch_mesh",),
+})

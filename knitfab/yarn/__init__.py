@@ -9,19 +9,10 @@ knit topology, crossing order); :mod:`knitfab.yarn.stage` runs them as the
 
 from knitfab.lazy import lazy_exports
 
-#: the package's names and the submodules that define them, imported on first use: the command line
-#: imports the yarn stage's options (knitfab.yarn.stage) at start-up, and runs before the yarn stage need
-#: neither the generator nor the checks
-_EXPORTS = {
-    "StitchLayout": "knitfab.yarn.generate",
-    "YarnModel": "knitfab.yarn.generate",
-    "generate_yarns": "knitfab.yarn.generate",
-    "write_bcc": "knitfab.yarn.bcc",
-    "read_bcc": "knitfab.yarn.bcc",
-    "polylines_obj": "knitfab.yarn.bcc",
-    "Separation": "knitfab.yarn.check",
-    "min_separation": "knitfab.yarn.check",
-}
-__all__ = list(_EXPORTS)
-
-__getattr__ = lazy_exports(globals(), _EXPORTS)
+#: the package's names, imported on first use: the command line imports the yarn stage's options
+#: (knitfab.yarn.stage) at start-up, and runs before the yarn stage need neither the generator nor the checks
+__getattr__, __all__ = lazy_exports(globals(), {
+    "knitfab.yarn.generate": ("StitchLayout", "YarnModel", "generate_yarns"),
+    "knitfab.yarn.bcc": ("write_bcc", "read_bcc", "polylines_obj"),
+    "knitfab.yarn.check": ("Separation", "min_separation"),
+})

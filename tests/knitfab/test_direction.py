@@ -245,11 +245,9 @@ def test_seam_walks_order_paths_and_cycles_and_leave_branches_out():
 
 @pytest.mark.parametrize("name", ["sphere", "torus"])
 def test_mismatched_edges_meet_exactly_the_odd_vertices(name):
-    from knitfab.orient import mismatched_edges
-
     res = label(remeshed(name), direction_repair=False)
     directed = assign_directions(res.mesh)
-    edges = mismatched_edges(directed)
+    edges = directed.mismatched_edges
     assert len(edges) == directed.stats["mismatches"] > 0
     degree = np.bincount(edges.ravel(), minlength=len(res.mesh.vertices))
     assert np.array_equal(degree % 2 == 1, predicted_odd(res.mesh))
