@@ -37,7 +37,7 @@ def quiet_highs():
 
 
 def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start=None, time_limit=10.0,
-                          abs_gap=0.5, integer=None, feasibility_jump=True):
+                          abs_gap=0.5, integer=None, feasibility_jump=True, node_limit=None, work_limit=None):
     """Minimise ``cost @ v`` subject to ``row_lo <= matrix @ v <= row_hi``, ``col_lo <= v <= col_hi``.
 
     Parameters
@@ -55,6 +55,21 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
         below the smallest difference between two objective values.
     integer : (n,) bool, optional
         Integer columns; all of them by default.
+    node_limit : int, optional
+        Branch-and-bound nodes after which HiGHS stops with its incumbent.
+        Unlike the time limit, it stops at the same point on every run and
+        every machine, so a stage that bounds its programs by nodes (and
+        keeps the time limit only as a safety net, far above what the nodes
+        take) gives the same result each time.
+    work_limit : int, optional
+        Work after which HiGHS stops with its incumbent, counted in its
+        interrupt checks (one every few milliseconds of root cuts,
+        heuristics and node processing). Unlike the time limit it stops at
+        the same point on every run and machine, so a stage that bounds its
+        programs by work (keeping the time limit only as a safety net far
+        above what the work takes) gives the same result each time. A node
+        limit alone does not do: most of these programs spend their time in
+        the root node.
     feasibility_jump : bool
         Whether HiGHS runs its feasibility-jump heuristic at the root node. It
         runs even when ``start`` is given; on small programs that start from a
@@ -69,7 +84,10 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
         without either).
     info : dict
         ``status`` (HiGHS's model status text), ``optimal``, ``bound`` (the
-        dual bound, None when not finite), ``seconds``.
+        dual bound, None when not finite), ``seconds``, ``nodes`` (branch-
+        and-bound nodes explored), ``work`` (interrupt checks, counted when
+        ``work_limit`` is given), ``time_limit`` (whether the time limit
+        stopped it: the one outcome that may differ between runs).
 
     Notes
     -----
@@ -86,6 +104,8 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     h.setOptionValue("mip_rel_gap", 0.0)
     h.setOptionValue("mip_abs_gap", float(abs_gap))
     h.setOptionValue("threads", 1)
+    if node_limit is not None:
+        h.setOptionValue("mip_max_nodes", int(node_limit))
     if not feasibility_jump:
         h.setOptionValue("mip_heuristic_run_feasibility_jump", False)
     lp = highspy.HighsLp()
@@ -109,6 +129,15 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
         sol.col_value = list(np.asarray(start, dtype=np.float64))
         sol.value_valid = True
         h.setSolution(sol)
+    work = [0]
+    if work_limit is not None:
+        def count(_kind, _message, _out, data_in, _user):
+            work[0] += 1
+            if work[0] >= work_limit:
+                data_in.user_interrupt = True
+
+        h.setCallback(count, None)
+        h.startCallback(highspy.cb.HighsCallbackType.kCallbackMipInterrupt)
     t0 = time.perf_counter()
     h.run()
     seconds = time.perf_counter() - t0
@@ -120,4 +149,5 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     bound = info.mip_dual_bound if np.isfinite(info.mip_dual_bound) else None
     return values, {"status": h.modelStatusToString(status),
                     "optimal": bool(status == highspy.HighsModelStatus.kOptimal),
-                    "bound": bound, "seconds": seconds}
+                    "bound": bound, "seconds": seconds, "nodes": int(info.mip_node_count), "work": work[0],
+                    "time_limit": bool(status == highspy.HighsModelStatus.kTimeLimit)}

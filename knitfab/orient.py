@@ -72,10 +72,21 @@ class OrientOptions:
         handle's condition right by the shortest closed walk of the right
         class (:func:`_handle_fix`); it needs up to ~20 s on genus 4 at
         4,000 faces. Without it only the integer program tries.
+    walk_max_nodes : int
+        The handle walk runs only where its cover graph (vertices x
+        2**generators) has at most this many nodes.
+    work_limit : int or None
+        Work the integer programs may do together, in HiGHS's interrupt
+        checks (a few milliseconds each): unlike the time limit it stops at
+        the same point on every run, so a caller that compares counts (the
+        labelling's seam pass) decides the same way each time. None: only the
+        time limit.
     """
 
     time_limit: float = 10.0
     handle_walk: bool = True
+    walk_max_nodes: int = HOMOLOGY_MAX_NODES
+    work_limit: int | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -437,7 +448,7 @@ def homology_crossings(he: _Halfedges, faces_of_corner: np.ndarray, next_corner:
 
 
 def _handle_fix(z: np.ndarray, ep: np.ndarray, eu: np.ndarray, ev: np.ndarray, crossed: list[np.ndarray],
-                n_v: int) -> np.ndarray | None:
+                n_v: int, max_nodes: int = HOMOLOGY_MAX_NODES) -> np.ndarray | None:
     """Mismatches ``z`` plus the shortest closed walk of course edges that puts every generator loop's
     condition right, or None (nothing to fix, too large, or no such walk).
 
@@ -450,7 +461,7 @@ def _handle_fix(z: np.ndarray, ep: np.ndarray, eu: np.ndarray, ev: np.ndarray, c
     from scipy.sparse.csgraph import shortest_path
 
     m = len(crossed)
-    if not m or n_v << m > HOMOLOGY_MAX_NODES:
+    if not m or n_v << m > max_nodes:
         return None
     bits = np.zeros(len(z), dtype=np.int64)
     want = 0
@@ -531,7 +542,7 @@ def _t_join_by_matching(vertex: np.ndarray, group: np.ndarray, count: np.ndarray
 
 def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray, u: np.ndarray,
                      v: np.ndarray, free: np.ndarray, time_limit: float = 10.0, max_cuts_per_round: int = 32,
-                     crossings=None):
+                     crossings=None, work_limit: int | None = None, walk_max_nodes: int = HOMOLOGY_MAX_NODES):
     """One binary per row minimising mismatched course edges, as a T-join on the mesh.
 
     Parameters
@@ -548,6 +559,13 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         Vertices on an open boundary.
     time_limit : float
         Seconds for all the integer programs together.
+    work_limit : int, optional
+        HiGHS work (interrupt checks) for all of them together
+        (:func:`knitfab.highs.solve_integer_program`); past it the best
+        solution so far is used, logged at debug level only (the caller
+        asked for a bounded estimate).
+    walk_max_nodes : int
+        Largest cover graph of the handle walk.
     max_cuts_per_round : int
         Cycle rows added per round at most.
     crossings : list of (j,) int arrays, or a function returning it, optional
@@ -640,6 +658,7 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         best_x = x.copy()
         bound = None
         rounds = 0
+        work_done = 0
         first_round = None
         while True:
             rounds += 1
@@ -666,7 +685,9 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
                 values, info = solve_integer_program(
                     np.r_[weight, np.zeros(n_r)], matrix, rhs, rhs, np.zeros(n_g + n_r),
                     np.r_[np.ones(n_g), np.floor((span - rhs) / 2.0)], start=np.r_[start, start_slack],
-                    time_limit=max(0.05, time_limit - (time.perf_counter() - t0)), abs_gap=0.5)
+                    time_limit=max(0.05, time_limit - (time.perf_counter() - t0)), abs_gap=0.5,
+                    work_limit=None if work_limit is None else max(1, work_limit - work_done))
+                work_done += info["work"]
             status = info["status"]
             if info["bound"] is not None:
                 bound = int(np.ceil(info["bound"] - 1e-6))
@@ -683,14 +704,16 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
             if loops:
                 position = np.full(len(a), -1, dtype=np.int64)
                 position[sel] = np.arange(k)
-                fixed = _handle_fix(z, ep, eu, ev, [position[c][position[c] >= 0] for c in loops], n_v)
+                fixed = _handle_fix(z, ep, eu, ev, [position[c][position[c] >= 0] for c in loops], n_v,
+                                    walk_max_nodes)
                 if fixed is not None:
                     xh = _colour(n_rows, ea, eb, ep ^ fixed)[0]
                     if np.all((xh[ea] ^ xh[eb]) == (ep ^ fixed)):
                         handle_walk = int(fixed.sum())
                         if fixed.sum() < best.sum():
                             best, best_x = fixed, xh
-            if not len(wrong) or not info["optimal"] or time.perf_counter() - t0 > time_limit:
+            if (not len(wrong) or not info["optimal"] or time.perf_counter() - t0 > time_limit
+                    or (work_limit is not None and work_done >= work_limit)):
                 break
             depth = _depths(parent)
             for e in sorted(wrong.tolist(), key=lambda e: depth[ea[e]] + depth[eb[e]])[:max_cuts_per_round]:
@@ -700,8 +723,9 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         objective = int(best.sum())
         optimal = bool(info["optimal"] and bound is not None and objective <= bound)
         if not optimal:
-            log.warning("knitting directions: %s after %.1f s; using the best solution found (%d mismatches, "
-                        "bound %s)", status, time.perf_counter() - t0, objective, bound)
+            report = log.warning if work_limit is None else log.debug
+            report("knitting directions: %s after %.1f s; using the best solution found (%d mismatches, "
+                   "bound %s)", status, time.perf_counter() - t0, objective, bound)
         comp = np.isin(root, bad_roots)
         x[comp] = best_x[comp]
         solver = {"status": "optimal" if optimal else status, "objective": objective, "bound": bound,
@@ -782,7 +806,8 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
     free[faces[nxt[open_]]] = True
     crossings = (lambda: homology_crossings(he, faces, nxt, ca)) if options.handle_walk else None
     x, info = course_row_flips(n_rows, ra, rb, parity, faces[ca], faces[nxt[ca]], free, options.time_limit,
-                               crossings=crossings)
+                               crossings=crossings, work_limit=options.work_limit,
+                               walk_max_nodes=options.walk_max_nodes)
     bad = ca[(x[ra] ^ x[rb]) != parity]
     mismatched = np.stack([faces[bad], faces[nxt[bad]]], axis=1)
 

@@ -52,8 +52,9 @@ class RunConfig:
     stitches : int or None
         Target number of stitches over the whole model, instead of ``stitch_size``.
     seed : int
-        Seed of every random choice; the same seed gives the same output on an idle machine (the
-        labelling's time limits can end elsewhere under load).
+        Seed of every random choice; the same seed gives the same output (the labelling's and the
+        knitting directions' programs are bounded by work, not seconds; their time limits are
+        safety nets that an ordinary run does not reach).
     seed_tries : int
         Seeds to try, ``seed`` and those after it, while the print (or the relaxation, when it is
         the last stage) fails its check for want of another stitch mesh: each seed remeshes anew.

@@ -67,17 +67,24 @@ ODD_VERTEX_COST = 5.0
 UNMERGED_PAIR_COST = 1.0
 #: how far (in edges) an odd vertex looks for a partner
 SEARCH_RADIUS = 10
-#: seconds per window program
-WINDOW_TIME_LIMIT = 0.05
+#: work per window program, in HiGHS interrupt checks (one every 1-15 ms): a bound that stops at the
+#: same point on every run and machine, where the time limits of before made the labelling differ
+#: between runs; 20 stops as few windows as 0.05 s did. The seconds are a safety net only
+WINDOW_WORK = 20
+WINDOW_TIME_LIMIT = 1.0
 #: sweeps over the odd vertices (stopping early when one changes nothing)
 SWEEPS = 3
-#: seconds one repair may spend starting new windows
-REPAIR_BUDGET = 20.0
+#: seconds one repair may spend starting new windows: a safety net (the longest repair of the benchmark
+#: takes 14 s on an idle machine), so that a loaded machine does not end the repair elsewhere
+REPAIR_BUDGET = 60.0
 #: odd vertices left after the local windows are paired along corridors up to this many edges long,
 #: each worth this much (a seam of mismatches from a lone odd vertex grows with the resolution)
 CORRIDOR_LENGTH = 60
 CORRIDOR_ODD_COST = 100.0
-CORRIDOR_TIME_LIMIT = 0.3
+#: work per corridor program (0.1-1 s; 30, about what 0.3 s gave, left boot 4K at 247 mismatches and
+#: cube_no_bottom 1K at 29, 60 gives 61 and 2), and seconds as a safety net
+CORRIDOR_WORK = 60
+CORRIDOR_TIME_LIMIT = 3.0
 #: a corridor's token flow: the cost of a move that breaks or completes no pair (short chains first), and
 #: the seconds its LP may take
 FLOW_MOVE_COST = 0.01
@@ -92,8 +99,10 @@ SEAM_STEP = 12
 SEAM_MIN_EDGES = 4
 #: solves per seam band, each forbidding the wale fans the previous one made
 SEAM_LAZY_ROUNDS = 4
-#: seconds per seam flow program
-SEAM_TIME_LIMIT = 2.0
+#: work per seam flow program (up to 2-3 s; 60 kept two of fertility 4K's seams instead of three: 53
+#: mismatches, not 35), and seconds as a safety net
+SEAM_WORK = 200
+SEAM_TIME_LIMIT = 10.0
 #: a wale fan is undone by a token circulation within this many rings of its vertex
 FAN_RINGS = (1, 2)
 #: cheapest quick pairings tried before a window program
@@ -296,7 +305,7 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
                 stats["quick"] += 1
                 improved += 1
             elif s not in failed:
-                if _improve_window(work, _window(work, path), alpha, beta, WINDOW_TIME_LIMIT):
+                if _improve_window(work, _window(work, path), alpha, beta, WINDOW_WORK, WINDOW_TIME_LIMIT):
                     improved += 1
                 else:
                     failed.add(s)
@@ -318,7 +327,8 @@ def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_V
             window = _window(work, path, ring)
             if ring and len(window) > CORRIDOR_MAX_TRIANGLES:
                 break
-            _improve_window(work, window, CORRIDOR_ODD_COST, beta, CORRIDOR_TIME_LIMIT, forbid_fans=False)
+            _improve_window(work, window, CORRIDOR_ODD_COST, beta, CORRIDOR_WORK, CORRIDOR_TIME_LIMIT,
+                            forbid_fans=False)
             odd = work.odd()
             if not (odd[path[0]] or odd[path[-1]]):
                 stats["corridors"] += 1
@@ -448,8 +458,8 @@ def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, be
     col_lo = np.zeros(n_m + n_w + 1)
     col_hi = np.r_[np.ones(n_m), np.where((end & ~free) | source, 1.0, 0.0), 1.0 if closed else 0.0]
     c = np.r_[cost, np.where(source, 4 * FLOW_MOVE_COST, 0.0), 0.0]
-    values, info = solve_integer_program(c, full, lo, hi, col_lo, col_hi, time_limit=SEAM_TIME_LIMIT,
-                                         abs_gap=FLOW_MOVE_COST / 2)
+    values, info = solve_integer_program(c, full, lo, hi, col_lo, col_hi, work_limit=SEAM_WORK,
+                                         time_limit=SEAM_TIME_LIMIT, abs_gap=FLOW_MOVE_COST / 2)
     if values is None or not info["optimal"]:
         return None
     moved = np.flatnonzero(values[:n_m] > 0.5).tolist()
@@ -875,8 +885,8 @@ def _window(work: _Work, path, ring: int = 0) -> list[int]:
     return sorted(tris)
 
 
-def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, time_limit: float,
-                    forbid_fans: bool = True) -> bool:
+def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, work_limit: int,
+                    time_limit: float, forbid_fans: bool = True) -> bool:
     """Re-choose the tokens of the window's triangles; keep the result if it is better and consistent."""
     index = {t: i for i, t in enumerate(window)}
     saved = {t: (work.token[t], list(work.labels[t])) for t in window}
@@ -957,7 +967,8 @@ def _improve_window(work: _Work, window: list[int], alpha: float, beta: float, t
     for _ in range(LAZY_ROUNDS):
         matrix = coo_matrix((vals, (rows, cols)), shape=(r, n_col)).tocsc()
         values, info = solve_integer_program(cost, matrix, np.asarray(lo), np.asarray(hi), col_lo, col_hi,
-                                             start=start, time_limit=time_limit, abs_gap=0.5 * min(alpha, beta),
+                                             start=start, work_limit=work_limit, time_limit=time_limit,
+                                             abs_gap=0.5 * min(alpha, beta),
                                              feasibility_jump=False)
         if values is None:
             return False

@@ -42,10 +42,18 @@ WALE, COURSE = int(Label.WALE), int(Label.COURSE)
 
 #: rounds of separating two-wale triangles and repairing what that made odd
 DIRECTION_ROUNDS = 3
-#: seconds the knitting directions may take each time the seams are counted, and seconds the seam
-#: flows may start new seams in (after the repairs, which have their own budget)
-SEAM_ORIENT_TIME_LIMIT = 2.0
-SEAM_BUDGET = 15.0
+#: work (HiGHS interrupt checks, about 1 s) the knitting directions may do each time the seams are
+#: counted, with seconds as a safety net; seams tried at most, and seconds past which the seam flows
+#: start no new seam (a safety net: the counts of work and tries make the pass the same on every run)
+SEAM_ORIENT_WORK = 100
+SEAM_ORIENT_TIME_LIMIT = 10.0
+#: the counts' handle walk only where its cover graph is at most this large (genus 1-3 at 4,000 faces,
+#: up to 4 at 1,000): without it the count on a surface whose wale direction the repairs left turned
+#: over round a handle is a poor estimate (kitten 4K: 174, where the walk gives 97 and the seam flows
+#: then 13); with it on genus 4 at 4,000 faces each count would take several seconds
+SEAM_WALK_MAX_NODES = 300_000
+SEAM_TRIES = 10
+SEAM_BUDGET = 60.0
 
 
 class _Editor:
@@ -500,7 +508,8 @@ def _mismatches(ed: _Editor):
     from knitfab.orient import OrientOptions, assign_directions
 
     faces, labels = ed.alive_lists()
-    options = OrientOptions(time_limit=SEAM_ORIENT_TIME_LIMIT, handle_walk=False)
+    options = OrientOptions(time_limit=SEAM_ORIENT_TIME_LIMIT, walk_max_nodes=SEAM_WALK_MAX_NODES,
+                            work_limit=SEAM_ORIENT_WORK)
     edges = assign_directions(LabelledMesh.from_lists(np.asarray(ed.points), faces, labels), options).mismatched_edges
     return len(edges), edges
 
@@ -523,14 +532,18 @@ def _cancel_seams(ed: _Editor, deadline: float) -> dict:
     The repairs pair odd vertices by shortest paths, which on a surface with
     handles can leave the wale direction turned over round a handle: the
     knitting directions then need a seam right round it. A seam also joins
-    odd vertices the repairs could not pair. Returns ``tried``, ``kept``,
-    ``mismatches`` (before, after), ``seconds``.
+    odd vertices the repairs could not pair. At most ``SEAM_TRIES`` seams
+    are tried. Returns ``tried``, ``kept``, ``mismatches`` (before, after),
+    ``budget_reached`` (the safety deadline stopped it), ``seconds``.
     """
     t0 = time.perf_counter()
     count, edges = _mismatches(ed)
-    before, tried, kept = count, 0, 0
+    before, tried, kept, late = count, 0, 0, False
     failed: set = set()
-    while time.perf_counter() < deadline:
+    while tried < SEAM_TRIES:
+        if time.perf_counter() > deadline:
+            late = True
+            break
         walks = [(walk, closed) for walk, closed in seam_walks(edges)
                  if len(walk) - (not closed) >= SEAM_MIN_EDGES and frozenset(walk) not in failed]
         if not walks:
@@ -541,20 +554,20 @@ def _cancel_seams(ed: _Editor, deadline: float) -> dict:
         saved = ed.snapshot()
         if cancel_seam(ed, walk, closed) and (better := _keep_if_fewer(ed, saved, count)):
             (count, edges), kept = better, kept + 1
-    if kept and time.perf_counter() < deadline:
+    if kept:
         # the flows' wale fans were separated into neighbouring odd vertices: pair what windows can
         saved = ed.snapshot()
-        repair_directions(ed, budget=max(0.0, deadline - time.perf_counter()), corridors=False)
+        repair_directions(ed, corridors=False)
         if better := _keep_if_fewer(ed, saved, count):
             count = better[0]
-    return {"tried": tried, "kept": kept, "mismatches": [before, count],
+    return {"tried": tried, "kept": kept, "mismatches": [before, count], "budget_reached": late,
             "seconds": round(time.perf_counter() - t0, 3)}
 
 
 # ---------------------------------------------------------------- driver
 
 def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
-                direction_budget: float = 30.0) -> tuple[LabelledMesh, dict]:
+                direction_budget: float = 120.0) -> tuple[LabelledMesh, dict]:
     """Settle disagreements, close boundary rows and post-process.
 
     Parameters
@@ -567,7 +580,9 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
         mismatch (:func:`knitfab.label.direction.repair_directions`), and
         let the course flips keep every vertex's token count modulo 4.
     direction_budget : float
-        Seconds the repairs may spend together.
+        Seconds the repairs may spend together: a safety net far above what
+        they take (their programs are bounded by work, so the same input gives
+        the same labels; a budget that ends them would not).
 
     Returns
     -------

@@ -25,8 +25,15 @@ class StitchMeshOptions:
     label_time_limit : float
         Seconds the half-edge labelling solver may spend; past it the best
         labelling found is used and run.json says so.
+    direction_work_limit : int
+        Work the knitting-direction solver may do (HiGHS interrupt checks, a
+        few milliseconds each); a bound that ends at the same point on every
+        run, so the same input gives the same stitch mesh on any machine and
+        under any load.
     direction_time_limit : float
-        Seconds the knitting-direction solver may spend.
+        Seconds the knitting-direction solver may spend: a safety net above
+        the work limit (on genus 4 at 4,000 faces its handle walk alone takes
+        ~20 s on a loaded machine).
     boundary_course : bool
         Prefer course edges along open boundaries, so cuffs and rims become course rows.
     triangulate_odd : bool
@@ -40,7 +47,8 @@ class StitchMeshOptions:
     """
 
     label_time_limit: float = 30.0
-    direction_time_limit: float = 10.0
+    direction_work_limit: int = 1000
+    direction_time_limit: float = 60.0
     boundary_course: bool = True
     triangulate_odd: bool = True
     direction_repair: bool = True
@@ -110,7 +118,8 @@ def stitch_mesh(mesh: PolyMesh, options: StitchMeshOptions | None = None, *, pro
                      direction_repair=options.direction_repair)
     t1 = time.perf_counter()
     say(0.7, "knitting directions")
-    directed = assign_directions(labelled.mesh, OrientOptions(time_limit=options.direction_time_limit))
+    directed = assign_directions(labelled.mesh, OrientOptions(time_limit=options.direction_time_limit,
+                                                                   work_limit=options.direction_work_limit))
     t2 = time.perf_counter()
     say(0.85, "subdividing")
     result = build_stitch_mesh(directed)
