@@ -37,7 +37,7 @@ def quiet_highs():
 
 
 def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start=None, time_limit=10.0,
-                          abs_gap=0.5, integer=None, feasibility_jump=True, node_limit=None, work_limit=None):
+                          abs_gap=0.5, integer=None, feasibility_jump=True, work_limit=None):
     """Minimise ``cost @ v`` subject to ``row_lo <= matrix @ v <= row_hi``, ``col_lo <= v <= col_hi``.
 
     Parameters
@@ -55,12 +55,6 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
         below the smallest difference between two objective values.
     integer : (n,) bool, optional
         Integer columns; all of them by default.
-    node_limit : int, optional
-        Branch-and-bound nodes after which HiGHS stops with its incumbent.
-        Unlike the time limit, it stops at the same point on every run and
-        every machine, so a stage that bounds its programs by nodes (and
-        keeps the time limit only as a safety net, far above what the nodes
-        take) gives the same result each time.
     work_limit : int, optional
         Work after which HiGHS stops with its incumbent, counted in its
         interrupt checks (one every few milliseconds of root cuts,
@@ -83,7 +77,8 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
         The incumbent (``start`` when HiGHS returned nothing usable; None
         without either).
     info : dict
-        ``status`` (HiGHS's model status text), ``optimal``, ``bound`` (the
+        ``status`` (HiGHS's model status text; "Work limit reached" where
+        ``work_limit`` stopped it), ``optimal``, ``bound`` (the
         dual bound, None when not finite), ``seconds``, ``nodes`` (branch-
         and-bound nodes explored), ``work`` (interrupt checks, counted when
         ``work_limit`` is given), ``time_limit`` (whether the time limit
@@ -104,8 +99,6 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     h.setOptionValue("mip_rel_gap", 0.0)
     h.setOptionValue("mip_abs_gap", float(abs_gap))
     h.setOptionValue("threads", 1)
-    if node_limit is not None:
-        h.setOptionValue("mip_max_nodes", int(node_limit))
     if not feasibility_jump:
         h.setOptionValue("mip_heuristic_run_feasibility_jump", False)
     lp = highspy.HighsLp()
@@ -147,7 +140,9 @@ def solve_integer_program(cost, matrix, row_lo, row_hi, col_lo, col_hi, *, start
     if len(values) != n or not np.all(np.isfinite(values)):
         values = None if start is None else np.asarray(start, dtype=np.float64)
     bound = info.mip_dual_bound if np.isfinite(info.mip_dual_bound) else None
-    return values, {"status": h.modelStatusToString(status),
+    stopped_by_work = work_limit is not None and work[0] >= work_limit \
+        and status == highspy.HighsModelStatus.kInterrupt
+    return values, {"status": "Work limit reached" if stopped_by_work else h.modelStatusToString(status),
                     "optimal": bool(status == highspy.HighsModelStatus.kOptimal),
                     "bound": bound, "seconds": seconds, "nodes": int(info.mip_node_count), "work": work[0],
                     "time_limit": bool(status == highspy.HighsModelStatus.kTimeLimit)}

@@ -81,12 +81,17 @@ class OrientOptions:
         the same point on every run, so a caller that compares counts (the
         labelling's seam pass) decides the same way each time. None: only the
         time limit.
+    warn : bool
+        Log a warning when the program stops short of a proven optimum (the
+        direction stage's result); off for callers that only want a bounded
+        estimate (the seam pass's counts), which log it at debug level.
     """
 
     time_limit: float = 10.0
     handle_walk: bool = True
     walk_max_nodes: int = HOMOLOGY_MAX_NODES
     work_limit: int | None = None
+    warn: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -542,7 +547,8 @@ def _t_join_by_matching(vertex: np.ndarray, group: np.ndarray, count: np.ndarray
 
 def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarray, u: np.ndarray,
                      v: np.ndarray, free: np.ndarray, time_limit: float = 10.0, max_cuts_per_round: int = 32,
-                     crossings=None, work_limit: int | None = None, walk_max_nodes: int = HOMOLOGY_MAX_NODES):
+                     crossings=None, work_limit: int | None = None, walk_max_nodes: int = HOMOLOGY_MAX_NODES,
+                     warn: bool = True):
     """One binary per row minimising mismatched course edges, as a T-join on the mesh.
 
     Parameters
@@ -562,10 +568,11 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
     work_limit : int, optional
         HiGHS work (interrupt checks) for all of them together
         (:func:`knitfab.highs.solve_integer_program`); past it the best
-        solution so far is used, logged at debug level only (the caller
-        asked for a bounded estimate).
+        solution so far is used.
     walk_max_nodes : int
         Largest cover graph of the handle walk.
+    warn : bool
+        Log a stop short of a proven optimum as a warning (else at debug level).
     max_cuts_per_round : int
         Cycle rows added per round at most.
     crossings : list of (j,) int arrays, or a function returning it, optional
@@ -723,7 +730,7 @@ def course_row_flips(n_rows: int, a: np.ndarray, b: np.ndarray, parity: np.ndarr
         objective = int(best.sum())
         optimal = bool(info["optimal"] and bound is not None and objective <= bound)
         if not optimal:
-            report = log.warning if work_limit is None else log.debug
+            report = log.warning if warn else log.debug
             report("knitting directions: %s after %.1f s; using the best solution found (%d mismatches, "
                    "bound %s)", status, time.perf_counter() - t0, objective, bound)
         comp = np.isin(root, bad_roots)
@@ -807,7 +814,7 @@ def assign_directions(mesh: LabelledMesh, options: OrientOptions | None = None) 
     crossings = (lambda: homology_crossings(he, faces, nxt, ca)) if options.handle_walk else None
     x, info = course_row_flips(n_rows, ra, rb, parity, faces[ca], faces[nxt[ca]], free, options.time_limit,
                                crossings=crossings, work_limit=options.work_limit,
-                               walk_max_nodes=options.walk_max_nodes)
+                               walk_max_nodes=options.walk_max_nodes, warn=options.warn)
     bad = ca[(x[ra] ^ x[rb]) != parity]
     mismatched = np.stack([faces[bad], faces[nxt[bad]]], axis=1)
 

@@ -509,7 +509,7 @@ def _mismatches(ed: _Editor):
 
     faces, labels = ed.alive_lists()
     options = OrientOptions(time_limit=SEAM_ORIENT_TIME_LIMIT, walk_max_nodes=SEAM_WALK_MAX_NODES,
-                            work_limit=SEAM_ORIENT_WORK)
+                            work_limit=SEAM_ORIENT_WORK, warn=False)
     edges = assign_directions(LabelledMesh.from_lists(np.asarray(ed.points), faces, labels), options).mismatched_edges
     return len(edges), edges
 
