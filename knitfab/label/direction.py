@@ -71,7 +71,7 @@ SEARCH_RADIUS = 10
 #: same point on every run and machine, where the time limits of before made the labelling differ
 #: between runs; 20 stops as few windows as 0.05 s did. The seconds are a safety net only
 WINDOW_WORK = 20
-WINDOW_TIME_LIMIT = 1.0
+WINDOW_TIME_LIMIT = 5.0
 #: sweeps over the odd vertices (stopping early when one changes nothing)
 SWEEPS = 3
 #: seconds one repair may spend starting new windows: a safety net (the longest repair of the benchmark
@@ -82,13 +82,14 @@ REPAIR_BUDGET = 60.0
 CORRIDOR_LENGTH = 60
 CORRIDOR_ODD_COST = 100.0
 #: work per corridor program (0.1-1 s; 30, about what 0.3 s gave, left boot 4K at 247 mismatches and
-#: cube_no_bottom 1K at 29, 60 gives 61 and 2), and seconds as a safety net
+#: cube_no_bottom 1K at 29, 60 gives 61 and 2), and seconds as a safety net (3 s stopped dragon 1K's
+#: corridors with three processes on two cores, and its labels then differed)
 CORRIDOR_WORK = 60
-CORRIDOR_TIME_LIMIT = 3.0
+CORRIDOR_TIME_LIMIT = 15.0
 #: a corridor's token flow: the cost of a move that breaks or completes no pair (short chains first), and
 #: the seconds its LP may take
 FLOW_MOVE_COST = 0.01
-FLOW_TIME_LIMIT = 0.5
+FLOW_TIME_LIMIT = 5.0
 #: a corridor widened by a ring only up to this many triangles (wider programs rarely finish in time)
 CORRIDOR_MAX_TRIANGLES = 200
 #: a seam of mismatches is cancelled by a token flow along a band of this many rings round it, in which a
@@ -99,10 +100,18 @@ SEAM_STEP = 12
 SEAM_MIN_EDGES = 4
 #: solves per seam band, each forbidding the wale fans the previous one made
 SEAM_LAZY_ROUNDS = 4
+#: the cost of turning another odd vertex of a seam's band even, where the seam's own ends cannot
+#: balance the flow (:func:`_seam_flow`'s helpers)
+HELPER_COST = 1.0
+#: where an open seam's flow along it has no solution and its ends are closer on the mesh than along the
+#: seam, the flow is tried in the triangles within this many rings of the shortest path between them
+SEAM_SHORTCUT_RINGS = (2, 4)
+#: a seam shorter than SEAM_MIN_EDGES is cancelled by a free flow within this many rings of it
+SHORT_SEAM_RINGS = (2,)
 #: work per seam flow program (up to 2-3 s; 60 kept two of fertility 4K's seams instead of three: 53
 #: mismatches, not 35), and seconds as a safety net
 SEAM_WORK = 200
-SEAM_TIME_LIMIT = 10.0
+SEAM_TIME_LIMIT = 30.0
 #: a wale fan is undone by a token circulation within this many rings of its vertex
 FAN_RINGS = (1, 2)
 #: cheapest quick pairings tried before a window program
@@ -393,7 +402,8 @@ def _token_flow(work: _Work, window: list[int], u: int, w: int, way: tuple[int, 
     return {cols_t[k]: cols_dst[k] for k in moved} or None
 
 
-def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, beta: float, forbid: list):
+def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, beta: float, forbid: list,
+               helpers: bool = False, follow: bool = True):
     """New tokens for the window's triangles: two units of token flow along the seam ``walk``, or None.
 
     Every window vertex gets a place along the walk (that of its nearest walk
@@ -405,7 +415,10 @@ def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, be
     closed seam's flow crosses it twice, either way. Every other vertex
     keeps its count (or gives four, which keeps its parity). Each
     ``(t1, t2, v)`` of ``forbid`` keeps triangles t1 and t2 from both having
-    their token on v.
+    their token on v. With ``helpers``, the other odd vertices of the band may
+    also give or take two tokens (each then turns even), for seams whose ends
+    hold one token each and no vertex between holds four: the ends must both
+    take two, and two odd vertices nearby can give them.
     """
     from scipy.sparse import csc_matrix, hstack, vstack
 
@@ -415,6 +428,9 @@ def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, be
     cross = {}
 
     def along(tok, b):
+        if not follow:
+            cross[(tok, b)] = 0
+            return True
         if tok not in place or b not in place:
             return False
         step = place[b] - place[tok]
@@ -446,18 +462,26 @@ def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, be
     rows_hi: list = []
     forbid_rows = _forbid_rows(work, forbid, cols_t, cols_dst, rows_hi)
     b_block = csc_matrix((np.full(n_w, 4.0), (np.arange(n_w), np.arange(n_w))), shape=(n_w + n_t, n_w))
-    parts = [hstack([matrix, b_block, csc_matrix((n_w + n_t, 1))]),
-             csc_matrix(np.r_[crossing, np.zeros(n_w), 4.0][None, :])]
+    # helpers: a give (+2) and a take (-2) column per other odd vertex of the band
+    helper = np.zeros(n_w, dtype=bool)
+    if helpers:
+        helper = ~end & ~free & work.odd()[verts]
+    h_rows = np.flatnonzero(helper)
+    n_h = 2 * len(h_rows)
+    h_block = csc_matrix((np.r_[np.full(len(h_rows), 2.0), np.full(len(h_rows), -2.0)],
+                          (np.r_[h_rows, h_rows], np.arange(n_h))), shape=(n_w + n_t, n_h))
+    parts = [hstack([matrix, b_block, csc_matrix((n_w + n_t, 1)), h_block]),
+             csc_matrix(np.r_[crossing, np.zeros(n_w), 4.0, np.zeros(n_h)][None, :])]
     if forbid_rows:
-        parts.append(csc_matrix(np.hstack([np.vstack(forbid_rows), np.zeros((len(forbid_rows), n_w + 1))])))
+        parts.append(csc_matrix(np.hstack([np.vstack(forbid_rows), np.zeros((len(forbid_rows), n_w + 1 + n_h))])))
     full = vstack(parts).tocsc()
     target = 2.0 if closed else 0.0
     lo = np.r_[rhs, np.zeros(n_t), target, np.full(len(forbid_rows), -np.inf)]
     hi = np.r_[rhs, np.ones(n_t), target, rows_hi]
     lo[np.flatnonzero(free)], hi[np.flatnonzero(free)] = -np.inf, np.inf
-    col_lo = np.zeros(n_m + n_w + 1)
-    col_hi = np.r_[np.ones(n_m), np.where((end & ~free) | source, 1.0, 0.0), 1.0 if closed else 0.0]
-    c = np.r_[cost, np.where(source, 4 * FLOW_MOVE_COST, 0.0), 0.0]
+    col_lo = np.zeros(n_m + n_w + 1 + n_h)
+    col_hi = np.r_[np.ones(n_m), np.where((end & ~free) | source, 1.0, 0.0), 1.0 if closed else 0.0, np.ones(n_h)]
+    c = np.r_[cost, np.where(source, 4 * FLOW_MOVE_COST, 0.0), 0.0, np.full(n_h, HELPER_COST)]
     values, info = solve_integer_program(c, full, lo, hi, col_lo, col_hi, work_limit=SEAM_WORK,
                                          time_limit=SEAM_TIME_LIMIT, abs_gap=FLOW_MOVE_COST / 2)
     if values is None or not info["optimal"]:
@@ -619,8 +643,12 @@ def cancel_seam(ed, walk: list[int], closed: bool, beta: float = UNMERGED_PAIR_C
     direction's turn across the seam, which is what the seam was there for.
     The flow follows the seam (:func:`_seam_flow`) and
     costs ``beta`` per triangle pair it takes out of the merged state (two
-    more row-end, increase or decrease triangles instead of a quad). Wale
-    fans are allowed. ``ed`` is edited only on success (labels, split quads).
+    more row-end, increase or decrease triangles instead of a quad). Where
+    no flow along an open seam exists at all and its ends are closer on the
+    mesh (both ends hold one token and no vertex between holds four), a
+    free flow round the shortest mesh path between them is tried
+    (``SEAM_SHORTCUT_RINGS``, other odd vertices there helping). Wale fans
+    are allowed. ``ed`` is edited only on success (labels, split quads).
 
     Returns whether the tokens moved.
     """
@@ -628,19 +656,54 @@ def cancel_seam(ed, walk: list[int], closed: bool, beta: float = UNMERGED_PAIR_C
     if not closed and work.boundary[walk[0]] and work.boundary[walk[-1]]:
         return False
     fewest = None     # (fans, window, tokens) of the try with fewest wale fans
-    for ring in SEAM_RINGS:
-        window = _window(work, walk, ring)
+    tries = [(_window(work, walk, ring), True) for ring in SEAM_RINGS]
+    while tries:
+        window, follow = tries.pop(0)
         changed, least = _apply_forbidding_fans(
-            work, window, lambda forbid: _seam_flow(work, window, walk, closed, beta, forbid), _wale_fans)
+            work, window,
+            lambda forbid: _seam_flow(work, window, walk, closed, beta, forbid, not follow, follow), _wale_fans)
         if changed is not None:
             _write_back(work)
             return True
         if least is not None and (fewest is None or least[0] < fewest[0]):
             fewest = (least[0], window, least[1])
+        if not tries and follow and fewest is None and not closed:
+            # no flow along the seam at all: where its ends are closer on the mesh, a free flow between them
+            shortcut = _shortest_path(work, walk[0], walk[-1], len(walk) - 2)
+            if shortcut is not None:
+                tries = [(_window(work, shortcut, ring), False) for ring in SEAM_SHORTCUT_RINGS]
     if fewest is not None and _apply(work, fewest[1], fewest[2]) is not None:
         _write_back(work)     # the fans' separations cost a mismatch each; the caller counts them
         return True
     return False
+
+
+def cancel_short_seams(ed, walks, beta: float = UNMERGED_PAIR_COST) -> int:
+    """Cancel short open seams (a separated wale fan leaves one of one edge) each by a token flow in
+    the triangles round it that turns both its ends even, without making a wale fan.
+
+    The flow is free to take any way in ``SHORT_SEAM_RINGS`` rings round the
+    seam; a vertex holding four tokens may give them, and other odd vertices
+    there may give or take two (so they turn even too). Returns the seams
+    cancelled; ``ed`` is edited only where one was.
+    """
+    work = _Work(ed)
+    done = 0
+    for walk, closed in walks:
+        ends = [walk[0], walk[-1]]
+        if closed or work.boundary[ends].any() or not work.odd()[ends].all():
+            continue
+        for ring in SHORT_SEAM_RINGS:
+            window = _window(work, walk, ring)
+            changed, _ = _apply_forbidding_fans(
+                work, window, lambda forbid: _seam_flow(work, window, walk, False, beta, forbid, True, False),
+                _wale_fans)
+            if changed is not None:
+                done += 1
+                break
+    if done:
+        _write_back(work)
+    return done
 
 
 def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST) -> int:
@@ -746,6 +809,24 @@ def _circulate(work: _Work, window: list[int], must_move, beta: float):
         return {cols_t[k]: cols_dst[k] for k in np.flatnonzero(values > 0.5).tolist()}
 
     return _apply_forbidding_fans(work, window, solve, _real_fans)[0]
+
+
+def _shortest_path(work: _Work, u: int, w: int, max_length: int) -> list[int] | None:
+    """The vertices of a shortest path from u to w over the mesh's edges, if one has at most
+    ``max_length`` edges."""
+    prev = {u: -1}
+    frontier = [u]
+    for _ in range(max_length):
+        nxt = []
+        for v in frontier:
+            for x in work.adjacent[v]:
+                if x not in prev:
+                    prev[x] = v
+                    if x == w:
+                        return _walk_back(prev, w)[::-1]
+                    nxt.append(x)
+        frontier = nxt
+    return None
 
 
 def _places(work: _Work, window: list[int], walk: list[int]) -> dict:

@@ -33,8 +33,8 @@ import numpy as np
 
 from knitfab.errors import StageError
 from knitfab.knitmesh import Label, LabelledMesh
-from knitfab.label.direction import (SEAM_MIN_EDGES, cancel_seam, repair_directions, seam_walks, token_corner,
-                                     undo_wale_fans)
+from knitfab.label.direction import (SEAM_MIN_EDGES, cancel_seam, cancel_short_seams, repair_directions,
+                                     seam_walks, token_corner, undo_wale_fans)
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +46,7 @@ DIRECTION_ROUNDS = 3
 #: counted, with seconds as a safety net; seams tried at most, and seconds past which the seam flows
 #: start no new seam (a safety net: the counts of work and tries make the pass the same on every run)
 SEAM_ORIENT_WORK = 100
-SEAM_ORIENT_TIME_LIMIT = 10.0
+SEAM_ORIENT_TIME_LIMIT = 30.0
 #: the counts' handle walk only where its cover graph is at most this large (genus 1-3 at 4,000 faces,
 #: up to 4 at 1,000): without it the count on a surface whose wale direction the repairs left turned
 #: over round a handle is a poor estimate (kitten 4K: 174, where the walk gives 97 and the seam flows
@@ -533,7 +533,11 @@ def _cancel_seams(ed: _Editor, deadline: float) -> dict:
     handles can leave the wale direction turned over round a handle: the
     knitting directions then need a seam right round it. A seam also joins
     odd vertices the repairs could not pair. At most ``SEAM_TRIES`` seams
-    are tried. Returns ``tried``, ``kept``, ``mismatches`` (before, after),
+    are tried; then the short ones (under ``SEAM_MIN_EDGES`` edges, mostly
+    left by separated wale fans) all at once
+    (:func:`knitfab.label.direction.cancel_short_seams`). Returns ``tried``,
+    ``kept`` (the short ones count once), ``short`` (short seams, cancelled
+    ones kept), ``mismatches`` (before, after),
     ``budget_reached`` (the safety deadline stopped it), ``seconds``.
     """
     t0 = time.perf_counter()
@@ -554,13 +558,22 @@ def _cancel_seams(ed: _Editor, deadline: float) -> dict:
         saved = ed.snapshot()
         if cancel_seam(ed, walk, closed) and (better := _keep_if_fewer(ed, saved, count)):
             (count, edges), kept = better, kept + 1
+    short = [(walk, closed) for walk, closed in seam_walks(edges)
+             if not closed and len(walk) - 1 < SEAM_MIN_EDGES]
+    short_kept = 0
+    if short and time.perf_counter() < deadline:
+        saved = ed.snapshot()
+        cancelled = cancel_short_seams(ed, short)
+        if cancelled and (better := _keep_if_fewer(ed, saved, count)):
+            (count, edges), kept, short_kept = better, kept + 1, cancelled
     if kept:
         # the flows' wale fans were separated into neighbouring odd vertices: pair what windows can
         saved = ed.snapshot()
         repair_directions(ed, corridors=False)
         if better := _keep_if_fewer(ed, saved, count):
             count = better[0]
-    return {"tried": tried, "kept": kept, "mismatches": [before, count], "budget_reached": late,
+    return {"tried": tried, "kept": kept, "short": [len(short), short_kept], "mismatches": [before, count],
+            "budget_reached": late,
             "seconds": round(time.perf_counter() - t0, 3)}
 
 

@@ -1190,9 +1190,12 @@ def _homology_by_row_groups(he: _Halfedges, prog: _Program, solution: np.ndarray
     return None
 
 
-#: seconds HiGHS may take to find labels that reach the matching's optimum (it needs 0.1-10 s on the
-#: benchmark's models; where it does not find them in 30 s it did not at all: dragon, boot, plane_holes)
-RELAXATION_LABELS_TIME_LIMIT = 12.0
+#: work HiGHS may spend finding labels that reach the matching's optimum, in its interrupt checks (a
+#: bound that stops at the same point on every run, where the 12 s limit of before made armadillo, block
+#: and boot at 4,000 faces get different labels under load). On the benchmark's 46 remeshes it finds them
+#: at the second check (0.05-0.5 s) or not by the tenth (0.3-5 s); the seconds are a safety net only
+RELAXATION_LABELS_WORK = 10
+RELAXATION_LABELS_TIME_LIMIT = 60.0
 
 
 def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_limit: float):
@@ -1206,9 +1209,10 @@ def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_li
     matching's because the direction repair (knitfab.label.direction) does
     better from it: on that bunny, 68-108 mismatches against 294 (the two
     are equally good labellings; the repair's windows and corridors are
-    local). Where HiGHS does not reach the optimum in time, the matching's
-    solution is used; where PyMatching refuses the graph, HiGHS solves the
-    rows alone.
+    local). Where HiGHS does not reach the optimum within
+    ``RELAXATION_LABELS_WORK`` (a work bound, so the same input always gets
+    the same labels), the matching's solution is used; where PyMatching
+    refuses the graph, HiGHS solves the rows alone.
     """
     matched = _solve_matching(he, prog, start)
     if matched is None:
@@ -1216,7 +1220,7 @@ def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_li
     optimum = matched[1]["bound"]
     t0 = time.perf_counter()
     values, info = _solve(prog, start, min(time_limit, RELAXATION_LABELS_TIME_LIMIT), with_generators=False,
-                          objective_floor=optimum)
+                          objective_floor=optimum, work_limit=RELAXATION_LABELS_WORK)
     y = values[prog.n_x:prog.n_x + prog.n_y].reshape(-1, 3)
     reached = (info["optimal"] and abs(float(prog.x_cost @ values[:prog.n_x]) - optimum) < 1e-6
                and not _odd_rows(prog, values, vertex_rows_only=True).any()
@@ -1229,7 +1233,7 @@ def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_li
 
 
 def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators: bool = True,
-           objective_floor: float | None = None):
+           objective_floor: float | None = None, work_limit: int | None = None):
     """Solve the program with HiGHS; returns (solution, info).
 
     Without generators only the vertex rows are kept (a relaxation); the
@@ -1266,7 +1270,7 @@ def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators
 
     abs_gap = 0.5 * min(1.0, float(np.min(prog.x_cost[prog.x_cost > 0])) if np.any(prog.x_cost > 0) else 1.0)
     values, info = solve_integer_program(cost, M, row_lo, row_hi, col_lo, col_hi, start=start,
-                                         time_limit=time_limit, abs_gap=abs_gap)
+                                         time_limit=time_limit, abs_gap=abs_gap, work_limit=work_limit)
     if len(values) < n_full:
         values = np.concatenate([values, full_start[len(values):]])
     return values, info

@@ -19,7 +19,7 @@ import pytest
 from knitfab.knitmesh import Label, LabelledMesh
 from knitfab.label import label
 from knitfab.label.direction import token_corner, triangle_labels
-from knitfab.label.edges import _Editor, _keeps_direction_parity
+from knitfab.label.edges import _Editor, _keeps_direction_parity, _settle_disagreements
 from knitfab.mesh import PolyMesh
 from knitfab.orient import assign_directions
 from knitfab.topology import edge_topology
@@ -261,6 +261,7 @@ def _repaired_editor(name, seed):
     off = half.mesh.face_offsets.tolist()
     lab = half.halfedge_label.tolist()
     ed = _Editor(half.mesh.vertices, half.mesh.faces(), [lab[off[f]:off[f + 1]] for f in range(half.mesh.n_faces)])
+    _settle_disagreements(ed)  # sphere seed 1 has one (the matching's labels)
     repair_directions(ed)      # its corridors leave wale fans
     return ed
 
@@ -322,3 +323,36 @@ def test_kitten_at_a_thousand_faces_has_at_most_two_percent_mismatches(models_di
     quad = remesh(mesh, RemeshOptions(target_edge=h), seed=0).mesh
     stats = assign_directions(label(quad, direction_repair=True).mesh).stats
     assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
+
+
+def test_short_seams_are_cancelled_by_free_flows_that_turn_their_ends_even():
+    import knitfab.label.edges as E
+    from knitfab.label.direction import SEAM_MIN_EDGES, _Work, cancel_short_seams, seam_walks
+
+    ed = _repaired_editor("sphere", 3)
+    E._separate_fans(ed, True)          # each separation leaves a seam of one edge
+    count, edges = E._mismatches(ed)
+    short = [(w, c) for w, c in seam_walks(edges) if not c and len(w) - 1 < SEAM_MIN_EDGES]
+    odd = int(_Work(ed).odd().sum())
+    done = cancel_short_seams(ed, short)
+    assert done >= 2
+    _check_editor(ed)
+    # both ends of each cancelled seam turn even, and no even vertex turns odd
+    assert int(_Work(ed).odd().sum()) <= odd - 2 * done
+    E._separate_fans(ed, True)
+    assert E._mismatches(ed)[0] < count
+
+
+@pytest.mark.models
+def test_sword_at_four_thousand_faces_has_at_most_one_percent_mismatches(models_dir):
+    # two odd vertices on one wale edge, each holding one token: the flow along their 66-edge seam has
+    # no solution (both ends must take two tokens); a free flow between them from a vertex holding
+    # four does it: 80 mismatches (2.1 %) -> 16
+    from knitfab.remesh import RemeshOptions, remesh
+    from pipeline.loading import load_mesh
+
+    mesh = load_mesh(models_dir / "sword.obj").mesh
+    h = float(np.sqrt(mesh.area() / 4000))
+    quad = remesh(mesh, RemeshOptions(target_edge=h), seed=0).mesh
+    stats = assign_directions(label(quad, direction_repair=True).mesh).stats
+    assert stats["mismatches"] <= 0.01 * stats["course_edges"], stats

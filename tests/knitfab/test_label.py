@@ -349,13 +349,18 @@ def test_label_halfedges_proves_the_relaxation_by_matching(name):
 
 
 def test_the_relaxation_falls_back_to_the_matchings_labels(monkeypatch):
-    # HiGHS stopped before it reaches the optimum: the matching's labelling is used, still optimal
-    def stopped(prog, start, time_limit, with_generators=True, objective_floor=None):
-        return start.copy(), {"status": "Time limit reached", "optimal": False, "bound": None, "seconds": 0.0}
+    # HiGHS stopped before it reaches the optimum: the matching's labelling is used, still optimal. It is
+    # stopped by work, not seconds, so the same input gets the same labels under any load
+    limits = []
+
+    def stopped(prog, start, time_limit, with_generators=True, objective_floor=None, work_limit=None):
+        limits.append(work_limit)
+        return start.copy(), {"status": "Work limit reached", "optimal": False, "bound": None, "seconds": 0.0}
 
     mesh = remeshed("sphere")
     monkeypatch.setattr(H, "_solve", stopped)
     res = label_halfedges(mesh)
+    assert limits == [H.RELAXATION_LABELS_WORK]
     check_halfedge_result(mesh, res)
     assert res.stats["status"] == "Optimal (T-join; labels by the matching)" and res.stats["optimal"]
     assert res.stats["disagreements"] == res.stats["bound"]
