@@ -56,8 +56,11 @@ class HalfedgeOptions:
     Attributes
     ----------
     time_limit : float
-        Seconds the solver may spend; past it the best labelling found is used
-        and the result says so.
+        About the seconds the whole-program solver (CP-SAT, on surfaces
+        whose relaxed optimum is in the wrong homology class) may take,
+        counted in its deterministic time (``CPSAT_WORK_PER_SECOND`` of it
+        per second), so the same input gives the same labels under any load;
+        past it the best labelling found is used and the result says so.
     boundary_course : bool
         Prefer course half-edges on open boundaries (a secondary objective:
         never at the cost of an interior disagreement).
@@ -612,13 +615,6 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
     if not _valid_faces(he, greedy).all():
         raise AssertionError("greedy labelling produced an invalid face")
     start = _variables_from_labels(he, prog, greedy)
-    # phase 1: local parity only (a lower bound, and often already the answer)
-    solution, info = _solve_relaxation(he, prog, start, options.time_limit)
-    bound = _disagreement_bound(info["bound"], boundary_weight)
-    label = _solution_labels(he, prog, solution, order, parent, via)
-    phases = [info]
-    homology = bool(prog.generators) and bool(_check_labels(he, label, _rounded_x(prog, solution)))
-
     def labels_of(candidate):
         """The candidate's labels when they keep every row and make every face valid, else None."""
         if candidate is None:
@@ -628,34 +624,45 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
             return None
         return labels
 
-    if homology:
-        # the relaxed optimum breaks rows that only relate boundary loops' rims: complement whole rims
-        t_loops = time.perf_counter()
-        looped = _homology_by_boundary_loops(he, prog, solution)
-        looped_label = labels_of(looped)
-        if looped_label is not None:
-            solution, label, homology = looped, looped_label, False
-            phases.append({"status": "Optimal (boundary loops complemented)", "optimal": True,
-                           "bound": info["bound"], "seconds": time.perf_counter() - t_loops})
-    if homology:
-        # the relaxed optimum is in the wrong homology class: walk it round the handles
-        t_moves = time.perf_counter()
-        moved = _homology_by_token_moves(he, prog, solution)
-        if moved is None:
-            moved = _homology_by_row_groups(he, prog, solution)
-        moved_label = labels_of(moved)
-        if moved_label is not None:
-            label = moved_label     # in the right class: the optimum, or phase 2's start
-            if info["optimal"] and float(prog.x_cost @ moved[:prog.n_x]) <= info["bound"] + 1e-6:
-                solution, homology = moved, False
-                phases.append({"status": "Optimal (moves round the handles)", "optimal": True,
-                               "bound": info["bound"], "seconds": time.perf_counter() - t_moves})
+    phases: list = []
+    for work in (RELAXATION_LABELS_WORK, RELAXATION_LABELS_RETRY_WORK):
+        # phase 1: local parity only (a lower bound, and often already the answer)
+        solution, info = _solve_relaxation(he, prog, start, options.time_limit, work)
+        bound = _disagreement_bound(info["bound"], boundary_weight)
+        label = _solution_labels(he, prog, solution, order, parent, via)
+        phases.append(info)
+        homology = bool(prog.generators) and bool(_check_labels(he, label, _rounded_x(prog, solution)))
+        if homology:
+            # the relaxed optimum breaks rows that only relate boundary loops' rims: complement whole rims
+            t_loops = time.perf_counter()
+            looped = _homology_by_boundary_loops(he, prog, solution)
+            looped_label = labels_of(looped)
+            if looped_label is not None:
+                solution, label, homology = looped, looped_label, False
+                phases.append({"status": "Optimal (boundary loops complemented)", "optimal": True,
+                               "bound": info["bound"], "seconds": time.perf_counter() - t_loops})
+        if homology:
+            # the relaxed optimum is in the wrong homology class: walk it round the handles
+            t_moves = time.perf_counter()
+            moved = _homology_by_token_moves(he, prog, solution)
+            if moved is None:
+                moved = _homology_by_row_groups(he, prog, solution)
+            moved_label = labels_of(moved)
+            if moved_label is not None:
+                label = moved_label     # in the right class: the optimum, or phase 2's start
+                if info["optimal"] and float(prog.x_cost @ moved[:prog.n_x]) <= info["bound"] + 1e-6:
+                    solution, homology = moved, False
+                    phases.append({"status": "Optimal (moves round the handles)", "optimal": True,
+                                   "bound": info["bound"], "seconds": time.perf_counter() - t_moves})
+        if not homology or info.get("labels") != "matching":
+            break
+        # CP-SAT comes next, and from the matching's labels it does worse than from HiGHS's (fertility at
+        # 4,000 faces: not proven in 30 s, against 17 s): give HiGHS more work to find its labels first
     if homology:
         # no walk reaches the bound: solve the whole program
         label = improve_labels(he, label, options.boundary_course)
         start = _variables_from_labels(he, prog, label)
-        remaining = max(1.0, options.time_limit - info["seconds"])
-        solution, info2 = _solve_cpsat(prog, start, remaining,
+        solution, info2 = _solve_cpsat(prog, start, options.time_limit,
                                        lower_bound=info["bound"] if info["optimal"] else None)
         phases.append(info2)
         label = _solution_labels(he, prog, solution, order, parent, via)
@@ -777,7 +784,10 @@ def _solve_cpsat(prog: _Program, start: np.ndarray, time_limit: float, lower_bou
     for i in range(n):
         model.AddHint(v[i], int(round(start[i])))
     solver = cp_model.CpSolver()
-    solver.parameters.max_time_in_seconds = float(time_limit)
+    # bounded by CP-SAT's deterministic time (its measure of work), so the same input gives the same
+    # labelling under any load; the seconds are a safety net only
+    solver.parameters.max_deterministic_time = CPSAT_WORK_PER_SECOND * float(time_limit)
+    solver.parameters.max_time_in_seconds = CPSAT_SAFETY_FACTOR * float(time_limit)
     solver.parameters.num_workers = 1  # one worker: the same input gives the same labelling
     solver.parameters.random_seed = 0
     t0 = time.perf_counter()
@@ -791,7 +801,7 @@ def _solve_cpsat(prog: _Program, start: np.ndarray, time_limit: float, lower_bou
     # slacks are not needed by the caller beyond the base variables
     values = np.concatenate([values, start[n:]])
     return values, {"status": f"CP-SAT {solver.StatusName(status)}", "optimal": status == cp_model.OPTIMAL,
-                    "bound": bound, "seconds": seconds}
+                    "bound": bound, "seconds": seconds, "deterministic_time": round(solver.deterministic_time, 3)}
 
 
 def _disagreement_bound(bound, boundary_weight: float):
@@ -1192,13 +1202,24 @@ def _homology_by_row_groups(he: _Halfedges, prog: _Program, solution: np.ndarray
 
 #: work HiGHS may spend finding labels that reach the matching's optimum, in its interrupt checks (a
 #: bound that stops at the same point on every run, where the 12 s limit of before made armadillo, block
-#: and boot at 4,000 faces get different labels under load). On the benchmark's 46 remeshes it finds them
-#: at the second check (0.05-0.5 s) or not by the tenth (0.3-5 s); the seconds are a safety net only
+#: and boot at 4,000 faces get different labels under load). Most of the benchmark's remeshes get them at
+#: the second check (0.05-0.5 s) or not by the tenth; 30 found more (a 300-face sphere needs 21, fertility
+#: at 4,000 faces 26), but labelled the 46 remeshes in 792 s instead of 673 with 1,073 mismatches instead of
+#: 1,015. Where CP-SAT must follow (the homology walks fail) and the matching's labels were used, HiGHS gets
+#: RELAXATION_LABELS_RETRY_WORK more first: from the matching's labels CP-SAT did not prove fertility 4K in
+#: 30 s, from HiGHS's in 17 s. The seconds are a safety net only
 RELAXATION_LABELS_WORK = 10
-RELAXATION_LABELS_TIME_LIMIT = 60.0
+RELAXATION_LABELS_RETRY_WORK = 100
+RELAXATION_LABELS_TIME_LIMIT = 120.0
+#: CP-SAT stops at this much of its deterministic time per second of the labelling's time limit (its
+#: deterministic second took 1.6-2.6 s here: a torus remesh's program, 0.5 and 5 of them, under load),
+#: with this many times those seconds of wall-clock time as a safety net
+CPSAT_WORK_PER_SECOND = 0.5
+CPSAT_SAFETY_FACTOR = 4.0
 
 
-def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_limit: float):
+def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_limit: float,
+                      work: int = RELAXATION_LABELS_WORK):
     """Phase 1, the vertex rows only: their optimum by matching, a labelling that reaches it by HiGHS.
 
     The matching (:func:`_solve_matching`) proves the optimum in a tenth of a
@@ -1219,8 +1240,8 @@ def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_li
         return _solve(prog, start, time_limit, with_generators=False)
     optimum = matched[1]["bound"]
     t0 = time.perf_counter()
-    values, info = _solve(prog, start, min(time_limit, RELAXATION_LABELS_TIME_LIMIT), with_generators=False,
-                          objective_floor=optimum, work_limit=RELAXATION_LABELS_WORK)
+    values, info = _solve(prog, start, RELAXATION_LABELS_TIME_LIMIT, with_generators=False,
+                          objective_floor=optimum, work_limit=work)
     y = values[prog.n_x:prog.n_x + prog.n_y].reshape(-1, 3)
     reached = (info["optimal"] and abs(float(prog.x_cost @ values[:prog.n_x]) - optimum) < 1e-6
                and not _odd_rows(prog, values, vertex_rows_only=True).any()
@@ -1229,7 +1250,8 @@ def _solve_relaxation(he: _Halfedges, prog: _Program, start: np.ndarray, time_li
     if not reached:
         values, info = matched
     return values, {"status": f"Optimal (T-join; labels by {'HiGHS' if reached else 'the matching'})",
-                    "optimal": True, "bound": optimum, "seconds": seconds}
+                    "optimal": True, "bound": optimum, "seconds": seconds,
+                    "labels": "HiGHS" if reached else "matching"}
 
 
 def _solve(prog: _Program, start: np.ndarray, time_limit: float, with_generators: bool = True,

@@ -587,6 +587,18 @@ def test_homology_repair_phase_on_a_split_ring():
     assert res.stats["status"] == "Optimal (moves round the handles)"
 
 
+def test_cp_sat_stops_at_its_deterministic_time_with_the_same_labelling():
+    # bounded by its deterministic time, not seconds, so the same program gives the same labels under
+    # any load
+    mesh = remeshed("torus")
+    he, prog, _, _ = program_of(mesh)
+    start = H._variables_from_labels(he, prog, H.greedy_labels(he, True))
+    runs = [H._solve_cpsat(prog, start, 0.5) for _ in range(2)]
+    for values, info in runs:
+        assert info["deterministic_time"] <= 0.5 * H.CPSAT_WORK_PER_SECOND + 0.01, info
+    assert np.array_equal(runs[0][0], runs[1][0])
+
+
 def test_moves_round_the_handles_fix_a_ring_of_disagreements():
     # x = 1 on a ring round a pure quad torus: the vertex rows hold, a generator row does not; the
     # walk that fixes it can only use edges (no triangles), and the result satisfies every row
