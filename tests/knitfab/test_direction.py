@@ -218,15 +218,18 @@ def test_flow_corridor_cancels_both_ends_and_keeps_every_edge_agreeing():
 def test_bunny_at_four_thousand_faces_has_at_most_two_percent_mismatches(models_dir):
     # the flows that join far odd vertices and the separation of the labelling's own increase/decrease
     # fans before the repair: 228 mismatches (5.7 % of the course edges) before them, 59 (1.4 %) after
+    stats = _model_directions(models_dir, "bunny.obj", 4000)
+    assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
+
+
+def _model_directions(models_dir, name: str, faces: int) -> dict:
+    """The knitting directions' stats of a model remeshed to about ``faces`` faces and labelled."""
     from knitfab.remesh import RemeshOptions, remesh
     from pipeline.loading import load_mesh
 
-    mesh = load_mesh(models_dir / "bunny.obj").mesh
-    h = float(np.sqrt(mesh.area() / 4000))
-    quad = remesh(mesh, RemeshOptions(target_edge=h), seed=0).mesh
-    res = label(quad, direction_repair=True)
-    stats = assign_directions(res.mesh).stats
-    assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
+    mesh = load_mesh(models_dir / name).mesh
+    quad = remesh(mesh, RemeshOptions(target_edge=float(np.sqrt(mesh.area() / faces))), seed=0).mesh
+    return assign_directions(label(quad, direction_repair=True).mesh).stats
 
 
 def test_seam_walks_order_paths_and_cycles_and_leave_branches_out():
@@ -315,13 +318,7 @@ def test_a_seam_round_the_handle_is_cancelled_by_a_token_circulation(monkeypatch
 def test_kitten_at_a_thousand_faces_has_at_most_two_percent_mismatches(models_dir):
     # genus 1: the repair's shortest-path pairings left the wale direction turned over round the
     # handle, a 69-edge seam; the seam flows and the fans' circulations: 95 mismatches (9.1 %) -> 9
-    from knitfab.remesh import RemeshOptions, remesh
-    from pipeline.loading import load_mesh
-
-    mesh = load_mesh(models_dir / "kitten.obj").mesh
-    h = float(np.sqrt(mesh.area() / 1000))
-    quad = remesh(mesh, RemeshOptions(target_edge=h), seed=0).mesh
-    stats = assign_directions(label(quad, direction_repair=True).mesh).stats
+    stats = _model_directions(models_dir, "kitten.obj", 1000)
     assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
 
 
@@ -348,11 +345,5 @@ def test_sword_at_four_thousand_faces_has_at_most_one_percent_mismatches(models_
     # two odd vertices on one wale edge, each holding one token: the flow along their 66-edge seam has
     # no solution (both ends must take two tokens); a free flow between them from a vertex holding
     # four does it: 80 mismatches (2.1 %) -> 16
-    from knitfab.remesh import RemeshOptions, remesh
-    from pipeline.loading import load_mesh
-
-    mesh = load_mesh(models_dir / "sword.obj").mesh
-    h = float(np.sqrt(mesh.area() / 4000))
-    quad = remesh(mesh, RemeshOptions(target_edge=h), seed=0).mesh
-    stats = assign_directions(label(quad, direction_repair=True).mesh).stats
+    stats = _model_directions(models_dir, "sword.obj", 4000)
     assert stats["mismatches"] <= 0.01 * stats["course_edges"], stats
