@@ -403,7 +403,7 @@ def _token_flow(work: _Work, window: list[int], u: int, w: int, way: tuple[int, 
 
 
 def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, beta: float, forbid: list,
-               helpers: bool = False, follow: bool = True):
+               follow: bool = True):
     """New tokens for the window's triangles: two units of token flow along the seam ``walk``, or None.
 
     Every window vertex gets a place along the walk (that of its nearest walk
@@ -415,10 +415,11 @@ def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, be
     closed seam's flow crosses it twice, either way. Every other vertex
     keeps its count (or gives four, which keeps its parity). Each
     ``(t1, t2, v)`` of ``forbid`` keeps triangles t1 and t2 from both having
-    their token on v. With ``helpers``, the other odd vertices of the band may
-    also give or take two tokens (each then turns even), for seams whose ends
-    hold one token each and no vertex between holds four: the ends must both
-    take two, and two odd vertices nearby can give them.
+    their token on v. Without ``follow`` the flow may take any way in the
+    window, and the other odd vertices there may also give or take two tokens
+    (each then turns even), for seams whose ends hold one token each and no
+    vertex between holds four: the ends must both take two, and two odd
+    vertices nearby can give them.
     """
     from scipy.sparse import csc_matrix, hstack, vstack
 
@@ -462,11 +463,8 @@ def _seam_flow(work: _Work, window: list[int], walk: list[int], closed: bool, be
     rows_hi: list = []
     forbid_rows = _forbid_rows(work, forbid, cols_t, cols_dst, rows_hi)
     b_block = csc_matrix((np.full(n_w, 4.0), (np.arange(n_w), np.arange(n_w))), shape=(n_w + n_t, n_w))
-    # helpers: a give (+2) and a take (-2) column per other odd vertex of the band
-    helper = np.zeros(n_w, dtype=bool)
-    if helpers:
-        helper = ~end & ~free & work.odd()[verts]
-    h_rows = np.flatnonzero(helper)
+    # a free flow's helpers: a give (+2) and a take (-2) column per other odd vertex of the window
+    h_rows = np.flatnonzero(~end & ~free & work.odd()[verts]) if not follow else np.zeros(0, dtype=np.int64)
     n_h = 2 * len(h_rows)
     h_block = csc_matrix((np.r_[np.full(len(h_rows), 2.0), np.full(len(h_rows), -2.0)],
                           (np.r_[h_rows, h_rows], np.arange(n_h))), shape=(n_w + n_t, n_h))
@@ -656,22 +654,28 @@ def cancel_seam(ed, walk: list[int], closed: bool, beta: float = UNMERGED_PAIR_C
     if not closed and work.boundary[walk[0]] and work.boundary[walk[-1]]:
         return False
     fewest = None     # (fans, window, tokens) of the try with fewest wale fans
-    tries = [(_window(work, walk, ring), True) for ring in SEAM_RINGS]
-    while tries:
-        window, follow = tries.pop(0)
-        changed, least = _apply_forbidding_fans(
-            work, window,
-            lambda forbid: _seam_flow(work, window, walk, closed, beta, forbid, not follow, follow), _wale_fans)
-        if changed is not None:
-            _write_back(work)
+
+    def flow_in(path, rings, follow: bool) -> bool:
+        nonlocal fewest
+        for ring in rings:
+            window = _window(work, path, ring)
+            changed, least = _apply_forbidding_fans(
+                work, window, lambda forbid: _seam_flow(work, window, walk, closed, beta, forbid, follow),
+                _wale_fans)
+            if changed is not None:
+                _write_back(work)
+                return True
+            if least is not None and (fewest is None or least[0] < fewest[0]):
+                fewest = (least[0], window, least[1])
+        return False
+
+    if flow_in(walk, SEAM_RINGS, True):
+        return True
+    if fewest is None and not closed:
+        # no flow along the seam at all: where its ends are closer on the mesh, a free flow between them
+        shortcut = _shortest_path(work, walk[0], walk[-1], len(walk) - 2)
+        if shortcut is not None and flow_in(shortcut, SEAM_SHORTCUT_RINGS, False):
             return True
-        if least is not None and (fewest is None or least[0] < fewest[0]):
-            fewest = (least[0], window, least[1])
-        if not tries and follow and fewest is None and not closed:
-            # no flow along the seam at all: where its ends are closer on the mesh, a free flow between them
-            shortcut = _shortest_path(work, walk[0], walk[-1], len(walk) - 2)
-            if shortcut is not None:
-                tries = [(_window(work, shortcut, ring), False) for ring in SEAM_SHORTCUT_RINGS]
     if fewest is not None and _apply(work, fewest[1], fewest[2]) is not None:
         _write_back(work)     # the fans' separations cost a mismatch each; the caller counts them
         return True
@@ -696,7 +700,7 @@ def cancel_short_seams(ed, walks, beta: float = UNMERGED_PAIR_COST) -> int:
         for ring in SHORT_SEAM_RINGS:
             window = _window(work, walk, ring)
             changed, _ = _apply_forbidding_fans(
-                work, window, lambda forbid: _seam_flow(work, window, walk, False, beta, forbid, True, False),
+                work, window, lambda forbid: _seam_flow(work, window, walk, False, beta, forbid, follow=False),
                 _wale_fans)
             if changed is not None:
                 done += 1
@@ -814,18 +818,10 @@ def _circulate(work: _Work, window: list[int], must_move, beta: float):
 def _shortest_path(work: _Work, u: int, w: int, max_length: int) -> list[int] | None:
     """The vertices of a shortest path from u to w over the mesh's edges, if one has at most
     ``max_length`` edges."""
-    prev = {u: -1}
-    frontier = [u]
-    for _ in range(max_length):
-        nxt = []
-        for v in frontier:
-            for x in work.adjacent[v]:
-                if x not in prev:
-                    prev[x] = v
-                    if x == w:
-                        return _walk_back(prev, w)[::-1]
-                    nxt.append(x)
-        frontier = nxt
+    prev: dict = {}
+    for v, _ in _breadth_first(work, u, max_length, prev):
+        if v == w:
+            return _walk_back(prev, w)[::-1]
     return None
 
 

@@ -657,7 +657,7 @@ def label_halfedges(mesh: PolyMesh, options: HalfedgeOptions | None = None) -> H
         if not homology or info.get("labels") != "matching":
             break
         # CP-SAT comes next, and from the matching's labels it does worse than from HiGHS's (fertility at
-        # 4,000 faces: not proven in 30 s, against 17 s): give HiGHS more work to find its labels first
+        # 4,000 faces: not proven in 30 s, against 10 s): give HiGHS more work to find its labels first
     if homology:
         # no walk reaches the bound: solve the whole program
         label = improve_labels(he, label, options.boundary_course)

@@ -23,8 +23,11 @@ class StitchMeshOptions:
     Attributes
     ----------
     label_time_limit : float
-        Seconds the half-edge labelling solver may spend; past it the best
-        labelling found is used and run.json says so.
+        About the seconds the half-edge labelling's whole-program solver may
+        spend, counted in CP-SAT's deterministic time (so the same input
+        gives the same labels under any load; see
+        :class:`knitfab.label.HalfedgeOptions`); past it the best labelling
+        found is used and run.json says so.
     direction_work_limit : int
         Work the knitting-direction solver may do (HiGHS interrupt checks, a
         few milliseconds each); a bound that ends at the same point on every
