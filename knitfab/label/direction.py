@@ -144,7 +144,13 @@ def triangle_labels(known_k: int, known_label: int, token: int) -> list[int]:
 
 
 class _Work:
-    """The editor's faces as triangles (quads split in the merged state), with tokens and pairs."""
+    """The editor's faces as triangles (quads split in the merged state), with tokens and pairs.
+
+    ``tris`` and ``pairs`` are fixed once built (only tokens and labels
+    change), so each triangle's neighbours across its three edges
+    (``nbr``), the vertex adjacency and the pairs' diagonals are computed
+    once.
+    """
 
     def __init__(self, ed):
         self.ed = ed
@@ -153,64 +159,96 @@ class _Work:
         self.source: list[tuple] = []        # ("quad", f, r) or ("tri", f)
         self.pairs: list[tuple[int, int]] = []
         fixed_corners = {}
-        existing = set(ed.edge_map().keys())
-        points = np.asarray(ed.points).tolist()
-        for f in range(len(ed.faces)):
-            if not ed.alive[f]:
-                continue
+        edge_map = ed.edge_map()
+        existing = set(edge_map)
+        points = np.asarray(ed.points, dtype=np.float64)
+        alive = [f for f in range(len(ed.faces)) if ed.alive[f]]
+        quads = [f for f in alive if len(ed.faces[f]) == 4]
+        short = {}                            # quad -> whether its 0-2 diagonal is the shorter
+        if quads:
+            q = np.asarray([ed.faces[f] for f in quads], dtype=np.int64)
+            d02 = ((points[q[:, 0]] - points[q[:, 2]]) ** 2).sum(axis=1)
+            d13 = ((points[q[:, 1]] - points[q[:, 3]]) ** 2).sum(axis=1)
+            short = dict(zip(quads, (d02 <= d13).tolist()))
+        tris, labels, source, pairs = self.tris, self.labels, self.source, self.pairs
+        for f in alive:
             face, lab = ed.faces[f], ed.labels[f]
             if len(face) == 3:
-                self.source.append(("tri", f))
-                self.tris.append(list(face))
-                self.labels.append(list(lab))
+                source.append(("tri", f))
+                tris.append(list(face))
+                labels.append(list(lab))
                 continue
-            p0, p1, p2, p3 = (points[v] for v in face)
-            d02 = (p0[0] - p2[0]) ** 2 + (p0[1] - p2[1]) ** 2 + (p0[2] - p2[2]) ** 2
-            d13 = (p1[0] - p3[0]) ** 2 + (p1[1] - p3[1]) ** 2 + (p1[2] - p3[2]) ** 2
-            for r in ((0, 1) if d02 <= d13 else (1, 0)):
+            for r in ((0, 1) if short[f] else (1, 0)):
                 a, b, c, d = face[r], face[r + 1], face[(r + 2) % 4], face[(r + 3) % 4]
-                if _key(a, c) in existing:
+                diagonal = (a, c) if a < c else (c, a)
+                if diagonal in existing:
                     continue
-                existing.add(_key(a, c))
+                existing.add(diagonal)
                 lab_ab, lab_bc, lab_cd, lab_da = lab[r], lab[(r + 1) % 4], lab[(r + 2) % 4], lab[(r + 3) % 4]
-                t = len(self.tris)
+                t = len(tris)
                 # diagonal labelled like a-b: tokens at a (first) and c (second)
-                self.tris += [[a, b, c], [c, d, a]]
-                self.labels += [[lab_ab, lab_bc, lab_ab], [lab_cd, lab_da, lab_ab]]
-                self.source += [("quad", f, r), ("quad", f, r)]
-                self.pairs.append((t, t + 1))
+                tris += [[a, b, c], [c, d, a]]
+                labels += [[lab_ab, lab_bc, lab_ab], [lab_cd, lab_da, lab_ab]]
+                source += [("quad", f, r), ("quad", f, r)]
+                pairs.append((t, t + 1))
                 break
             else:   # both diagonals exist already: the quad stays as it is
                 for v in face:
                     fixed_corners[v] = fixed_corners.get(v, 0) + 1
         n_v = len(points)
         self.n_v = n_v
-        self.edges: dict = {}
-        for t, tri in enumerate(self.tris):
-            for k in range(3):
-                self.edges.setdefault(_key(tri[k], tri[(k + 1) % 3]), []).append((t, k))
+        self._link_triangles()
         self._pair_triangles()
-        self.token = [tri[token_corner(lab)] for tri, lab in zip(self.tris, self.labels)]
-        corners = np.fromiter(itertools.chain.from_iterable(self.tris), dtype=np.int64, count=3 * len(self.tris))
+        self.token = _tokens(tris, labels)
+        corners = np.asarray(tris, dtype=np.int64).reshape(-1)
         self.k = np.bincount(corners, minlength=n_v).astype(np.int64)
         self.T = np.bincount(np.asarray(self.token, dtype=np.int64), minlength=n_v).astype(np.int64)
         for v, c in fixed_corners.items():
             self.k[v] += c
         self.boundary = np.zeros(n_v, dtype=bool)
-        rim = [key for key, sides in ed.edge_map().items() if len(sides) == 1]
+        rim = [key for key, sides in edge_map.items() if len(sides) == 1]
         if rim:
             self.boundary[np.asarray(rim, dtype=np.int64).ravel()] = True
-        self.pair_of = [-1] * len(self.tris)
-        for i, (t1, t2) in enumerate(self.pairs):
+        self.pair_of = [-1] * len(tris)
+        for i, (t1, t2) in enumerate(pairs):
             self.pair_of[t1] = self.pair_of[t2] = i
-        self.vertex_tris = [[] for _ in range(n_v)]
-        for t, tri in enumerate(self.tris):
-            for v in tri:
-                self.vertex_tris[v].append(t)
-        self.adjacent = [[] for _ in range(n_v)]
-        for a, b in self.edges:
-            self.adjacent[a].append(b)
-            self.adjacent[b].append(a)
+        self._diagonal: list = [None] * len(pairs)
+        # each vertex's triangles in order, and its neighbours in the order their edges first appear
+        order = np.argsort(corners, kind="stable")
+        self.vertex_tris = _split_sorted(corners[order], order // 3, n_v)
+        ends = np.concatenate([self._edge_ends, self._edge_ends[:, ::-1]], axis=1).reshape(-1, 2)
+        order = np.argsort(ends[:, 0], kind="stable")
+        self.adjacent = _split_sorted(ends[order, 0], ends[order, 1], n_v)
+
+    def _link_triangles(self) -> None:
+        """``nbr[t][k]``: the first other (triangle, edge) on triangle t's edge k, in triangle order
+        (None on the rim); ``sides[t][k]``: how many triangle edges that edge has; ``_edge_ends``:
+        the edges, (a, b) with a < b, in the order they first appear."""
+        n_t, n_v = len(self.tris), max(self.n_v, 1)
+        if not n_t:
+            self.nbr, self.sides, self._edge_ends = [], [], np.zeros((0, 2), dtype=np.int64)
+            return
+        tri = np.asarray(self.tris, dtype=np.int64).reshape(n_t, 3)
+        a, b = tri, np.roll(tri, -1, axis=1)
+        key = (np.minimum(a, b) * n_v + np.maximum(a, b)).reshape(-1)
+        order = np.argsort(key, kind="stable")         # half-edges grouped by edge, each in order
+        sorted_key = key[order]
+        first = np.r_[True, sorted_key[1:] != sorted_key[:-1]]
+        group = np.cumsum(first) - 1
+        starts = np.flatnonzero(first)
+        count = np.diff(np.r_[starts, len(order)])
+        head = order[starts]
+        other = head[group]                            # the first side, for every later side
+        other[starts] = np.where(count > 1, order[np.minimum(starts + 1, len(order) - 1)], -1)
+        nbr = np.empty(3 * n_t, dtype=np.int64)
+        nbr[order] = other
+        sides = np.empty(3 * n_t, dtype=np.int64)
+        sides[order] = count[group]
+        nbr_list = nbr.tolist()
+        self.nbr = [[None if x < 0 else (x // 3, x % 3) for x in nbr_list[3 * t:3 * t + 3]] for t in range(n_t)]
+        self.sides = sides.reshape(n_t, 3).tolist()
+        edge_keys = sorted_key[starts][np.argsort(head, kind="stable")]
+        self._edge_ends = np.stack([edge_keys // n_v, edge_keys % n_v], axis=1)
 
     def _pair_triangles(self) -> None:
         """Pair each editor triangle with an adjacent one whose union is an unfolded quad (greedy)."""
@@ -222,13 +260,12 @@ class _Work:
                 continue
             tri = self.tris[t]
             for k in range(3):
-                u, v = tri[k], tri[(k + 1) % 3]
-                others = [s for s in self.edges.get(_key(u, v), ()) if s[0] != t]
-                if len(others) != 1:
+                if self.sides[t][k] != 2:
                     continue
-                g, j = others[0]
+                g, j = self.nbr[t][k]
                 if self.source[g][0] != "tri" or g in paired:
                     continue
+                u, v = tri[k], tri[(k + 1) % 3]
                 p, q = tri[(k + 2) % 3], self.tris[g][(j + 2) % 3]
                 if p == q or not _good_quad(self.ed, (v, p, u, q)):
                     continue
@@ -246,20 +283,38 @@ class _Work:
 
     def diagonal(self, i: int):
         """(a, b, c) of pair i's first triangle, whose edge c-a is the shared diagonal."""
-        t1, t2 = self.pairs[i]
-        tri = self.tris[t1]
-        for k in range(3):
-            a, c = tri[k], tri[(k + 2) % 3]
-            if t2 in (s[0] for s in self.edges[_key(c, a)]):
-                return a, tri[(k + 1) % 3], c
-        raise AssertionError("pair without a shared edge")
+        d = self._diagonal[i]
+        if d is None:
+            t1, t2 = self.pairs[i]
+            tri = self.tris[t1]
+            for k in range(3):
+                if (nb := self.nbr[t1][(k + 2) % 3]) is not None and nb[0] == t2:
+                    d = self._diagonal[i] = (tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3])
+                    break
+            else:
+                raise AssertionError("pair without a shared edge")
+        return d
 
     def neighbour(self, t: int, k: int):
-        tri = self.tris[t]
-        for s in self.edges[_key(tri[k], tri[(k + 1) % 3])]:
-            if s[0] != t:
-                return s
-        return None
+        return self.nbr[t][k]
+
+
+def _tokens(tris, labels) -> list[int]:
+    """Every triangle's token vertex (:func:`token_corner`), at once."""
+    lab = np.asarray(labels, dtype=np.int64).reshape(-1, 3)
+    if len(lab) and np.any((lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2])):
+        t = int(np.flatnonzero((lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2]))[0])
+        token_corner(labels[t])     # raises, naming the labels
+    corner = np.where(lab[:, 0] == lab[:, 1], 1, np.where(lab[:, 1] == lab[:, 2], 2, 0))
+    tri = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
+    return tri[np.arange(len(tri)), corner].tolist()
+
+
+def _split_sorted(keys: np.ndarray, values: np.ndarray, n: int) -> list[list[int]]:
+    """``values`` (sorted by ``keys``, integers below n) as n lists: the values of each key in order."""
+    bounds = np.searchsorted(keys, np.arange(n + 1)).tolist()
+    flat = values.tolist()
+    return [flat[bounds[i]:bounds[i + 1]] for i in range(n)]
 
 
 def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_VERTEX_COST,
@@ -710,7 +765,7 @@ def cancel_short_seams(ed, walks, beta: float = UNMERGED_PAIR_COST) -> int:
     return done
 
 
-def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST) -> int:
+def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST, others_may_stay: bool = False) -> int:
     """Take wale fans apart by small circulations of tokens, so no vertex changes parity.
 
     A wale fan (two increase/decrease triangles on one wale edge with both
@@ -720,22 +775,34 @@ def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST) -> int:
     two other tokens come in round a small loop (a network flow in the
     triangles within ``FAN_RINGS`` rings of v: every vertex keeps its count,
     each triangle moves at most once, ``beta`` per merged pair broken), and
-    the result is kept only where it makes no new fan. Returns the fans undone;
-    ``ed`` is edited only where one was.
+    the result is kept only where the triangles it relabels hold no fan
+    (``others_may_stay``: no fan that was not there before; the other fans
+    then get their own circulations). Returns the fans undone; ``ed`` is
+    edited only where one was.
     """
     work = _Work(ed)
     undone = 0
     fans = _real_fans(work, range(len(work.tris)))
+    existing = {_fan_key(f) for f in fans} if others_may_stay else None
     done: set = set()
-    for t1, t2, v in fans:
-        if t1 in done or t2 in done or work.token[t1] != v or work.token[t2] != v:
+    for fan in fans:
+        t1, t2, v = fan
+        if t1 in done or t2 in done:
+            continue
+        if (_fan_key(fan) not in existing) if others_may_stay else (work.token[t1] != v or work.token[t2] != v):
             continue
         for ring in FAN_RINGS:
             window = _window(work, [v], ring)
-            changed = _circulate(work, window, (t1, t2), beta)
+            changed = _circulate(work, window, (t1, t2), beta, existing)
             if changed is not None:
                 done.update((t1, t2))
                 undone += 1
+                if others_may_stay:
+                    # the fans where labels, tokens or a pair's state changed, as they are now
+                    touched = set(changed)
+                    touched.update(p for t in changed if work.pair_of[t] >= 0 for p in work.pairs[work.pair_of[t]])
+                    existing = {f for f in existing if touched.isdisjoint(f[:2])}
+                    existing.update(_fan_key(f) for f in _real_fans(work, sorted(touched)))
                 break
     if undone:
         _write_back(work)
@@ -776,9 +843,16 @@ def _apply_forbidding_fans(work: _Work, window: list[int], solve, find_fans):
     return None, least
 
 
-def _circulate(work: _Work, window: list[int], must_move, beta: float):
-    """Move the tokens of ``must_move`` by a token circulation inside the window that makes no wale
-    fan (lazily forbidden); returns the triangles whose labels changed, or None (nothing changed).
+def _fan_key(fan) -> tuple[int, int, int]:
+    t1, t2, v = fan
+    return (t1, t2, v) if t1 < t2 else (t2, t1, v)
+
+
+def _circulate(work: _Work, window: list[int], must_move, beta: float, existing: set | None = None):
+    """Move the tokens of ``must_move`` by a token circulation inside the window that leaves no wale
+    fan in the triangles it relabels, or (``existing``: the fans there are now, by :func:`_fan_key`)
+    none that was not there (lazily forbidden); returns the triangles whose labels changed, or None
+    (nothing changed).
 
     Every vertex keeps its count (a network flow, a MIP once fans are
     forbidden). Letting a vertex take or give four tokens as well (which keeps
@@ -812,7 +886,10 @@ def _circulate(work: _Work, window: list[int], must_move, beta: float):
             return None
         return {cols_t[k]: cols_dst[k] for k in np.flatnonzero(values > 0.5).tolist()}
 
-    return _apply_forbidding_fans(work, window, solve, _real_fans)[0]
+    def new_fans(work, changed):
+        return [f for f in _real_fans(work, changed) if _fan_key(f) not in existing]
+
+    return _apply_forbidding_fans(work, window, solve, _real_fans if existing is None else new_fans)[0]
 
 
 def _shortest_path(work: _Work, u: int, w: int, max_length: int) -> list[int] | None:

@@ -44,7 +44,8 @@ WALE, COURSE = int(Label.WALE), int(Label.COURSE)
 DIRECTION_ROUNDS = 3
 #: work (HiGHS interrupt checks, about 1 s) the knitting directions may do each time the seams are
 #: counted, with seconds as a safety net; seams tried at most, and seconds past which the seam flows
-#: start no new seam (a safety net: the counts of work and tries make the pass the same on every run)
+#: start no new seam (a safety net: the counts of work and tries make the pass the same on every run;
+#: block at 4,000 faces takes 45-60 s with two processes on two cores, and 60 stopped it)
 SEAM_ORIENT_WORK = 100
 SEAM_ORIENT_TIME_LIMIT = 30.0
 #: the counts' handle walk only where its cover graph is at most this large (genus 1-3 at 4,000 faces,
@@ -53,7 +54,10 @@ SEAM_ORIENT_TIME_LIMIT = 30.0
 #: then 13); with it on genus 4 at 4,000 faces each count would take several seconds
 SEAM_WALK_MAX_NODES = 300_000
 SEAM_TRIES = 10
-SEAM_BUDGET = 60.0
+SEAM_BUDGET = 180.0
+#: where the direction passes leave more mismatches than this share of the course edges, they run again
+#: with the wale fans' other rule (:attr:`_Editor.fans_may_stay`) and the labels with fewer are kept
+RETRY_MISMATCH_SHARE = 0.01
 
 
 class _Editor:
@@ -68,6 +72,9 @@ class _Editor:
                       "boundary_relabels": 0, "boundary_splits": 0, "merges": 0, "course_flips": 0,
                       "wale_to_course": 0}
         self._map = None
+        #: the wale fans' circulations may leave other fans where they were
+        #: (:func:`knitfab.label.direction.undo_wale_fans`)
+        self.fans_may_stay = False
 
     # ------------------------------------------------------------ topology
     def edge_map(self) -> dict:
@@ -113,13 +120,14 @@ class _Editor:
         return None
 
     def snapshot(self):
-        """What :meth:`restore` needs to put faces, labels and stats back as they are now."""
-        return list(self.faces), [list(lab) for lab in self.labels], list(self.alive), len(self.points), \
+        """What :meth:`restore` needs to put faces, labels, points and stats back as they are now."""
+        return list(self.faces), [list(lab) for lab in self.labels], list(self.alive), list(self.points), \
             dict(self.stats)
 
     def restore(self, saved) -> None:
-        self.faces, self.labels, self.alive, n_points, self.stats = saved
-        del self.points[n_points:]
+        faces, labels, alive, points, stats = saved
+        self.faces, self.labels, self.alive = list(faces), [list(lab) for lab in labels], list(alive)
+        self.points, self.stats = list(points), dict(stats)
         self._map = None
 
     def alive_lists(self) -> tuple[list, list]:
@@ -474,7 +482,7 @@ def _separate_fans(ed: _Editor, undo: bool) -> int:
     :func:`knitfab.label.direction.undo_wale_fans`, no vertex turns odd). Returns the edges turned
     course."""
     _merge_pass(ed)
-    if undo and undo_wale_fans(ed):
+    if undo and undo_wale_fans(ed, others_may_stay=ed.fans_may_stay):
         _merge_pass(ed)
     turned = _separate_two_wale_triangles(ed)
     _merge_pass(ed)
@@ -579,6 +587,38 @@ def _cancel_seams(ed: _Editor, deadline: float) -> dict:
 
 # ---------------------------------------------------------------- driver
 
+def _course_edges(ed: _Editor) -> int:
+    """The course edges of the editor's mesh now (an edge counts once, whichever side says so)."""
+    return sum(1 for sides in ed.edge_map().values() if any(ed.labels[f][k] == COURSE for f, k in sides))
+
+
+def _direction_passes(ed: _Editor, budget: float) -> tuple[list, dict]:
+    """Separate the wale fans, repair the odd vertices, flip and merge, a few rounds, then cancel the
+    seams. Returns the repairs' statistics and the seams'."""
+    repairs = []
+    deadline = time.perf_counter() + budget
+
+    def repair():
+        repairs.append(repair_directions(ed, budget=max(0.0, deadline - time.perf_counter())))
+
+    # wale fans left by the labelling would be separated after the repair, each making two odd
+    # vertices: separate them first, so the repair sees those vertices
+    _separate_fans(ed, True)
+    repair()
+    _merge_pass(ed)
+    _course_flip_pass(ed, keep_parity=True)
+    turned = _separate_fans(ed, True)
+    for _ in range(DIRECTION_ROUNDS - 1):
+        if not turned:
+            break
+        # a separation puts both tokens on one end of the edge it turns, making both ends odd: repair
+        # them, separate what that made, and so on a few rounds (the last separations stay, one
+        # mismatch each)
+        repair()
+        turned = _separate_fans(ed, True)
+    return repairs, _cancel_seams(ed, time.perf_counter() + SEAM_BUDGET)
+
+
 def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
                 direction_budget: float = 120.0) -> tuple[LabelledMesh, dict]:
     """Settle disagreements, close boundary rows and post-process.
@@ -614,29 +654,30 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
     _close_boundary_rows(ed)
     _settle_disagreements(ed)
     triangles_settled = sum(1 for f, a in zip(ed.faces, ed.alive) if a and len(f) == 3)
-    repairs = []
-    deadline = time.perf_counter() + direction_budget
-
-    def repair():
-        repairs.append(repair_directions(ed, budget=max(0.0, deadline - time.perf_counter())))
-
     if direction_repair:
-        # wale fans left by the labelling would be separated after the repair, each making two odd
-        # vertices: separate them first, so the repair sees those vertices
-        _separate_fans(ed, direction_repair)
-        repair()
-    _merge_pass(ed)
-    _course_flip_pass(ed, keep_parity=direction_repair)
-    turned = _separate_fans(ed, direction_repair)
-    for _ in range(DIRECTION_ROUNDS - 1):
-        if not (direction_repair and turned):
-            break
-        # a separation puts both tokens on one end of the edge it turns, making both ends odd: repair
-        # them, separate what that made, and so on a few rounds (the last separations stay, one
-        # mismatch each)
-        repair()
-        turned = _separate_fans(ed, direction_repair)
-    seams = _cancel_seams(ed, time.perf_counter() + SEAM_BUDGET) if direction_repair else {}
+        settled = ed.snapshot()
+        repairs, seams = _direction_passes(ed, direction_budget)
+        first = seams["mismatches"][1]
+        retry = first > RETRY_MISMATCH_SHARE * _course_edges(ed)
+        if retry:
+            # the passes are a chain of local choices, and where they leave many mismatches the
+            # other rule for the wale fans often leaves far fewer: keep whichever leaves fewer
+            kept = ed.snapshot(), repairs, seams
+            ed.restore(settled)
+            ed.fans_may_stay = True
+            repairs, seams = _direction_passes(ed, direction_budget)
+            second = seams["mismatches"][1]
+            if second >= first:
+                saved, repairs, seams = kept
+                ed.restore(saved)
+            seams["retry"] = {"mismatches": [first, second], "kept": "first" if second >= first else "second"}
+        else:
+            seams["retry"] = {"mismatches": [first]}
+    else:
+        repairs, seams = [], {}
+        _merge_pass(ed)
+        _course_flip_pass(ed, keep_parity=False)
+        _separate_fans(ed, False)
     out_faces, out_labels = ed.alive_lists()
     bad = [f for f, lab in enumerate(out_labels) if not _valid(lab)]
     if bad:

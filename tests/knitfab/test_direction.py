@@ -279,15 +279,42 @@ def _check_editor(ed):
             assert 1 <= ed.labels[f].count(C) <= 2, f
 
 
+def test_work_links_every_triangle_to_its_neighbours_in_order():
+    from knitfab.label.direction import _key, _Work
+
+    ed = _repaired_editor("torus", 1)
+    work = _Work(ed)
+    edges: dict = {}
+    for t, tri in enumerate(work.tris):
+        for k in range(3):
+            edges.setdefault(_key(tri[k], tri[(k + 1) % 3]), []).append((t, k))
+    for t, tri in enumerate(work.tris):
+        for k in range(3):
+            sides = edges[_key(tri[k], tri[(k + 1) % 3])]
+            assert work.sides[t][k] == len(sides)
+            assert work.neighbour(t, k) == next((s for s in sides if s[0] != t), None)
+    adjacent = [[] for _ in range(work.n_v)]
+    for a, b in edges:                   # neighbours in the order their edges first appear
+        adjacent[a].append(b)
+        adjacent[b].append(a)
+    assert work.adjacent == adjacent
+    assert work.vertex_tris == [[t for t, tri in enumerate(work.tris) if v in tri] for v in range(work.n_v)]
+    for i, (t1, t2) in enumerate(work.pairs):
+        a, b, c = work.diagonal(i)
+        assert [a, b, c] in [work.tris[t1][r:] + work.tris[t1][:r] for r in range(3)]
+        assert set(work.tris[t2]) >= {a, c} and b not in work.tris[t2]
+
+
+@pytest.mark.parametrize("others_may_stay", [False, True])
 @pytest.mark.parametrize("name,seed", [("sphere", 1), ("torus", 1)])
-def test_undoing_wale_fans_keeps_every_vertex_parity(name, seed):
+def test_undoing_wale_fans_keeps_every_vertex_parity(name, seed, others_may_stay):
     from knitfab.label.direction import _real_fans, _Work, undo_wale_fans
 
     ed = _repaired_editor(name, seed)
     work = _Work(ed)
     fans = {frozenset(f[:2]) for f in _real_fans(work, range(len(work.tris)))}
     odd = work.odd().copy()
-    undone = undo_wale_fans(ed)
+    undone = undo_wale_fans(ed, others_may_stay=others_may_stay)
     assert undone > 0
     _check_editor(ed)
     after = _Work(ed)
@@ -300,7 +327,8 @@ def test_a_seam_round_the_handle_is_cancelled_by_a_token_circulation(monkeypatch
     import knitfab.label.edges as E
     from knitfab.label.direction import cancel_seam, seam_walks
 
-    monkeypatch.setattr(E, "_cancel_seams", lambda ed, deadline: {})
+    monkeypatch.setattr(E, "_cancel_seams", lambda ed, deadline: {"mismatches": [E._mismatches(ed)[0]] * 2})
+    monkeypatch.setattr(E, "RETRY_MISMATCH_SHARE", 1.0)
     res = label(remeshed("torus"), direction_repair=True)
     faces, labels = res.mesh.to_lists()
     ed = _Editor(res.mesh.vertices, faces, labels)
@@ -347,3 +375,22 @@ def test_sword_at_four_thousand_faces_has_at_most_one_percent_mismatches(models_
     # four does it: 80 mismatches (2.1 %) -> 16
     stats = _model_directions(models_dir, "sword.obj", 4000)
     assert stats["mismatches"] <= 0.01 * stats["course_edges"], stats
+
+
+@pytest.mark.parametrize("share,retried", [(-1.0, True), (1.0, False)])
+def test_direction_passes_run_again_with_the_other_fan_rule_and_keep_the_fewer_mismatches(
+        monkeypatch, share, retried):
+    import knitfab.label.edges as E
+
+    monkeypatch.setattr(E, "RETRY_MISMATCH_SHARE", share)
+    mesh = remeshed("torus", 1)
+    res = label(mesh, direction_repair=True)
+    check_labelled(res.mesh, mesh)
+    seams = res.stats["edges"]["seams"]
+    retry = seams["retry"]
+    assert ("kept" in retry) == retried
+    if retried:
+        first, second = retry["mismatches"]
+        assert retry["kept"] == ("first" if second >= first else "second")
+    # the labels kept are those the seam pass counted last, whichever run made them
+    assert assign_directions(res.mesh).stats["mismatches"] == seams["mismatches"][1] == min(retry["mismatches"])
