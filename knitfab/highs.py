@@ -14,15 +14,25 @@ import time
 import numpy as np
 
 
+_banner_silenced = False
+
+
 def quiet_highs():
     """A Highs instance with output off.
 
-    The first instance of a process prints a banner on file descriptor 1,
-    which a stage must not (stdout belongs to the command line); it is
-    created with fd 1 pointed at the null device.
+    The first instance of a process may print a banner on file descriptor 1
+    (some highspy versions do), which a stage must not (stdout belongs to the
+    command line); it is created with fd 1 pointed at the null device. Later
+    instances are created directly: redirecting for each of the repair's
+    hundreds of small programs cost 0.3 ms a program.
     """
     import highspy
 
+    global _banner_silenced
+    if _banner_silenced:
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        return h
     sys.stdout.flush()
     saved = os.dup(1)
     try:
@@ -33,6 +43,7 @@ def quiet_highs():
     finally:
         os.dup2(saved, 1)
         os.close(saved)
+    _banner_silenced = True
     return h
 
 

@@ -397,7 +397,14 @@ def _merge_at(ed: _Editor, f: int) -> bool:
     """Merge triangle f with the first neighbouring triangle that makes a valid, unfolded quad."""
     if not ed.alive[f] or len(ed.faces[f]) != 3:
         return False
+    lf = ed.labels[f]
     for k in range(3):
+        other = ed.other_side(f, k)
+        if other is None:
+            continue
+        lg, j = ed.labels[other[0]], other[1]
+        if len(lg) != 3 or not _valid_quad((lf[(k + 1) % 3], lf[(k + 2) % 3], lg[(j + 1) % 3], lg[(j + 2) % 3])):
+            continue                     # the quad's labels, as _merged gives them, would not be valid
         m = _merged(ed, f, k)
         if m is None:
             continue

@@ -40,3 +40,13 @@ def test_work_limit_stops_at_the_same_point_every_time():
         assert np.array_equal(values, runs[0][0])
         assert np.all(matrix @ values >= 1 - 1e-9)        # an incumbent, feasible
         assert cost @ values >= cost @ full - 1e-9
+
+
+def test_solves_print_nothing_on_stdout(capfd):
+    # the command line owns stdout; only the first instance of a process is created with it redirected
+    cost, matrix, lo, hi, col_lo, col_hi = _set_cover(40, 60, seed=1)
+    for integer in (None, np.zeros(len(cost), dtype=bool), None):
+        values, info = solve_integer_program(cost, matrix, lo, hi, col_lo, col_hi, integer=integer, time_limit=10)
+        assert values is not None and info["optimal"]
+    out, _ = capfd.readouterr()
+    assert out == ""
