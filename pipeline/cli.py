@@ -304,8 +304,15 @@ def _print_line(c: dict) -> str:
     return (f"print: {c['yarns']} yarns, {c['triangles']:,} triangles ({c['sides']}-sided tubes, chord error "
             f"{c['chord_error_mm']:g} mm), {'every yarn one watertight solid' if c['watertight'] else 'NOT WATERTIGHT'}, "
             f"{fusion}; smallest gap {_gap(c['min_gap_centreline_mm'])} on the centrelines, "
-            f"{_gap(c['min_gap_mesh_mm'])} on the mesh (required {c['required_gap_mm']:g} mm): "
+            f"{_gap(c['min_gap_mesh_mm'])} on the mesh (required {c['required_gap_mm']:g} mm{_tolerances(c)}): "
             f"{'PASS' if c['pass'] else 'FAIL'}")
+
+
+def _tolerances(c: dict) -> str:
+    """What the gap checks allow under the printer's gap: the relaxation's tolerance on the centrelines,
+    that and the chord error on the mesh."""
+    return (f", less {c['tolerance_centreline_mm']:.3g} mm on the centrelines and {c['tolerance_mesh_mm']:.3g} mm "
+            f"on the mesh for the relaxation's and the tessellation's tolerance")
 
 
 def _write_reports(out: Path | None, report: dict, html_text: str | None) -> list:

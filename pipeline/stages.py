@@ -327,6 +327,8 @@ def _run_print(context: StageContext) -> StageOutput:
     m = r["measured_min_gap_mm"]
     counts = {"yarns": r["yarns"], "triangles": r["triangles"], "pass": r["pass"], "watertight": r["watertight"],
               "fusion_bodies": r["fusion"]["bodies"], "required_gap_mm": r["required_gap_mm"],
+              "tolerance_centreline_mm": r["tolerance_mm"]["centreline"],
+              "tolerance_mesh_mm": r["tolerance_mm"]["mesh"],
               "min_gap_centreline_mm": m["centreline"], "min_gap_mesh_mm": m["mesh"],
               "min_gap_manifold_mm": m["manifold_between_yarns"],
               "violations_centreline": r["violations"]["centreline"]["count"],

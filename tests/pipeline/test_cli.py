@@ -707,7 +707,8 @@ def test_knit_runs_the_whole_chain_then_relax_and_print_alone_then_check(capsys,
     assert result.code == 0, result.err
     assert re.search(r"^print: \d+ yarns, [\d,]+ triangles \(10-sided tubes, chord error 0\.1 mm\), every yarn one "
                      r"watertight solid, no two yarns fuse \(\d+ bodies after the union\); smallest gap .* \(required "
-                     r"0\.4 mm\): PASS$", result.out, re.M), result.out
+                     r"0\.4 mm, less [\d.]+ mm on the centrelines and [\d.]+ mm on the mesh for the relaxation's and "
+                     r"the tessellation's tolerance\): PASS$", result.out, re.M), result.out
     assert re.search(r"^relax: \d+ iterations \(\w[\w ]*\), closest non-neighbouring yarn parts (at least|1\.\d+ x) "
                      r"the contact distance 2\.4 mm \(diameter \+ gap\), every loop still caught, no pass-through \(by "
                      r"the step bound\), \d+ of \d+ tight crossings turned over", result.out, re.M), result.out
@@ -721,6 +722,10 @@ def test_knit_runs_the_whole_chain_then_relax_and_print_alone_then_check(capsys,
     report = json.loads((out / "report.json").read_text())
     p = info["counts"]["print"]
     assert report["pass"] and p["pass"] and report["yarns"] == info["counts"]["relax"]["curves"]
+    # the summary line says what the checks allow under the printer's gap, as the report does
+    assert (p["tolerance_centreline_mm"], p["tolerance_mesh_mm"]) == (report["tolerance_mm"]["centreline"],
+                                                                      report["tolerance_mm"]["mesh"])
+    assert 0 <= p["tolerance_centreline_mm"] < p["tolerance_mesh_mm"] < 0.4
     assert report["fusion"]["bodies"] == report["yarns"] and report["watertight"]
     assert set(report["stage_seconds"]) >= {"load", "remesh", "stitchmesh", "yarn", "relax"}
     assert report["stitch_edges"]["after"]["cv"] < report["stitch_edges"]["before"]["cv"]
