@@ -41,7 +41,8 @@ class LabelResult:
     stats: dict = field(default_factory=dict)
 
 
-def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_repair: bool = True) -> LabelResult:
+def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_repair: bool = True,
+          progress=None) -> LabelResult:
     """Label every edge of a triangle/quad mesh wale or course.
 
     Parameters
@@ -52,6 +53,9 @@ def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_r
     direction_repair : bool
         After settling the disagreements, move triangle corners so that fewer
         vertices force a wale-direction mismatch (:mod:`knitfab.label.direction`).
+    progress : callable, optional
+        ``progress(fraction, message)`` as the labelling goes on (the
+        direction repair can take minutes on large or intricate models).
 
     Returns
     -------
@@ -65,6 +69,8 @@ def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_r
     On components with a boundary the boundary term fixes the choice.
     """
     t0 = time.perf_counter()
+    if progress is not None:
+        progress(0.0, "labelling half-edges")
     halfedges = label_halfedges(mesh, options)
     labels = _orient_closed_components(halfedges.mesh, halfedges.halfedge_label.copy())
     t1 = time.perf_counter()
@@ -74,7 +80,9 @@ def label(mesh: PolyMesh, options: HalfedgeOptions | None = None, *, direction_r
     per_face = [flat[off[f]:off[f + 1]] for f in range(halfedges.mesh.n_faces)]
     with fewer_collections():
         labelled, edge_stats = label_edges(halfedges.mesh.vertices, faces, per_face,
-                                           direction_repair=direction_repair)
+                                           direction_repair=direction_repair,
+                                           progress=None if progress is None else
+                                           (lambda f, message: progress(0.1 + 0.9 * f, message)))
     edge_stats["seconds"] = round(time.perf_counter() - t1, 3)
     stats = {"halfedge": halfedges.stats, "edges": edge_stats, "seconds": round(time.perf_counter() - t0, 3)}
     return LabelResult(labelled, halfedges, stats)

@@ -599,13 +599,15 @@ def _course_edges(ed: _Editor) -> int:
     return sum(1 for sides in ed.edge_map().values() if any(ed.labels[f][k] == COURSE for f, k in sides))
 
 
-def _direction_passes(ed: _Editor, budget: float) -> tuple[list, dict]:
+def _direction_passes(ed: _Editor, budget: float, say=lambda fraction, message: None) -> tuple[list, dict]:
     """Separate the wale fans, repair the odd vertices, flip and merge, a few rounds, then cancel the
-    seams. Returns the repairs' statistics and the seams'."""
+    seams, telling ``say(fraction, message)`` how far it is. Returns the repairs' statistics and the
+    seams'."""
     repairs = []
     deadline = time.perf_counter() + budget
 
     def repair():
+        say(0.6 * len(repairs) / DIRECTION_ROUNDS, f"repairing wale directions (round {len(repairs) + 1})")
         repairs.append(repair_directions(ed, budget=max(0.0, deadline - time.perf_counter())))
 
     # wale fans left by the labelling would be separated after the repair, each making two odd
@@ -623,11 +625,12 @@ def _direction_passes(ed: _Editor, budget: float) -> tuple[list, dict]:
         # mismatch each)
         repair()
         turned = _separate_fans(ed, True)
+    say(0.6, "cancelling mismatch seams")
     return repairs, _cancel_seams(ed, time.perf_counter() + SEAM_BUDGET)
 
 
 def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
-                direction_budget: float = 120.0) -> tuple[LabelledMesh, dict]:
+                direction_budget: float = 120.0, progress=None) -> tuple[LabelledMesh, dict]:
     """Settle disagreements, close boundary rows and post-process.
 
     Parameters
@@ -643,6 +646,8 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
         Seconds the repairs may spend together: a safety net far above what
         they take (their programs are bounded by work, so the same input gives
         the same labels; a budget that ends them would not).
+    progress : callable, optional
+        ``progress(fraction, message)`` as the passes go on.
 
     Returns
     -------
@@ -655,6 +660,11 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
     -----
     Paper, Sections 5.2 and 5.3.
     """
+    def say(fraction, message):
+        if progress is not None:
+            progress(fraction, message)
+
+    say(0.0, "settling disagreeing edges")
     ed = _Editor(mesh_vertices, faces, labels)
     triangles_before = sum(1 for f in faces if len(f) == 3)
     _settle_disagreements(ed)
@@ -663,7 +673,7 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
     triangles_settled = sum(1 for f, a in zip(ed.faces, ed.alive) if a and len(f) == 3)
     if direction_repair:
         settled = ed.snapshot()
-        repairs, seams = _direction_passes(ed, direction_budget)
+        repairs, seams = _direction_passes(ed, direction_budget, lambda f, message: say(0.05 + 0.5 * f, message))
         first = seams["mismatches"][1]
         retry = first > RETRY_MISMATCH_SHARE * _course_edges(ed)
         if retry:
@@ -672,7 +682,8 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
             kept = ed.snapshot(), repairs, seams
             ed.restore(settled)
             ed.fans_may_stay = True
-            repairs, seams = _direction_passes(ed, direction_budget)
+            repairs, seams = _direction_passes(ed, direction_budget, lambda f, message: say(
+                0.55 + 0.45 * f, f"again with the other fan rule: {message}"))
             second = seams["mismatches"][1]
             if second >= first:
                 saved, repairs, seams = kept

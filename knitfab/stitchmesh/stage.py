@@ -113,12 +113,11 @@ def stitch_mesh(mesh: PolyMesh, options: StitchMeshOptions | None = None, *, pro
         if progress is not None:
             progress(fraction, message)
 
-    say(0.0, "labelling half-edges")
     t0 = time.perf_counter()
     labelled = label(mesh, HalfedgeOptions(time_limit=options.label_time_limit,
                                            boundary_course=options.boundary_course,
                                            triangulate_odd=options.triangulate_odd),
-                     direction_repair=options.direction_repair)
+                     direction_repair=options.direction_repair, progress=lambda f, message: say(0.7 * f, message))
     t1 = time.perf_counter()
     say(0.7, "knitting directions")
     directed = assign_directions(labelled.mesh, OrientOptions(time_limit=options.direction_time_limit,

@@ -394,3 +394,22 @@ def test_direction_passes_run_again_with_the_other_fan_rule_and_keep_the_fewer_m
         assert retry["kept"] == ("first" if second >= first else "second")
     # the labels kept are those the seam pass counted last, whichever run made them
     assert assign_directions(res.mesh).stats["mismatches"] == seams["mismatches"][1] == min(retry["mismatches"])
+
+
+@pytest.mark.parametrize("share", [-1.0, 1.0])
+def test_labelling_reports_its_progress_in_order(monkeypatch, share):
+    import knitfab.label.edges as E
+    from knitfab.stitchmesh.stage import stitch_mesh
+
+    monkeypatch.setattr(E, "RETRY_MISMATCH_SHARE", share)
+    said = []
+    stitch_mesh(remeshed("torus", 1), progress=lambda fraction, message: said.append((fraction, message)))
+    fractions = [f for f, _ in said]
+    assert fractions == sorted(fractions) and 0.0 <= fractions[0] and fractions[-1] == 1.0
+    messages = [m for _, m in said]
+    assert messages[0] == "labelling half-edges" and "settling disagreeing edges" in messages
+    assert any(m == "repairing wale directions (round 1)" for m in messages)
+    assert any(m == "cancelling mismatch seams" for m in messages)
+    # the second run of the passes says so (share -1: always), and stays below the knitting directions
+    retried = [f for f, m in said if m.startswith("again with the other fan rule: ")]
+    assert bool(retried) == (share < 0) and all(f < 0.7 for f in retried)
