@@ -124,10 +124,6 @@ FLOOD_SEEDS = 2
 LAZY_ROUNDS = 2
 
 
-def _key(a: int, b: int) -> tuple[int, int]:
-    return (a, b) if a < b else (b, a)
-
-
 def token_corner(labels) -> int:
     """The token corner of a valid triangle: the corner c with ``labels[c - 1] == labels[c]``."""
     a, b, c = labels
@@ -302,9 +298,9 @@ class _Work:
 def _tokens(tris, labels) -> list[int]:
     """Every triangle's token vertex (:func:`token_corner`), at once."""
     lab = np.asarray(labels, dtype=np.int64).reshape(-1, 3)
-    if len(lab) and np.any((lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2])):
-        t = int(np.flatnonzero((lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2]))[0])
-        token_corner(labels[t])     # raises, naming the labels
+    flat = np.flatnonzero((lab[:, 0] == lab[:, 1]) & (lab[:, 1] == lab[:, 2]))
+    if len(flat):
+        token_corner(labels[int(flat[0])])     # raises, naming the labels
     corner = np.where(lab[:, 0] == lab[:, 1], 1, np.where(lab[:, 1] == lab[:, 2], 2, 0))
     tri = np.asarray(tris, dtype=np.int64).reshape(-1, 3)
     return tri[np.arange(len(tri)), corner].tolist()
@@ -787,9 +783,9 @@ def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST, others_may_stay: bool =
     done: set = set()
     for fan in fans:
         t1, t2, v = fan
-        if t1 in done or t2 in done:
-            continue
-        if (_fan_key(fan) not in existing) if others_may_stay else (work.token[t1] != v or work.token[t2] != v):
+        # still a fan: an earlier circulation may have moved its tokens (or, ``existing`` kept, its labels)
+        if t1 in done or t2 in done or work.token[t1] != v or work.token[t2] != v \
+                or (existing is not None and _fan_key(fan) not in existing):
             continue
         for ring in FAN_RINGS:
             window = _window(work, [v], ring)
@@ -797,7 +793,7 @@ def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST, others_may_stay: bool =
             if changed is not None:
                 done.update((t1, t2))
                 undone += 1
-                if others_may_stay:
+                if existing is not None:
                     # the fans where labels, tokens or a pair's state changed, as they are now
                     touched = set(changed)
                     touched.update(p for t in changed if work.pair_of[t] >= 0 for p in work.pairs[work.pair_of[t]])

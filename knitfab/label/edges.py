@@ -374,15 +374,12 @@ def _merged(ed: _Editor, f: int, k: int):
     g, j = other
     if len(ed.faces[f]) != 3 or len(ed.faces[g]) != 3 or g == f:
         return None
-    t1, l1 = _rotated(ed.faces[f], ed.labels[f], k)     # u, v, p
-    t2, l2 = _rotated(ed.faces[g], ed.labels[g], j)     # v, u, q
-    u, v, p = t1
-    q = t2[2]
+    tf, lf, tg, lg = ed.faces[f], ed.labels[f], ed.faces[g], ed.labels[g]
+    u, v, p = tf[k], tf[(k + 1) % 3], tf[(k + 2) % 3]      # g's edge j runs v -> u, then q
+    q = tg[(j + 2) % 3]
     if p == q:
         return None
-    quad = (v, p, u, q)
-    labels = (l1[1], l1[2], l2[1], l2[2])
-    return g, quad, labels
+    return g, (v, p, u, q), (lf[(k + 1) % 3], lf[(k + 2) % 3], lg[(j + 1) % 3], lg[(j + 2) % 3])
 
 
 def _good_quad(ed: _Editor, quad) -> bool:
@@ -397,14 +394,7 @@ def _merge_at(ed: _Editor, f: int) -> bool:
     """Merge triangle f with the first neighbouring triangle that makes a valid, unfolded quad."""
     if not ed.alive[f] or len(ed.faces[f]) != 3:
         return False
-    lf = ed.labels[f]
     for k in range(3):
-        other = ed.other_side(f, k)
-        if other is None:
-            continue
-        lg, j = ed.labels[other[0]], other[1]
-        if len(lg) != 3 or not _valid_quad((lf[(k + 1) % 3], lf[(k + 2) % 3], lg[(j + 1) % 3], lg[(j + 2) % 3])):
-            continue                     # the quad's labels, as _merged gives them, would not be valid
         m = _merged(ed, f, k)
         if m is None:
             continue

@@ -280,7 +280,10 @@ def _check_editor(ed):
 
 
 def test_work_links_every_triangle_to_its_neighbours_in_order():
-    from knitfab.label.direction import _key, _Work
+    from knitfab.label.direction import _Work
+
+    def _key(a, b):
+        return (a, b) if a < b else (b, a)
 
     ed = _repaired_editor("torus", 1)
     work = _Work(ed)
