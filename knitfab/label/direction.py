@@ -107,7 +107,10 @@ HELPER_COST = 1.0
 #: seam, the flow is tried in the triangles within this many rings of the shortest path between them
 SEAM_SHORTCUT_RINGS = (2, 4)
 #: a seam shorter than SEAM_MIN_EDGES is cancelled by a free flow within this many rings of it
-SHORT_SEAM_RINGS = (2,)
+SHORT_SEAM_RINGS = (1, 2, 3)
+#: and its fans forbidden up to this many times (most tries that fail after four rounds have one or
+#: two fans left)
+SHORT_SEAM_LAZY_ROUNDS = 8
 #: work per seam flow program (up to 2-3 s; 60 kept two of fertility 4K's seams instead of three: 53
 #: mismatches, not 35), and seconds as a safety net
 SEAM_WORK = 200
@@ -743,22 +746,40 @@ def cancel_short_seams(ed, walks, beta: float = UNMERGED_PAIR_COST) -> int:
     cancelled; ``ed`` is edited only where one was.
     """
     work = _Work(ed)
-    done = 0
-    for walk, closed in walks:
-        ends = [walk[0], walk[-1]]
-        if closed or work.boundary[ends].any() or not work.odd()[ends].all():
-            continue
-        for ring in SHORT_SEAM_RINGS:
-            window = _window(work, walk, ring)
-            changed, _ = _apply_forbidding_fans(
-                work, window, lambda forbid: _seam_flow(work, window, walk, False, beta, forbid, follow=False),
-                _wale_fans)
-            if changed is not None:
-                done += 1
-                break
+    done = sum(_cancel_short_seam(work, walk, closed, beta) for walk, closed in walks)
     if done:
         _write_back(work)
     return done
+
+
+def cancel_first_short_seam(ed, walks, beta: float = UNMERGED_PAIR_COST) -> int | None:
+    """Cancel the first of ``walks`` that :func:`cancel_short_seams` can; returns its index (``ed``
+    edited), or None (``ed`` unchanged).
+
+    The same as trying them one by one, each on a fresh triangle set: a try
+    that fails leaves the set as it was, so it is built once for the seams
+    up to the first that is cancelled.
+    """
+    work = _Work(ed)
+    for i, (walk, closed) in enumerate(walks):
+        if _cancel_short_seam(work, walk, closed, beta):
+            _write_back(work)
+            return i
+    return None
+
+
+def _cancel_short_seam(work: _Work, walk: list[int], closed: bool, beta: float) -> bool:
+    ends = [walk[0], walk[-1]]
+    if closed or work.boundary[ends].any() or not work.odd()[ends].all():
+        return False
+    for ring in SHORT_SEAM_RINGS:
+        window = _window(work, walk, ring)
+        changed, _ = _apply_forbidding_fans(
+            work, window, lambda forbid: _seam_flow(work, window, walk, False, beta, forbid, follow=False),
+            _wale_fans, SHORT_SEAM_LAZY_ROUNDS)
+        if changed is not None:
+            return True
+    return False
 
 
 def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST, others_may_stay: bool = False) -> int:
@@ -805,10 +826,10 @@ def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST, others_may_stay: bool =
     return undone
 
 
-def _apply_forbidding_fans(work: _Work, window: list[int], solve, find_fans):
+def _apply_forbidding_fans(work: _Work, window: list[int], solve, find_fans, rounds: int | None = None):
     """Apply ``solve(forbid)``'s new tokens (a dict, or None) to the window; where that makes wale
     fans (``find_fans(work, changed)``), undo it and solve again with them forbidden, up to
-    ``SEAM_LAZY_ROUNDS`` times.
+    ``rounds`` (by default ``SEAM_LAZY_ROUNDS``) times.
 
     Returns ``(changed, None)`` on a try without fans, else ``(None, least)``
     with ``least`` = (fans, tokens) of the try with fewest fans (None if no
@@ -816,7 +837,7 @@ def _apply_forbidding_fans(work: _Work, window: list[int], solve, find_fans):
     """
     forbid: list = []
     least = None
-    for _ in range(SEAM_LAZY_ROUNDS):
+    for _ in range(SEAM_LAZY_ROUNDS if rounds is None else rounds):
         new_token = solve(forbid)
         if new_token is None:
             break

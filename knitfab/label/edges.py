@@ -33,7 +33,7 @@ import numpy as np
 
 from knitfab.errors import StageError
 from knitfab.knitmesh import Label, LabelledMesh
-from knitfab.label.direction import (SEAM_MIN_EDGES, cancel_seam, cancel_short_seams, repair_directions,
+from knitfab.label.direction import (SEAM_MIN_EDGES, cancel_first_short_seam, cancel_seam, repair_directions,
                                      seam_walks, token_corner, undo_wale_fans)
 
 log = logging.getLogger(__name__)
@@ -539,10 +539,10 @@ def _cancel_seams(ed: _Editor, deadline: float) -> dict:
     knitting directions then need a seam right round it. A seam also joins
     odd vertices the repairs could not pair. At most ``SEAM_TRIES`` seams
     are tried; then the short ones (under ``SEAM_MIN_EDGES`` edges, mostly
-    left by separated wale fans) all at once
-    (:func:`knitfab.label.direction.cancel_short_seams`). Returns ``tried``,
-    ``kept`` (the short ones count once), ``short`` (short seams, cancelled
-    ones kept), ``mismatches`` (before, after),
+    left by separated wale fans), one at a time, each kept likewise
+    (:func:`knitfab.label.direction.cancel_first_short_seam`). Returns ``tried``,
+    ``kept``, ``short`` (short seams, cancelled ones kept), ``mismatches``
+    (before, after),
     ``budget_reached`` (the safety deadline stopped it), ``seconds``.
     """
     t0 = time.perf_counter()
@@ -565,12 +565,21 @@ def _cancel_seams(ed: _Editor, deadline: float) -> dict:
             (count, edges), kept = better, kept + 1
     short = [(walk, closed) for walk, closed in seam_walks(edges)
              if not closed and len(walk) - 1 < SEAM_MIN_EDGES]
-    short_kept = 0
-    if short and time.perf_counter() < deadline:
+    short_kept, start = 0, 0
+    while start < len(short):
+        # one at a time, each kept only where the count goes down: one that makes the count go up
+        # elsewhere does not take the others with it (block 1K: one of its one-edge seams cancelled
+        # took the count from 22 to 32)
+        if time.perf_counter() > deadline:
+            late = True
+            break
         saved = ed.snapshot()
-        cancelled = cancel_short_seams(ed, short)
-        if cancelled and (better := _keep_if_fewer(ed, saved, count)):
-            (count, edges), kept, short_kept = better, kept + 1, cancelled
+        i = cancel_first_short_seam(ed, short[start:])
+        if i is None:
+            break
+        start += i + 1
+        if better := _keep_if_fewer(ed, saved, count):
+            (count, edges), kept, short_kept = better, kept + 1, short_kept + 1
     if kept:
         # the flows' wale fans were separated into neighbouring odd vertices: pair what windows can
         saved = ed.snapshot()

@@ -353,6 +353,14 @@ def test_kitten_at_a_thousand_faces_has_at_most_two_percent_mismatches(models_di
     assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
 
 
+@pytest.mark.models
+def test_block_at_a_thousand_faces_has_at_most_two_percent_mismatches(models_dir):
+    # the one-edge seams of separated wale fans, cancelled all at once, were dropped all at once: one of
+    # them raised the count from 22 to 32; one at a time (within 1-3 rings) 22 mismatches (2.03 %) -> 17
+    stats = _model_directions(models_dir, "block.obj", 1000)
+    assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
+
+
 def test_short_seams_are_cancelled_by_free_flows_that_turn_their_ends_even():
     import knitfab.label.edges as E
     from knitfab.label.direction import SEAM_MIN_EDGES, _Work, cancel_short_seams, seam_walks
@@ -369,6 +377,33 @@ def test_short_seams_are_cancelled_by_free_flows_that_turn_their_ends_even():
     assert int(_Work(ed).odd().sum()) <= odd - 2 * done
     E._separate_fans(ed, True)
     assert E._mismatches(ed)[0] < count
+
+
+def test_the_first_short_seam_cancelled_is_the_one_trying_them_in_turn_cancels():
+    import knitfab.label.edges as E
+    from knitfab.label.direction import SEAM_MIN_EDGES, cancel_first_short_seam, cancel_short_seams, seam_walks
+
+    ed = _repaired_editor("sphere", 3)
+    E._separate_fans(ed, True)
+    _, edges = E._mismatches(ed)
+    short = [(w, c) for w, c in seam_walks(edges) if not c and len(w) - 1 < SEAM_MIN_EDGES]
+    saved = ed.snapshot()
+    results = []
+    for walk in short:
+        # each on its own, on a fresh triangle set
+        ed.restore(saved)
+        results.append(ed.alive_lists() if cancel_short_seams(ed, [walk]) else None)
+    failing = [w for w, r in zip(short, results) if r is None]
+    assert failing and len(failing) < len(short)
+    # the ones that fail first: the set they were tried on serves the next
+    walks = failing + [w for w, r in zip(short, results) if r is not None]
+    ed.restore(saved)
+    assert cancel_first_short_seam(ed, walks) == len(failing)
+    assert ed.alive_lists() == next(r for r in results if r is not None)
+    _check_editor(ed)
+    ed.restore(saved)
+    before = ed.alive_lists()
+    assert cancel_first_short_seam(ed, failing) is None and ed.alive_lists() == before
 
 
 @pytest.mark.models
