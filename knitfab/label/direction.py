@@ -742,8 +742,10 @@ def cancel_short_seams(ed, walks, beta: float = UNMERGED_PAIR_COST) -> int:
 
     The flow is free to take any way in ``SHORT_SEAM_RINGS`` rings round the
     seam; a vertex holding four tokens may give them, and other odd vertices
-    there may give or take two (so they turn even too). Returns the seams
-    cancelled; ``ed`` is edited only where one was.
+    there may give or take two (so they turn even too). Where every flow
+    makes wale fans, the one with fewest is taken (the caller counts what
+    their separations cost). Returns the seams cancelled; ``ed`` is edited
+    only where one was.
     """
     work = _Work(ed)
     done = sum(_cancel_short_seam(work, walk, closed, beta) for walk, closed in walks)
@@ -772,14 +774,19 @@ def _cancel_short_seam(work: _Work, walk: list[int], closed: bool, beta: float) 
     ends = [walk[0], walk[-1]]
     if closed or work.boundary[ends].any() or not work.odd()[ends].all():
         return False
+    fewest = None
     for ring in SHORT_SEAM_RINGS:
         window = _window(work, walk, ring)
-        changed, _ = _apply_forbidding_fans(
+        changed, least = _apply_forbidding_fans(
             work, window, lambda forbid: _seam_flow(work, window, walk, False, beta, forbid, follow=False),
             _wale_fans, SHORT_SEAM_LAZY_ROUNDS)
         if changed is not None:
             return True
-    return False
+        if least is not None and (fewest is None or least[0] < fewest[0]):
+            fewest = (least[0], window, least[1])
+    # no flow without wale fans: the try with fewest, whose fans are then separated (a one-edge seam
+    # each); the caller keeps it only if the count goes down (dragon 1K: 67 -> 54 mismatches)
+    return fewest is not None and _apply(work, fewest[1], fewest[2]) is not None
 
 
 def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST, others_may_stay: bool = False) -> int:

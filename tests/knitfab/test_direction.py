@@ -379,11 +379,14 @@ def test_short_seams_are_cancelled_by_free_flows_that_turn_their_ends_even():
     assert E._mismatches(ed)[0] < count
 
 
-def test_the_first_short_seam_cancelled_is_the_one_trying_them_in_turn_cancels():
+def test_the_first_short_seam_cancelled_is_the_one_trying_them_in_turn_cancels(monkeypatch):
+    import knitfab.label.direction as D
     import knitfab.label.edges as E
     from knitfab.label.direction import SEAM_MIN_EDGES, cancel_first_short_seam, cancel_short_seams, seam_walks
 
-    ed = _repaired_editor("sphere", 3)
+    # flows in the seams' own triangles only, where some have no solution at all
+    monkeypatch.setattr(D, "SHORT_SEAM_RINGS", (0,))
+    ed = _repaired_editor("sphere", 2)
     E._separate_fans(ed, True)
     _, edges = E._mismatches(ed)
     short = [(w, c) for w, c in seam_walks(edges) if not c and len(w) - 1 < SEAM_MIN_EDGES]
