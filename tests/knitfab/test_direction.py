@@ -356,7 +356,7 @@ def test_kitten_at_a_thousand_faces_has_at_most_two_percent_mismatches(models_di
 @pytest.mark.models
 def test_block_at_a_thousand_faces_has_at_most_two_percent_mismatches(models_dir):
     # the one-edge seams of separated wale fans, cancelled all at once, were dropped all at once: one of
-    # them raised the count from 22 to 32; one at a time (within 1-3 rings) 22 mismatches (2.03 %) -> 17
+    # them raised the count from 22 to 32; one at a time (within 1-3 rings) 22 mismatches (2.03 %) -> 12
     stats = _model_directions(models_dir, "block.obj", 1000)
     assert stats["mismatches"] <= 0.02 * stats["course_edges"], stats
 
