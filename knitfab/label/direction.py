@@ -160,7 +160,7 @@ class _Work:
         fixed_corners = {}
         edge_map = ed.edge_map()
         existing = set(edge_map)
-        points = np.asarray(ed.points, dtype=np.float64)
+        points = ed.point_array()
         alive = [f for f in range(len(ed.faces)) if ed.alive[f]]
         quads = [f for f in alive if len(ed.faces[f]) == 4]
         short = {}                            # quad -> whether its 0-2 diagonal is the shorter
@@ -170,9 +170,13 @@ class _Work:
             d13 = ((points[q[:, 1]] - points[q[:, 3]]) ** 2).sum(axis=1)
             short = dict(zip(quads, (d02 <= d13).tolist()))
         tris, labels, source, pairs = self.tris, self.labels, self.source, self.pairs
+        #: (triangle, editor triangle) and (editor quad, triangle, triangle), in triangle order
+        self.from_triangles: list[tuple[int, int]] = []
+        self.from_quads: list[tuple[int, int, int]] = []
         for f in alive:
             face, lab = ed.faces[f], ed.labels[f]
             if len(face) == 3:
+                self.from_triangles.append((len(tris), f))
                 source.append(("tri", f))
                 tris.append(list(face))
                 labels.append(list(lab))
@@ -190,6 +194,7 @@ class _Work:
                 labels += [[lab_ab, lab_bc, lab_ab], [lab_cd, lab_da, lab_ab]]
                 source += [("quad", f, r), ("quad", f, r)]
                 pairs.append((t, t + 1))
+                self.from_quads.append((f, t, t + 1))
                 break
             else:   # both diagonals exist already: the quad stays as it is
                 for v in face:
@@ -243,8 +248,10 @@ class _Work:
         nbr[order] = other
         sides = np.empty(3 * n_t, dtype=np.int64)
         sides[order] = count[group]
-        nbr_list = nbr.tolist()
-        self.nbr = [[None if x < 0 else (x // 3, x % 3) for x in nbr_list[3 * t:3 * t + 3]] for t in range(n_t)]
+        cells = list(zip((nbr // 3).tolist(), (nbr % 3).tolist()))
+        for x in np.flatnonzero(nbr < 0).tolist():
+            cells[x] = None
+        self.nbr = [cells[i:i + 3] for i in range(0, 3 * n_t, 3)]
         self.sides = sides.reshape(n_t, 3).tolist()
         edge_keys = sorted_key[starts][np.argsort(head, kind="stable")]
         self._edge_ends = np.stack([edge_keys // n_v, edge_keys % n_v], axis=1)
@@ -313,7 +320,7 @@ def _split_sorted(keys: np.ndarray, values: np.ndarray, n: int) -> list[list[int
     """``values`` (sorted by ``keys``, integers below n) as n lists: the values of each key in order."""
     bounds = np.searchsorted(keys, np.arange(n + 1)).tolist()
     flat = values.tolist()
-    return [flat[bounds[i]:bounds[i + 1]] for i in range(n)]
+    return [flat[a:b] for a, b in zip(bounds, bounds[1:])]
 
 
 def repair_directions(ed, *, budget: float = REPAIR_BUDGET, alpha: float = ODD_VERTEX_COST,
@@ -804,6 +811,8 @@ def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST, others_may_stay: bool =
     then get their own circulations). Returns the fans undone; ``ed`` is
     edited only where one was.
     """
+    if not _may_have_fans(ed):
+        return 0        # most calls after the first rounds: no triangle set to build
     work = _Work(ed)
     undone = 0
     fans = _real_fans(work, range(len(work.tris)))
@@ -831,6 +840,28 @@ def undo_wale_fans(ed, beta: float = UNMERGED_PAIR_COST, others_may_stay: bool =
     if undone:
         _write_back(work)
     return undone
+
+
+def _may_have_fans(ed) -> bool:
+    """Whether two of the editor's triangles share a wale edge with both tokens on one of its ends.
+
+    Every fan that :func:`_real_fans` finds in a fresh :class:`_Work` is
+    such a pair: the triangles of split quads start in merged pairs.
+    """
+    faces, labels = ed.faces, ed.labels
+    for f, face in enumerate(faces):
+        if not ed.alive[f] or len(face) != 3:
+            continue
+        lab = labels[f]
+        tok = face[token_corner(lab)]
+        for k in range(3):
+            if lab[k] != WALE or tok not in (face[k], face[(k + 1) % 3]):
+                continue
+            other = ed.other_side(f, k)
+            if other is not None and len(faces[other[0]]) == 3 \
+                    and faces[other[0]][token_corner(labels[other[0]])] == tok:
+                return True
+    return False
 
 
 def _apply_forbidding_fans(work: _Work, window: list[int], solve, find_fans, rounds: int | None = None):
@@ -1294,76 +1325,74 @@ def _apply(work: _Work, window: list[int], new_token: dict) -> list[int] | None:
 def _flood(work: _Work, inside: set, seed: int) -> list[int] | None:
     saved = {}
     queue = deque()
+    nbr, labels, tris, token = work.nbr, work.labels, work.tris, work.token
+    limit = FLOOD_LIMIT + len(inside)
     # window triangles take their labels from the seed's side first
     fixed = {seed}
     queue.append(seed)
     ok = True
     while queue and ok:
         t = queue.popleft()
-        for kk in range(3):
-            nb = work.neighbour(t, kk)
+        for kk, nb in enumerate(nbr[t]):
             if nb is None:
                 continue
             g, j = nb
             if g in fixed:
-                if work.labels[g][j] != work.labels[t][kk]:
+                if labels[g][j] != labels[t][kk]:
                     ok = False
                     break
                 continue
-            want = work.labels[t][kk]
+            want = labels[t][kk]
             if g in inside:
-                saved.setdefault(g, list(work.labels[g]))
-                tri = work.tris[g]
-                work.labels[g] = triangle_labels(j, want, tri.index(work.token[g]))
-            elif work.labels[g][j] != want:
-                saved.setdefault(g, list(work.labels[g]))
-                work.labels[g] = [x ^ 1 for x in work.labels[g]]
+                saved.setdefault(g, list(labels[g]))
+                labels[g] = triangle_labels(j, want, tris[g].index(token[g]))
+            elif labels[g][j] != want:
+                saved.setdefault(g, list(labels[g]))
+                labels[g] = [x ^ 1 for x in labels[g]]
             else:
                 continue
             fixed.add(g)
             queue.append(g)
-            if len(saved) > FLOOD_LIMIT + len(inside):
+            if len(saved) > limit:
                 ok = False
                 break
     if ok:
         for g in saved:
-            for kk in range(3):
-                nb = work.neighbour(g, kk)
+            lab = labels[g]
+            for kk, nb in enumerate(nbr[g]):
                 if nb is None:
-                    if work.labels[g][kk] != COURSE:
+                    if lab[kk] != COURSE:
                         ok = False
-                elif work.labels[nb[0]][nb[1]] != work.labels[g][kk]:
+                elif labels[nb[0]][nb[1]] != lab[kk]:
                     ok = False
         ok = ok and all(t in saved or t == -1 for t in inside if not _agrees(work, t))
     if not ok:
         for g, lab in saved.items():
-            work.labels[g] = lab
+            labels[g] = lab
         return None
     return sorted(saved)
 
 
 def _agrees(work: _Work, t: int) -> bool:
-    for kk in range(3):
-        nb = work.neighbour(t, kk)
+    labels = work.labels
+    lab = labels[t]
+    for kk, nb in enumerate(work.nbr[t]):
         if nb is None:
-            if work.labels[t][kk] != COURSE:
+            if lab[kk] != COURSE:
                 return False
-        elif work.labels[nb[0]][nb[1]] != work.labels[t][kk]:
+        elif labels[nb[0]][nb[1]] != lab[kk]:
             return False
-    return work.tris[t][token_corner(work.labels[t])] == work.token[t]
+    return work.tris[t][token_corner(lab)] == work.token[t]
 
 
 def _write_back(work: _Work) -> int:
     """Quads whose pair left the merged state become two triangles; every label is copied back."""
     ed = work.ed
-    by_quad: dict = {}
-    for t, src in enumerate(work.source):
-        if src[0] == "tri":
-            ed.labels[src[1]] = list(work.labels[t])
-        else:
-            by_quad.setdefault(src[1], []).append(t)
+    labels = work.labels
+    for t, f in work.from_triangles:
+        ed.labels[f] = list(labels[t])
     split = 0
-    for f, (t1, t2) in by_quad.items():
+    for f, t1, t2 in work.from_quads:
         i = work.pair_of[t1]
         if work.merged(i):
             r = work.source[t1][2]

@@ -65,6 +65,10 @@ class _Editor:
 
     def __init__(self, vertices, faces, labels):
         self.points = [np.asarray(p, dtype=np.float64) for p in vertices]
+        # the points as plain float tuples (for :meth:`normal`) and as one array, beside ``points``:
+        # points are only appended (:meth:`add_point`) or put back (:meth:`restore`)
+        self._xyz = [tuple(p) for p in np.asarray(self.points, dtype=np.float64).reshape(-1, 3).tolist()]
+        self._array = None
         self.faces = [list(f) for f in faces]
         self.labels = [list(lab) for lab in labels]
         self.alive = [True] * len(self.faces)
@@ -122,13 +126,27 @@ class _Editor:
     def snapshot(self):
         """What :meth:`restore` needs to put faces, labels, points and stats back as they are now."""
         return list(self.faces), [list(lab) for lab in self.labels], list(self.alive), list(self.points), \
-            dict(self.stats)
+            dict(self.stats), list(self._xyz)
 
     def restore(self, saved) -> None:
-        faces, labels, alive, points, stats = saved
+        faces, labels, alive, points, stats, xyz = saved
         self.faces, self.labels, self.alive = list(faces), [list(lab) for lab in labels], list(alive)
-        self.points, self.stats = list(points), dict(stats)
-        self._map = None
+        self.points, self.stats, self._xyz = list(points), dict(stats), list(xyz)
+        self._map = self._array = None
+
+    def add_point(self, p) -> int:
+        """Append a point; returns its index."""
+        p = np.asarray(p, dtype=np.float64)
+        self.points.append(p)
+        self._xyz.append(tuple(p.tolist()))
+        self._array = None
+        return len(self.points) - 1
+
+    def point_array(self) -> np.ndarray:
+        """The points as one (n, 3) array (cached until a point is added or put back; do not edit)."""
+        if self._array is None:
+            self._array = np.asarray(self.points, dtype=np.float64).reshape(-1, 3)
+        return self._array
 
     def alive_lists(self) -> tuple[list, list]:
         """The faces alive now and their labels."""
@@ -154,7 +172,8 @@ class _Editor:
     def normal(self, face) -> tuple[float, float, float]:
         """Area vector of a polygon (twice its area along its normal), in plain floats: called
         for every candidate merge, where numpy's per-call overhead dominated."""
-        p = [self.points[v].tolist() for v in face]
+        xyz = self._xyz
+        p = [xyz[v] for v in face]
         nx = ny = nz = 0.0
         for i in range(len(p)):
             (ax, ay, az), (bx, by, bz) = p[i], p[(i + 1) % len(p)]
@@ -191,8 +210,7 @@ class _Editor:
     def _fan_quad(self, f: int, labels) -> None:
         """Split quad f into four triangles around a new centre vertex (spokes alternate)."""
         q = self.faces[f]
-        centre = len(self.points)
-        self.points.append(np.mean([self.points[v] for v in q], axis=0))
+        centre = self.add_point(np.mean([self.points[v] for v in q], axis=0))
         self.kill(f)
         spoke = [WALE, COURSE, WALE, COURSE]  # spoke k runs from the centre to corner k
         for k in range(4):
@@ -220,8 +238,7 @@ class _Editor:
             self.stats["rotations"] += 1
             return
         # split the edge u-v at its midpoint: four triangles, spokes chosen so each is valid
-        m = len(self.points)
-        self.points.append(0.5 * (self.points[u] + self.points[v]))
+        m = self.add_point(0.5 * (self.points[u] + self.points[v]))
         s1, s2, half = _edge_split_labels(l1, l2)
         self.add_face((u, m, p), (half, s1, l1[2]))
         self.add_face((m, v, p), (half, l1[1], s1))
@@ -409,7 +426,9 @@ def _merge_at(ed: _Editor, f: int) -> bool:
 
 
 def _merge_pass(ed: _Editor) -> int:
-    return sum(_merge_at(ed, f) for f in range(len(ed.faces)))
+    # the triangles alive now, in order: a merge only adds a quad and kills two triangles
+    faces, alive = ed.faces, ed.alive
+    return sum(_merge_at(ed, f) for f in range(len(faces)) if alive[f] and len(faces[f]) == 3)
 
 
 def _triangle_neighbours(ed: _Editor, f: int, label: int):
@@ -515,7 +534,7 @@ def _mismatches(ed: _Editor):
     faces, labels = ed.alive_lists()
     options = OrientOptions(time_limit=SEAM_ORIENT_TIME_LIMIT, walk_max_nodes=SEAM_WALK_MAX_NODES,
                             work_limit=SEAM_ORIENT_WORK, warn=False)
-    edges = assign_directions(LabelledMesh.from_lists(np.asarray(ed.points), faces, labels), options).mismatched_edges
+    edges = assign_directions(LabelledMesh.from_lists(ed.point_array(), faces, labels), options).mismatched_edges
     return len(edges), edges
 
 
@@ -700,7 +719,7 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
     if bad:
         raise StageError("stitchmesh", f"{len(bad)} faces are labelled invalidly after the edge labelling "
                                        f"(this is a bug; please report it with the output of --debug)")
-    result = LabelledMesh.from_lists(np.asarray(ed.points), out_faces, out_labels)
+    result = LabelledMesh.from_lists(ed.point_array().copy(), out_faces, out_labels)
     stats = dict(ed.stats)
     stats.update({"triangles_before": triangles_before, "triangles_after_settling": triangles_settled,
                   "triangles_after": sum(1 for f in out_faces if len(f) == 3),
