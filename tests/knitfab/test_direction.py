@@ -326,6 +326,38 @@ def test_undoing_wale_fans_keeps_every_vertex_parity(name, seed, others_may_stay
     assert len(left) <= len(fans) - undone
 
 
+@pytest.mark.parametrize("name,seed", [("sphere", 1), ("torus", 1)])
+def test_the_fan_check_on_the_editor_sees_every_fan_of_a_fresh_triangle_set(name, seed):
+    from knitfab.label.direction import _may_have_fans, _real_fans, _Work, undo_wale_fans
+    from knitfab.label.edges import _separate_two_wale_triangles
+
+    ed = _repaired_editor(name, seed)
+    assert _real_fans(_Work(ed), range(len(_Work(ed).tris)))
+    assert _may_have_fans(ed)
+    undo_wale_fans(ed)
+    _separate_two_wale_triangles(ed)             # no fan left at all
+    work = _Work(ed)
+    assert not _real_fans(work, range(len(work.tris)))
+    assert not _may_have_fans(ed)
+    saved = ed.snapshot()
+    assert undo_wale_fans(ed) == 0
+    assert ed.labels == saved[1] and ed.faces == saved[0]
+
+
+def test_the_editor_keeps_its_point_caches_with_its_points():
+    ed = _Editor(np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]), [[0, 1, 3, 2]], [[C, W, C, W]])
+    saved = ed.snapshot()
+    assert ed.normal((0, 1, 2)) == (0.0, 0.0, 1.0)
+    assert ed.point_array().shape == (4, 3)
+    m = ed.add_point([0.5, 0.5, 1.0])
+    assert m == 4 and ed.point_array()[4].tolist() == [0.5, 0.5, 1.0]
+    assert ed.normal((0, 1, 4)) == (0.0, -1.0, 0.5)
+    ed.restore(saved)
+    assert ed.point_array().shape == (4, 3)
+    m = ed.add_point([0.5, 0.5, -2.0])               # the same index, another point
+    assert ed.normal((0, 1, m)) == (0.0, 2.0, 0.5)
+
+
 def test_a_seam_round_the_handle_is_cancelled_by_a_token_circulation(monkeypatch):
     import knitfab.label.edges as E
     from knitfab.label.direction import cancel_seam, seam_walks
