@@ -27,6 +27,8 @@ triangle has quads beside it for the subdivision (Section 7).
 from __future__ import annotations
 
 import logging
+import os
+import sys
 import time
 
 import numpy as np
@@ -58,6 +60,11 @@ SEAM_BUDGET = 180.0
 #: where the direction passes leave more mismatches than this share of the course edges, they run again
 #: with the wale fans' other rule (:attr:`_Editor.fans_may_stay`) and the labels with fewer are kept
 RETRY_MISMATCH_SHARE = 0.01
+#: run the other fan rule's passes in a forked process beside the first rule's (where the platform
+#: forks, two CPUs are ours and this is not a daemonic worker); its labels are used only where the
+#: first rule leaves more than RETRY_MISMATCH_SHARE, else it is stopped: the same labels as one after
+#: the other, in the longer of the two times instead of their sum
+OTHER_RULE_BESIDE = True
 
 
 class _Editor:
@@ -647,6 +654,78 @@ def _direction_passes(ed: _Editor, budget: float, say=lambda fraction, message: 
     return repairs, _cancel_seams(ed, time.perf_counter() + SEAM_BUDGET)
 
 
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _may_fork() -> bool:
+    import multiprocessing as mp
+
+    return (OTHER_RULE_BESIDE and "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
+            and _cpus() >= 2)
+
+
+def _other_rule(ed: _Editor, settled, budget: float, conn) -> None:
+    """In the forked process: the direction passes from ``settled`` with the other fan rule, their
+    progress and result sent on ``conn``."""
+    try:
+        ed.restore(settled)
+        ed.fans_may_stay = True
+        repairs, seams = _direction_passes(ed, budget, lambda f, message: conn.send(("progress", f, message)))
+        conn.send(("done", ed.snapshot(), repairs, seams))
+    except BaseException as exc:    # the parent runs the passes itself
+        conn.send(("failed", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+class _OtherRuleBeside:
+    """The other fan rule's direction passes in a forked process, started before the first rule's.
+
+    ``result(say)`` waits for them, passing their progress to ``say``, and
+    returns ``(snapshot, repairs, seams)``, or None where the process failed
+    (the caller then runs them itself); ``stop()`` ends the process unused.
+    """
+
+    def __init__(self, ed: _Editor, settled, budget: float):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe(duplex=False)
+        sys.stdout.flush()      # a forked copy of unwritten output would be written twice
+        sys.stderr.flush()
+        self._process = ctx.Process(target=_other_rule, args=(ed, settled, budget, child), daemon=True)
+        self._process.start()
+        child.close()
+
+    def result(self, say):
+        try:
+            while True:
+                message = self._conn.recv()
+                if message[0] == "progress":
+                    say(*message[1:])
+                elif message[0] == "done":
+                    return message[1:]
+                else:
+                    log.warning("the other fan rule's process failed (%s); running it here", message[1])
+                    return None
+        except (EOFError, OSError) as exc:
+            log.warning("the other fan rule's process ended without a result (%s); running it here",
+                        exc or "no message")
+            return None
+        finally:
+            self._conn.close()
+            self._process.join()
+
+    def stop(self) -> None:
+        self._process.terminate()
+        self._process.join()
+        self._conn.close()
+
+
 def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
                 direction_budget: float = 120.0, progress=None) -> tuple[LabelledMesh, dict]:
     """Settle disagreements, close boundary rows and post-process.
@@ -691,22 +770,41 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
     triangles_settled = sum(1 for f, a in zip(ed.faces, ed.alive) if a and len(f) == 3)
     if direction_repair:
         settled = ed.snapshot()
-        repairs, seams = _direction_passes(ed, direction_budget, lambda f, message: say(0.05 + 0.5 * f, message))
+        beside = _OtherRuleBeside(ed, settled, direction_budget) if _may_fork() else None
+        try:
+            repairs, seams = _direction_passes(ed, direction_budget,
+                                               lambda f, message: say(0.05 + 0.5 * f, message))
+        except BaseException:
+            if beside is not None:
+                beside.stop()
+            raise
         first = seams["mismatches"][1]
         retry = first > RETRY_MISMATCH_SHARE * _course_edges(ed)
+        if not retry and beside is not None:
+            beside.stop()
         if retry:
             # the passes are a chain of local choices, and where they leave many mismatches the
             # other rule for the wale fans often leaves far fewer: keep whichever leaves fewer
             kept = ed.snapshot(), repairs, seams
-            ed.restore(settled)
-            ed.fans_may_stay = True
-            repairs, seams = _direction_passes(ed, direction_budget, lambda f, message: say(
-                0.55 + 0.45 * f, f"again with the other fan rule: {message}"))
+
+            def again(f, message):
+                say(0.55 + 0.45 * f, f"again with the other fan rule: {message}")
+
+            other = None if beside is None else beside.result(again)
+            if other is not None:
+                saved, repairs, seams = other
+                ed.restore(saved)
+                ed.fans_may_stay = True
+            else:
+                ed.restore(settled)
+                ed.fans_may_stay = True
+                repairs, seams = _direction_passes(ed, direction_budget, again)
             second = seams["mismatches"][1]
             if second >= first:
                 saved, repairs, seams = kept
                 ed.restore(saved)
-            seams["retry"] = {"mismatches": [first, second], "kept": "first" if second >= first else "second"}
+            seams["retry"] = {"mismatches": [first, second], "kept": "first" if second >= first else "second",
+                              "beside": other is not None}
         else:
             seams["retry"] = {"mismatches": [first]}
     else:

@@ -469,6 +469,48 @@ def test_direction_passes_run_again_with_the_other_fan_rule_and_keep_the_fewer_m
     assert assign_directions(res.mesh).stats["mismatches"] == seams["mismatches"][1] == min(retry["mismatches"])
 
 
+def _labels_of(res) -> tuple:
+    m = res.mesh
+    return m.face_offsets.tolist(), m.face_vertices.tolist(), m.halfedge_label.tolist()
+
+
+@pytest.mark.skipif(not __import__("knitfab.label.edges", fromlist=["_may_fork"])._may_fork(),
+                    reason="needs fork and two CPUs")
+def test_the_other_fan_rule_beside_gives_the_labels_it_gives_after_the_first(monkeypatch):
+    import multiprocessing as mp
+
+    import knitfab.label.edges as E
+
+    monkeypatch.setattr(E, "RETRY_MISMATCH_SHARE", -1.0)
+    mesh = remeshed("torus", 1)
+    beside = label(mesh, direction_repair=True)
+    assert beside.stats["edges"]["seams"]["retry"]["beside"] is True
+    monkeypatch.setattr(E, "OTHER_RULE_BESIDE", False)
+    after = label(mesh, direction_repair=True)
+    assert after.stats["edges"]["seams"]["retry"]["beside"] is False
+    assert _labels_of(beside) == _labels_of(after)
+    assert not mp.active_children()
+
+    # a process that fails: the passes run here instead, with the same labels
+    monkeypatch.setattr(E, "OTHER_RULE_BESIDE", True)
+    parent, passes = __import__("os").getpid(), E._direction_passes
+
+    def failing(ed, *a, **k):
+        if __import__("os").getpid() != parent:
+            raise RuntimeError("no")
+        return passes(ed, *a, **k)
+
+    monkeypatch.setattr(E, "_direction_passes", failing)
+    fallback = label(mesh, direction_repair=True)
+    assert fallback.stats["edges"]["seams"]["retry"]["beside"] is False
+    assert _labels_of(fallback) == _labels_of(after)
+
+    # no retry: the process is stopped, nothing left running
+    monkeypatch.setattr(E, "RETRY_MISMATCH_SHARE", 1.0)
+    label(mesh, direction_repair=True)
+    assert not mp.active_children()
+
+
 @pytest.mark.parametrize("share", [-1.0, 1.0])
 def test_labelling_reports_its_progress_in_order(monkeypatch, share):
     import knitfab.label.edges as E
