@@ -82,6 +82,10 @@ class ModelTask:
     output_folder : str or None
         Where the client puts the model's files: named in place of the
         worker's scratch folder in what the run printed.
+    processes : int or None
+        The most processes the model's run may use (``KNITFAB_PROCESSES``):
+        1 where several models run at once, so a run does not take a second
+        CPU another model is using; None leaves it to the run.
     """
 
     name: str
@@ -90,6 +94,7 @@ class ModelTask:
     timeout: float = DEFAULT_TIMEOUT
     input_bytes: bytes | None = None
     output_folder: str | None = None
+    processes: int | None = None
 
 
 @dataclass(frozen=True)
@@ -235,6 +240,8 @@ def run_model(task: ModelTask) -> ModelResult:
         command = [sys.executable, "-m", "pipeline.cli", "knit", str(used), "-o", str(out), "--debug",
                    *task.arguments]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        if task.processes is not None:
+            env["KNITFAB_PROCESSES"] = str(task.processes)
 
         def unmask(text: str) -> str:
             """What the run printed, naming the client's input and output folder rather than the scratch."""
@@ -512,7 +519,8 @@ def run_batch(inputs: list[Path], output_dir: Path, arguments: list[str], *, job
             if echo is not None:
                 echo(_line(rows[name], position[name], total))
             continue
-        tasks.append(ModelTask(name, str(path), tuple(arguments), timeout, output_folder=str(output_dir / name)))
+        tasks.append(ModelTask(name, str(path), tuple(arguments), timeout, output_folder=str(output_dir / name),
+                               processes=1 if jobs > 1 or scheduler is not None else None))
 
     def report(text: str) -> None:
         if progress is not None:

@@ -655,10 +655,14 @@ def _direction_passes(ed: _Editor, budget: float, say=lambda fraction, message: 
 
 
 def _cpus() -> int:
+    """The CPUs this run may use: those it may run on, at most ``KNITFAB_PROCESSES`` (a batch running
+    several models at once sets it to 1)."""
     try:
-        return len(os.sched_getaffinity(0))
+        cpus = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):
-        return os.cpu_count() or 1
+        cpus = os.cpu_count() or 1
+    limit = os.environ.get("KNITFAB_PROCESSES", "").strip()
+    return min(cpus, int(limit)) if limit.isdigit() else cpus
 
 
 def _may_fork() -> bool:

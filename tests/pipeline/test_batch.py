@@ -169,6 +169,28 @@ def test_a_crash_is_a_row_not_a_lost_batch(monkeypatch, capsys, tmp_path, models
     assert "MemoryError: worker ran out of memory" in rows["ring"]["error"]
 
 
+@pytest.mark.parametrize("jobs, processes", [(1, None), (2, 1)])
+def test_models_run_at_once_each_get_one_process(monkeypatch, capsys, tmp_path, models, jobs, processes):
+    seen = []
+
+    def record(task):
+        seen.append(task.processes)
+        return batch.ModelResult(task.name, Status.ERROR, 1, "not run", 0.0, {}, "", "here")
+
+    monkeypatch.setattr(batch, "run_model", record)
+    cli(capsys, "batch", models / "ball.obj", models / "ring.obj", "-o", tmp_path / "out", "--jobs", jobs, *QUICK)
+    assert seen == [processes, processes]
+
+
+def test_a_run_limited_to_one_process_forks_nothing(monkeypatch):
+    import knitfab.label.edges as E
+
+    monkeypatch.setenv("KNITFAB_PROCESSES", "1")
+    assert E._cpus() == 1 and not E._may_fork()
+    monkeypatch.setenv("KNITFAB_PROCESSES", "64")
+    assert E._cpus() >= 1
+
+
 @pytest.mark.parametrize("code, status, words", [
     (0, Status.OK, ""),
     (3, Status.CHECK_FAILED, "fails its clearance check"),
