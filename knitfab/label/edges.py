@@ -672,9 +672,24 @@ def _may_fork() -> bool:
             and _cpus() >= 2)
 
 
-def _other_rule(ed: _Editor, settled, budget: float, conn) -> None:
+def _die_with(parent: int) -> None:
+    """Have this (forked) process killed when ``parent`` ends (Linux), or end now if it has: a
+    batch that stops a model's run over its time limit must not wait for its output pipes to close."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))     # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def _other_rule(ed: _Editor, settled, budget: float, conn, parent: int) -> None:
     """In the forked process: the direction passes from ``settled`` with the other fan rule, their
     progress and result sent on ``conn``."""
+    _die_with(parent)
     try:
         ed.restore(settled)
         ed.fans_may_stay = True
@@ -701,7 +716,8 @@ class _OtherRuleBeside:
         self._conn, child = ctx.Pipe(duplex=False)
         sys.stdout.flush()      # a forked copy of unwritten output would be written twice
         sys.stderr.flush()
-        self._process = ctx.Process(target=_other_rule, args=(ed, settled, budget, child), daemon=True)
+        self._process = ctx.Process(target=_other_rule, args=(ed, settled, budget, child, os.getpid()),
+                                    daemon=True)
         self._process.start()
         child.close()
 

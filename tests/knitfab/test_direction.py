@@ -511,6 +511,65 @@ def test_the_other_fan_rule_beside_gives_the_labels_it_gives_after_the_first(mon
     assert not mp.active_children()
 
 
+_KILLED_PARENT = """
+import os, sys, time
+sys.path[:0] = {paths!r}
+import knitfab.label.edges as E
+from knitfab.label import label
+from test_label import remeshed
+
+parent, passes, start = os.getpid(), E._direction_passes, E._OtherRuleBeside.__init__
+
+def slow(ed, *a, **k):
+    if os.getpid() == parent:
+        time.sleep(600)             # the first rule's passes: killed in here
+    else:
+        time.sleep(120)             # the other's: must not outlive the parent
+    return passes(ed, *a, **k)
+
+def started(self, *a, **k):
+    start(self, *a, **k)
+    print(self._process.pid, flush=True)
+
+E._direction_passes, E._OtherRuleBeside.__init__ = slow, started
+label(remeshed("sphere", 1), direction_repair=True)
+"""
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().split(")")[-1].split()[0] in ("Z", "X")   # a zombie nobody reaps is gone too
+    except FileNotFoundError:
+        return True
+
+
+@pytest.mark.skipif(not __import__("knitfab.label.edges", fromlist=["_may_fork"])._may_fork()
+                    or not __import__("os").path.isdir("/proc"), reason="needs fork, two CPUs and /proc")
+def test_the_other_fan_rule_process_ends_with_a_killed_run():
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    paths = [str(here), str(here.parent), str(here.parent.parent)]
+    run = subprocess.Popen([sys.executable, "-c", _KILLED_PARENT.format(paths=paths)], stdout=subprocess.PIPE,
+                           text=True)
+    try:
+        child = int(run.stdout.readline())
+    finally:
+        run.send_signal(signal.SIGKILL)
+        run.wait()
+    for _ in range(100):
+        if _gone(child):
+            break
+        time.sleep(0.1)
+    assert _gone(child)
+
+
 @pytest.mark.parametrize("share", [-1.0, 1.0])
 def test_labelling_reports_its_progress_in_order(monkeypatch, share):
     import knitfab.label.edges as E
