@@ -547,7 +547,6 @@ def _gone(pid: int) -> bool:
 @pytest.mark.skipif(not __import__("knitfab.label.edges", fromlist=["_may_fork"])._may_fork()
                     or not __import__("os").path.isdir("/proc"), reason="needs fork, two CPUs and /proc")
 def test_the_other_fan_rule_process_ends_with_a_killed_run():
-    import os
     import signal
     import subprocess
     import sys
