@@ -60,8 +60,8 @@ SEAM_BUDGET = 180.0
 #: where the direction passes leave more mismatches than this share of the course edges, they run again
 #: with the wale fans' other rule (:attr:`_Editor.fans_may_stay`) and the labels with fewer are kept
 RETRY_MISMATCH_SHARE = 0.01
-#: run the other fan rule's passes in a forked process beside the first rule's (where the platform
-#: forks, two CPUs are ours and this is not a daemonic worker); its labels are used only where the
+#: run the other fan rule's passes in a forked process beside the first rule's (on Linux, where two
+#: CPUs are ours and this is not a daemonic worker); its labels are used only where the
 #: first rule leaves more than RETRY_MISMATCH_SHARE, else it is stopped: the same labels as one after
 #: the other, in the longer of the two times instead of their sum
 OTHER_RULE_BESIDE = True
@@ -668,8 +668,10 @@ def _cpus() -> int:
 def _may_fork() -> bool:
     import multiprocessing as mp
 
-    return (OTHER_RULE_BESIDE and "fork" in mp.get_all_start_methods() and not mp.current_process().daemon
-            and _cpus() >= 2)
+    # Linux only: elsewhere a forked process may inherit system frameworks in a state they cannot use
+    # (macOS), and nothing kills it with its parent
+    return (OTHER_RULE_BESIDE and sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
+            and not mp.current_process().daemon and _cpus() >= 2)
 
 
 def _die_with(parent: int) -> None:
