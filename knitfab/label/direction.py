@@ -848,18 +848,15 @@ def _may_have_fans(ed) -> bool:
     Every fan that :func:`_real_fans` finds in a fresh :class:`_Work` is
     such a pair: the triangles of split quads start in merged pairs.
     """
+    from knitfab.label.edges import _triangle_neighbours
+
     faces, labels = ed.faces, ed.labels
     for f, face in enumerate(faces):
         if not ed.alive[f] or len(face) != 3:
             continue
-        lab = labels[f]
-        tok = face[token_corner(lab)]
-        for k in range(3):
-            if lab[k] != WALE or tok not in (face[k], face[(k + 1) % 3]):
-                continue
-            other = ed.other_side(f, k)
-            if other is not None and len(faces[other[0]]) == 3 \
-                    and faces[other[0]][token_corner(labels[other[0]])] == tok:
+        tok = face[token_corner(labels[f])]
+        for k, g, _ in _triangle_neighbours(ed, f, WALE):
+            if tok in (face[k], face[(k + 1) % 3]) and faces[g][token_corner(labels[g])] == tok:
                 return True
     return False
 

@@ -670,8 +670,8 @@ def _may_fork() -> bool:
 
     # Linux only: elsewhere a forked process may inherit system frameworks in a state they cannot use
     # (macOS), and nothing kills it with its parent
-    return (OTHER_RULE_BESIDE and sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods()
-            and not mp.current_process().daemon and _cpus() >= 2)
+    return (OTHER_RULE_BESIDE and sys.platform.startswith("linux") and not mp.current_process().daemon
+            and _cpus() >= 2)
 
 
 def _die_with(parent: int) -> None:
@@ -683,19 +683,24 @@ def _die_with(parent: int) -> None:
 
         ctypes.CDLL(None).prctl(1, int(signal.SIGKILL))     # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
-        pass
+        log.debug("no prctl: the other fan rule's process may outlive a killed run")
     if os.getppid() != parent:
         os._exit(1)
 
 
+def _other_rule_passes(ed: _Editor, settled, budget: float, say) -> tuple[list, dict]:
+    """The direction passes from ``settled`` with the wale fans' other rule (:attr:`_Editor.fans_may_stay`)."""
+    ed.restore(settled)
+    ed.fans_may_stay = True
+    return _direction_passes(ed, budget, say)
+
+
 def _other_rule(ed: _Editor, settled, budget: float, conn, parent: int) -> None:
-    """In the forked process: the direction passes from ``settled`` with the other fan rule, their
-    progress and result sent on ``conn``."""
+    """In the forked process: :func:`_other_rule_passes`, their progress and result sent on ``conn``."""
     _die_with(parent)
     try:
-        ed.restore(settled)
-        ed.fans_may_stay = True
-        repairs, seams = _direction_passes(ed, budget, lambda f, message: conn.send(("progress", f, message)))
+        repairs, seams = _other_rule_passes(ed, settled, budget,
+                                            lambda f, message: conn.send(("progress", f, message)))
         conn.send(("done", ed.snapshot(), repairs, seams))
     except BaseException as exc:    # the parent runs the passes itself
         conn.send(("failed", f"{type(exc).__name__}: {exc}"))
@@ -818,9 +823,7 @@ def label_edges(mesh_vertices, faces, labels, direction_repair: bool = True,
                 ed.restore(saved)
                 ed.fans_may_stay = True
             else:
-                ed.restore(settled)
-                ed.fans_may_stay = True
-                repairs, seams = _direction_passes(ed, direction_budget, again)
+                repairs, seams = _other_rule_passes(ed, settled, direction_budget, again)
             second = seams["mismatches"][1]
             if second >= first:
                 saved, repairs, seams = kept

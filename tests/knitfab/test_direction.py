@@ -332,7 +332,8 @@ def test_the_fan_check_on_the_editor_sees_every_fan_of_a_fresh_triangle_set(name
     from knitfab.label.edges import _separate_two_wale_triangles
 
     ed = _repaired_editor(name, seed)
-    assert _real_fans(_Work(ed), range(len(_Work(ed).tris)))
+    work = _Work(ed)
+    assert _real_fans(work, range(len(work.tris)))
     assert _may_have_fans(ed)
     undo_wale_fans(ed)
     _separate_two_wale_triangles(ed)             # no fan left at all
