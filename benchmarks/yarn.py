@@ -10,8 +10,9 @@ the smallest distance between non-neighbouring yarn parts / yarn diameter,
 the share of yarn length under 0.9 diameters, loops caught / received, and
 seconds for the relaxation, the generation and the separation pass, and
 how many crossings the pass turned over (of them, how many had their two
-parts touching in the layout, so that their side was not decided). Writes the rows as JSON to
-benchmarks/results/.
+parts touching in the layout, so that their side was not decided), and how many
+pairs whose side was decided the pass's own watch saw passing through each other
+within a step ("passed"). Writes the rows as JSON to benchmarks/results/.
 
 The yarn diameter is the default printer profile's ratio to the stitch
 size: 2.0 / 9.6 of the mean stitch edge.
@@ -42,7 +43,8 @@ COLUMNS = [  # header, width, key, format
     ("cv<", 6, "cv_before", ".3f"), ("cv>", 6, "cv_after", ".3f"), ("min/d", 6, "min_over_d", ".3f"),
     ("<0.9d%", 7, "percent_below", ".2f"), ("caught", 7, "caught", "d"), ("loops", 6, "loops", "d"),
     ("topo", 5, "topology_ok", "b"), ("sep", 4, "separated", "b"), ("x flip", 6, "crossings_changed", "d"),
-    ("x touch", 7, "crossings_changed_touching", "d"), ("t rlx", 6, "t_relax", ".2f"),
+    ("x touch", 7, "crossings_changed_touching", "d"), ("passed", 6, "passed_through", "d"),
+    ("t rlx", 6, "t_relax", ".2f"),
     ("t gen", 6, "t_generate", ".2f"), ("t sep", 6, "t_separate", ".2f"),
 ]
 #: yarn diameter / stitch width of the default profile (fdm-pla: 2.0 mm, stitch 4 x (2.0 + 0.4))
@@ -86,6 +88,7 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         "crossings": (st["separation_pass"] or {}).get("crossings", {}).get("crossings"),
         "crossings_changed": (st["separation_pass"] or {}).get("crossings", {}).get("changed"),
         "crossings_changed_touching": (st["separation_pass"] or {}).get("crossings", {}).get("changed_touching"),
+        "passed_through": (st["separation_pass"] or {}).get("passed_through"),
         "t_separate": st["seconds"]["separation_pass"],
     })
     return row

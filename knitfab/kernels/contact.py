@@ -145,11 +145,15 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
 def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
           pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), goal: wp.array(dtype=float),
           scale: float, ref: float, disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
-          near: wp.array(dtype=float), closest: wp.array(dtype=float)):
+          near: wp.array(dtype=float), closest: wp.array(dtype=float), floor: wp.array(dtype=float),
+          use_floor: int, emphasis: float):
     """Jacobi sums that push the pairs closer than their target (``scale`` times their ``goal``; 0
     measures only) apart (each side half the shortfall, shared by a segment's ends by where its closest
     point lies); per point the distance of the closest pair it belongs to, and in ``closest`` the
-    smallest distance as a share of its goal, times ``ref``."""
+    smallest distance as a share of its goal, times ``ref``. With ``use_floor``, a pair counts in
+    ``near`` as at least ``floor`` (per pair) apart. With ``emphasis`` > 0 a pair counts in the means
+    by the inverse of its distance as a share of its target (at most 1 / ``emphasis``): the closest
+    pairs set the direction a point moves in."""
     m = wp.tid()
     i = pair_i[m]
     j = pair_j[m]
@@ -166,29 +170,38 @@ def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp
     t = st[1]
     delta = (p0 + s * (p1 - p0)) - (q0 + t * (q1 - q0))
     r = wp.length(delta)
-    wp.atomic_min(near, a0, r)
-    wp.atomic_min(near, a1, r)
-    wp.atomic_min(near, b0, r)
-    wp.atomic_min(near, b1, r)
+    rn = r
+    if use_floor != 0:
+        rn = wp.max(r, floor[m])
+    wp.atomic_min(near, a0, rn)
+    wp.atomic_min(near, a1, rn)
+    wp.atomic_min(near, b0, rn)
+    wp.atomic_min(near, b1, rn)
     wp.atomic_min(closest, 0, r * ref / goal[m])
     target = scale * goal[m]
     if r >= target:
         return
     n = pair_normal(delta, r, target, p1 - p0, q1 - q0)
-    push = 0.5 * (target - r) * n
+    c = float(1.0)
+    if emphasis > 0.0:
+        c = 1.0 / wp.max(r / target, emphasis)
+    push = 0.5 * c * (target - r) * n
     wp.atomic_add(disp, a0, (1.0 - s) * push)
     wp.atomic_add(disp, a1, s * push)
     wp.atomic_add(disp, b0, -(1.0 - t) * push)
     wp.atomic_add(disp, b1, -t * push)
-    wp.atomic_add(weight, a0, 1.0 - s)
-    wp.atomic_add(weight, a1, s)
-    wp.atomic_add(weight, b0, 1.0 - t)
-    wp.atomic_add(weight, b1, t)
+    wp.atomic_add(weight, a0, c * (1.0 - s))
+    wp.atomic_add(weight, a1, c * s)
+    wp.atomic_add(weight, b0, c * (1.0 - t))
+    wp.atomic_add(weight, b1, c * t)
 
 
 @wp.kernel
 def _apply(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
-           free: wp.array(dtype=wp.int32), touched: wp.array(dtype=wp.int32), max_step: float):
+           free: wp.array(dtype=wp.int32), touched: wp.array(dtype=wp.int32), near: wp.array(dtype=float),
+           max_step: float, share: float):
+    """Move each free point by its mean push, at most ``max_step`` and ``share`` times the distance of
+    the closest listed pair it belongs to (``near``)."""
     p = wp.tid()
     w = weight[p]
     if w <= 0.0:
@@ -198,8 +211,9 @@ def _apply(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3), weight: wp
         return
     m = disp[p] / w
     length = wp.length(m)
-    if length > max_step:
-        m = m * (max_step / length)
+    limit = wp.min(max_step, share * near[p])
+    if length > limit:
+        m = m * (limit / length)
     X[p] = X[p] + m
 
 
@@ -217,6 +231,59 @@ def _smooth(X: wp.array(dtype=wp.vec3), X0: wp.array(dtype=wp.vec3), prev: wp.ar
     b = next[p]
     mean = 0.5 * ((X[a] - X0[a]) + (X[b] - X0[b]))
     out[p] = X0[p] + D + amount * (mean - D)
+
+
+@wp.kernel
+def _limit_step(X: wp.array(dtype=wp.vec3), X_prev: wp.array(dtype=wp.vec3), near: wp.array(dtype=float),
+                max_step: float, share: float):
+    """Shorten each point's step from ``X_prev`` to at most ``max_step`` and ``share`` times ``near``."""
+    p = wp.tid()
+    m = X[p] - X_prev[p]
+    length = wp.length(m)
+    limit = wp.min(max_step, share * near[p])
+    if length > limit:
+        X[p] = X_prev[p] + m * (limit / length)
+
+
+@wp.kernel
+def _passed_through(before: wp.array(dtype=wp.vec3), after: wp.array(dtype=wp.vec3),
+                    seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+                    pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32),
+                    floor: wp.array(dtype=float), reach: float, count: wp.array(dtype=wp.int32)):
+    """Count the pairs (``floor`` 0: their side decided) that passed through each other between
+    ``before`` and ``after``: within ``reach``, their closest points inside both segments at both
+    ends of the motion, the normal of the two (the cross product of their directions) the same way,
+    and the gap between the closest points along it turned over."""
+    m = wp.tid()
+    if floor[m] > 0.0:
+        return
+    i = pair_i[m]
+    j = pair_j[m]
+    p0 = before[seg_a[i]]
+    p1 = before[seg_b[i]]
+    q0 = before[seg_a[j]]
+    q1 = before[seg_b[j]]
+    u0 = after[seg_a[i]]
+    u1 = after[seg_b[i]]
+    w0 = after[seg_a[j]]
+    w1 = after[seg_b[j]]
+    st = segment_closest(p0, p1, q0, q1)
+    uv = segment_closest(u0, u1, w0, w1)
+    # closest points inside both segments at both ends (not clamped to an end, past which the
+    # segments can slide without meeting)
+    if st[0] <= 0.0 or st[0] >= 1.0 or st[1] <= 0.0 or st[1] >= 1.0:
+        return
+    if uv[0] <= 0.0 or uv[0] >= 1.0 or uv[1] <= 0.0 or uv[1] >= 1.0:
+        return
+    g0 = (p0 + st[0] * (p1 - p0)) - (q0 + st[1] * (q1 - q0))
+    g1 = (u0 + uv[0] * (u1 - u0)) - (w0 + uv[1] * (w1 - w0))
+    if wp.min(wp.length(g0), wp.length(g1)) > reach:
+        return
+    n0 = wp.cross(p1 - p0, q1 - q0)
+    n1 = wp.cross(u1 - u0, w1 - w0)
+    # the same normal (not turned through parallel), the gap along it turned over
+    if wp.dot(n0, n1) > 0.0 and wp.dot(g0, n0) * wp.dot(g1, n1) < 0.0:
+        wp.atomic_add(count, 0, 1)
 
 
 @wp.kernel
@@ -571,9 +638,10 @@ class ContactSolver:
             self._capacity = int(1.5 * n) + 1024
         return out_i.numpy()[:n].copy(), out_j.numpy()[:n].copy(), out_d.numpy()[:n].copy(), out_s.numpy()[:n].copy()
 
-    def push_apart(self, X, pair_i, pair_j, target: float):
+    def push_apart(self, X, pair_i, pair_j, target: float, floor=None, emphasis: float = 0.0):
         """(displacement sums, weights, smallest pair distance): the Jacobi sums that separate the pairs
-        closer than ``target``, as warp arrays (the distance as a float)."""
+        closer than ``target``, as warp arrays (the distance as a float). ``floor`` (per pair, warp):
+        the least distance a pair counts as in the per-point distances of the closest pair."""
         d = self.device
         n_pts = X.shape[0]
         disp = wp.zeros(n_pts, dtype=wp.vec3, device=d)
@@ -590,28 +658,52 @@ class ContactSolver:
             goal = self._goal
             wp.launch(_push, dim=len(pi), device=d,
                       inputs=[Xw, self.seg_a, self.seg_b, pi, pj, goal, 1.0, float(target), disp, weight,
-                              self._near, worst])
+                              self._near, worst, goal if floor is None else floor, int(floor is not None),
+                              float(emphasis)])
         return disp, weight, float(worst.numpy()[0])
 
     def step(self, X, X0, pair_i, pair_j, target: float, max_step: float, free, touched,
-             smoothing: float, scratch) -> float:
+             smoothing: float, scratch, share: float, floor=None, emphasis: float = 0.0) -> float:
         """One Jacobi step in place on warp arrays: push the close pairs apart (each point by its mean
-        push, at most ``max_step``, where ``free``), mark ``touched`` points, then smooth the
-        displacement along the yarns by ``smoothing``. Returns the smallest pair distance before it."""
-        disp, weight, worst = self.push_apart(self.samples(X), pair_i, pair_j, target)
+        push, where ``free``), mark ``touched`` points, then smooth the displacement along the yarns by
+        ``smoothing``. No point's step, the smoothing's included, is longer than ``max_step`` or
+        ``share`` times the distance of the closest listed pair it belongs to (on the curve samples
+        with a refinement; a pair counts as at least its ``floor`` apart, where given), so that a pair
+        of segments at distance r whose samples move at most ``c r`` each keeps at least
+        ``(1 - 2 c) r`` all along the (linear) step: no two yarns pass through each other. Returns
+        the smallest pair distance before the step."""
+        disp, weight, worst = self.push_apart(self.samples(X), pair_i, pair_j, target, floor, emphasis)
         n = X.shape[0]
+        near = self._near
         if self.refinement is not None:
             disp_r, weight_r = disp, weight
             disp = wp.zeros(n, dtype=wp.vec3, device=self.device)
             weight = wp.zeros(n, dtype=float, device=self.device)
-            near = wp.empty(n, dtype=float, device=self.device)   # (the separation pass does not use it)
+            near = wp.empty(n, dtype=float, device=self.device)
             near.fill_(1.0e30)
             wp.launch(_gather, dim=len(self.refinement.idx), device=self.device,
                       inputs=[disp_r, weight_r, self._near, self.ref_owner, self.ref_idx, self.ref_w, disp, weight,
                               near])
-        wp.launch(_apply, dim=n, device=self.device, inputs=[X, disp, weight, free, touched, float(max_step)])
+        if smoothing > 0:
+            before = wp.clone(X)
+        wp.launch(_apply, dim=n, device=self.device,
+                  inputs=[X, disp, weight, free, touched, near, float(max_step), float(share)])
         if smoothing > 0:
             wp.launch(_smooth, dim=n, device=self.device,
                       inputs=[X, X0, self.prev, self.next, free, float(smoothing), scratch])
+            wp.launch(_limit_step, dim=n, device=self.device,
+                      inputs=[scratch, before, near, float(max_step), float(share)])
             wp.copy(X, scratch)
         return worst
+
+    def passed_through(self, before, after, pair_i, pair_j, floor, reach: float) -> int:
+        """How many of the listed pairs whose side is decided (``floor`` 0) passed through each other
+        between sample positions ``before`` and ``after`` (warp arrays): see :func:`_passed_through`.
+        A watch over each step's motion, not a proof: a pair that passes through where its closest
+        point lies on a segment's end is not counted."""
+        if not len(pair_i):
+            return 0
+        count = wp.zeros(1, dtype=wp.int32, device=self.device)
+        wp.launch(_passed_through, dim=len(pair_i), device=self.device,
+                  inputs=[before, after, self.seg_a, self.seg_b, pair_i, pair_j, floor, float(reach), count])
+        return int(count.numpy()[0])

@@ -11,23 +11,27 @@ until every pair of yarn parts that are not neighbours along one yarn is
 - every step projects each close pair of segments apart along the line
   between their closest points (each side half the shortfall, shared by the
   segment's two ends by where the closest point lies), averaged over the
-  pairs that move a point (Jacobi);
+  pairs that move a point (Jacobi), the closer pairs counting more;
 - in the first steps the displacement from the start is then smoothed along
   the yarn, so a push spreads over a stretch of yarn instead of kinking it;
   the last ``final`` steps project without smoothing;
-- no point moves more than ``max_step`` diameters in one step, so two parts
-  more than twice that apart cannot pass through each other within a step
-  (over several steps, averaged pushes can still carry two close parts
-  through each other; the yarn-level relaxation, :mod:`knitfab.yarn.simulate`,
-  limits each step by the pair distances instead);
+- no point moves more than ``max_step`` diameters in one step, nor more than
+  ``share`` times the distance of the closest pair it belongs to (the
+  smoothing's share of the step included), so that every pair keeps part of
+  its distance all along each step and no two yarns pass through each other
+  (conservative advancement, as in the yarn-level relaxation,
+  :mod:`knitfab.yarn.simulate`). Pairs that touch in the layout (closer
+  than ``undecided`` diameters) are the exception: their side is not
+  decided, and held to their tiny distance they would never come apart;
 - only the yarn within ``spread`` points of a close pair moves; the rest
   keeps its exact coordinates;
 - the pairs come from a hash-grid search within ``target + margin``, done
   again only once some point may have moved ``margin / 2`` since the last
   one, and only for the segments that have moved (a Verlet list);
 - a ``guard`` (the stage passes the knit topology check) is asked every
-  ``guard_every`` steps which points must go back: the yarn of a stitch whose
-  loop slipped returns to where it was at the last check and stays there.
+  ``guard_every`` steps which points must go back: all the yarn returns to
+  where it was at the last check, and the yarn of a stitch whose loop
+  slipped stays there.
 
 Pairs are the segments between consecutive control points (the uniform
 Catmull-Rom curve through them lies within a small fraction of a diameter of
@@ -58,6 +62,19 @@ class SeparationOptions:
         Most projection steps.
     max_step : float
         Most a point moves in one step, in diameters.
+    share : float
+        Most a point moves in one step, as a share of the distance of the
+        closest pair it belongs to (on the curve samples, which move at
+        most 1.25 times their control points' most: 0.3 / 1.25 keeps every
+        pair at 40 % of its distance or more through a step).
+    undecided : float
+        Pairs closer than this (diameters) in the layout touch: which side
+        each part is on is not decided yet, and they do not limit the step.
+    emphasis : float
+        A pair counts in a point's mean push by the inverse of its distance
+        as a share of the target, at most 1 / ``emphasis``: the closest pair
+        sets the direction, and a part jammed between others moves away from
+        the nearest (0: every pair counts alike).
     smoothing : float
         Weight of the displacement smoothing along the yarn (0: none).
     final : int
@@ -76,6 +93,9 @@ class SeparationOptions:
     exclude: float = 2.0
     iterations: int = 150
     max_step: float = 0.08
+    share: float = 0.3 / 1.25
+    undecided: float = 0.1
+    emphasis: float = 0.05
     smoothing: float = 0.25
     final: int = 120
     final_smoothing: float = 0.0
@@ -103,8 +123,9 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         ``guard(points) -> mask``: given the flat (p, 3) points, the points
         to put back (a boolean mask, or None when all is well), e.g. the
         yarn of stitches whose loop is no longer caught. Called every
-        ``guard_every`` steps and at the end; the points it names go back to
-        where they were at its last call and stay there.
+        ``guard_every`` steps and at the end; where it names points, every
+        point goes back to where it was at its last call, and the named ones
+        stay there.
 
     Returns
     -------
@@ -115,7 +136,10 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         ``closest_after`` (closest non-neighbouring pair on the curves, in
         diameters, at most ``target``), ``moved_points``, ``held_back``
         (points the guard put back), ``moved_max`` (largest displacement, in
-        diameters), ``seconds``.
+        diameters), ``passed_through`` (pairs whose side was decided seen
+        passing through each other within a step:
+        :meth:`knitfab.kernels.contact.ContactSolver.passed_through`),
+        ``seconds``.
     """
     from knitfab.kernels import warp as solver_wp
     from knitfab.kernels.contact import ContactSolver, Refinement, Segments, max_moved
@@ -153,17 +177,35 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     before = float(found[2].min()) if len(found[2]) else None
     worst = np.inf
     steps = searches = 0
+    n_seg = np.int64(len(S.seg_a))
+
+    def keys(i, j):
+        i, j = i.astype(np.int64), j.astype(np.int64)
+        return np.minimum(i, j) * n_seg + np.maximum(i, j)
+
+    # the pairs that touch in the layout, whose side is not decided (until they are found apart)
+    def touching_in(found):
+        i, j, d = found
+        close = d < o.undecided * diameter
+        return np.unique(keys(i[close], j[close]))
+
+    touching = touching_in(found)
+    free_side = 2.0 * max_step / max(o.share, 1e-9)      # a distance at which no step is limited
 
     def on_device(found):
         """The pairs the steps work on: those that can move (a sample owned by a movable point) or are
-        too close; a pair of parts that stay where they are and are far enough apart stays so."""
+        too close; a pair of parts that stay where they are and are far enough apart stays so. With
+        each, the least distance it counts as in the step limits (touching pairs: none)."""
         i, j, d = found
         seg = segments_of(movable)
         keep = seg[i] | seg[j] | (d < target)
-        return (wp.array(i[keep], dtype=wp.int32, device=solver.device),
-                wp.array(j[keep], dtype=wp.int32, device=solver.device))
+        i, j = i[keep], j[keep]
+        floor = np.where(np.isin(keys(i, j), touching), free_side, 0.0).astype(np.float32)
+        return (wp.array(i, dtype=wp.int32, device=solver.device),
+                wp.array(j, dtype=wp.int32, device=solver.device),
+                wp.array(floor, dtype=float, device=solver.device))
 
-    pair_i, pair_j = on_device(found)
+    pair_i, pair_j, pair_floor = on_device(found)
     # the host looks every ``check`` steps: it widens the moving region around newly touched points,
     # and searches again once a point may have moved margin / 2 since the last search (a pair farther
     # than target + margin then is still farther than the target); only the segments that can move
@@ -176,17 +218,16 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         return wp.array((movable & ~pinned).astype(np.int32), dtype=wp.int32, device=solver.device)
 
     def put_back(now):
-        """Ask the guard; put back and hold what it names, and ask again (putting points back can
-        upset their neighbours), a few times."""
+        """Ask the guard; where it names points, go back to the state of its last call and hold
+        them there. Every state since was reached by limited steps, and going back to one passes no
+        yarn through another (putting back only the named points could: their neighbours have moved
+        on since)."""
         nonlocal good, held, free
-        for _ in range(4):
-            bad = guard(now.astype(np.float64))
-            if bad is None or not np.any(bad):
-                break
+        bad = guard(now.astype(np.float64))
+        if bad is not None:
             bad = bad & ~pinned | bad & np.any(now != good, axis=1)
-            if not np.any(bad):
-                break
-            now[bad] = good[bad]
+        if bad is not None and np.any(bad):
+            now = good.copy()
             pinned[bad] = True
             held += int(np.sum(bad))
         wp.copy(X, solver.points(now))
@@ -195,6 +236,8 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
 
     at_search = solver.points(X0)
     stale = False              # the moving region grew since the pairs were last put on the device
+    widened = False            # ... and holds segments the last search did not look at
+    passed = 0                 # pairs seen passing through each other in a step (a watch)
     for step in range(o.iterations):
         if len(found[0]) == 0:
             break
@@ -210,19 +253,29 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
                 movable |= grow
                 free = free_points()
                 stale = True
+                # a search since the first one listed only the pairs of segments that could move
+                # then: those of the segments that now can are searched again before they move
+                widened = searches > 0
         if step > 0 and step % check == 0 and \
-                max_moved(X, at_search, solver.device) > 0.5 * margin - check * max_step:
+                (widened or max_moved(X, at_search, solver.device) > 0.5 * margin - check * max_step):
             moved = np.any(X.numpy() != X0f, axis=1)
             found = solver.close_pairs(solver.samples(X), target + margin, exclude,
                                        segments_of(moved | movable))
             wp.copy(at_search, X)
             searches += 1
             stale = True
+            widened = False
+            # a touching pair found apart (or not found: far apart, or not moving) has its side now
+            touching = np.intersect1d(touching, touching_in(found), assume_unique=True)
         if stale:
-            pair_i, pair_j = on_device(found)
+            pair_i, pair_j, pair_floor = on_device(found)
             stale = False
         smooth = o.smoothing if step < o.iterations - o.final else o.final_smoothing
-        worst = solver.step(X, X0w, pair_i, pair_j, target, max_step, free, touched, smooth, scratch)
+        before_step = wp.clone(solver.samples(X))
+        worst = solver.step(X, X0w, pair_i, pair_j, target, max_step, free, touched, smooth, scratch, o.share,
+                            pair_floor, o.emphasis)
+        passed += solver.passed_through(before_step, solver.samples(X), pair_i, pair_j, pair_floor,
+                                        0.3 * diameter)
         steps += 1
         if worst >= target:
             break
@@ -242,5 +295,6 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
              "closest_after": None if not np.isfinite(worst) else round(min(worst, target) / diameter, 4),
              "moved_points": int(moved.sum()), "held_back": held,
              "moved_max": round(float(np.linalg.norm(X - X0, axis=1).max()) / diameter, 4),
+             "passed_through": passed,
              "seconds": round(time.perf_counter() - t0, 3)}
     return P.split(X), stats

@@ -244,7 +244,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             dist.fill_(big)
             if len(a):
                 wp.launch(_push, dim=len(a), device=dev,
-                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, scale, D, F_r, H_r, near_r, dist])
+                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, scale, D, F_r, H_r, near_r, dist,
+                                  goal, 0, 0.0])
             out.append(float(dist.numpy()[0]))
         return out[0], out[1]
 

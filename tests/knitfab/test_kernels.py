@@ -90,6 +90,45 @@ def test_separation_never_passes_a_yarn_through_another():
     assert gap > 0.9
 
 
+def test_separation_never_pushes_a_yarn_through_a_held_one():
+    from knitfab.yarn.separate import SeparationOptions, separate_yarns
+
+    # a held yarn crosses 0.2 diameters above another, which a bundle of three yarns 0.2 below pushes
+    # up: the averaged pushes carry the middle yarn up, and steps of 0.08 diameters carried it through
+    # the held one (to 1.2 above it); steps limited by each pair's distance cannot
+    t = np.linspace(-6, 6, 25)
+    zero = np.zeros_like(t)
+    middle = np.c_[t, zero, zero]
+    held = np.c_[zero + 0.1, t + 0.1, np.full_like(t, 0.2)]      # crossing between samples of both
+    bundle = [np.c_[t, zero + dy, np.full_like(t, -0.2)] for dy in (-0.1, 0.0, 0.1)]
+    curves = [middle, held, *bundle]
+    fixed = np.zeros(sum(len(c) for c in curves), bool)
+    fixed[len(middle):2 * len(middle)] = True
+    out, stats = separate_yarns(curves, [False] * 5, 1.0, fixed=fixed)
+    np.testing.assert_array_equal(out[1], held)
+    assert stats["moved_points"] > 0
+    # the middle yarn stays under the held one where they cross, and the watch saw nothing pass
+    assert out[0][12, 2] < held[12, 2] and stats["passed_through"] == 0, stats
+    # without the limit by pair distances (steps of 0.08 diameters only) it goes through, and the
+    # watch sees it
+    out, stats = separate_yarns(curves, [False] * 5, 1.0, SeparationOptions(share=1e9), fixed=fixed)
+    assert out[0][12, 2] > held[12, 2] and stats["passed_through"] >= 1
+
+
+def test_separation_parts_yarns_that_touch_in_the_layout():
+    from knitfab.yarn.check import min_separation
+    from knitfab.yarn.separate import separate_yarns
+
+    # 0.01 diameters apart: their side is not decided, and a step held to a share of that distance
+    # would barely move them
+    t = np.linspace(-5, 5, 21)
+    low = np.c_[t, np.zeros_like(t), np.zeros_like(t)]
+    high = np.c_[np.zeros_like(t), t, np.full_like(t, 0.01)]
+    out, stats = separate_yarns([low, high], [False, False], 1.0)
+    assert stats["closest_before"] < 0.02
+    assert min_separation(out, [False, False], 1.0, reach=2.0).ratio > 0.9
+
+
 def test_separation_holds_what_the_guard_names():
     from knitfab.yarn.separate import separate_yarns
 
