@@ -183,13 +183,11 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         i, j = i.astype(np.int64), j.astype(np.int64)
         return np.minimum(i, j) * n_seg + np.maximum(i, j)
 
-    # the pairs that touch in the layout, whose side is not decided (until they are found apart)
-    def touching_in(found):
-        i, j, d = found
-        close = d < o.undecided * diameter
-        return np.unique(keys(i[close], j[close]))
-
-    touching = touching_in(found)
+    # the pairs that touch in the layout, whose side is not decided (for the whole pass: held to the
+    # limit once apart, such a pair was pushed back into contact by its neighbours and held there, as
+    # on the kitten, 0.96 -> 0.007 diameters)
+    close = found[2] < o.undecided * diameter
+    touching = np.unique(keys(found[0][close], found[1][close]))
     free_side = 2.0 * max_step / max(o.share, 1e-9)      # a distance at which no step is limited
 
     def on_device(found):
@@ -265,8 +263,6 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
             searches += 1
             stale = True
             widened = False
-            # a touching pair found apart (or not found: far apart, or not moving) has its side now
-            touching = np.intersect1d(touching, touching_in(found), assume_unique=True)
         if stale:
             pair_i, pair_j, pair_floor = on_device(found)
             stale = False
