@@ -70,6 +70,10 @@ class SeparationOptions:
     undecided : float
         Pairs closer than this (diameters) in the layout touch: which side
         each part is on is not decided yet, and they do not limit the step.
+    around : int
+        ... nor do the pairs of the segments up to this many curve samples
+        along either part from a touching pair (the rest of that stretch of
+        contact).
     emphasis : float
         A pair counts in a point's mean push by the inverse of its distance
         as a share of the target, at most 1 / ``emphasis``: the closest pair
@@ -95,6 +99,7 @@ class SeparationOptions:
     max_step: float = 0.08
     share: float = 0.3 / 1.25
     undecided: float = 0.1
+    around: int = 4
     emphasis: float = 0.05
     smoothing: float = 0.25
     final: int = 120
@@ -143,6 +148,7 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     """
     from knitfab.kernels import warp as solver_wp
     from knitfab.kernels.contact import ContactSolver, Refinement, Segments, max_moved
+    from knitfab.yarn.check import _along
 
     o = options or SeparationOptions()
     t0 = time.perf_counter()
@@ -183,11 +189,16 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         i, j = i.astype(np.int64), j.astype(np.int64)
         return np.minimum(i, j) * n_seg + np.maximum(i, j)
 
-    # the pairs that touch in the layout, whose side is not decided (for the whole pass: held to the
-    # limit once apart, such a pair was pushed back into contact by its neighbours and held there, as
-    # on the kitten, 0.96 -> 0.007 diameters)
+    # the pairs that touch in the layout, whose side is not decided, with the pairs of the segments
+    # up to ``around`` along either part from them (one stretch of contact: a pair just over the
+    # threshold between exempt ones was squeezed into contact by them and held there, as on the
+    # torus, 0.96 -> 0.010 diameters); for the whole pass (held to the limit once apart, such a pair
+    # was pushed back into contact by its neighbours, as on the kitten, 0.96 -> 0.007 diameters)
     close = found[2] < o.undecided * diameter
-    touching = np.unique(keys(found[0][close], found[1][close]))
+    around = np.arange(-o.around, o.around + 1)
+    ti = _along(S, found[0][close], around)
+    tj = _along(S, found[1][close], around)
+    touching = np.unique(keys(np.repeat(ti, len(around), axis=1).ravel(), np.tile(tj, (1, len(around))).ravel()))
     free_side = 2.0 * max_step / max(o.share, 1e-9)      # a distance at which no step is limited
 
     def on_device(found):
