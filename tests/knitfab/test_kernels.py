@@ -95,7 +95,7 @@ def test_separation_never_pushes_a_yarn_through_a_held_one():
 
     # a held yarn crosses 0.2 diameters above another, which a bundle of three yarns 0.2 below pushes
     # up: the averaged pushes carry the middle yarn up, and steps of 0.08 diameters carried it through
-    # the held one (to 1.2 above it); steps limited by each pair's distance cannot
+    # the held one (to 1.0 above it); steps limited by each pair's distance cannot
     t = np.linspace(-6, 6, 25)
     zero = np.zeros_like(t)
     middle = np.c_[t, zero, zero]
