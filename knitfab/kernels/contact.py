@@ -532,6 +532,17 @@ class Segments:
     def split(self, X: np.ndarray) -> list:
         return [X[a:b].copy() for a, b in zip(self.starts[:-1].tolist(), self.starts[1:].tolist())]
 
+    def along(self, seg: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+        """(m, k) segment indices ``offsets`` steps along their curves from segments ``seg`` (around a
+        closed curve; held at the ends of an open one)."""
+        curve = self.seg_curve[seg].astype(np.int64)
+        first = np.searchsorted(self.seg_curve, np.arange(len(self.starts) - 1))
+        count = np.bincount(self.seg_curve, minlength=len(self.starts) - 1)
+        base, size = first[curve][:, None], count[curve][:, None]
+        at = seg.astype(np.int64)[:, None] - base + offsets[None, :]
+        at = np.where(self.closed[curve][:, None], at % size, np.clip(at, 0, size - 1))
+        return at + base
+
 
 class ContactSolver:
     """warp arrays of one yarn model, for pair searches and Jacobi separation steps.

@@ -260,9 +260,9 @@ def crossing_changes(curves, closed, before: Crossings, *, touching: float | Non
     found_i, found_j = before.i.copy(), before.j.copy()
     offsets = np.arange(-window, window + 1)
     for oi in offsets:
-        i = _along(S, before.i, np.array([oi]))[:, 0]
+        i = S.along(before.i, np.array([oi]))[:, 0]
         for oj in offsets:
-            j = _along(S, before.j, np.array([oj]))[:, 0]
+            j = S.along(before.j, np.array([oj]))[:, 0]
             k = i * n_seg + j
             at = np.minimum(np.searchsorted(key, k), max(len(key) - 1, 0))
             hit = (key[at] == k) if len(key) else np.zeros(len(k), bool)
@@ -291,18 +291,6 @@ def crossing_changes(curves, closed, before: Crossings, *, touching: float | Non
         curve = int(S.seg_curve[seg])
         out["first_changed"] = (curve, int((S.seg_a[seg] - S.starts[curve]) // before.samples))
     return out
-
-
-def _along(S, seg: np.ndarray, offsets: np.ndarray) -> np.ndarray:
-    """(m, k) segment indices ``offsets`` steps along their curves from segments ``seg`` (around a
-    closed curve; held at the ends of an open one)."""
-    curve = S.seg_curve[seg].astype(np.int64)
-    first = np.searchsorted(S.seg_curve, np.arange(len(S.starts) - 1))
-    count = np.bincount(S.seg_curve, minlength=len(S.starts) - 1)
-    base, size = first[curve][:, None], count[curve][:, None]
-    at = seg.astype(np.int64)[:, None] - base + offsets[None, :]
-    at = np.where(S.closed[curve][:, None], at % size, np.clip(at, 0, size - 1))
-    return at + base
 
 
 @dataclass(frozen=True)

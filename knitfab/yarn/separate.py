@@ -148,7 +148,6 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     """
     from knitfab.kernels import warp as solver_wp
     from knitfab.kernels.contact import ContactSolver, Refinement, Segments, max_moved
-    from knitfab.yarn.check import _along
 
     o = options or SeparationOptions()
     t0 = time.perf_counter()
@@ -196,8 +195,8 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     # was pushed back into contact by its neighbours, as on the kitten, 0.96 -> 0.007 diameters)
     close = found[2] < o.undecided * diameter
     around = np.arange(-o.around, o.around + 1)
-    ti = _along(S, found[0][close], around)
-    tj = _along(S, found[1][close], around)
+    ti, tj = S.along(found[0][close], around), S.along(found[1][close], around)
+    # every (i + a, j + b): each row of ti against each row of tj
     touching = np.unique(keys(np.repeat(ti, len(around), axis=1).ravel(), np.tile(tj, (1, len(around))).ravel()))
     free_side = 2.0 * max_step / max(o.share, 1e-9)      # a distance at which no step is limited
 
@@ -233,8 +232,8 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
         on since)."""
         nonlocal good, held, free
         bad = guard(now.astype(np.float64))
-        if bad is not None:
-            bad = bad & ~pinned | bad & np.any(now != good, axis=1)
+        # newly named, or named again after moving since
+        bad = None if bad is None else bad & ~pinned | bad & np.any(now != good, axis=1)
         if bad is not None and np.any(bad):
             now = good.copy()
             pinned[bad] = True
@@ -247,6 +246,7 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
     stale = False              # the moving region grew since the pairs were last put on the device
     widened = False            # ... and holds segments the last search did not look at
     passed = 0                 # pairs seen passing through each other in a step (a watch)
+    before_step = wp.empty_like(solver.samples(X))      # the samples at each step's start, for the watch
     for step in range(o.iterations):
         if len(found[0]) == 0:
             break
@@ -278,7 +278,7 @@ def separate_yarns(curves, closed, diameter: float, options: SeparationOptions |
             pair_i, pair_j, pair_floor = on_device(found)
             stale = False
         smooth = o.smoothing if step < o.iterations - o.final else o.final_smoothing
-        before_step = wp.clone(solver.samples(X))
+        wp.copy(before_step, solver.samples(X))
         worst = solver.step(X, X0w, pair_i, pair_j, target, max_step, free, touched, smooth, scratch, o.share,
                             pair_floor, o.emphasis)
         passed += solver.passed_through(before_step, solver.samples(X), pair_i, pair_j, pair_floor,
