@@ -7,7 +7,8 @@ surface, yarn generation, the clearance measurement and the topology check),
 and prints per model: stitches, yarn curves (closed / open), control points,
 stitch edge-length coefficient of variation before / after the relaxation,
 the smallest distance between non-neighbouring yarn parts / yarn diameter,
-the share of yarn length under 0.9 diameters, loops caught / received, and
+the share of yarn length under 0.9 diameters, loops caught / received, the
+knits and increases that catch their loop with one leg only ("1 leg"), and
 seconds for the relaxation, the generation and the separation pass, and
 how many crossings the pass turned over (of them, how many had their two
 parts touching in the layout, so that their side was not decided), and how many
@@ -42,7 +43,8 @@ COLUMNS = [  # header, width, key, format
     ("closed", 6, "closed", "d"), ("open", 5, "open", "d"), ("points", 8, "control_points", "d"),
     ("cv<", 6, "cv_before", ".3f"), ("cv>", 6, "cv_after", ".3f"), ("min/d", 6, "min_over_d", ".3f"),
     ("<0.9d%", 7, "percent_below", ".2f"), ("caught", 7, "caught", "d"), ("loops", 6, "loops", "d"),
-    ("topo", 5, "topology_ok", "b"), ("sep", 4, "separated", "b"), ("x flip", 6, "crossings_changed", "d"),
+    ("1 leg", 5, "one_leg", "d"), ("topo", 5, "topology_ok", "b"), ("sep", 4, "separated", "b"),
+    ("x flip", 6, "crossings_changed", "d"),
     ("x touch", 7, "crossings_changed_touching", "d"), ("passed", 6, "passed_through", "d"),
     ("t rlx", 6, "t_relax", ".2f"),
     ("t gen", 6, "t_generate", ".2f"), ("t sep", 6, "t_separate", ".2f"),
@@ -81,7 +83,7 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         "histogram_after": st["relaxation"]["after"]["histogram"]["counts"],
         "min_over_d": 9.999 if sep["min_over_diameter"] is None else sep["min_over_diameter"],
         "percent_below": 100 * sep["fraction_under_0.9_diameter"],
-        "loops": top["loops"], "caught": top["caught"], "topology_ok": top["ok"],
+        "loops": top["loops"], "caught": top["caught"], "one_leg": top["one_leg"], "topology_ok": top["ok"],
         "layout": top["attempts"][-1]["layout"],
         "t_relax": st["seconds"]["relaxation"], "t_generate": yarn.stats["seconds"],
         "separated": bool(st["separation_pass"] and st["separation_pass"]["used"]),

@@ -267,7 +267,8 @@ def _run_yarn(context: StageContext) -> StageOutput:
               "cv_before": round(st["relaxation"]["before"]["cv"], 4),
               "cv_after": round(st["relaxation"]["after"]["cv"], 4),
               "min_separation_over_diameter": sep["min_over_diameter"],
-              "loops_caught": st["topology"]["caught"], "loops": st["topology"]["loops"]}
+              "loops_caught": st["topology"]["caught"], "loops": st["topology"]["loops"],
+              "loops_caught_by_one_leg": st["topology"]["one_leg"]}
     text = f"knitfab {context.version}"[:40]
     files = {"yarn_initial.bcc": write_bcc(model.curves, model.closed, text=text)}
     return StageOutput(model, files, counts, st)

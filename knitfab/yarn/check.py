@@ -11,7 +11,7 @@ and every yarn visits the faces the stitch mesh lists.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -311,6 +311,9 @@ class Topology:
         Faces the yarns do not visit.
     ends_inside : int
         Ends of open yarns that are not on the boundary.
+    one_leg : list of int
+        Knits and increases whose loop is caught by one of their legs only
+        (the other passes beside it): they hold, but are not well formed.
     """
 
     ok: bool
@@ -319,6 +322,7 @@ class Topology:
     not_caught: list
     faces_without_yarn: int
     ends_inside: int
+    one_leg: list = field(default_factory=list)
 
     def summary(self) -> str:
         if self.ok:
@@ -381,8 +385,14 @@ def check_topology(model) -> Topology:
     Every loop a stitch receives through a bottom edge (the head of the
     stitch below, from where it crosses that edge going up to where it
     crosses it coming back, closed by the straight segment between the two)
-    must be pierced by the receiving stitch's own yarn: its legs pass
-    through the old loop, so the old loop is caught and cannot unravel.
+    must be passed through by a leg of the receiving stitch's own yarn, so
+    that the old loop is caught and cannot unravel. The own yarn is split
+    into its two legs at the middle of its length (the crown of its head, in
+    the face above); a leg passes through the loop when it crosses the
+    loop's disk an odd number of times: a leg that dips into the disk and out
+    again on the same side does not. A knit or an increase should pass both
+    legs through its loop (a decrease passes one through each of its two);
+    those that pass only one are caught, and counted apart (``one_leg``).
     Every face must be visited by its yarn, and open yarns must end on the
     boundary.
 
@@ -401,7 +411,7 @@ def check_topology(model) -> Topology:
     from knitfab.kernels.contact import pierce_counts
 
     samples = 2
-    row_end = 3
+    row_end, decrease = 3, 2
     loops = prov.loops[prov.stitch[prov.loops[:, 3].astype(np.int64)] != row_end] if len(prov.loops) else prov.loops
     face = loops[:, 3].astype(np.int64)
     own = prov.own[face]
@@ -412,16 +422,20 @@ def check_topology(model) -> Topology:
     per = samples / prov.spacing
     head_spans = np.stack([loops[:, 0], loops[:, 1] * per[loops[:, 0].astype(np.int64)],
                            loops[:, 2] * per[loops[:, 0].astype(np.int64)]], axis=1)
-    path_spans = np.stack([own[:, 0], own[:, 1] * per[own[:, 0].astype(np.int64)],
-                           own[:, 2] * per[own[:, 0].astype(np.int64)]], axis=1)
+    # the two legs: the own yarn's first and second half, split at the crown of its head
+    scale = per[own[:, 0].astype(np.int64)]
+    middle = 0.5 * (own[:, 1] + own[:, 2])
     points, starts = _refined(model.curves, model.closed, samples)
     rims, rim_off = _pieces(points, starts, head_spans)
-    paths, path_off = _pieces(points, starts, path_spans)
-    hits = pierce_counts(rims, rim_off, paths, path_off)
-    caught = int(np.sum(hits > 0))
-    missing += face[hits == 0].tolist()
-    n_loops = len(missing) - len(face[hits == 0]) + len(face)
+    legs = [np.stack([own[:, 0], a * scale, b * scale], axis=1)
+            for a, b in ((own[:, 1], middle), (middle, own[:, 2]))]
+    odd = [pierce_counts(rims, rim_off, *_pieces(points, starts, leg)) % 2 == 1 for leg in legs]
+    through = odd[0] | odd[1]
+    one_leg = face[through & (odd[0] != odd[1]) & (prov.stitch[face] != decrease)].tolist()
+    caught = int(np.sum(through))
+    missing += face[~through].tolist()
+    n_loops = len(missing) - int(np.sum(~through)) + len(face)
     no_yarn = int(np.isnan(prov.own[:, 0]).sum())
     ends_inside = int(model.stats.get("ends_inside", 0))
     ok = caught == n_loops and no_yarn == 0 and ends_inside == 0
-    return Topology(ok, n_loops, caught, missing, no_yarn, ends_inside)
+    return Topology(ok, n_loops, caught, missing, no_yarn, ends_inside, one_leg)

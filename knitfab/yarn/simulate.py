@@ -612,7 +612,7 @@ def relax_model(model, options: RelaxYarnOptions, *, progress=None, crossings: b
                        "ok": sep.where is None or sep.distance >= (1 - CONTACT_TOLERANCE) * D,
                        "violating_pairs": violating},
         "topology": None if top is None else {"ok": top.ok, "loops": top.loops, "caught": top.caught,
-                                              "not_caught": top.not_caught[:20]},
+                                              "not_caught": top.not_caught[:20], "one_leg": len(top.one_leg)},
         "crossings": changes,
         "seconds": {"crossings_before": round(t1 - t0, 3), "relaxation": round(t2 - t1, 3),
                     "checks": round(t3 - t2, 3)},

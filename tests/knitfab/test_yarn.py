@@ -275,6 +275,45 @@ def test_topology_check_passes_on_knits_and_fails_without_interlock():
     assert not bad.ok and bad.caught == 0 and "not caught" in bad.summary()
 
 
+
+def _one_loop_model(path):
+    """A loop (a half circle of radius 1 in the plane z = 0, from (1, 0) over (0, 1) to (-1, 0); its
+    disk is closed along y = 0) received by knit 0, whose own yarn is the polyline ``path``: both as
+    open curves of evenly spaced points, with their provenance."""
+    from knitfab.yarn.generate import Provenance, YarnModel
+
+    def even(points, step=0.02):
+        points = np.asarray(points, dtype=float)
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+        t = np.linspace(0.0, s[-1], int(round(s[-1] / step)) + 1)
+        return np.stack([np.interp(t, s, points[:, k]) for k in range(3)], axis=1), t[1]
+
+    a = np.linspace(0.0, np.pi, 60)
+    rim, rim_step = even(np.c_[np.cos(a), np.sin(a), np.zeros_like(a)])
+    own, own_step = even(path)
+    prov = Provenance(loops=np.array([[0.0, 0.0, rim_step * (len(rim) - 1), 0.0, 0.0]]),
+                      own=np.array([[1.0, 0.0, own_step * (len(own) - 1)]]),
+                      spacing=np.array([rim_step, own_step]), stitch=np.array([0], dtype=np.int8))
+    return YarnModel([rim, own], np.array([False, False]), D, {}, prov)
+
+
+def test_topology_check_wants_a_leg_through_the_loop_not_a_dip_into_it():
+    from knitfab.yarn.check import check_topology
+
+    # both legs up through the loop's disk and down again: caught, well formed
+    both = check_topology(_one_loop_model([(-0.4, 0.4, -1), (-0.4, 0.4, 1), (0.4, 0.4, 1), (0.4, 0.4, -1)]))
+    assert both.ok and both.caught == 1 and both.one_leg == []
+    # the first leg passes through and the yarn goes on above: caught, by one leg
+    one = check_topology(_one_loop_model([(-0.4, 0.4, -1), (-0.4, 0.4, 1), (0.4, 0.4, 1), (2.0, 0.4, 1)]))
+    assert one.ok and one.one_leg == [0]
+    # the first leg dips into the disk and out on the side it came from, the rest stays below: the yarn
+    # pierces the disk twice, but nothing passes through the loop
+    dip = check_topology(_one_loop_model([(-0.6, 0.4, -1), (-0.4, 0.4, 0.5), (-0.2, 0.4, -1), (3.0, 0.4, -1)]))
+    assert not dip.ok and dip.caught == 0 and dip.not_caught == [0]
+    # nowhere near it
+    away = check_topology(_one_loop_model([(-0.4, 3, -1), (-0.4, 3, 1), (0.4, 3, 1), (0.4, 3, -1)]))
+    assert not away.ok and away.caught == 0
+
 def test_topology_on_fans_with_increases_and_decreases():
     from knitfab.yarn.check import check_topology
 
