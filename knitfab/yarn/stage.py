@@ -158,42 +158,65 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     say(0.4, "laying out the yarns")
     # depth along the model's own normals where there is a model (a coarse stitch mesh's vertex
     # normals can point the wrong way next to a folded face). Should a stitch not catch its loop, the
-    # stitch mesh is smoothed locally around the stitches that fail (a few rounds), then the stitch
-    # mesh's own normals, then the unrelaxed mesh, are tried; without success, the layout that
-    # catches the most loops is kept
+    # stitch mesh is smoothed locally around the stitches that fail (a few rounds), then the model's
+    # normals with the stitch mesh's where the two part, then the stitch mesh's own normals, then the
+    # unrelaxed mesh, are tried; without success, the layout that catches the most loops is kept
     def normals_of(mesh):
         return None if surface is None else surface_normals(mesh.vertices, surface)
+
+    def blended_normals(mesh):
+        """The model's normals, but the stitch mesh's own at the vertices where the model's turn more
+        than PARTED_NORMALS_DEG from them: a stitch across a sharp edge or a thin part of the model
+        (horse_quad's, 62 to 123 degrees off at the corners of two knits whose legs then missed
+        their loop), where depth along the model's normals lies nearly in the stitch's plane."""
+        from knitfab.yarn.generate import _vertex_normals
+
+        n, own = normals_of(mesh), _vertex_normals(mesh.mesh())
+        parted = np.sum(n * own, axis=1) < math.cos(math.radians(PARTED_NORMALS_DEG))
+        n[parted] = own[parted]
+        return n
+
+    def stitch_mesh_normals(mesh):
+        return None      # generate_yarns then takes the stitch mesh's own vertex normals
 
     tried = []
 
     def attempt(mesh, normals, name, best):
-        model = generate_yarns(mesh, options.diameter, normals=normals)
+        """Lay the yarn out on ``mesh`` with the normals ``normals(mesh)``; the better of that and
+        ``best``, as (mesh, model, topology, name, normals)."""
+        model = generate_yarns(mesh, options.diameter, normals=normals(mesh))
         top = check_topology(model)
         tried.append({"layout": name, "loops": top.loops, "caught": top.caught})
         if best is None or top.caught - top.loops > best[2].caught - best[2].loops:
-            best = (mesh, model, top, name)
+            best = (mesh, model, top, name, normals)
         return top, best
 
-    def layout(start, smoothings, fallbacks):
+    def layout(start, smoothings, fallbacks, normals=normals_of):
         """The best layout on ``start`` (already smoothed locally ``smoothings`` times), smoothing it
         locally around failing stitches while that is needed."""
+        names = {blended_normals: ", stitch-mesh normals where the model's part",
+                 stitch_mesh_normals: ", stitch-mesh normals"}
+
         def name(k):
-            return "relaxed" if k == 0 else f"relaxed, smoothed locally {k} times"
-        top, best = attempt(start, normals_of(start), name(smoothings), None)
+            return ("relaxed" if k == 0 else f"relaxed, smoothed locally {k} times") + names.get(normals, "")
+        top, best = attempt(start, normals, name(smoothings), None)
         smoothed = start
         for round_ in range(options.untangle_rounds):
             if top.ok:
                 break
             smoothed = untangle(smoothed, surface, top.not_caught)
             smoothings += 1
-            top, best = attempt(smoothed, normals_of(smoothed), name(smoothings), best)
+            top, best = attempt(smoothed, normals, name(smoothings), best)
         if fallbacks and not top.ok and surface is not None:
-            top, best = attempt(start, None, "relaxed, stitch-mesh normals", best)
+            top, best = attempt(start, blended_normals, "relaxed, stitch-mesh normals where the model's part",
+                                best)
+        if fallbacks and not top.ok and surface is not None:
+            top, best = attempt(start, stitch_mesh_normals, "relaxed, stitch-mesh normals", best)
         if fallbacks and not top.ok:
-            top, best = attempt(sm, normals_of(sm), "unrelaxed", best)
+            top, best = attempt(sm, normals_of, "unrelaxed", best)
         return best, smoothings
 
-    (mesh, model, top, used), smoothings = layout(relaxed, 0, True)
+    (mesh, model, top, used, normals), smoothings = layout(relaxed, 0, True)
     t2 = time.perf_counter()
     if not top.ok and strict:
         off = mesh.face_offsets
@@ -236,8 +259,9 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
                 best = (score, mesh, moved, top, used, len(rounds) - 1)
             if not held or round_ == options.untangle_rounds // 2:
                 break
-            (again, model_again, top_again, used_again), smoothings = layout(
-                untangle(mesh, surface, held), smoothings + 1, False)
+            # the stitch mesh smoothed around the stitches held back, laid out with the normals that worked
+            (again, model_again, top_again, used_again, _), smoothings = layout(
+                untangle(mesh, surface, held), smoothings + 1, False, normals)
             if not top_again.ok:
                 break
             mesh, model, top, used = again, model_again, top_again, used_again
@@ -321,6 +345,9 @@ def thin_advice(thin: dict, where: str = " there") -> str:
             f"or --seed does not help")
 
 
+#: the layout's fallback takes the stitch mesh's own normal at a vertex where the model's turns more
+#: than this many degrees from it (yarn_curves' blended_normals)
+PARTED_NORMALS_DEG = 80.0
 #: a knitted part needs at least this many stitches round: the remesh's faces are two stitches
 #: wide, and a tube of fewer than four of them folds (a glove finger, pipeline.glove, the same)
 MIN_STITCHES_AROUND = 8

@@ -1,0 +1,25 @@
+"""The yarn layout on real models (``-m models``)."""
+
+import pytest
+
+
+@pytest.mark.models
+def test_the_horse_knits_where_stitches_lie_across_its_thin_parts(models_dir, tmp_path):
+    # at 4,000 stitches two knits of the horse lie across a thin part, where the model's normals at their
+    # corners are 62 to 123 degrees from the stitch's own: with depth along the model's normals alone
+    # their legs miss the loop below in every round of local smoothing (docs/yarn.md, "The stage");
+    # the stitch mesh's normals at those corners catch every loop
+    from knitfab.stitchmesh import stitchmesh_from_json
+    from knitfab.yarn.relax import edge_length_stats
+    from knitfab.yarn.stage import YarnOptions, yarn_curves
+    from pipeline.config import RunConfig
+    from pipeline.loading import load_mesh
+    from pipeline.runner import run
+
+    path = models_dir / "horse_quad.obj"
+    run(RunConfig(input_path=path, output_dir=tmp_path, until="stitchmesh", stitches=4000))
+    sm = stitchmesh_from_json(tmp_path / "stitchmesh.json")
+    diameter = 2.0 / 9.6 * edge_length_stats(sm)["mean"]
+    result = yarn_curves(sm, load_mesh(path).mesh, YarnOptions(diameter=diameter, separate=False), strict=False)
+    topology = result.stats["topology"]
+    assert topology["ok"], topology["attempts"]
