@@ -196,6 +196,16 @@ def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp
     wp.atomic_add(weight, b1, c * t)
 
 
+@wp.func
+def limited(m: wp.vec3, near: float, max_step: float, share: float) -> wp.vec3:
+    """Step ``m`` shortened to at most ``max_step`` and ``share`` times ``near``."""
+    length = wp.length(m)
+    limit = wp.min(max_step, share * near)
+    if length > limit:
+        return m * (limit / length)
+    return m
+
+
 @wp.kernel
 def _apply(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
            free: wp.array(dtype=wp.int32), touched: wp.array(dtype=wp.int32), near: wp.array(dtype=float),
@@ -209,12 +219,7 @@ def _apply(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3), weight: wp
     touched[p] = 1
     if free[p] == 0:
         return
-    m = disp[p] / w
-    length = wp.length(m)
-    limit = wp.min(max_step, share * near[p])
-    if length > limit:
-        m = m * (limit / length)
-    X[p] = X[p] + m
+    X[p] = X[p] + limited(disp[p] / w, near[p], max_step, share)
 
 
 @wp.kernel
@@ -238,11 +243,7 @@ def _limit_step(X: wp.array(dtype=wp.vec3), X_prev: wp.array(dtype=wp.vec3), nea
                 max_step: float, share: float):
     """Shorten each point's step from ``X_prev`` to at most ``max_step`` and ``share`` times ``near``."""
     p = wp.tid()
-    m = X[p] - X_prev[p]
-    length = wp.length(m)
-    limit = wp.min(max_step, share * near[p])
-    if length > limit:
-        X[p] = X_prev[p] + m * (limit / length)
+    X[p] = X_prev[p] + limited(X[p] - X_prev[p], near[p], max_step, share)
 
 
 @wp.kernel
@@ -584,6 +585,7 @@ class ContactSolver:
         self.n_seg = len(segments.seg_a)
         self._capacity = max(1024, 16 * self.n_seg)
         self._goal, self._goal_value = None, None   # push_apart's per-pair targets, all one value
+        self._before = None                          # step's points before the push, when it smooths
 
     def samples(self, X):
         """The positions contacts are measured at: the refinement's samples of control points X (warp),
@@ -696,7 +698,10 @@ class ContactSolver:
                       inputs=[disp_r, weight_r, self._near, self.ref_owner, self.ref_idx, self.ref_w, disp, weight,
                               near])
         if smoothing > 0:
-            before = wp.clone(X)
+            if self._before is None or self._before.shape != X.shape:
+                self._before = wp.empty_like(X)
+            before = self._before
+            wp.copy(before, X)
         wp.launch(_apply, dim=n, device=self.device,
                   inputs=[X, disp, weight, free, touched, near, float(max_step), float(share)])
         if smoothing > 0:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from knitfab.knitmesh import Stitch
 from knitfab.yarn.curves import catmull_rom
 
 
@@ -411,8 +412,8 @@ def check_topology(model) -> Topology:
     from knitfab.kernels.contact import pierce_counts
 
     samples = 2
-    row_end, decrease = 3, 2
-    loops = prov.loops[prov.stitch[prov.loops[:, 3].astype(np.int64)] != row_end] if len(prov.loops) else prov.loops
+    loops = prov.loops[prov.stitch[prov.loops[:, 3].astype(np.int64)] != Stitch.ROW_END] if len(prov.loops) \
+        else prov.loops
     face = loops[:, 3].astype(np.int64)
     own = prov.own[face]
     has = ~np.isnan(own[:, 0])
@@ -431,10 +432,10 @@ def check_topology(model) -> Topology:
             for a, b in ((own[:, 1], middle), (middle, own[:, 2]))]
     odd = [pierce_counts(rims, rim_off, *_pieces(points, starts, leg)) % 2 == 1 for leg in legs]
     through = odd[0] | odd[1]
-    one_leg = face[through & (odd[0] != odd[1]) & (prov.stitch[face] != decrease)].tolist()
+    one_leg = face[through & (odd[0] != odd[1]) & (prov.stitch[face] != Stitch.DECREASE)].tolist()
     caught = int(np.sum(through))
+    n_loops = len(missing) + len(face)          # those without a yarn of their own, and the others
     missing += face[~through].tolist()
-    n_loops = len(missing) - int(np.sum(~through)) + len(face)
     no_yarn = int(np.isnan(prov.own[:, 0]).sum())
     ends_inside = int(model.stats.get("ends_inside", 0))
     ok = caught == n_loops and no_yarn == 0 and ends_inside == 0

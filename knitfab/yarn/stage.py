@@ -179,6 +179,9 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     def stitch_mesh_normals(mesh):
         return None      # generate_yarns then takes the stitch mesh's own vertex normals
 
+    # what a layout's name says of its normals
+    normals_names = {normals_of: "", blended_normals: ", stitch-mesh normals where the model's part",
+                     stitch_mesh_normals: ", stitch-mesh normals"}
     tried = []
 
     def attempt(mesh, normals, name, best):
@@ -194,11 +197,8 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     def layout(start, smoothings, fallbacks, normals=normals_of):
         """The best layout on ``start`` (already smoothed locally ``smoothings`` times), smoothing it
         locally around failing stitches while that is needed."""
-        names = {blended_normals: ", stitch-mesh normals where the model's part",
-                 stitch_mesh_normals: ", stitch-mesh normals"}
-
         def name(k):
-            return ("relaxed" if k == 0 else f"relaxed, smoothed locally {k} times") + names.get(normals, "")
+            return ("relaxed" if k == 0 else f"relaxed, smoothed locally {k} times") + normals_names[normals]
         top, best = attempt(start, normals, name(smoothings), None)
         smoothed = start
         for round_ in range(options.untangle_rounds):
@@ -208,10 +208,9 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
             smoothings += 1
             top, best = attempt(smoothed, normals, name(smoothings), best)
         if fallbacks and not top.ok and surface is not None:
-            top, best = attempt(start, blended_normals, "relaxed, stitch-mesh normals where the model's part",
-                                best)
+            top, best = attempt(start, blended_normals, "relaxed" + normals_names[blended_normals], best)
         if fallbacks and not top.ok and surface is not None:
-            top, best = attempt(start, stitch_mesh_normals, "relaxed, stitch-mesh normals", best)
+            top, best = attempt(start, stitch_mesh_normals, "relaxed" + normals_names[stitch_mesh_normals], best)
         if fallbacks and not top.ok:
             top, best = attempt(sm, normals_of, "unrelaxed", best)
         return best, smoothings
