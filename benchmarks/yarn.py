@@ -6,9 +6,13 @@ benchmark at about 1,000 remesh faces, then the yarn stage's work
 surface, yarn generation, the clearance measurement and the topology check),
 and prints per model: stitches, yarn curves (closed / open), control points,
 stitch edge-length coefficient of variation before / after the relaxation,
+the faces turned against the surface ("fold", folded) before / after it,
 the smallest distance between non-neighbouring yarn parts / yarn diameter,
 the share of yarn length under 0.9 diameters, loops caught / received, the
-knits and increases that catch their loop with one leg only ("1 leg"), and
+knits and increases that catch their loop with one leg only ("1 leg"), where
+a model does not knit the stage's verdict ("why": thin k/n when k of the n
+stitches that miss their loop lie on a part thinner than the knit, narrow
+k/n on a part too narrow round for the stitch, else distorted), and
 seconds for the relaxation, the generation and the separation pass, and
 how many crossings the pass turned over (of them, how many had their two
 parts touching in the layout, so that their side was not decided), and how many
@@ -41,9 +45,11 @@ from table import format_table as _format_table, save_results  # noqa: E402
 COLUMNS = [  # header, width, key, format
     ("model", 20, "model", "s"), ("stitches", 8, "stitches", "d"), ("curves", 6, "curves", "d"),
     ("closed", 6, "closed", "d"), ("open", 5, "open", "d"), ("points", 8, "control_points", "d"),
-    ("cv<", 6, "cv_before", ".3f"), ("cv>", 6, "cv_after", ".3f"), ("min/d", 6, "min_over_d", ".3f"),
+    ("cv<", 6, "cv_before", ".3f"), ("cv>", 6, "cv_after", ".3f"), ("fold<", 5, "folded_before", "d"),
+    ("fold>", 5, "folded_after", "d"), ("min/d", 6, "min_over_d", ".3f"),
     ("<0.9d%", 7, "percent_below", ".2f"), ("caught", 7, "caught", "d"), ("loops", 6, "loops", "d"),
-    ("1 leg", 5, "one_leg", "d"), ("topo", 5, "topology_ok", "b"), ("sep", 4, "separated", "b"),
+    ("1 leg", 5, "one_leg", "d"), ("topo", 5, "topology_ok", "b"), ("why", 14, "why", "s"),
+    ("sep", 4, "separated", "b"),
     ("x flip", 6, "crossings_changed", "d"),
     ("x touch", 7, "crossings_changed_touching", "d"), ("passed", 6, "passed_through", "d"),
     ("t rlx", 6, "t_relax", ".2f"),
@@ -79,12 +85,14 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         "stitches": sm.n_faces, "curves": yarn.n_curves, "closed": yarn.stats["closed"],
         "open": yarn.stats["open"], "control_points": yarn.n_points, "diameter": d,
         "cv_before": st["relaxation"]["before"]["cv"], "cv_after": st["relaxation"]["after"]["cv"],
+        "folded_before": st["relaxation"]["folded"]["before"],
+        "folded_after": st["relaxation"]["folded"]["after"],
         "histogram_before": st["relaxation"]["before"]["histogram"]["counts"],
         "histogram_after": st["relaxation"]["after"]["histogram"]["counts"],
         "min_over_d": 9.999 if sep["min_over_diameter"] is None else sep["min_over_diameter"],
         "percent_below": 100 * sep["fraction_under_0.9_diameter"],
         "loops": top["loops"], "caught": top["caught"], "one_leg": top["one_leg"], "topology_ok": top["ok"],
-        "layout": top["attempts"][-1]["layout"],
+        "layout": top["layout"], "why": _why(top["failure"]),
         "t_relax": st["seconds"]["relaxation"], "t_generate": yarn.stats["seconds"],
         "separated": bool(st["separation_pass"] and st["separation_pass"]["used"]),
         "crossings": (st["separation_pass"] or {}).get("crossings", {}).get("crossings"),
@@ -94,6 +102,20 @@ def run_one(model: dict, target_faces: int, out: Path) -> dict:
         "t_separate": st["seconds"]["separation_pass"],
     })
     return row
+
+
+def _why(failure: dict | None) -> str:
+    """What the yarn stage would tell a user whose layout does not knit: the model is thinner than the knit
+    at k of the n stitches that miss their loop, too narrow round for the stitch, or the stitch mesh is
+    distorted there."""
+    if failure is None:
+        return ""
+    found = failure.get(failure["cause"])
+    if failure["cause"] == "thin":
+        return f"thin {found['thin_places']}/{found['places']}"
+    if failure["cause"] == "narrow":
+        return f"narrow {found['narrow_places']}/{found['places']}"
+    return "distorted"
 
 
 def format_table(rows: list[dict]) -> str:

@@ -266,6 +266,8 @@ def _run_yarn(context: StageContext) -> StageOutput:
               "diameter_mm": context.options.diameter,
               "cv_before": round(st["relaxation"]["before"]["cv"], 4),
               "cv_after": round(st["relaxation"]["after"]["cv"], 4),
+              "folded_faces_before": st["relaxation"]["folded"]["before"],
+              "folded_faces_after": st["relaxation"]["folded"]["after"],
               "min_separation_over_diameter": sep["min_over_diameter"],
               "loops_caught": st["topology"]["caught"], "loops": st["topology"]["loops"],
               "loops_caught_by_one_leg": st["topology"]["one_leg"]}

@@ -206,6 +206,27 @@ class _Closest:
         return out
 
 
+def _face_sides(poly, corner_face: np.ndarray, vertex_normal: np.ndarray) -> np.ndarray:
+    """Each face's side of the surface: the sum of the surface normals at its corners."""
+    side = np.zeros((poly.n_faces, 3))
+    np.add.at(side, corner_face, vertex_normal[poly.face_vertices])
+    return side
+
+
+def _folded(poly, corner_face: np.ndarray, V: np.ndarray, closest: "_Closest") -> int:
+    """How many faces, at the positions V, turn against the surface at their corners."""
+    side = _face_sides(poly, corner_face, closest.normals(V))
+    return int(np.sum(np.einsum("ij,ij->i", poly.area_vectors(V), side) <= 0))
+
+
+def folded_faces(sm: StitchMesh, surface: TriMesh | None = None) -> int:
+    """How many faces of ``sm`` turn against ``surface`` (default: the stitch mesh itself) at their
+    corners."""
+    poly = sm.mesh()
+    closest = _Closest(surface if surface is not None else poly.triangulate())
+    return _folded(poly, poly.corner_face(), sm.vertices, closest)
+
+
 def _nudge(points: np.ndarray) -> float:
     """A step that takes a ray's start off the sheet it lies on, at the coordinates' scale (the scene
     is float32)."""
@@ -229,7 +250,8 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
         The same faces, roles and yarns; new vertex positions.
     stats : dict
         ``before`` and ``after`` (:func:`edge_length_stats`), ``iterations``,
-        ``reverted`` (vertex moves taken back to avoid a fold), ``seconds``.
+        ``reverted`` (vertex moves taken back to avoid a fold), ``folded`` (``before`` and ``after``:
+        faces turned against the surface at their corners), ``seconds``.
     """
     options = options or RelaxOptions()
     t0 = time.perf_counter()
@@ -256,6 +278,7 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     targets = _targets()
     rim_hint = None
     reverted = 0
+    folded_before = _folded(poly, corner_face, V, closest)
     for _ in range(options.iterations):
         goal = np.zeros_like(V)
         weight = np.zeros(n)
@@ -301,10 +324,12 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
         if len(rim):
             new[rim], rim_hint = projector.project_boundary(moved[rim], rim_hint)
         # take back the moves around faces that would fold (turn against the surface, where they
-        # did not before)
+        # did not before; a face the subdivision left folded may unfold)
+        side = _face_sides(poly, corner_face, vertex_normal if on_model else closest.normals(V))
         normal_old = poly.area_vectors(V)
         normal_new = poly.area_vectors(new)
-        folded = np.einsum("ij,ij->i", normal_old, normal_new) <= 0
+        was, now = np.einsum("ij,ij->i", normal_old, side), np.einsum("ij,ij->i", normal_new, side)
+        folded = (now <= 0) & (was > 0)
         if folded.any():
             back = np.unique(fv[np.isin(corner_face, np.flatnonzero(folded))])
             new[back] = V[back]
@@ -312,7 +337,9 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
         V = new
     relaxed = replace(sm, vertices=V)
     stats = {"before": before, "after": edge_length_stats(relaxed), "iterations": options.iterations,
-             "reverted": reverted, "seconds": round(time.perf_counter() - t0, 3)}
+             "reverted": reverted,
+             "folded": {"before": folded_before, "after": _folded(poly, corner_face, V, closest)},
+             "seconds": round(time.perf_counter() - t0, 3)}
     return relaxed, stats
 
 

@@ -109,7 +109,7 @@ class SeparationOptions:
 
 
 def separate_yarns(curves, closed, diameter: float, options: SeparationOptions | None = None,
-                   fixed: np.ndarray | None = None, device: str = "cpu", guard=None, guard_every: int = 20):
+                   fixed: np.ndarray | None = None, device: str = "cpu", guard=None, guard_every: int = 5):
     """Move yarn control points until non-neighbouring parts are ``target`` diameters apart.
 
     Parameters

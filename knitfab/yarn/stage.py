@@ -135,7 +135,8 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     """
     from knitfab.yarn.check import check_topology, min_separation
     from knitfab.yarn.generate import generate_yarns, respaced
-    from knitfab.yarn.relax import RelaxOptions, edge_length_stats, relax_stitch_mesh, surface_normals, untangle
+    from knitfab.yarn.relax import (RelaxOptions, edge_length_stats, folded_faces, relax_stitch_mesh,
+                                    surface_normals, untangle)
 
     if not options.diameter > 0:
         raise StageError("yarn", f"the yarn diameter must be positive, got {options.diameter}")
@@ -217,26 +218,10 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
 
     (mesh, model, top, used, normals), smoothings = layout(relaxed, 0, True)
     t2 = time.perf_counter()
-    if not top.ok and strict:
-        off = mesh.face_offsets
-        centres = np.array([mesh.vertices[mesh.face_vertices[off[f]:off[f + 1]]].mean(axis=0)
-                            for f in top.not_caught]).reshape(-1, 3)
-        where = " at ({:.4g}, {:.4g}, {:.4g})".format(*centres[0]) if len(centres) else ""
-        # the stitches lie on a part thinner than the knit: no other stitch mesh helps
-        thin = thin_places(surface, centres, options.diameter)
-        if thin:
-            raise StageError("yarn", f"{top.summary()}{where}: {thin_advice(thin)}")
-        # or on a part too narrow round for the stitch, where the stitch mesh folds
-        narrow = narrow_places(surface, centres, options.stitch_size or stitch_length(sm))
-        # (another stitch mesh may fold less there, or not crush that stitch)
-        if narrow is not None and 2 * narrow["narrow_places"] >= narrow["places"]:
-            raise StageError("yarn", f"{top.summary()}{where}: "
-                                     f"{narrow_advice(narrow, stitches=options.stitches, diameter=options.diameter)}",
-                             another_seed=True)
-        raise StageError("yarn", f"{top.summary()}{where}: the stitch mesh is too distorted there for the "
-                                 f"yarn (a crushed or folded stitch, where the surface has detail or sharp "
-                                 f"edges); another --stitch-size or --seed gives another stitch mesh",
-                         another_seed=True)
+    failure = None if top.ok else _failure(top, mesh, sm, surface, options)
+    if failure is not None and strict:
+        message, another_seed, _ = failure
+        raise StageError("yarn", message, another_seed=another_seed)
     separation_pass = None
     if options.separate and top.ok:
         # the pass holds back stitches whose loop would slip (jammed, distorted stitches): the stitch
@@ -268,9 +253,11 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         separation_pass = dict(rounds[chosen], rounds=rounds, chosen_round=chosen)
     if mesh is sm:
         relax_stats = dict(relax_stats, after=relax_stats["before"],
+                           folded=dict(relax_stats["folded"], after=relax_stats["folded"]["before"]),
                            used="unrelaxed: the relaxed layout did not catch every loop")
     elif mesh is not relaxed:
-        relax_stats = dict(relax_stats, after=edge_length_stats(mesh), used=used)
+        relax_stats = dict(relax_stats, after=edge_length_stats(mesh), used=used,
+                           folded=dict(relax_stats["folded"], after=folded_faces(mesh, surface)))
     relaxed = mesh
     # a yarn the separation pass stretched is sampled again at half a diameter (kept only while
     # every loop stays caught)
@@ -295,12 +282,35 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
                        "where": sep.where},
         "separation_pass": separation_pass,
         "topology": {"ok": top.ok, "loops": top.loops, "caught": top.caught, "one_leg": len(top.one_leg),
-                     "one_leg_stitches": top.one_leg[:50], "attempts": tried},
+                     "one_leg_stitches": top.one_leg[:50], "layout": used, "attempts": tried,
+                     "failure": None if failure is None else {"message": failure[0], **failure[2]}},
         "resampled_curves": resampled,
         "seconds": {"relaxation": round(t1 - t0, 3), "generation_and_topology": round(t2 - t1, 3),
                     "separation_pass": round(t3 - t2, 3), "clearance": round(t4 - t3, 3)},
     }
     return YarnResult(model, relaxed, stats)
+
+
+def _failure(top, mesh: StitchMesh, sm: StitchMesh, surface, options: YarnOptions) -> tuple[str, bool, dict]:
+    """Why a layout does not knit, as (the stage's error message, whether another seed may help,
+    {"cause": "thin" | "narrow" | "distorted", "thin": ..., "narrow": ...})."""
+    off = mesh.face_offsets
+    centres = np.array([mesh.vertices[mesh.face_vertices[off[f]:off[f + 1]]].mean(axis=0)
+                        for f in top.not_caught]).reshape(-1, 3)
+    where = " at ({:.4g}, {:.4g}, {:.4g})".format(*centres[0]) if len(centres) else ""
+    # the stitches lie (most of them) on a part thinner than the knit: no other stitch mesh helps
+    thin = thin_places(surface, centres, options.diameter)
+    if thin is not None and 2 * thin["thin_places"] >= thin["places"]:
+        return f"{top.summary()}{where}: {thin_advice(thin)}", False, {"cause": "thin", "thin": thin}
+    # or on a part too narrow round for the stitch, where the stitch mesh folds
+    narrow = narrow_places(surface, centres, options.stitch_size or stitch_length(sm))
+    # (another stitch mesh may fold less there, or not crush that stitch)
+    if narrow is not None and 2 * narrow["narrow_places"] >= narrow["places"]:
+        advice = narrow_advice(narrow, stitches=options.stitches, diameter=options.diameter)
+        return f"{top.summary()}{where}: {advice}", True, {"cause": "narrow", "narrow": narrow}
+    return (f"{top.summary()}{where}: the stitch mesh is too distorted there for the yarn (a crushed or "
+            f"folded stitch, where the surface has detail or sharp edges); another --stitch-size or --seed "
+            f"gives another stitch mesh", True, {"cause": "distorted", "thin": thin, "narrow": narrow})
 
 
 def thin_places(surface, points, diameter: float) -> dict | None:
@@ -428,7 +438,7 @@ def narrow_advice(narrow: dict, where: str = " there", *, stitches: int = 0, dia
 
 
 def _separate(model, options: YarnOptions, check_topology):
-    """The separation pass on a layout that knits. Every 20 steps the topology is checked: the yarn
+    """The separation pass on a layout that knits. Every 5 steps the topology is checked: the yarn
     of a stitch whose loop slipped (its own yarn and the loops it receives) goes back to where it
     was at the last check and stays there. Should a loop still not be caught at the end, the layout
     is kept as it was. Returns (model, stats, the stitches held back)."""

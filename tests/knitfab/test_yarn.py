@@ -359,6 +359,27 @@ def test_relaxation_keeps_a_regular_knit():
     assert stats["after"]["cv"] == pytest.approx(0.0, abs=1e-9) and stats["reverted"] == 0
 
 
+def test_relaxation_unfolds_a_face_that_faces_against_the_surface():
+    # a vertex pulled across its neighbour turns faces over (their normals point down, the plane's up).
+    # Shape matching fits each face unfolded; the guard against folding takes back only moves that turn
+    # a face against the surface, so these faces may turn back (the guard took back every move that
+    # turned a face over, and the fold stayed)
+    from dataclasses import replace
+
+    from knitfab.mesh import TriMesh
+    from knitfab.yarn.relax import relax_stitch_mesh
+
+    sm = knit_grid(6, 6)
+    V = sm.vertices.copy()
+    V[3 * 7 + 3] = [5.6, 3.3, 0.0]                   # vertex (3, 3), across (4, 3)
+    plane = TriMesh(np.array([[0.0, 0, 0], [6, 0, 0], [6, 6, 0], [0, 6, 0]]), np.array([[0, 1, 2], [0, 2, 3]]))
+    folded = replace(sm, vertices=V)
+    assert np.sum(folded.mesh().area_vectors(V)[:, 2] <= 0) > 0
+    relaxed, stats = relax_stitch_mesh(folded, plane)
+    assert stats["folded"]["before"] > 0 and stats["folded"]["after"] == 0
+    assert np.all(relaxed.mesh().area_vectors(relaxed.vertices)[:, 2] > 0)
+
+
 def _two_walls(radius: float, wall: float, height: float, around: int = 64, up: int = 8):
     """Two coaxial open cylinders ``wall`` apart, triangulated, facing away from each other (the
     outer one outward): the two sides of a part thinner than a stitch."""
@@ -576,6 +597,44 @@ def test_narrow_places_are_parts_too_few_stitches_round():
     assert narrow_places(model, places, 7.5) is None
     assert narrow_places(_box(200.0, 200.0, 30.0), [[0.0, 0.0, 16.0]], 9.6) is None
     assert narrow_places(None, places, 9.6) is None
+
+
+def test_a_layout_that_does_not_knit_is_put_down_to_a_thin_part_only_where_most_of_its_misses_are():
+    from dataclasses import replace
+
+    from knitfab.yarn.check import Topology
+    from knitfab.yarn.stage import YarnOptions, _failure
+
+    # a 0.2 mm yarn needs a part 0.48 mm thick; the knit lies on the top of a 0.3 mm plate
+    sm = knit_grid(8, 8)
+    on_top = replace(sm, vertices=sm.vertices - [4.0, 4.0, -0.15])
+    options = YarnOptions(diameter=0.2)
+
+    def missed(faces):
+        return Topology(False, 64, 64 - len(faces), list(faces), 0, 0)
+    message, another_seed, found = _failure(missed([3, 10, 27]), on_top, on_top, _box(40, 40, 0.3), options)
+    assert found["cause"] == "thin" and found["thin"]["thin_places"] == 3 and not another_seed
+    assert "3 of 64 loops are not caught (first at stitch 3)" in message and "mm thick" in message
+    # on a thick block nothing is thin or narrow: the stitch mesh is to blame, and another one may do
+    block = replace(sm, vertices=sm.vertices - [4.0, 4.0, -10.0])
+    message, another_seed, found = _failure(missed([3, 10, 27]), block, block, _box(40, 40, 20), options)
+    assert found["cause"] == "distorted" and another_seed and "too distorted" in message
+    assert found["thin"] is None and found["narrow"] is None
+    # one miss of three on a thin part (the faces at x < -2 lie over a plate, the others over the
+    # block): not the part's fault
+    import trimesh
+
+    from knitfab.mesh import TriMesh
+
+    step = trimesh.util.concatenate([trimesh.creation.box(extents=[20, 40, 20]).apply_translation([8, 0, 0]),
+                                     trimesh.creation.box(extents=[20, 40, 0.3]).apply_translation([-12, 0, 9.85])])
+    model = TriMesh(np.asarray(step.vertices, dtype=float), np.asarray(step.faces))
+    x = on_top.vertices[on_top.face_vertices].reshape(-1, 4, 3).mean(axis=1)[:, 0]
+    over_plate, over_block = np.flatnonzero(x < -2), np.flatnonzero(x > 0)
+    _, _, found = _failure(missed([over_plate[0], *over_block[:2]]), block, block, model, options)
+    assert found["cause"] == "distorted" and found["thin"]["thin_places"] == 1
+    _, _, found = _failure(missed([*over_plate[:2], over_block[0]]), block, block, model, options)
+    assert found["cause"] == "thin"
 
 
 def test_thin_places_are_where_the_model_is_thinner_than_the_knit():

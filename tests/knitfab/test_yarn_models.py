@@ -23,3 +23,26 @@ def test_the_horse_knits_where_stitches_lie_across_its_thin_parts(models_dir, tm
     result = yarn_curves(sm, load_mesh(path).mesh, YarnOptions(diameter=diameter, separate=False), strict=False)
     topology = result.stats["topology"]
     assert topology["ok"], topology["attempts"]
+
+
+@pytest.mark.models
+def test_the_elephant_knits_once_the_relaxation_may_unfold_its_folded_faces(models_dir, tmp_path):
+    # at 4,000 stitches the subdivision leaves 8 of the elephant's faces turned against the surface, and
+    # a decrease among them misses a loop. The relaxation's guard took back every move that turned a face
+    # over, the unfolding ones too, and the fold stayed in every layout; it now takes back only moves that
+    # turn a face against the surface
+    from knitfab.stitchmesh import stitchmesh_from_json
+    from knitfab.yarn.relax import edge_length_stats
+    from knitfab.yarn.stage import YarnOptions, yarn_curves
+    from pipeline.config import RunConfig
+    from pipeline.loading import load_mesh
+    from pipeline.runner import run
+
+    path = models_dir / "elephant.obj"
+    run(RunConfig(input_path=path, output_dir=tmp_path, until="stitchmesh", stitches=4000))
+    sm = stitchmesh_from_json(tmp_path / "stitchmesh.json")
+    diameter = 2.0 / 9.6 * edge_length_stats(sm)["mean"]
+    result = yarn_curves(sm, load_mesh(path).mesh, YarnOptions(diameter=diameter, separate=False), strict=False)
+    folded = result.stats["relaxation"]["folded"]
+    assert folded["after"] < folded["before"]
+    assert result.stats["topology"]["ok"], result.stats["topology"]["attempts"]
