@@ -35,6 +35,11 @@ from knitfab.knitmesh import Stitch, StitchMesh
 from knitfab.mesh import TriMesh
 from knitfab.topology import edge_topology
 
+#: how far (in mean edge lengths) the relaxation's first projection looks along a vertex's side for the
+#: sheet of the model that faces that way
+PROJECTION_REACH = 2.0
+
+
 def _targets() -> dict:
     """Each stitch type's target shape: the reference polygon the yarn layout uses for it, corners in
     canonical role order (knitfab.yarn.generate)."""
@@ -250,8 +255,8 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
         The same faces, roles and yarns; new vertex positions.
     stats : dict
         ``before`` and ``after`` (:func:`edge_length_stats`), ``iterations``,
-        ``reverted`` (vertex moves taken back to avoid a fold), ``folded`` (``before`` and ``after``:
-        faces turned against the surface at their corners), ``seconds``.
+        ``reverted`` (vertex moves taken back to avoid a fold), ``folded`` (``before``, in the stitch
+        mesh as given, and ``after``: faces turned against the surface at their corners), ``seconds``.
     """
     options = options or RelaxOptions()
     t0 = time.perf_counter()
@@ -273,12 +278,22 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
     on_boundary[topo.edges[topo.edge_count == 1].ravel()] = True
     inner = np.flatnonzero(~on_boundary)
     rim = np.flatnonzero(on_boundary)
-    V[inner] = closest.project(V[inner])
+    folded_before = _folded(poly, corner_face, V, closest)
+    if on_model:
+        # onto the sheet that faces the stitch mesh's own side: the subdivision's edge midpoints and
+        # face centres lie off the surface, and across a thin part or a sharp bend the closest point
+        # can lie on the far side, folding the faces round it (over the 23 benchmark models at about
+        # 4,000 stitches, 427 faces then faced against the surface, 217 so)
+        from knitfab.yarn.generate import _vertex_normals
+
+        V[inner] = closest.project_on_side(V[inner], _vertex_normals(poly)[inner], closest.project(V[inner]),
+                                           reach=PROJECTION_REACH * before["mean"])
+    else:
+        V[inner] = closest.project(V[inner])
     edges = topo.edges.astype(np.int64)
     targets = _targets()
     rim_hint = None
     reverted = 0
-    folded_before = _folded(poly, corner_face, V, closest)
     for _ in range(options.iterations):
         goal = np.zeros_like(V)
         weight = np.zeros(n)

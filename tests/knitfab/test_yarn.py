@@ -380,6 +380,24 @@ def test_relaxation_unfolds_a_face_that_faces_against_the_surface():
     assert np.all(relaxed.mesh().area_vectors(relaxed.vertices)[:, 2] > 0)
 
 
+def test_relaxation_puts_the_stitch_mesh_on_the_sheet_that_faces_its_side():
+    # the subdivision's midpoints and centres lie off the surface: one that lies inside a plate thinner
+    # than a stitch, nearer its far side, has its closest point there, which folds the faces round it.
+    # The first projection carries it along its side (the stitch mesh's own normal, +z) onto the top
+    from dataclasses import replace
+
+    from knitfab.yarn.relax import RelaxOptions, relax_stitch_mesh
+
+    sm = knit_grid(6, 6)
+    V = sm.vertices + [-3.0, -3.0, 0.15]
+    v = 3 * 7 + 3
+    V[v, 2] = -0.1                                   # 0.05 above the bottom, 0.25 below the top
+    relaxed, stats = relax_stitch_mesh(replace(sm, vertices=V), _box(40, 40, 0.3), RelaxOptions(iterations=0))
+    assert relaxed.vertices[v, 2] == pytest.approx(0.15, abs=1e-5)
+    assert np.allclose(relaxed.vertices[:, 2], 0.15, atol=1e-5)
+    assert stats["folded"]["after"] == 0
+
+
 def _two_walls(radius: float, wall: float, height: float, around: int = 64, up: int = 8):
     """Two coaxial open cylinders ``wall`` apart, triangulated, facing away from each other (the
     outer one outward): the two sides of a part thinner than a stitch."""
