@@ -149,6 +149,12 @@ class PolyMesh:
         np.add.at(out, self.corner_face(), cross)
         return out
 
+    def vertex_normals(self) -> np.ndarray:
+        """(n, 3): unit vertex normals, the sum of the area vectors of the faces around each vertex."""
+        n = np.zeros_like(self.vertices, dtype=np.float64)
+        np.add.at(n, self.face_vertices, self.area_vectors()[self.corner_face()])
+        return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
     def triangulate(self) -> TriMesh:
         """Fan-triangulate every face (exact for triangles and convex quads)."""
         sizes = self.face_sizes()

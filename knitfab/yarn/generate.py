@@ -296,7 +296,7 @@ class _Mesh:
         self.twin = halfedge_twins(topo)
         self.corner_face = poly.corner_face().astype(np.int64)
         self.role = sm.halfedge_role.astype(np.int64)
-        self.normals = _vertex_normals(poly) if normals is None else np.asarray(normals, dtype=np.float64)
+        self.normals = poly.vertex_normals() if normals is None else np.asarray(normals, dtype=np.float64)
         m = sm.n_faces
         sizes = np.diff(off)
         stitch = sm.stitch.astype(np.int64)
@@ -488,14 +488,6 @@ def _flattened(points: np.ndarray) -> np.ndarray:
     flat = np.stack([q @ u, q @ v], axis=1)
     edge = np.linalg.norm(np.roll(flat, -1, axis=0) - flat, axis=1).mean()
     return flat / max(edge, 1e-300)
-
-
-def _vertex_normals(poly) -> np.ndarray:
-    """Unit vertex normals: the sum of the area vectors of the faces around each vertex."""
-    area = poly.area_vectors()
-    n = np.zeros_like(poly.vertices)
-    np.add.at(n, poly.face_vertices, area[poly.corner_face()])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
 # ---------------------------------------------------------------- key points of one yarn

@@ -284,9 +284,7 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
         # face centres lie off the surface, and across a thin part or a sharp bend the closest point
         # can lie on the far side, folding the faces round it (over the 23 benchmark models at about
         # 4,000 stitches, 427 faces then faced against the surface, 217 so)
-        from knitfab.yarn.generate import _vertex_normals
-
-        V[inner] = closest.project_on_side(V[inner], _vertex_normals(poly)[inner], closest.project(V[inner]),
+        V[inner] = closest.project_on_side(V[inner], poly.vertex_normals()[inner], closest.project(V[inner]),
                                            reach=PROJECTION_REACH * before["mean"])
     else:
         V[inner] = closest.project(V[inner])

@@ -170,9 +170,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         than PARTED_NORMALS_DEG from them: a stitch across a sharp edge or a thin part of the model
         (horse_quad's, 62 to 123 degrees off at the corners of two knits whose legs then missed
         their loop), where depth along the model's normals lies nearly in the stitch's plane."""
-        from knitfab.yarn.generate import _vertex_normals
-
-        n, own = normals_of(mesh), _vertex_normals(mesh.mesh())
+        n, own = normals_of(mesh), mesh.mesh().vertex_normals()
         parted = np.sum(n * own, axis=1) < math.cos(math.radians(PARTED_NORMALS_DEG))
         n[parted] = own[parted]
         return n

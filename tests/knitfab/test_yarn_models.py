@@ -3,12 +3,9 @@
 import pytest
 
 
-@pytest.mark.models
-def test_the_horse_knits_where_stitches_lie_across_its_thin_parts(models_dir, tmp_path):
-    # at 4,000 stitches two knits of the horse lie across a thin part, where the model's normals at their
-    # corners are 62 to 123 degrees from the stitch's own: with depth along the model's normals alone
-    # their legs miss the loop below in every round of local smoothing (docs/yarn.md, "The stage");
-    # the stitch mesh's normals at those corners catch every loop
+def _laid_out(path, out):
+    """The yarn stage's layout (no separation pass) of the model at ``path`` at 4,000 stitches, with the
+    yarn benchmark's diameter (the default profile's ratio to the stitch size)."""
     from knitfab.stitchmesh import stitchmesh_from_json
     from knitfab.yarn.relax import edge_length_stats
     from knitfab.yarn.stage import YarnOptions, yarn_curves
@@ -16,12 +13,19 @@ def test_the_horse_knits_where_stitches_lie_across_its_thin_parts(models_dir, tm
     from pipeline.loading import load_mesh
     from pipeline.runner import run
 
-    path = models_dir / "horse_quad.obj"
-    run(RunConfig(input_path=path, output_dir=tmp_path, until="stitchmesh", stitches=4000))
-    sm = stitchmesh_from_json(tmp_path / "stitchmesh.json")
+    run(RunConfig(input_path=path, output_dir=out, until="stitchmesh", stitches=4000))
+    sm = stitchmesh_from_json(out / "stitchmesh.json")
     diameter = 2.0 / 9.6 * edge_length_stats(sm)["mean"]
-    result = yarn_curves(sm, load_mesh(path).mesh, YarnOptions(diameter=diameter, separate=False), strict=False)
-    topology = result.stats["topology"]
+    return yarn_curves(sm, load_mesh(path).mesh, YarnOptions(diameter=diameter, separate=False), strict=False)
+
+
+@pytest.mark.models
+def test_the_horse_knits_where_stitches_lie_across_its_thin_parts(models_dir, tmp_path):
+    # at 4,000 stitches two knits of the horse lie across a thin part, where the model's normals at their
+    # corners are 62 to 123 degrees from the stitch's own: with depth along the model's normals alone
+    # their legs miss the loop below in every round of local smoothing (docs/yarn.md, "The stage");
+    # the stitch mesh's normals at those corners catch every loop
+    topology = _laid_out(models_dir / "horse_quad.obj", tmp_path).stats["topology"]
     assert topology["ok"], topology["attempts"]
 
 
@@ -31,18 +35,7 @@ def test_the_elephant_knits_once_the_relaxation_may_unfold_its_folded_faces(mode
     # a decrease among them misses a loop. The relaxation's guard took back every move that turned a face
     # over, the unfolding ones too, and the fold stayed in every layout; it now takes back only moves that
     # turn a face against the surface
-    from knitfab.stitchmesh import stitchmesh_from_json
-    from knitfab.yarn.relax import edge_length_stats
-    from knitfab.yarn.stage import YarnOptions, yarn_curves
-    from pipeline.config import RunConfig
-    from pipeline.loading import load_mesh
-    from pipeline.runner import run
-
-    path = models_dir / "elephant.obj"
-    run(RunConfig(input_path=path, output_dir=tmp_path, until="stitchmesh", stitches=4000))
-    sm = stitchmesh_from_json(tmp_path / "stitchmesh.json")
-    diameter = 2.0 / 9.6 * edge_length_stats(sm)["mean"]
-    result = yarn_curves(sm, load_mesh(path).mesh, YarnOptions(diameter=diameter, separate=False), strict=False)
+    result = _laid_out(models_dir / "elephant.obj", tmp_path)
     folded = result.stats["relaxation"]["folded"]
     assert folded["after"] < folded["before"]
     assert result.stats["topology"]["ok"], result.stats["topology"]["attempts"]
