@@ -240,7 +240,8 @@ def _read_bytes(path: Path) -> bytes:
 
 # --------------------------------------------------------------------------- OBJ
 
-_OBJ_RECORD = re.compile(rb"^[ \t]*(v|f)[ \t]+([^\r\n]*)", re.M)
+_OBJ_VERTEX = re.compile(rb"^[ \t]*v[ \t]+([^\r\n]*)", re.M)
+_OBJ_FACE = re.compile(rb"^[ \t]*f[ \t]+([^\r\n]*)", re.M)
 _COMMENT = re.compile(rb"#[^\n]*")
 _OBJ_FACE_SUFFIX = re.compile(rb"/[^ \t\n]*")
 
@@ -271,57 +272,66 @@ def parse_obj(data: bytes, *, source: str) -> PolyMesh:
     """
     if b"\0" in data:
         raise InvalidInputError(f"{source}: not a text OBJ file (it contains binary data)")
-    records = _OBJ_RECORD.findall(data)
-    if not records:
+    vertex_lines = _OBJ_VERTEX.findall(data)
+    face_lines = _OBJ_FACE.findall(data)
+    if not vertex_lines and not face_lines:
         return PolyMesh(np.zeros((0, 3)), np.zeros(1, dtype=np.int32), np.zeros(0, dtype=np.int32))
-    kinds, contents = zip(*records)
-    is_vertex = np.array(kinds) == b"v"
-    contents = np.array(contents, dtype=object)
-    vertices = _obj_vertices(data, contents[is_vertex], source)
-    face_offsets, face_vertices = _obj_faces(data, contents[~is_vertex], np.cumsum(is_vertex)[~is_vertex], source)
+    vertices = _obj_vertices(data, vertex_lines, source)
+    face_offsets, face_vertices = _obj_faces(data, face_lines, source)
     return PolyMesh(vertices, face_offsets, face_vertices)
 
 
-def _obj_vertices(data: bytes, lines: np.ndarray, source: str) -> np.ndarray:
+def _numbers(blob: bytes, dtype, count: int) -> np.ndarray | None:
+    """The ``count`` whitespace-separated numbers of ``blob``, or None where one does not parse."""
+    try:
+        values = np.fromstring(blob, dtype=dtype, sep=" ")
+    except ValueError:  # numpy >= 2 on a token that is not a number
+        return None
+    return values if len(values) == count else None
+
+
+def _obj_vertices(data: bytes, lines: list[bytes], source: str) -> np.ndarray:
     if len(lines) == 0:
         return np.zeros((0, 3))
-    blob = _COMMENT.sub(b"", b"\n".join(lines.tolist()))
+    blob = _COMMENT.sub(b"", b"\n".join(lines))
     counts = _tokens_per_line(blob, len(lines))
     short = np.flatnonzero(counts < 3)
     if len(short):
         raise _record_error(data, b"v", short[0], source, f"a vertex needs 3 coordinates, found {counts[short[0]]}")
-    tokens = blob.split()
-    try:
-        if np.all(counts == 3):
-            return np.array(tokens, dtype=np.float64).reshape(-1, 3)
+    if np.all(counts == 3):
+        values = _numbers(blob, np.float64, 3 * len(lines))
+        if values is not None:
+            return values.reshape(-1, 3)
+    else:  # extra values (colours, w) follow x, y, z and need not be numbers
         starts = np.cumsum(counts) - counts
-        return np.array(tokens)[starts[:, None] + np.arange(3)].astype(np.float64)
-    except ValueError:
-        bad = _first_bad_line(blob, lambda t: [float(x) for x in t[:3]])
-        raise _record_error(data, b"v", bad, source, "vertex coordinates are not numbers") from None
+        try:
+            return np.array(blob.split())[starts[:, None] + np.arange(3)].astype(np.float64)
+        except ValueError:
+            pass
+    bad = _first_bad_line(blob, lambda t: [float(x) for x in t[:3]])
+    raise _record_error(data, b"v", bad, source, "vertex coordinates are not numbers")
 
 
-def _obj_faces(data: bytes, lines: np.ndarray, vertices_before: np.ndarray, source: str):
+def _obj_faces(data: bytes, lines: list[bytes], source: str):
     if len(lines) == 0:
         return np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    blob = _OBJ_FACE_SUFFIX.sub(b"", _COMMENT.sub(b"", b"\n".join(lines.tolist())))
+    blob = _OBJ_FACE_SUFFIX.sub(b"", _COMMENT.sub(b"", b"\n".join(lines)))
     counts = _tokens_per_line(blob, len(lines))
     short = np.flatnonzero(counts < 3)
     if len(short):
         raise _record_error(data, b"f", short[0], source,
                             f"a face needs at least 3 vertices, found {counts[short[0]]}")
-    try:
-        corners = np.array(blob.split(), dtype=np.int64)
-    except ValueError:
+    corners = _numbers(blob, np.int64, int(counts.sum()))
+    if corners is None:
         bad = _first_bad_line(blob, lambda t: [int(x) for x in t])
-        raise _record_error(data, b"f", bad, source, "face vertex indices are not integers") from None
+        raise _record_error(data, b"f", bad, source, "face vertex indices are not integers")
     corner_face = np.repeat(np.arange(len(lines)), counts)
     if np.any(corners == 0):
         bad = corner_face[np.flatnonzero(corners == 0)[0]]
         raise _record_error(data, b"f", bad, source, "vertex index 0 (OBJ counts vertices from 1)")
     relative = corners < 0
     if relative.any():
-        before = vertices_before[corner_face]
+        before = _vertices_before_faces(data)[corner_face]
         too_far = relative & (-corners > before)
         if too_far.any():
             k = np.flatnonzero(too_far)[0]
@@ -335,9 +345,16 @@ def _obj_faces(data: bytes, lines: np.ndarray, vertices_before: np.ndarray, sour
     return offsets, corners
 
 
+def _vertices_before_faces(data: bytes) -> np.ndarray:
+    """Per ``f`` record, how many ``v`` records precede it (for relative indices)."""
+    vertex_starts = [m.start() for m in _OBJ_VERTEX.finditer(data)]
+    face_starts = [m.start() for m in _OBJ_FACE.finditer(data)]
+    return np.searchsorted(vertex_starts, face_starts)
+
+
 def _record_error(data: bytes, kind: bytes, index: int, source: str, problem: str) -> InvalidInputError:
     """An error naming the line of the ``index``-th record of ``kind``."""
-    for k, match in enumerate(m for m in _OBJ_RECORD.finditer(data) if m.group(1) == kind):
+    for k, match in enumerate((_OBJ_VERTEX if kind == b"v" else _OBJ_FACE).finditer(data)):
         if k == index:
             line = data.count(b"\n", 0, match.start()) + 1
             return InvalidInputError(f"{source}: line {line}: {problem}")
