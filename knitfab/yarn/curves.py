@@ -43,27 +43,27 @@ def catmull_rom(points: np.ndarray, closed: bool, samples: int = 8, alpha: float
     if len(p) < 2:
         return p.copy()
     q = _padded(p, closed)
-    n_seg = len(p) if closed else len(p) - 1
-    p0, p1, p2, p3 = q[:n_seg], q[1:n_seg + 1], q[2:n_seg + 2], q[3:n_seg + 3]
-    s = np.arange(samples, dtype=np.float64) / samples
+    n = len(p) if closed else len(p) - 1
+    chord = np.diff(q, axis=0)
+    a, b, c = chord[:n], chord[1:n + 1], chord[2:n + 2]          # p1 - p0, p2 - p1, p3 - p2
+    # per segment p1 -> p2 the Hermite form: its ends and its end tangents
+    ends_tangents = np.empty((n, 4, 3))
+    ends_tangents[:, 0], ends_tangents[:, 2] = q[1:n + 1], q[2:n + 2]
     if alpha == 0.0:
         # uniform: the cardinal form with tension 0.5
-        m1 = 0.5 * (p2 - p0)
-        m2 = 0.5 * (p3 - p1)
+        ends_tangents[:, 1] = 0.5 * (a + b)
+        ends_tangents[:, 3] = 0.5 * (b + c)
     else:
-        d01 = np.linalg.norm(p1 - p0, axis=1) ** alpha
-        d12 = np.linalg.norm(p2 - p1, axis=1) ** alpha
-        d23 = np.linalg.norm(p3 - p2, axis=1) ** alpha
-        d01, d12, d23 = (np.maximum(x, 1e-12)[:, None] for x in (d01, d12, d23))
+        length = np.sqrt(np.einsum("ij,ij->i", chord, chord))
+        length = np.sqrt(length) if alpha == 0.5 else length ** alpha
+        length = np.maximum(length, 1e-12)[:, None]
+        d01, d12, d23 = length[:n], length[1:n + 1], length[2:n + 2]
         # tangents of the non-uniform parametrisation, scaled to the segment [t1, t2]
-        m1 = ((p1 - p0) / d01 - (p2 - p0) / (d01 + d12) + (p2 - p1) / d12) * d12
-        m2 = ((p2 - p1) / d12 - (p3 - p1) / (d12 + d23) + (p3 - p2) / d23) * d12
-    s = s[None, :, None]
-    h00 = 2 * s**3 - 3 * s**2 + 1
-    h10 = s**3 - 2 * s**2 + s
-    h01 = -2 * s**3 + 3 * s**2
-    h11 = s**3 - s**2
-    out = (h00 * p1[:, None] + h10 * m1[:, None] + h01 * p2[:, None] + h11 * m2[:, None]).reshape(-1, 3)
+        ends_tangents[:, 1] = (a / d01 - (a + b) / (d01 + d12) + b / d12) * d12
+        ends_tangents[:, 3] = (b / d12 - (b + c) / (d12 + d23) + c / d23) * d12
+    s = np.arange(samples, dtype=np.float64) / samples
+    basis = np.stack([2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s, -2 * s**3 + 3 * s**2, s**3 - s**2], axis=1)
+    out = np.matmul(basis, ends_tangents).reshape(-1, 3)
     if not closed:
         out = np.concatenate([out, p[-1:]])
     return out
@@ -73,18 +73,22 @@ def arc_lengths(polyline: np.ndarray, closed: bool) -> np.ndarray:
     """Cumulative length at each point (and, closed, the total as a last entry)."""
     p = np.asarray(polyline, dtype=np.float64)
     pts = np.concatenate([p, p[:1]]) if closed else p
-    return np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]
+    step = np.diff(pts, axis=0)
+    out = np.zeros(len(step) + 1)
+    np.cumsum(np.sqrt(np.einsum("ij,ij->i", step, step)), out=out[1:])
+    return out
 
 
-def resample(polyline: np.ndarray, closed: bool, spacing: float) -> np.ndarray:
+def resample(polyline: np.ndarray, closed: bool, spacing: float, lengths: np.ndarray | None = None) -> np.ndarray:
     """Points evenly spaced along a polyline, about ``spacing`` apart.
 
     An open polyline keeps both end points; a closed one is split into
     equal arcs starting at its first point. At least 3 points (closed) or 2
-    (open) come back.
+    (open) come back. ``lengths``: the polyline's :func:`arc_lengths`, where
+    the caller has them.
     """
     p = np.asarray(polyline, dtype=np.float64)
-    s = arc_lengths(p, closed)
+    s = arc_lengths(p, closed) if lengths is None else lengths
     total = s[-1]
     pts = np.concatenate([p, p[:1]]) if closed else p
     if closed:

@@ -46,6 +46,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from knitfab.errors import StageError
+from knitfab.geometry import rowdot
 from knitfab.knitmesh import Role, Stitch, StitchMesh
 from knitfab.topology import edge_topology, halfedge_twins
 from knitfab.yarn.curves import arc_lengths, catmull_rom, resample
@@ -306,12 +307,14 @@ class _Mesh:
         self.ref_array[stitch == _END, :4] = _ROW_END_SQUARE
         # a pentagon's shape varies (a knit quad with half a quad merged into it): its reference is
         # the face itself, flattened, so the map is close to an isometry
-        for f in np.flatnonzero(sizes == 5).tolist():
-            self.ref_array[f] = _flattened(self.V[self.canon[f]])
+        pentagons = np.flatnonzero(sizes == 5)
+        self.ref_array[pentagons] = _flattened(self.V[self.canon[pentagons]])
         self.ref = [self.ref_array[f, :n] for f, n in enumerate(sizes.tolist())]
         self._wale_bottom = self._wale_bottom_ends()
         self._cache: dict = {}
         self._templates = None
+        self._knit_rows = None
+        self._wale_links = None   # (keys, corners): see _shared_wales
         self._crossing_tables()
         # the loop head, in the frame of the bottom edge it enters by: (sigma, tau, depth) per key point
         L = layout
@@ -333,7 +336,7 @@ class _Mesh:
                 f = int(knit[0])
                 b = _Builder(self)
                 for case, loop in (("loop", True), ("turn", False)):
-                    b.points, b.marks, b._neck = [], [], None
+                    b.points, b._neck = [], None
                     b._last = (f, self.wale_ref(f, 0), self.depth)
                     b._pierce(f, 1, left=True)
                     b._knit_top(f, loop)
@@ -344,6 +347,75 @@ class _Mesh:
                 sigma, tau, w = self.head
                 self._templates["head"] = [(x, y, d) for (x, y), d in zip(self.edge_frame(f, 1, sigma, tau), w)]
         return self._templates
+
+    def knit_rows(self) -> dict:
+        """Every knit's own yarn from the templates, built at once on first use: a knit's reference
+        polygon is the unit square, so its key points in it are the templates' for every knit, and so
+        are those of the loop head it lays into a knit above (into an increase or decrease above, the
+        head's in the frame of that face's bottom edge). Not for a knit whose loop goes into a row-end
+        quad: the general builder lays that out.
+
+        Returns
+        -------
+        dict
+            ``fast`` (m,) bool, the knits laid out here; ``start``, ``length`` (m,) int64, their rows
+            in ``table`` (k, 4) (see :meth:`resolve`); ``target`` (m,) int64, the bottom half-edge of
+            the loop each lays its head into, -1 where the loop turns inside; ``marks``, the two rows
+            of a face's own that cross into that loop and out of it.
+        """
+        if self._knit_rows is not None:
+            return self._knit_rows
+        m = self.sm.n_faces
+        out = {"fast": np.zeros(m, dtype=bool), "start": np.zeros(m, dtype=np.int64),
+               "length": np.zeros(m, dtype=np.int64), "target": np.full(m, -1, dtype=np.int64),
+               "table": np.zeros((0, 4)), "marks": (0, 0)}
+        self._knit_rows = out
+        knit = np.flatnonzero(self.sm.stitch == _KNIT)
+        if not len(knit):
+            return out
+        templates = self.knit_templates()
+        c = self.off[knit] + (self.rot[knit] + 3) % 4
+        t = self.twin[c]
+        has = t >= 0
+        has[has] = self.role[t[has]] == _B
+        g = np.where(has, self.corner_face[np.maximum(t, 0)], -1)
+        loops = has & (self.sm.stitch[np.maximum(g, 0)] != _END)
+        turn, loop = knit[~has], knit[loops]
+        c, t, g = c[loops], t[loops], g[loops]
+        first, second = (np.array(part, dtype=np.float64).reshape(-1, 3) for part in templates["turn"])
+        block = np.concatenate([first, second])
+        turn_rows = np.empty((len(turn), len(block), 4))
+        turn_rows[:, :, 0], turn_rows[:, :, 1:] = turn[:, None], block
+        # a loop: first part, left crossing, the head in the face above, right crossing, second part
+        first, second = (np.array(part, dtype=np.float64).reshape(-1, 3) for part in templates["loop"])
+        sigma, tau, w = (np.array(v, dtype=np.float64) for v in self.head)
+        n1, nh = len(first), len(sigma)
+        head = np.empty((len(loop), nh, 3))
+        head[:] = np.array(templates["head"], dtype=np.float64)
+        other = self.sm.stitch[g] != _KNIT
+        if other.any():   # as edge_frame lays it out
+            go, to = g[other], t[other]
+            size = np.diff(self.off)[go]
+            i = (to - self.off[go] - self.rot[go]) % size
+            p = self.ref_array[go, i]
+            along = self.ref_array[go, (i + 1) % size] - p
+            head[other, :, 0] = p[:, :1] + sigma * along[:, :1] + tau * -along[:, 1:]
+            head[other, :, 1] = p[:, 1:] + sigma * along[:, 1:] + tau * along[:, :1]
+            head[other, :, 2] = w
+        loop_rows = np.empty((len(loop), n1 + nh + 2 + len(second), 4))
+        loop_rows[:, :n1, 0], loop_rows[:, :n1, 1:] = loop[:, None], first
+        loop_rows[:, n1, 0], loop_rows[:, n1, 1:] = -1.0, self.course_left[c]
+        loop_rows[:, n1 + 1:n1 + 1 + nh, 0], loop_rows[:, n1 + 1:n1 + 1 + nh, 1:] = g[:, None], head
+        loop_rows[:, n1 + 1 + nh, 0], loop_rows[:, n1 + 1 + nh, 1:] = -1.0, self.course_right[c]
+        loop_rows[:, n1 + 2 + nh:, 0], loop_rows[:, n1 + 2 + nh:, 1:] = loop[:, None], second
+        out["fast"][turn] = out["fast"][loop] = True
+        out["length"][turn], out["length"][loop] = turn_rows.shape[1], loop_rows.shape[1]
+        out["start"][turn] = np.arange(len(turn)) * turn_rows.shape[1]
+        out["start"][loop] = turn_rows.size // 4 + np.arange(len(loop)) * loop_rows.shape[1]
+        out["target"][loop] = t
+        out["table"] = np.concatenate([turn_rows.reshape(-1, 4), loop_rows.reshape(-1, 4)])
+        out["marks"] = (n1, n1 + 1 + nh)
+        return out
 
     # corners in canonical order: canonical corner i of face f is corner rot + i
     def corner(self, f: int, i: int) -> int:
@@ -476,48 +548,66 @@ class _Mesh:
 
 
 def _flattened(points: np.ndarray) -> np.ndarray:
-    """(n, 2) a polygon's corners in its best-fitting plane, counter-clockwise, in units of its mean
-    edge length (about one stitch)."""
-    c = points.mean(axis=0)
-    q = points - c
-    normal = np.sum(np.cross(q, np.roll(q, -1, axis=0)), axis=0)
-    normal /= max(np.linalg.norm(normal), 1e-300)
-    u = q[0] - normal * (q[0] @ normal)
-    u /= max(np.linalg.norm(u), 1e-300)
+    """(k, n, 2) polygons' corners (k, n, 3) each in its best-fitting plane, counter-clockwise, in units
+    of its mean edge length (about one stitch)."""
+    q = points - points.mean(axis=1, keepdims=True)
+    normal = np.sum(np.cross(q, np.roll(q, -1, axis=1)), axis=1)
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+    u = q[:, 0] - normal * rowdot(q[:, 0], normal)[:, None]
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
     v = np.cross(normal, u)
-    flat = np.stack([q @ u, q @ v], axis=1)
-    edge = np.linalg.norm(np.roll(flat, -1, axis=0) - flat, axis=1).mean()
-    return flat / max(edge, 1e-300)
+    flat = np.stack([np.einsum("knj,kj->kn", q, u), np.einsum("knj,kj->kn", q, v)], axis=2)
+    edge = np.linalg.norm(np.roll(flat, -1, axis=1) - flat, axis=2).mean(axis=1)
+    return flat / np.maximum(edge, 1e-300)[:, None, None]
 
 
 # ---------------------------------------------------------------- key points of one yarn
 
 class _Builder:
-    """Key points of one yarn, appended in the order the yarn visits them.
+    """Key points of a yarn, appended in the order the yarn visits them.
 
     ``own`` lays out a face's own yarn in canonical order (from its left wale
     edge to its right one) into a scratch builder, then appends it, reversed
     when the yarn crosses the face from right to left. The loop heads above
     the face's top edges are laid out in the faces across, where they lie.
+    Most knits do not come through here: :func:`_yarn_rows` takes theirs from
+    templates (:meth:`_Mesh.knit_rows`).
     """
 
     def __init__(self, mesh: _Mesh):
         self.m = mesh
-        self.points: list[np.ndarray] = []
-        self.marks: list = []   # per point: None, ("loop", bottom half-edge) or ("own", face)
+        self.points: list = []   # rows (face, a, b, c) (see _Mesh.resolve) not yet in _blocks
+        self._blocks: list[np.ndarray] = []   # rows laid out before them, as arrays
+        self._laid = 0   # rows in _blocks
+        self.loops: list = []   # (row, bottom half-edge) where the yarn crosses into a loop and out of it
         self._last = None   # (face, reference point, depth) of the last key point laid out in the face
-        self.own_ranges: list = []   # (face, first key point, last key point) of each face's own yarn
 
-    def add(self, p: np.ndarray, mark=None) -> None:
-        """3D points (k, 3) or one (3,)."""
-        if np.ndim(p) == 1:
-            x, y, z = p.tolist()
-            self.points.append((-1.0, x, y, z))
-            self.marks.append(mark)
-            return
-        p = np.atleast_2d(p)
-        self.points.extend((-1.0, x, y, z) for x, y, z in p.tolist())
-        self.marks.extend([mark] + [None] * (len(p) - 1))
+    @property
+    def count(self) -> int:
+        return self._laid + len(self.points)
+
+    def rows(self) -> np.ndarray:
+        """(n, 4) every row laid out, in order."""
+        self._block(None)
+        return np.concatenate(self._blocks) if self._blocks else np.zeros((0, 4))
+
+    def _block(self, rows: np.ndarray | None) -> None:
+        """Append rows (k, 4), after those pending as tuples."""
+        if self.points:
+            self._blocks.append(np.array(self.points, dtype=np.float64))
+            self._laid += len(self.points)
+            self.points = []
+        if rows is not None and len(rows):
+            self._blocks.append(rows)
+            self._laid += len(rows)
+
+    def add(self, p: np.ndarray, loop: int | None = None) -> None:
+        """One 3D point (3,); ``loop``: the bottom half-edge of the loop the yarn crosses into or out of
+        there."""
+        if loop is not None:
+            self.loops.append((self.count, loop))
+        x, y, z = p.tolist()
+        self.points.append((-1.0, x, y, z))
 
     def face_points(self, f: int, xy, w) -> None:
         """Reference points of face f at depths w (one or one each), carried into 3D later, all at once
@@ -527,7 +617,6 @@ class _Builder:
             ([float(w)] * len(pts) if np.ndim(w) == 0 else [float(v) for v in w])
         ff = float(f)
         self.points.extend((ff, x, y, d) for (x, y), d in zip(pts, ws))
-        self.marks.extend([None] * len(pts))
         self._last = (f, tuple(pts[-1]), ws[-1])
 
     def between(self, f: int, xy, w: float) -> None:
@@ -537,34 +626,24 @@ class _Builder:
             self.face_points(f, [(0.5 * (a[0] + xy[0]), 0.5 * (a[1] + xy[1]))], w)
 
     # -- the own yarn of a face
-    def own(self, f: int, entry_c: int | None, exit_c: int | None, visited: set) -> None:
+    def own(self, f: int, entry_c: int | None, reverse: bool, visited: set) -> None:
+        """The own yarn of face f, after the crossing of its entry wale half-edge (None: no entry), from
+        its right wale edge to its left one where ``reverse``."""
         m = self.m
         stitch = int(m.sm.stitch[f])
         if entry_c is not None:
             self.add(m.wale_crossing(entry_c))
         if stitch == _END:
-            start = len(self.points) - (1 if entry_c is not None else 0)
-            self._row_end_turn(f, entry_c, exit_c)
-            self.own_ranges.append((f, start, len(self.points) - 1))
+            self._row_end_turn(f)
             return
-        left_wale = 0
-        right_wale = 2 if stitch in (_KNIT, _INC) else 3
-        if entry_c is not None:
-            reverse = m.canonical_index(f, entry_c) == right_wale
-        else:
-            reverse = exit_c is not None and m.canonical_index(f, exit_c) == left_wale
         sub = _Builder(m)
         # the wale crossing, as a reference point, is where the legs next to it aim
-        fast = self._knit(f, visited) if stitch == _KNIT else None
-        if fast is not None:
-            sub.points, sub.marks = fast
-        elif stitch == _KNIT:
-            sub._last = (f, m.wale_ref(f, left_wale), m.depth)
+        sub._last = (f, m.wale_ref(f, 0), m.depth)
+        if stitch == _KNIT:
             sub._pierce(f, 1, left=True)
             sub._up(f, 3, visited)
             sub._pierce(f, 1, left=False)
         elif stitch == _INC:
-            sub._last = (f, m.wale_ref(f, left_wale), m.depth)
             # one loop through the loop below with two heads: down between them to a valley
             # above the old crown, behind it
             sub._pierce(f, 1, left=True)
@@ -575,50 +654,16 @@ class _Builder:
             sub._up(f, 3, visited)
             sub._pierce(f, 1, left=False)
         else:
-            sub._last = (f, m.wale_ref(f, left_wale), m.depth)
             sub._pierce(f, 1, left=True)
             sub._up(f, 4, visited)
             sub._pierce(f, 2, left=False)
-        pts, marks = (sub.points[::-1], sub.marks[::-1]) if reverse else (sub.points, sub.marks)
-        start = len(self.points) - (1 if entry_c is not None else 0)
-        self.points.extend(pts)
-        self.marks.extend(marks)
-        self.own_ranges.append((f, start, len(self.points) - 1))
-
-    def _knit(self, f: int, visited: set):
-        """The own yarn of knit quad f as (points, marks), from templates: a knit's reference polygon is
-        the unit square, so its key points in it are the same for every knit, and so are those of the
-        loop head it lays into a knit above. None where the loop goes into a row-end quad (the general
-        path then lays it out)."""
-        m = self.m
-        c = m.corner(f, 3)
-        t = self._loop_target(c)
-        g = -1 if t is None else int(m.corner_face[t])
-        if g >= 0 and int(m.sm.stitch[g]) == _END:
-            return None
-        ff = float(f)
-        templates = m.knit_templates()
-        if t is None:
-            first, second = templates["turn"]
-            return ([(ff, x, y, w) for x, y, w in first + second], [None] * (len(first) + len(second)))
-        _visit(visited, t, g)
-        if int(m.sm.stitch[g]) == _KNIT:
-            head = templates["head"]
-        else:
-            sigma, tau, w = m.head
-            head = [(x, y, d) for (x, y), d in zip(m.edge_frame(g, m.canonical_index(g, t), sigma, tau), w)]
-        first, second = templates["loop"]
-        left, right = m.course_crossings(c)
-        gg = float(g)
-        (lx, ly, lz), (rx, ry, rz) = left.tolist(), right.tolist()
-        pts = [(ff, x, y, w) for x, y, w in first]
-        pts.append((-1.0, lx, ly, lz))
-        pts.extend((gg, x, y, w) for x, y, w in head)
-        pts.append((-1.0, rx, ry, rz))
-        pts.extend((ff, x, y, w) for x, y, w in second)
-        mark = ("loop", t)
-        marks = [None] * len(first) + [mark] + [None] * len(head) + [mark] + [None] * len(second)
-        return pts, marks
+        rows, loops = sub.rows(), sub.loops
+        base = self.count
+        if reverse:
+            rows = rows[::-1]
+            loops = [(len(rows) - 1 - k, t) for k, t in loops[::-1]]
+        self._block(rows)
+        self.loops.extend((base + k, t) for k, t in loops)
 
     def _knit_top(self, f: int, loop: bool) -> None:
         """The reference key points :meth:`_up` lays out in knit f below its top edge (canonical edge 3),
@@ -677,9 +722,9 @@ class _Builder:
         self._neck = None
         left, right = m.course_crossings(c)
         t = int(m.twin[c])
-        self.add(left, ("loop", t))
+        self.add(left, t)
         self._loop_beyond(c, visited, from_left=True)
-        self.add(right, ("loop", t))
+        self.add(right, t)
         self._last = (f, legs[1], -m.depth)
 
     _neck = None
@@ -753,12 +798,12 @@ class _Builder:
             self.face_points(g, turn, -m.depth)
         else:
             t = int(m.twin[c_top])
-            self.add(p_left if up_left else p_right, ("loop", t))
+            self.add(p_left if up_left else p_right, t)
             self._loop_beyond(c_top, visited, from_left=up_left)
-            self.add(p_right if up_left else p_left, ("loop", t))
+            self.add(p_right if up_left else p_left, t)
         self.face_points(g, _arc(C, second_t, second_b), -m.depth)
 
-    def _row_end_turn(self, f: int, entry_c: int | None, exit_c: int | None) -> None:
+    def _row_end_turn(self, f: int) -> None:
         """The row's yarn in a row-end quad: from one wale edge to the other around their shared
         corner, in front."""
         m = self.m
@@ -786,6 +831,69 @@ def _arc(C: np.ndarray, p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- assembly
+
+def _yarn_rows(m: _Mesh, faces: np.ndarray, entries: np.ndarray, reverse: np.ndarray, last_exit: int,
+               visited: set) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Builder rows (see :meth:`_Mesh.resolve`) of one yarn through ``faces``: per face the crossing of
+    its entry wale half-edge (-1: none) and its own yarn, from its right wale edge to its left one
+    where ``reverse``; then the crossing of the last face's exit (-1: none). Knits come from the
+    templates (:meth:`_Mesh.knit_rows`), all at once; the other faces from the general builder.
+
+    Returns
+    -------
+    rows : (k, 4)
+    loops : (j, 2) int64
+        (row, bottom half-edge) where the yarn crosses into a loop and out of it.
+    own : (len(faces), 2) int64
+        Each face's first and last row (its entry crossing included).
+    """
+    table = m.knit_rows()
+    fast = table["fast"][faces]
+    general = np.flatnonzero(~fast).tolist()
+    parts = []
+    for k in general:
+        b = _Builder(m)
+        b.own(int(faces[k]), int(entries[k]) if entries[k] >= 0 else None, bool(reverse[k]), visited)
+        parts.append((b.rows(), b.loops))
+    quick = np.flatnonzero(fast)
+    f = faces[quick]
+    targets = table["target"][f]
+    taken = targets[targets >= 0].tolist()
+    if len(set(taken)) < len(taken) or not visited.isdisjoint(taken):
+        for t in taken:   # raises at the first loop taken twice
+            _visit(visited, t, int(m.corner_face[t]))
+    visited.update(taken)
+    entry = (entries[quick] >= 0).astype(np.int64)
+    length = table["length"][f]
+    size = np.zeros(len(faces), dtype=np.int64)
+    size[quick] = length + entry
+    size[general] = [len(r) for r, _ in parts]
+    at = np.cumsum(size) - size
+    rows = np.empty((int(size.sum()) + (last_exit >= 0), 4))
+    if last_exit >= 0:
+        rows[-1, 0], rows[-1, 1:] = -1.0, m.wale_point[last_exit]
+    # the knits: entry crossings, then the template rows, back to front where reversed
+    start = at[quick]
+    crossing = start[entry > 0]
+    rows[crossing, 0], rows[crossing, 1:] = -1.0, m.wale_point[entries[quick][entry > 0]]
+    face = np.repeat(np.arange(len(f)), length)
+    j = np.arange(len(face)) - np.repeat(np.cumsum(length) - length, length)
+    back = reverse[quick][face]
+    rows[start[face] + entry[face] + j] = table["table"][table["start"][f][face] +
+                                                         np.where(back, length[face] - 1 - j, j)]
+    marks = []
+    looped = np.flatnonzero(targets >= 0)
+    for k in table["marks"]:
+        pos = np.where(reverse[quick][looped], length[looped] - 1 - k, k)
+        marks.append(np.stack([start[looped] + entry[looped] + pos, targets[looped]], axis=1))
+    for k, (part, loops) in zip(general, parts):
+        rows[at[k]:at[k] + len(part)] = part
+        if loops:
+            marks.append(np.asarray(loops, dtype=np.int64) + [at[k], 0])
+    marks = np.concatenate(marks) if marks else np.zeros((0, 2), dtype=np.int64)
+    return rows, marks, np.stack([at, at + size - 1], axis=1)
+
+
 
 def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None = None, *,
                    spacing: float | None = None, normals: np.ndarray | None = None) -> YarnModel:
@@ -822,49 +930,50 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     own = np.full((sm.n_faces, 3), np.nan)
     lengths: list = []
     ends_inside = 0
+    size = np.diff(m.off)
     for faces in sm.yarns():
-        b = _Builder(m)
+        faces = np.asarray(faces, dtype=np.int64)
         n = len(faces)
-        # wale half-edges between consecutive faces
-        links = []
-        for k in range(n - 1):
-            links.append(_shared_wale(m, faces[k], faces[k + 1]))
-        cyclic = n > 1 and _shared_wale(m, faces[-1], faces[0], required=False) is not None
-        if cyclic:
-            links.append(_shared_wale(m, faces[-1], faces[0]))
-        for k, f in enumerate(faces):
-            entry = None
-            if k > 0 or cyclic:
-                prev = links[k - 1]          # (corner in the previous face, corner in this one)
-                entry = prev[1]
-            exit_ = links[k][0] if k < len(links) else None
-            if entry is None:
-                entry = _boundary_wale(m, f, exclude=exit_)
-            if exit_ is None and not cyclic:
-                exit_ = _boundary_wale(m, f, exclude=entry)
-            b.own(f, entry, exit_, visited)
+        # the wale half-edges between consecutive faces: (corner in the first, corner in the second)
+        out_of, into = _shared_wales(m, faces[:-1], faces[1:])
+        close_out, close_in = _shared_wales(m, faces[-1:], faces[:1], required=False) if n > 1 else ((-1,), (-1,))
+        cyclic = bool(close_out[0] >= 0)
+        entries = np.concatenate([close_in[:1] if cyclic else [-1], into]).astype(np.int64)
+        exits = np.concatenate([out_of, close_out[:1] if cyclic else [-1]]).astype(np.int64)
         if not cyclic:
-            if exit_ is not None:
-                b.add(m.wale_crossing(exit_))
-            ends_inside += int(_boundary_wale(m, faces[0], exclude=None) is None) + \
-                int(_boundary_wale(m, faces[-1], exclude=None) is None)
-        key = m.resolve(np.asarray(b.points, dtype=np.float64))
+            entries[0] = _boundary_wale(m, int(faces[0]), exclude=int(exits[0]) if exits[0] >= 0 else None)
+            exits[-1] = _boundary_wale(m, int(faces[-1]), exclude=int(entries[-1]) if entries[-1] >= 0 else None)
+        # from the right wale edge to the left one: entered by the right, or left by the left (canonical 0)
+        right = np.where((m.sm.stitch[faces] == _KNIT) | (m.sm.stitch[faces] == _INC), 2, 3)
+        base = m.off[faces] + m.rot[faces]
+        reverse = np.where(entries >= 0, (entries - base) % size[faces] == right,
+                           (exits >= 0) & ((exits - base) % size[faces] == 0))
+        if not cyclic:
+            ends_inside += int(_boundary_wale(m, int(faces[0]), exclude=None) < 0) + \
+                int(_boundary_wale(m, int(faces[-1]), exclude=None) < 0)
+        rows, marks, own_rows = _yarn_rows(m, faces, entries, reverse, -1 if cyclic else int(exits[-1]), visited)
+        key = m.resolve(rows)
         dense = catmull_rom(key, cyclic, samples=_DENSE, alpha=0.5)
         s_dense = arc_lengths(dense, cyclic)
         s_key = s_dense[_DENSE * np.arange(len(key))]
         yi = len(curves)
-        ends: dict = {}
-        for k, mark in enumerate(b.marks):
-            if mark is not None and mark[0] == "loop":
-                ends.setdefault(mark[1], []).append(s_key[k])
-        for t, ss in ends.items():
-            g = int(m.corner_face[t])
-            loops.append((yi, min(ss), max(ss), g, t))
-        for f, a, z in b.own_ranges:
-            # up to the exit crossing (the next face's entry, or around a closed yarn its start)
-            end = s_key[z + 1] if z + 1 < len(key) else (s_dense[-1] if cyclic else s_key[z])
-            own[f] = (yi, s_key[a], end)
-        curve = resample(dense, cyclic, spacing)
+        if len(marks):
+            # per loop the first and last place the yarn crosses it, loops in the order it meets them
+            marks = marks[np.argsort(marks[:, 0], kind="stable")]
+            taken, first, which = np.unique(marks[:, 1], return_index=True, return_inverse=True)
+            low, high = np.full(len(taken), np.inf), np.full(len(taken), -np.inf)
+            np.minimum.at(low, which, s_key[marks[:, 0]])
+            np.maximum.at(high, which, s_key[marks[:, 0]])
+            seq = np.argsort(first, kind="stable")
+            loops.append(np.stack([np.full(len(seq), yi), low[seq], high[seq], m.corner_face[taken[seq]],
+                                   taken[seq]], axis=1))
+        # each face's own yarn, up to its exit crossing (the next face's entry, or around a closed yarn
+        # its start)
+        a, z = own_rows[:, 0], own_rows[:, 1]
+        after = z + 1 < len(key)
+        end = np.where(after, s_key[np.minimum(z + 1, len(key) - 1)], s_dense[-1] if cyclic else s_key[z])
+        own[faces] = np.stack([np.full(len(faces), yi), s_key[a], end], axis=1)
+        curve = resample(dense, cyclic, spacing, s_dense)
         lengths.append(_parameter_length(s_dense[-1], len(curve), cyclic))
         curves.append(curve)
         closed.append(cyclic)
@@ -872,7 +981,8 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     stats = {"curves": len(curves), "closed": int(closed.sum()), "open": int((~closed).sum()),
              "control_points": int(sum(len(c) for c in curves)), "ends_inside": ends_inside,
              "diameter": diameter, "seconds": round(time.perf_counter() - t0, 3)}
-    provenance = Provenance(np.asarray(loops, dtype=np.float64).reshape(-1, 5), own,
+    loops = np.concatenate(loops).astype(np.float64) if loops else np.zeros((0, 5))
+    provenance = Provenance(loops, own,
                             np.asarray(lengths, dtype=np.float64), sm.stitch.copy())
     return YarnModel(curves, closed, diameter, stats, provenance)
 
@@ -908,7 +1018,7 @@ def respaced(model: YarnModel, spacing: float, most: float = 1.25) -> tuple[Yarn
             continue
         dense = catmull_rom(P, closed, samples=_DENSE)
         s = arc_lengths(dense, closed)
-        new = resample(dense, closed, spacing)
+        new = resample(dense, closed, spacing, s)
         if prov is not None:
             grid = np.arange(len(s), dtype=np.float64)
             for table in (loops, own):
@@ -930,21 +1040,29 @@ def _parameter_length(total: float, n: int, closed: bool) -> float:
     return total / (n if closed else max(n - 1, 1))
 
 
-def _shared_wale(m: _Mesh, f: int, g: int, required: bool = True):
-    """(corner of f, corner of g) of the wale edge f and g share."""
-    for c in range(m.off[f], m.off[f + 1]):
-        t = int(m.twin[c])
-        if t >= 0 and m.role[c] == _W and m.corner_face[t] == g:
-            return int(c), t
-    if required:
-        raise StageError("yarn", f"faces {f} and {g} follow each other in a yarn but share no wale edge "
-                                 f"(the stitch mesh is invalid; run knitfab check on it)")
-    return None
+def _shared_wales(m: _Mesh, f: np.ndarray, g: np.ndarray, required: bool = True):
+    """(corners of f, corners of g) of the wale edges faces f[k] and g[k] share (the first in f's
+    corner order), -1 where they share none."""
+    if m._wale_links is None:
+        c = np.flatnonzero((m.role == _W) & (m.twin >= 0))
+        key = m.corner_face[c] * m.sm.n_faces + m.corner_face[m.twin[c]]
+        order = np.lexsort((c, key))
+        m._wale_links = (key[order], c[order])
+    keys, corners = m._wale_links
+    want = f * m.sm.n_faces + g
+    at = np.minimum(np.searchsorted(keys, want), max(len(keys) - 1, 0))
+    found = (keys[at] == want) if len(keys) else np.zeros(len(want), dtype=bool)
+    if required and not found.all():
+        k = int(np.flatnonzero(~found)[0])
+        raise StageError("yarn", f"faces {int(f[k])} and {int(g[k])} follow each other in a yarn but share "
+                                 f"no wale edge (the stitch mesh is invalid; run knitfab check on it)")
+    c = np.where(found, corners[at] if len(keys) else -1, -1)
+    return c, np.where(found, m.twin[np.maximum(c, 0)], -1)
 
 
-def _boundary_wale(m: _Mesh, f: int, exclude) -> int | None:
-    """A wale half-edge of face f on the boundary (where an open yarn starts or ends)."""
+def _boundary_wale(m: _Mesh, f: int, exclude) -> int:
+    """A wale half-edge of face f on the boundary (where an open yarn starts or ends), -1 where none."""
     for c in range(m.off[f], m.off[f + 1]):
         if m.role[c] == _W and m.twin[c] < 0 and c != exclude:
             return int(c)
-    return None
+    return -1
