@@ -1322,7 +1322,10 @@ def collapse_short_edges(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarra
         else:
             keep, gone = b, a
         on_edge = vf[a] & vf[b]
-        apexes = {v for fi in on_edge if len(fs.faces[fi]) == 3 for v in fs.faces[fi]} - {a, b}
+        # a quad with a and b as opposite corners (its diagonal is the edge too: a fold) is pinched
+        # away with them, its other two corners joined to the merged vertex as a triangle's apex is
+        pinched = {fi for fi in on_edge if len(fs.faces[fi]) == 4 and not _consecutive(fs.faces[fi], a, b)}
+        apexes = {v for fi in on_edge if len(fs.faces[fi]) == 3 or fi in pinched for v in fs.faces[fi]} - {a, b}
         if fs.neighbours(a, vf) & fs.neighbours(b, vf) != apexes:
             continue
         spot = 0.5 * (vertices[a] + vertices[b]) if interior[a] and interior[b] else vertices[keep].copy()
@@ -1331,14 +1334,15 @@ def collapse_short_edges(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarra
         for fi in around:
             g = [keep if v == gone else v for v in fs.faces[fi]]
             g = [v for k, v in enumerate(g) if v != g[k - 1]]   # the collapsed edge's two ends are one
-            if len(g) < 3:
-                new_faces.append(None)                          # a triangle on ab: gone
+            if len(g) < 3 or fi in pinched:
+                new_faces.append(None)                          # a triangle on ab, a pinched quad: gone
                 continue
             if len(set(g)) != len(g):
                 ok = False
                 break
             new_faces.append(g)
-        if not ok:
+        if not ok or (pinched and not _manifold_fan(keep, [g for g in new_faces if g is not None],
+                                                    interior[keep])):
             continue
         saved = vertices[keep].copy()
         for fi, g in zip(around, new_faces):
@@ -1367,6 +1371,38 @@ def collapse_short_edges(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarra
         merged.append((keep, gone))
     q, t = fs.arrays()
     return vertices, q, t, np.array(merged, dtype=np.int64).reshape(-1, 2)
+
+
+def _consecutive(face, a, b) -> bool:
+    """Whether a and b are neighbouring corners of the polygon."""
+    i, j = face.index(a), face.index(b)
+    return (i - j) % len(face) in (1, len(face) - 1)
+
+
+def _manifold_fan(v, faces, interior: bool) -> bool:
+    """Whether the polygons around v make one fan: one polygon on each side of every edge at v (one only
+    at the two ends of a boundary vertex's fan), all in a single cycle around v (a single strip at a
+    boundary vertex). With no polygon left at v there is nothing to check."""
+    step, ends = {}, set()      # per polygon at v: the corner before v -> the corner after it
+    for f in faces:
+        i = f.index(v)
+        before, after = f[i - 1], f[(i + 1) % len(f)]
+        if before in step or after in ends:
+            return False
+        step[before] = after
+        ends.add(after)
+    if not step:
+        return True
+    starts = [u for u in step if u not in ends]
+    if len(starts) != (0 if interior else 1):
+        return False
+    first = u = starts[0] if starts else next(iter(step))
+    count = 0
+    while u in step and count <= len(step):
+        u, count = step[u], count + 1
+        if u == first:
+            break
+    return count == len(step)
 
 
 def remove_doublets(vertices: np.ndarray, quads: np.ndarray, tri: np.ndarray, boundary: np.ndarray,

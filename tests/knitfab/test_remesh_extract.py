@@ -226,6 +226,29 @@ def test_short_edges_collapse_keeping_a_manifold():
     assert len(none) == 0 and len(q2) == 16 and np.array_equal(same, vertices)
 
 
+def test_a_short_edge_that_is_also_a_quad_diagonal_collapses_with_the_quad_pinched_away():
+    # the elephant at 1,000 faces (in target edges, around the short edge): b lies 0.019 from a, and
+    # ab is an edge of two triangles and the diagonal of the quad (p, b, d, a): a fold that the
+    # subdivision made into stitches a fifth of a stitch across
+    a, b, d, p, q, r = range(6)
+    vertices = np.array([[0.0, 0.0, 0.0], [0.011, 0.014, -0.006], [-0.127, -0.165, 0.076],
+                         [0.023, 0.458, -0.376], [1.142, -0.504, 0.056], [0.997, 0.341, -0.202]])
+    quads = np.array([[p, b, d, a], [r, q, b, p]])
+    tri = np.array([[p, a, q], [d, b, a], [a, b, q]])
+    _valid(_poly(vertices, quads, tri))
+    boundary = np.array([False, False, False, True, True, True])
+    moved, q2, t2, merged = collapse_short_edges(vertices, quads, tri, boundary, min_length=0.15)
+    assert len(merged) == 1 and set(merged[0].tolist()) == {a, b}
+    keep = int(merged[0, 0])
+    after = _poly(moved, q2, t2)
+    _valid(after)
+    # the pinched quad and the two triangles on ab are gone, d with them; what is left is the quad
+    # (r, q, keep, p) and the triangle (p, keep, q) that closes the tip
+    assert sorted(map(sorted, q2.tolist())) == [sorted([r, q, keep, p])]
+    assert sorted(map(sorted, t2.tolist())) == [sorted([p, keep, q])]
+    assert np.allclose(moved[keep], 0.5 * (vertices[a] + vertices[b]))
+
+
 def test_a_short_edge_whose_ends_share_another_neighbour_stays():
     # a and b, 0.1 apart, both joined to c across the triangle (a, b, c) that d splits in three:
     # collapsing ab would lay (b, c, d) onto (c, a, d)
