@@ -894,7 +894,6 @@ def _yarn_rows(m: _Mesh, faces: np.ndarray, entries: np.ndarray, reverse: np.nda
     return rows, marks, np.stack([at, at + size - 1], axis=1)
 
 
-
 def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None = None, *,
                    spacing: float | None = None, normals: np.ndarray | None = None) -> YarnModel:
     """Yarn centrelines for every yarn of a stitch mesh.
