@@ -281,13 +281,12 @@ def parse_obj(data: bytes, *, source: str) -> PolyMesh:
     return PolyMesh(vertices, face_offsets, face_vertices)
 
 
-def _numbers(blob: bytes, dtype, count: int) -> np.ndarray | None:
-    """The ``count`` whitespace-separated numbers of ``blob``, or None where one does not parse."""
-    try:
-        values = np.fromstring(blob, dtype=dtype, sep=" ")
-    except ValueError:  # numpy >= 2 on a token that is not a number
-        return None
-    return values if len(values) == count else None
+def _numbers(blob: bytes, dtype, count: int) -> np.ndarray:
+    """The ``count`` whitespace-separated numbers of ``blob``; ValueError where one does not parse."""
+    values = np.fromstring(blob, dtype=dtype, sep=" ")   # numpy >= 2 raises at a token that is no number
+    if len(values) != count:
+        raise ValueError("not all numbers")
+    return values
 
 
 def _obj_vertices(data: bytes, lines: list[bytes], source: str) -> np.ndarray:
@@ -298,18 +297,14 @@ def _obj_vertices(data: bytes, lines: list[bytes], source: str) -> np.ndarray:
     short = np.flatnonzero(counts < 3)
     if len(short):
         raise _record_error(data, b"v", short[0], source, f"a vertex needs 3 coordinates, found {counts[short[0]]}")
-    if np.all(counts == 3):
-        values = _numbers(blob, np.float64, 3 * len(lines))
-        if values is not None:
-            return values.reshape(-1, 3)
-    else:  # extra values (colours, w) follow x, y, z and need not be numbers
-        starts = np.cumsum(counts) - counts
-        try:
-            return np.array(blob.split())[starts[:, None] + np.arange(3)].astype(np.float64)
-        except ValueError:
-            pass
-    bad = _first_bad_line(blob, lambda t: [float(x) for x in t[:3]])
-    raise _record_error(data, b"v", bad, source, "vertex coordinates are not numbers")
+    try:
+        if np.all(counts == 3):
+            return _numbers(blob, np.float64, 3 * len(lines)).reshape(-1, 3)
+        starts = np.cumsum(counts) - counts   # extra values (colours, w) follow x, y, z: need not be numbers
+        return np.array(blob.split())[starts[:, None] + np.arange(3)].astype(np.float64)
+    except ValueError:
+        bad = _first_bad_line(blob, lambda t: [float(x) for x in t[:3]])
+        raise _record_error(data, b"v", bad, source, "vertex coordinates are not numbers") from None
 
 
 def _obj_faces(data: bytes, lines: list[bytes], source: str):
@@ -321,10 +316,11 @@ def _obj_faces(data: bytes, lines: list[bytes], source: str):
     if len(short):
         raise _record_error(data, b"f", short[0], source,
                             f"a face needs at least 3 vertices, found {counts[short[0]]}")
-    corners = _numbers(blob, np.int64, int(counts.sum()))
-    if corners is None:
+    try:
+        corners = _numbers(blob, np.int64, int(counts.sum()))
+    except ValueError:
         bad = _first_bad_line(blob, lambda t: [int(x) for x in t])
-        raise _record_error(data, b"f", bad, source, "face vertex indices are not integers")
+        raise _record_error(data, b"f", bad, source, "face vertex indices are not integers") from None
     corner_face = np.repeat(np.arange(len(lines)), counts)
     if np.any(corners == 0):
         bad = corner_face[np.flatnonzero(corners == 0)[0]]

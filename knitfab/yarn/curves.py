@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from knitfab.geometry import rowdot
+
 
 def _padded(points: np.ndarray, closed: bool) -> np.ndarray:
     if closed:
@@ -54,7 +56,7 @@ def catmull_rom(points: np.ndarray, closed: bool, samples: int = 8, alpha: float
         ends_tangents[:, 1] = 0.5 * (a + b)
         ends_tangents[:, 3] = 0.5 * (b + c)
     else:
-        length = np.sqrt(np.einsum("ij,ij->i", chord, chord))
+        length = np.sqrt(rowdot(chord, chord))
         length = np.sqrt(length) if alpha == 0.5 else length ** alpha
         length = np.maximum(length, 1e-12)[:, None]
         d01, d12, d23 = length[:n], length[1:n + 1], length[2:n + 2]
@@ -75,7 +77,7 @@ def arc_lengths(polyline: np.ndarray, closed: bool) -> np.ndarray:
     pts = np.concatenate([p, p[:1]]) if closed else p
     step = np.diff(pts, axis=0)
     out = np.zeros(len(step) + 1)
-    np.cumsum(np.sqrt(np.einsum("ij,ij->i", step, step)), out=out[1:])
+    np.cumsum(np.sqrt(rowdot(step, step)), out=out[1:])
     return out
 
 

@@ -314,7 +314,7 @@ class _Mesh:
         self._cache: dict = {}
         self._templates = None
         self._knit_rows = None
-        self._wale_links = None   # (keys, corners): see _shared_wales
+        self._wale_links = None   # see shared_wales
         self._crossing_tables()
         # the loop head, in the frame of the bottom edge it enters by: (sigma, tau, depth) per key point
         L = layout
@@ -388,20 +388,13 @@ class _Mesh:
         turn_rows[:, :, 0], turn_rows[:, :, 1:] = turn[:, None], block
         # a loop: first part, left crossing, the head in the face above, right crossing, second part
         first, second = (np.array(part, dtype=np.float64).reshape(-1, 3) for part in templates["loop"])
-        sigma, tau, w = (np.array(v, dtype=np.float64) for v in self.head)
+        sigma, tau, _ = self.head
         n1, nh = len(first), len(sigma)
         head = np.empty((len(loop), nh, 3))
-        head[:] = np.array(templates["head"], dtype=np.float64)
-        other = self.sm.stitch[g] != _KNIT
-        if other.any():   # as edge_frame lays it out
-            go, to = g[other], t[other]
-            size = np.diff(self.off)[go]
-            i = (to - self.off[go] - self.rot[go]) % size
-            p = self.ref_array[go, i]
-            along = self.ref_array[go, (i + 1) % size] - p
-            head[other, :, 0] = p[:, :1] + sigma * along[:, :1] + tau * -along[:, 1:]
-            head[other, :, 1] = p[:, 1:] + sigma * along[:, 1:] + tau * along[:, :1]
-            head[other, :, 2] = w
+        head[:] = np.array(templates["head"], dtype=np.float64)   # the depths are the same in every face
+        for k in np.flatnonzero(self.sm.stitch[g] != _KNIT).tolist():   # an increase or decrease above
+            gk, tk = int(g[k]), int(t[k])
+            head[k, :, :2] = self.edge_frame(gk, self.canonical_index(gk, tk), sigma, tau)
         loop_rows = np.empty((len(loop), n1 + nh + 2 + len(second), 4))
         loop_rows[:, :n1, 0], loop_rows[:, :n1, 1:] = loop[:, None], first
         loop_rows[:, n1, 0], loop_rows[:, n1, 1:] = -1.0, self.course_left[c]
@@ -416,6 +409,25 @@ class _Mesh:
         out["table"] = np.concatenate([turn_rows.reshape(-1, 4), loop_rows.reshape(-1, 4)])
         out["marks"] = (n1, n1 + 1 + nh)
         return out
+
+    def shared_wales(self, f: np.ndarray, g: np.ndarray, required: bool = True):
+        """(corners of f, corners of g) of the wale edges faces f[k] and g[k] share (the first in f's
+        corner order), -1 where they share none."""
+        if self._wale_links is None:   # (face, face across) -> wale corner, sorted by key then corner
+            c = np.flatnonzero((self.role == _W) & (self.twin >= 0))
+            key = self.corner_face[c] * self.sm.n_faces + self.corner_face[self.twin[c]]
+            order = np.lexsort((c, key))
+            self._wale_links = (key[order], c[order])
+        keys, corners = self._wale_links
+        want = f * self.sm.n_faces + g
+        at = np.minimum(np.searchsorted(keys, want), max(len(keys) - 1, 0))
+        found = (keys[at] == want) if len(keys) else np.zeros(len(want), dtype=bool)
+        if required and not found.all():
+            k = int(np.flatnonzero(~found)[0])
+            raise StageError("yarn", f"faces {int(f[k])} and {int(g[k])} follow each other in a yarn but "
+                                     f"share no wale edge (the stitch mesh is invalid; run knitfab check on it)")
+        c = np.where(found, corners[at] if len(keys) else -1, -1)
+        return c, np.where(found, self.twin[np.maximum(c, 0)], -1)
 
     # corners in canonical order: canonical corner i of face f is corner rot + i
     def corner(self, f: int, i: int) -> int:
@@ -934,8 +946,8 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
         faces = np.asarray(faces, dtype=np.int64)
         n = len(faces)
         # the wale half-edges between consecutive faces: (corner in the first, corner in the second)
-        out_of, into = _shared_wales(m, faces[:-1], faces[1:])
-        close_out, close_in = _shared_wales(m, faces[-1:], faces[:1], required=False) if n > 1 else ((-1,), (-1,))
+        out_of, into = m.shared_wales(faces[:-1], faces[1:])
+        close_out, close_in = m.shared_wales(faces[-1:], faces[:1], required=False) if n > 1 else ((-1,), (-1,))
         cyclic = bool(close_out[0] >= 0)
         entries = np.concatenate([close_in[:1] if cyclic else [-1], into]).astype(np.int64)
         exits = np.concatenate([out_of, close_out[:1] if cyclic else [-1]]).astype(np.int64)
@@ -1037,26 +1049,6 @@ def _parameter_length(total: float, n: int, closed: bool) -> float:
     """Arc length per unit of the parameter (control point index) of a curve ``total`` long resampled
     into ``n`` evenly spaced points: arc lengths on it over this are control point parameters."""
     return total / (n if closed else max(n - 1, 1))
-
-
-def _shared_wales(m: _Mesh, f: np.ndarray, g: np.ndarray, required: bool = True):
-    """(corners of f, corners of g) of the wale edges faces f[k] and g[k] share (the first in f's
-    corner order), -1 where they share none."""
-    if m._wale_links is None:
-        c = np.flatnonzero((m.role == _W) & (m.twin >= 0))
-        key = m.corner_face[c] * m.sm.n_faces + m.corner_face[m.twin[c]]
-        order = np.lexsort((c, key))
-        m._wale_links = (key[order], c[order])
-    keys, corners = m._wale_links
-    want = f * m.sm.n_faces + g
-    at = np.minimum(np.searchsorted(keys, want), max(len(keys) - 1, 0))
-    found = (keys[at] == want) if len(keys) else np.zeros(len(want), dtype=bool)
-    if required and not found.all():
-        k = int(np.flatnonzero(~found)[0])
-        raise StageError("yarn", f"faces {int(f[k])} and {int(g[k])} follow each other in a yarn but share "
-                                 f"no wale edge (the stitch mesh is invalid; run knitfab check on it)")
-    c = np.where(found, corners[at] if len(keys) else -1, -1)
-    return c, np.where(found, m.twin[np.maximum(c, 0)], -1)
 
 
 def _boundary_wale(m: _Mesh, f: int, exclude) -> int:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from knitfab.geometry import SurfaceProjector
+from knitfab.geometry import SurfaceProjector, rowdot
 from knitfab.knitmesh import Stitch, StitchMesh
 from knitfab.mesh import TriMesh
 from knitfab.topology import edge_topology
@@ -221,7 +221,7 @@ def _face_sides(poly, corner_face: np.ndarray, vertex_normal: np.ndarray) -> np.
 def _folded(poly, corner_face: np.ndarray, V: np.ndarray, closest: "_Closest") -> int:
     """How many faces, at the positions V, turn against the surface at their corners."""
     side = _face_sides(poly, corner_face, closest.normals(V))
-    return int(np.sum(np.einsum("ij,ij->i", poly.area_vectors(V), side) <= 0))
+    return int(np.sum(rowdot(poly.area_vectors(V), side) <= 0))
 
 
 def folded_faces(sm: StitchMesh, surface: TriMesh | None = None) -> int:
@@ -341,7 +341,7 @@ def relax_stitch_mesh(sm: StitchMesh, surface: TriMesh | None = None, options: R
         side = _face_sides(poly, corner_face, vertex_normal if on_model else closest.normals(V))
         normal_old = poly.area_vectors(V)
         normal_new = poly.area_vectors(new)
-        was, now = np.einsum("ij,ij->i", normal_old, side), np.einsum("ij,ij->i", normal_new, side)
+        was, now = rowdot(normal_old, side), rowdot(normal_new, side)
         folded = (now <= 0) & (was > 0)
         if folded.any():
             back = np.unique(fv[np.isin(corner_face, np.flatnonzero(folded))])
