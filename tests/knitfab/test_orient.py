@@ -475,3 +475,43 @@ def test_handle_walk_is_a_valid_colouring_on_remeshed_tori(seed):
         assert stats["handle_walk"] >= stats["objective"]
         if stats["status"] == "optimal":
             assert stats["bound"] == stats["objective"]
+
+
+@pytest.mark.parametrize("seed", [5, 9, 11])
+def test_handle_fix_finds_the_shortest_walk_over_all_starts(seed):
+    """The handle walk is the shortest closed walk of the wanted class through any of its starts: each
+    start's search is cut at the best walk so far, which must not lose a shorter one further on (with
+    these seeds the first start's walk is longer than the shortest)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    from knitfab.orient import HOMOLOGY_MISMATCH_STEP, _handle_fix
+
+    rng = np.random.default_rng(seed)
+    n = 7                                   # a 7 x 7 grid of course edges on a torus
+    vid = np.arange(n * n).reshape(n, n)
+    eu = np.r_[vid.ravel(), vid.ravel()]
+    ev = np.r_[np.roll(vid, -1, axis=1).ravel(), np.roll(vid, -1, axis=0).ravel()]
+    z = (rng.random(len(eu)) < 0.3).astype(np.int64)
+    ep = rng.integers(0, 2, len(eu))
+    # the generators: a cut across the edges leaving column 0 rightwards, one across those leaving row 0
+    crossed = [np.arange(0, n * n, n), n * n + np.arange(n)]
+    fixed = _handle_fix(z, ep, eu, ev, crossed, n * n)
+    want = [int(np.sum(ep[c] ^ z[c])) % 2 for c in crossed]
+    assert any(want) and fixed is not None
+    # every generator's condition holds after the walk
+    assert all(int(np.sum(ep[c] ^ fixed[c])) % 2 == 0 for c in crossed)
+    # and the walk costs what the shortest over all starts costs (the oracle: every start searched in full)
+    copies, bits = 4, np.zeros(len(eu), dtype=np.int64)
+    for i, c in enumerate(crossed):
+        bits[c] |= 1 << i
+    cls = want[0] | want[1] << 1
+    p = np.arange(copies)
+    src, dst = (eu[:, None] * copies + p).ravel(), (ev[:, None] * copies + (p ^ bits[:, None])).ravel()
+    w = np.repeat(np.where(z > 0, HOMOLOGY_MISMATCH_STEP, 1.0), copies)
+    graph = csr_matrix((np.r_[w, w], (np.r_[src, dst], np.r_[dst, src])), shape=(n * n * copies,) * 2)
+    i = min((i for i in range(2) if want[i]), key=lambda i: len(crossed[i]))
+    starts = np.unique(np.r_[eu[crossed[i]], ev[crossed[i]]])
+    shortest = min(dijkstra(graph, indices=s * copies)[s * copies + cls] for s in starts.tolist())
+    walked = fixed ^ z
+    assert np.isclose(np.where(z > 0, HOMOLOGY_MISMATCH_STEP, 1.0)[walked > 0].sum(), shortest)
