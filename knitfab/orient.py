@@ -452,18 +452,16 @@ def homology_crossings(he: _Halfedges, faces_of_corner: np.ndarray, next_corner:
     return out
 
 
-def _handle_fix(z: np.ndarray, ep: np.ndarray, eu: np.ndarray, ev: np.ndarray, crossed: list[np.ndarray],
-                n_v: int, max_nodes: int = HOMOLOGY_MAX_NODES) -> np.ndarray | None:
-    """Mismatches ``z`` plus the shortest closed walk of course edges that puts every generator loop's
-    condition right, or None (nothing to fix, too large, or no such walk).
+def _handle_cover(z: np.ndarray, ep: np.ndarray, eu: np.ndarray, ev: np.ndarray, crossed: list[np.ndarray],
+                  n_v: int, max_nodes: int = HOMOLOGY_MAX_NODES):
+    """The graph :func:`_handle_fix` walks, as ``(graph, copies, want, bits, starts)``, or None where
+    every loop's condition holds or the graph would be too large.
 
-    ``z``, ``ep``, ``eu``, ``ev``: per course edge, its mismatch, parity and ends; ``crossed``: per
-    generator, the indices of the course edges its loop crosses. Loop i's condition holds when the
-    crossed edges' ``ep ^ z`` sum to 0 (mod 2); a closed walk changes it by how often it crosses
-    the loop, and meets every vertex an even number of times, so the vertex conditions stay.
+    Node ``v * copies + p`` is vertex v in class p (``copies = 2**generators``); a course edge joins
+    (u, p) and (v, p ^ its bits), the bits of the loops that cross it. ``want`` is the class a walk
+    must have, ``starts`` the vertices it may start from.
     """
     from scipy.sparse import csr_matrix
-    from scipy.sparse.csgraph import dijkstra
 
     m = len(crossed)
     if not m or n_v << m > max_nodes:
@@ -487,6 +485,25 @@ def _handle_fix(z: np.ndarray, ep: np.ndarray, eu: np.ndarray, ev: np.ndarray, c
     # a walk whose class has bit i crosses loop i: it passes an end of one of the edges loop i crosses
     i = min((i for i in range(m) if want >> i & 1), key=lambda i: len(crossed[i]))
     starts = np.unique(np.r_[eu[crossed[i]], ev[crossed[i]]])[:HOMOLOGY_MAX_STARTS]
+    return graph, copies, want, bits, starts
+
+
+def _handle_fix(z: np.ndarray, ep: np.ndarray, eu: np.ndarray, ev: np.ndarray, crossed: list[np.ndarray],
+                n_v: int, max_nodes: int = HOMOLOGY_MAX_NODES) -> np.ndarray | None:
+    """Mismatches ``z`` plus the shortest closed walk of course edges that puts every generator loop's
+    condition right, or None (nothing to fix, too large, or no such walk).
+
+    ``z``, ``ep``, ``eu``, ``ev``: per course edge, its mismatch, parity and ends; ``crossed``: per
+    generator, the indices of the course edges its loop crosses. Loop i's condition holds when the
+    crossed edges' ``ep ^ z`` sum to 0 (mod 2); a closed walk changes it by how often it crosses
+    the loop, and meets every vertex an even number of times, so the vertex conditions stay.
+    """
+    from scipy.sparse.csgraph import dijkstra
+
+    cover = _handle_cover(z, ep, eu, ev, crossed, n_v, max_nodes)
+    if cover is None:
+        return None
+    graph, copies, want, bits, starts = cover
     # one start at a time, each search cut at the shortest walk found so far: only a shorter one
     # replaces it, so the first of the shortest is kept, as from all the searches in full (fertility,
     # 1,000 faces: 963 points x 256 copies, 13 walks in 6.0 s -> 0.6 s, the same walks)

@@ -482,10 +482,9 @@ def test_handle_fix_finds_the_shortest_walk_over_all_starts(seed):
     """The handle walk is the shortest closed walk of the wanted class through any of its starts: each
     start's search is cut at the best walk so far, which must not lose a shorter one further on (with
     these seeds the first start's walk is longer than the shortest)."""
-    from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import dijkstra
 
-    from knitfab.orient import HOMOLOGY_MISMATCH_STEP, _handle_fix
+    from knitfab.orient import HOMOLOGY_MISMATCH_STEP, _handle_cover, _handle_fix
 
     rng = np.random.default_rng(seed)
     n = 7                                   # a 7 x 7 grid of course edges on a torus
@@ -502,16 +501,8 @@ def test_handle_fix_finds_the_shortest_walk_over_all_starts(seed):
     # every generator's condition holds after the walk
     assert all(int(np.sum(ep[c] ^ fixed[c])) % 2 == 0 for c in crossed)
     # and the walk costs what the shortest over all starts costs (the oracle: every start searched in full)
-    copies, bits = 4, np.zeros(len(eu), dtype=np.int64)
-    for i, c in enumerate(crossed):
-        bits[c] |= 1 << i
-    cls = want[0] | want[1] << 1
-    p = np.arange(copies)
-    src, dst = (eu[:, None] * copies + p).ravel(), (ev[:, None] * copies + (p ^ bits[:, None])).ravel()
-    w = np.repeat(np.where(z > 0, HOMOLOGY_MISMATCH_STEP, 1.0), copies)
-    graph = csr_matrix((np.r_[w, w], (np.r_[src, dst], np.r_[dst, src])), shape=(n * n * copies,) * 2)
-    i = min((i for i in range(2) if want[i]), key=lambda i: len(crossed[i]))
-    starts = np.unique(np.r_[eu[crossed[i]], ev[crossed[i]]])
+    graph, copies, cls, _, starts = _handle_cover(z, ep, eu, ev, crossed, n * n)
+    assert cls == want[0] | want[1] << 1
     shortest = min(dijkstra(graph, indices=s * copies)[s * copies + cls] for s in starts.tolist())
     walked = fixed ^ z
     assert np.isclose(np.where(z > 0, HOMOLOGY_MISMATCH_STEP, 1.0)[walked > 0].sum(), shortest)
