@@ -4,15 +4,15 @@ For each model of the yarn benchmark (about 1,000 remesh faces, 4,000 stitches; 
 bunny`` for the 16K-stitch bunny): the stitch mesh (``knit --until stitchmesh``, kept in ``--work`` and
 reused when it is there), the yarn stage's work (``knitfab.yarn.stage.yarn_curves``), then the relax
 stage's (``knitfab.yarn.simulate.relax_model``: the relaxation with the topology guard, the final
-projection and the checks). Prints per model: control points, iterations and why the relaxation
-stopped, seconds, the closest non-neighbouring pair / contact distance before and after, the segment
-pairs closer than 99% of it after, points held by the guard, the largest distance of the relaxed yarn to
-the stitch mesh it was laid on (in stitches), the yarn length change (%), whether the topology check
-still passes, tight crossings checked, turned over (one part now on the other side) and rolled (turned
-through parallel, each part on its side: no yarn moved through another), and the closest the control polygons ever came
-(contact distances) against how far the curves stray from them: within a step a pair keeps 0.4 of its
-distance, so while 0.4 x the first is more than twice the second, no two curves can have passed
-through each other. Writes the rows as JSON to benchmarks/results/.
+projection and the checks). Prints per model: control points, iterations and why the relaxation stopped,
+the final projection's steps, seconds, the closest non-neighbouring pair / contact distance before and
+after, the segment pairs closer than 99% of it after, points held by the guard, the largest distance of
+the relaxed yarn to the stitch mesh it was laid on (in stitches), the yarn length change (%), whether
+the topology check still passes, tight crossings checked, turned over (one part now on the other side)
+and rolled (turned through parallel, each part on its side: no yarn moved through another), and the
+closest the control polygons ever came (contact distances) against how far the curves stray from them:
+within a step a pair keeps 0.4 of its distance, so while 0.4 x the first is more than twice the second,
+no two curves can have passed through each other. Writes the rows as JSON to benchmarks/results/.
 
 The yarn diameter is the default printer profile's ratio to the stitch size (fdm-pla: 2.0 mm yarn,
 0.4 mm gap, stitch 9.6 mm), so the contact distance is 1.2 diameters.
@@ -40,7 +40,8 @@ from table import format_table as _format_table, save_results  # noqa: E402
 
 COLUMNS = [  # header, width, key, format
     ("model", 20, "model", "s"), ("stitches", 8, "stitches", "d"), ("points", 8, "control_points", "d"),
-    ("iters", 5, "iterations", "d"), ("stopped", 14, "stopped", "s"), ("t rlx", 6, "t_relax", ".1f"),
+    ("iters", 5, "iterations", "d"), ("stopped", 14, "stopped", "s"), ("proj", 5, "projection_steps", "d"),
+    ("t rlx", 6, "t_relax", ".1f"),
     ("t all", 6, "t_stage", ".1f"), ("min<", 6, "min_before", ".3f"), ("min>", 6, "min_after", ".3f"),
     ("viol", 5, "violating_pairs", "d"), ("held", 5, "held_points", "d"), ("surf<", 6, "surface_stitches_before", ".3f"), ("surf>", 6, "surface_stitches", ".3f"),
     ("len%", 6, "length_change_percent", ".2f"), ("topo", 5, "topology_ok", "b"), ("x tight", 7, "crossings", "d"),
@@ -98,6 +99,7 @@ def run_one(model: dict, target_faces: int, work: Path) -> dict:
         "stitches": sm.n_faces, "control_points": relaxed.n_points, "diameter": d, "gap": gap,
         "yarn_topology_ok": yarn.stats["topology"]["ok"],
         "iterations": solver["iterations"], "stopped": solver["stopped"], "converged": solver["converged"],
+        "projection_steps": solver["projection_steps"],
         "t_relax": st["seconds"]["relaxation"], "t_stage": t_stage,
         "min_before": solver["closest_before"], "min_after": 9.999 if sep["min_over_contact"] is None
         else sep["min_over_contact"], "violating_pairs": sep["violating_pairs"],

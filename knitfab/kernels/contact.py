@@ -141,22 +141,12 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
                 out_s[slot] = fold
 
 
-@wp.kernel
-def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
-          pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), goal: wp.array(dtype=float),
-          scale: float, ref: float, disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
-          near: wp.array(dtype=float), closest: wp.array(dtype=float), floor: wp.array(dtype=float),
-          use_floor: int, emphasis: float):
-    """Jacobi sums that push the pairs closer than their target (``scale`` times their ``goal``; 0
-    measures only) apart (each side half the shortfall, shared by a segment's ends by where its closest
-    point lies); per point the distance of the closest pair it belongs to, and in ``closest`` the
-    smallest distance as a share of its goal, times ``ref``. With ``use_floor``, a pair counts in
-    ``near`` as at least ``floor`` (per pair) apart. With ``emphasis`` > 0 a pair counts in the means
-    by the inverse of its distance as a share of its target (at most 1 / ``emphasis``): the closest
-    pairs set the direction a point moves in."""
-    m = wp.tid()
-    i = pair_i[m]
-    j = pair_j[m]
+@wp.func
+def push_pair(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+              i: int, j: int, goal: float, scale: float, ref: float, disp: wp.array(dtype=wp.vec3),
+              weight: wp.array(dtype=float), near: wp.array(dtype=float), closest: wp.array(dtype=float),
+              floor: float, use_floor: int, emphasis: float):
+    """One pair's share of :func:`_push`."""
     a0 = seg_a[i]
     a1 = seg_b[i]
     b0 = seg_a[j]
@@ -172,28 +162,95 @@ def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp
     r = wp.length(delta)
     rn = r
     if use_floor != 0:
-        rn = wp.max(r, floor[m])
+        rn = wp.max(r, floor)
     wp.atomic_min(near, a0, rn)
     wp.atomic_min(near, a1, rn)
     wp.atomic_min(near, b0, rn)
     wp.atomic_min(near, b1, rn)
-    wp.atomic_min(closest, 0, r * ref / goal[m])
-    target = scale * goal[m]
-    if r >= target:
+    wp.atomic_min(closest, 0, r * ref / goal)
+    target = scale * goal
+    if r < target:
+        n = pair_normal(delta, r, target, p1 - p0, q1 - q0)
+        c = float(1.0)
+        if emphasis > 0.0:
+            c = 1.0 / wp.max(r / target, emphasis)
+        push = 0.5 * c * (target - r) * n
+        wp.atomic_add(disp, a0, (1.0 - s) * push)
+        wp.atomic_add(disp, a1, s * push)
+        wp.atomic_add(disp, b0, -(1.0 - t) * push)
+        wp.atomic_add(disp, b1, -t * push)
+        wp.atomic_add(weight, a0, c * (1.0 - s))
+        wp.atomic_add(weight, a1, c * s)
+        wp.atomic_add(weight, b0, c * (1.0 - t))
+        wp.atomic_add(weight, b1, c * t)
+
+
+@wp.kernel
+def _push(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+          pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), goal: wp.array(dtype=float),
+          scale: float, ref: float, disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
+          near: wp.array(dtype=float), closest: wp.array(dtype=float), floor: wp.array(dtype=float),
+          use_floor: int, emphasis: float):
+    """Jacobi sums that push the pairs closer than their target (``scale`` times their ``goal``; 0
+    measures only) apart (each side half the shortfall, shared by a segment's ends by where its closest
+    point lies); per point the distance of the closest pair it belongs to, and in ``closest`` the
+    smallest distance as a share of its goal, times ``ref``. With ``use_floor``, a pair counts in
+    ``near`` as at least ``floor`` (per pair) apart. With ``emphasis`` > 0 a pair counts in the means
+    by the inverse of its distance as a share of its target (at most 1 / ``emphasis``): the closest
+    pairs set the direction a point moves in."""
+    m = wp.tid()
+    push_pair(X, seg_a, seg_b, pair_i[m], pair_j[m], goal[m], scale, ref, disp, weight, near, closest,
+              floor[m], use_floor, emphasis)
+
+
+@wp.kernel
+def _push_within(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+                 pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), goal: wp.array(dtype=float),
+                 scale: float, ref: float, disp: wp.array(dtype=wp.vec3), weight: wp.array(dtype=float),
+                 near: wp.array(dtype=float), closest: wp.array(dtype=float), then: wp.array(dtype=float),
+                 reach: wp.array(dtype=float), moved: wp.array(dtype=float)):
+    """:func:`_push` (no floor, no emphasis) over the pairs that may now be closer than their
+    ``reach``: a pair ``then`` apart when the segments last stood where ``moved`` (per segment) is
+    measured from is now at least ``then`` less both segments' moves apart; the pairs that are surely
+    as far as their reach are skipped."""
+    m = wp.tid()
+    i = pair_i[m]
+    j = pair_j[m]
+    if then[m] - moved[i] - moved[j] >= reach[m]:
         return
-    n = pair_normal(delta, r, target, p1 - p0, q1 - q0)
-    c = float(1.0)
-    if emphasis > 0.0:
-        c = 1.0 / wp.max(r / target, emphasis)
-    push = 0.5 * c * (target - r) * n
-    wp.atomic_add(disp, a0, (1.0 - s) * push)
-    wp.atomic_add(disp, a1, s * push)
-    wp.atomic_add(disp, b0, -(1.0 - t) * push)
-    wp.atomic_add(disp, b1, -t * push)
-    wp.atomic_add(weight, a0, c * (1.0 - s))
-    wp.atomic_add(weight, a1, c * s)
-    wp.atomic_add(weight, b0, c * (1.0 - t))
-    wp.atomic_add(weight, b1, c * t)
+    push_pair(X, seg_a, seg_b, i, j, goal[m], scale, ref, disp, weight, near, closest, 0.0, 0, 0.0)
+
+
+@wp.kernel
+def _pair_distances(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+                    pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), goal: wp.array(dtype=float),
+                    ref: float, out: wp.array(dtype=float), closest: wp.array(dtype=float)):
+    """The distance of each listed segment pair, and in ``closest`` the smallest as a share of its
+    ``goal``, times ``ref`` (as :func:`_push` measures it)."""
+    m = wp.tid()
+    i = pair_i[m]
+    j = pair_j[m]
+    p0 = X[seg_a[i]]
+    p1 = X[seg_b[i]]
+    q0 = X[seg_a[j]]
+    q1 = X[seg_b[j]]
+    st = segment_closest(p0, p1, q0, q1)
+    s = st[0]
+    t = st[1]
+    delta = (p0 + s * (p1 - p0)) - (q0 + t * (q1 - q0))
+    r = wp.length(delta)
+    out[m] = r
+    wp.atomic_min(closest, 0, r * ref / goal[m])
+
+
+@wp.kernel
+def _segments_moved(X: wp.array(dtype=wp.vec3), ref: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32),
+                    seg_b: wp.array(dtype=wp.int32), out: wp.array(dtype=float)):
+    """How far each segment has moved from ``ref``: the farther of its two ends."""
+    k = wp.tid()
+    a = seg_a[k]
+    b = seg_b[k]
+    out[k] = wp.max(wp.length(X[a] - ref[a]), wp.length(X[b] - ref[b]))
 
 
 @wp.func
@@ -606,12 +663,13 @@ class ContactSolver:
         (p, 3) numpy or a warp vec3 array."""
         return self._search(X, radius, exclude, active, -1.0)[:3]
 
-    def pairs_and_folds(self, X, radius: float, exclude: float,
-                        fold_from: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def pairs_and_folds(self, X, radius: float, exclude: float, fold_from: float,
+                        active: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(i, j, distance, along) of the segment pairs closer than ``radius``: the non-neighbouring ones
         (``along`` -1), and the neighbours (``exclude`` or less apart along one yarn) whose nearest ends
-        are more than ``fold_from`` apart along it, the two sides of a fold (``along`` that distance)."""
-        return self._search(X, radius, exclude, None, float(fold_from))
+        are more than ``fold_from`` apart along it, the two sides of a fold (``along`` that distance).
+        With ``active`` (a mask of segments), only pairs with at least one active segment."""
+        return self._search(X, radius, exclude, active, float(fold_from))
 
     def _search(self, X, radius: float, exclude: float, active, fold_from: float):
         if self.n_seg == 0:

@@ -26,7 +26,11 @@ points, with warp kernels (CPU by default):
 - a final projection pushes the pairs of the curves themselves (two
   samples per control interval, as :func:`knitfab.yarn.check.min_separation`
   measures them) still closer than ``D`` apart, under the same kind of step
-  limit.
+  limit. Its steps measure only the listed pairs that may have come within
+  their reach since they were listed (each pair's distance then, less how
+  far its two segments have moved since), and its searches again only the
+  yarns with a point that moved: the pairs between two still yarns are as
+  they were listed.
 
 Positions keep their order: point i of a curve is the same material point
 before and after (the BCC files of the stage rely on it).
@@ -91,6 +95,9 @@ class RelaxYarnOptions:
 PROJECTION_HALVINGS = 6
 #: steps taken at a halved size before the projection doubles it again (up to the dynamics' step)
 PROJECTION_REGROW = 10
+#: the projection's searches after its first search again only the yarns with a point that moved
+#: (False: every yarn; the same pairs, for the tests to compare)
+PROJECTION_SEARCH_MOVED = True
 
 _SOLVER = dict(
     margin=0.05,        # the dynamics' contact distance is D (1 + margin)
@@ -148,7 +155,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     """
     from knitfab.kernels import warp
     from knitfab.kernels import yarn as K
-    from knitfab.kernels.contact import ContactSolver, Refinement, Segments, _gather, _push, max_moved
+    from knitfab.kernels.contact import (ContactSolver, Refinement, Segments, _gather, _pair_distances, _push,
+                                         _push_within, _segments_moved, max_moved)
 
     o = options or RelaxYarnOptions()
     c = _SOLVER
@@ -214,10 +222,11 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     free = arr((~pinned).astype(np.int32), wp.int32)
     big = 1.0e30
 
-    def listed(solver, Xs, scale: float, fold_gap: float):
+    def listed(solver, Xs, scale: float, fold_gap: float, active=None):
         """The pairs and the folds within ``scale`` times their distance (D, or the fold's) + skin: two
-        (i, j, goal) of warp arrays, the goals times ``scale``."""
-        i, j, dist, along = solver.pairs_and_folds(Xs, scale * D + skin, exclude, fold_from)
+        (i, j, goal) of warp arrays, the goals times ``scale``; with ``active`` (a mask of segments),
+        only those with an active segment."""
+        i, j, dist, along = solver.pairs_and_folds(Xs, scale * D + skin, exclude, fold_from, active)
         fold = along >= 0
         goal = np.full(len(i), D)
         goal[fold] = _fold_distances(along[fold], 0.5 * (diameter + fold_gap * gap), exclude, D)
@@ -229,29 +238,77 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         """Pairs and folds of the control polygon, within Dd + skin at most (the dynamics)."""
         return listed(polygon, X, 1.0 + c["margin"], FOLD_GAP)
 
-    def search_samples():
-        """Pairs and folds of the curve samples, within D + skin at most (the projection)."""
-        return listed(samples, samples.samples(X), 1.0, FOLD_GAP_PROJECTION)
+    point_curve = np.repeat(np.arange(len(curves)), [len(k) for k in curves])
+    searched = []   # per search of the samples, the share of their segments searched
 
-    def measure(pairs, scale: float = 0.0) -> tuple[float, float]:
+    def search_samples(previous=None, since=None):
+        """Pairs and folds of the curve samples, within D + skin at most (the projection). With
+        ``previous`` (pairs listed when the points stood at ``since``, warp), only the yarns with a
+        point that moved since are searched again: the pairs between two other yarns are as they were
+        listed (the same points, the same lengths along their yarns)."""
+        Xs = samples.samples(X)
+        if previous is None or not PROJECTION_SEARCH_MOVED:
+            searched.append(1.0)
+            return listed(samples, Xs, 1.0, FOLD_GAP_PROJECTION)
+        moved = np.any(X.numpy() != since.numpy(), axis=1)
+        active = np.isin(S.seg_curve, np.unique(point_curve[moved]))
+        searched.append(float(active.mean()) if len(active) else 0.0)
+        found = listed(samples, Xs, 1.0, FOLD_GAP_PROJECTION, active.astype(np.int32))
+        merged = []
+        for old, new in zip(previous, found):
+            a, b = old[0].numpy(), old[1].numpy()
+            stay = ~(active[a] | active[b])
+            merged.append(tuple(arr(np.concatenate([o.numpy()[stay], n.numpy()]), dtype)
+                                for o, n, dtype in zip(old, new, (wp.int32, wp.int32, float))))
+        return tuple(merged)
+
+    def measure(pairs, scale: float = 0.0, within=None) -> tuple[float, float]:
         """(closest listed pair, closest listed fold as a share of its distance times D) on the curves
         (the listed pairs hold every pair within the skin); with ``scale``, the pushes to ``scale``
-        times their distances are summed into F_r, H_r on the way."""
+        times their distances are summed into F_r, H_r on the way. With ``within`` (of
+        :func:`bounds`, for this ``scale``), only the pairs that may have come within their reach since
+        the bounds were taken are measured: the others are as far as that, so they neither push, nor
+        limit a step, nor are the closest under the target."""
         near_r.fill_(big)
         Xs = samples.samples(X)
+        if within is not None:
+            wp.launch(_segments_moved, dim=len(S.seg_a), device=dev,
+                      inputs=[Xs, within["at"], samples.seg_a, samples.seg_b, within["moved"]])
         out = []
-        for (a, b, goal), dist in zip(pairs, (closest, closest_f)):
+        for g, ((a, b, goal), dist) in enumerate(zip(pairs, (closest, closest_f))):
             dist.fill_(big)
-            if len(a):
+            if len(a) and within is None:
                 wp.launch(_push, dim=len(a), device=dev,
                           inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, scale, D, F_r, H_r, near_r, dist,
                                   goal, 0, 0.0])
+            elif len(a):
+                then, reach = within["then"][g], within["reach"][g]
+                wp.launch(_push_within, dim=len(a), device=dev,
+                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, scale, D, F_r, H_r, near_r, dist,
+                                  then, reach, within["moved"]])
             out.append(float(dist.numpy()[0]))
         return out[0], out[1]
 
-    def closest_now(pairs) -> float:
-        """The closest listed pair or fold, as a share of its own distance times D."""
-        return min(measure(pairs))
+    def bounds(pairs, scale: float, step: float, share: float) -> tuple[dict, float]:
+        """For :func:`measure` ``within``: each pair's distance on the samples now, and the reach within
+        which it counts in a projection step to ``scale`` times its distance with steps of at most
+        ``step`` and ``share`` times the closest pair: that target, or the distance at which
+        ``share`` of it is ``step``, whichever is farther (and a rounding margin). And the closest
+        pair or fold now, as a share of its own distance times D."""
+        Xs = samples.samples(X)
+        then, reach = [], []
+        nearest = big
+        for a, b, goal in pairs:
+            r = wp.empty(len(a), dtype=float, device=dev)
+            if len(a):
+                closest.fill_(big)
+                wp.launch(_pair_distances, dim=len(a), device=dev,
+                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, D, r, closest])
+                nearest = min(nearest, float(closest.numpy()[0]))
+            then.append(r)
+            reach.append(arr((np.maximum(scale * goal.numpy(), step / share) + 1e-3 * D).astype(np.float32), float))
+        return {"at": wp.clone(Xs), "then": then, "reach": reach,
+                "moved": wp.zeros(len(S.seg_a), dtype=float, device=dev)}, nearest
 
     first, first_fold = measure(search_samples())
     searches = 1
@@ -387,6 +444,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     searches += 1
     after_dynamics, fold_after_dynamics = measure(pairs)
     wp.copy(X_build, X)
+    within, _ = bounds(pairs, c["final_target"], max_step, c["share"])
     projection_steps = 0
     worst = min(after_dynamics, fold_after_dynamics)
     X_prev = wp.clone(X)
@@ -402,12 +460,13 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
 
     def relist():
         """The pairs of the samples listed again from here, and the closest of them now."""
-        nonlocal searches, listed_at
-        found = search_samples()
+        nonlocal searches, listed_at, within
+        found = search_samples(pairs, X_build)
         wp.copy(X_build, X)
         searches += 1
         listed_at = projection_steps
-        return found, closest_now(found)
+        within, nearest = bounds(found, c["final_target"], max_step, c["share"])
+        return found, nearest
 
     for step in range(c["final_steps"]):
         if len(pairs[0][0]) == 0 and len(pairs[1][0]) == 0:
@@ -418,7 +477,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         F_r.zero_()
         H_r.zero_()
         # folds count by their own distance: as a share of it, times D
-        now = min(measure(pairs, c["final_target"]))
+        now = min(measure(pairs, c["final_target"], within))
         if step and now < min(worst, target) * 0.999:
             # the averaged pushes brought some pair closer: take the step back, and go on with half
             # the step (a few times), where the pushes of neighbouring pairs no longer overshoot
@@ -491,6 +550,9 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         "closest_after": _ratio(last, D),
         "fold_closest_before": _ratio(first_fold, D), "fold_closest_after": _ratio(last_fold, D),
         "fold_bend_radius_mm": round(0.5 * (diameter + FOLD_GAP * gap), 6), "projection_steps": projection_steps,
+        # the searches after the projection's first (the first before the dynamics, the last after all)
+        "projection_searches": len(searched) - 3,
+        "projection_searched_share": round(float(np.mean(searched[2:-1])), 4) if len(searched) > 3 else None,
         "projection_halvings": halvings,
         "projection_stopped": stalled, "projection_frozen": frozen,
         "held_points": held, "held_in_dynamics": held_in_dynamics, "held_at_end": int(np.sum(pinned & ~user_fixed)),

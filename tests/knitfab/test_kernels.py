@@ -185,3 +185,60 @@ def test_crossings_keep_their_side_unless_a_yarn_passes_through():
                               [False, False], crossings([low, np.c_[t, t, np.full_like(t, 0.6)] / np.sqrt([2, 2, 1])],
                                                         [False, False], 1.0))
     assert rolled["rolled"] >= 1 and rolled["changed"] == 0
+
+
+def test_push_within_measures_every_pair_that_may_have_come_within_its_reach():
+    from knitfab.kernels import warp
+    from knitfab.kernels.contact import ContactSolver, Segments, _pair_distances, _push, _push_within, _segments_moved
+
+    wp = warp()
+    rng = np.random.default_rng(7)
+    curves = [np.cumsum(rng.normal(scale=0.3, size=(n, 3)), axis=0) for n in (80, 60, 40)]
+    X0, S = Segments.of(curves, [True, False, False])
+    solver = ContactSolver(S)
+    pi, pj, _ = solver.close_pairs(X0, 1.6, 1.0)
+    m = len(pi)
+    goal = np.where(np.arange(m) % 3 == 0, 0.6, 1.0).astype(np.float32)     # some pairs with their own goal
+    scale, step, share = 1.003, 0.02, 0.24
+    reach = (np.maximum(scale * goal, step / share) + 1e-3).astype(np.float32)
+
+    def w(a, dtype):
+        return wp.array(a, dtype=dtype, device="cpu")
+
+    a, b, g, r = w(pi, wp.int32), w(pj, wp.int32), w(goal, float), w(reach, float)
+    then = wp.empty(m, dtype=float, device="cpu")
+    closest = wp.full(1, 1e30, dtype=float, device="cpu")
+    X_then = w(X0.astype(np.float32), wp.vec3)
+    wp.launch(_pair_distances, dim=m, device="cpu", inputs=[X_then, solver.seg_a, solver.seg_b, a, b, g, 1.0, then, closest])
+    # one yarn moved a lot, one a little, one not at all
+    X1 = X0.copy()
+    k = len(curves[0])
+    X1[:k] += rng.normal(scale=0.15, size=(k, 3))
+    X1[k:k + 60] += rng.normal(scale=0.01, size=(60, 3))
+    X_now = w(X1.astype(np.float32), wp.vec3)
+    moved = wp.zeros(len(S.seg_a), dtype=float, device="cpu")
+    wp.launch(_segments_moved, dim=len(S.seg_a), device="cpu", inputs=[X_now, X_then, solver.seg_a, solver.seg_b, moved])
+    d_now, _, _ = segment_distances(X1[S.seg_a[pi]], X1[S.seg_b[pi]], X1[S.seg_a[pj]], X1[S.seg_b[pj]])
+    skipped = then.numpy() - moved.numpy()[pi] - moved.numpy()[pj] >= reach
+    assert 0.2 * m < skipped.sum() < 0.9 * m            # both kinds are there
+    assert np.all(d_now[skipped] >= reach[skipped] - 1e-5)    # a skipped pair is as far as its reach
+
+    def run(kernel, extra):
+        n = len(X1)
+        disp, weight = wp.zeros(n, dtype=wp.vec3, device="cpu"), wp.zeros(n, dtype=float, device="cpu")
+        near, low = wp.full(n, 1e30, dtype=float, device="cpu"), wp.full(1, 1e30, dtype=float, device="cpu")
+        wp.launch(kernel, dim=m, device="cpu",
+                  inputs=[X_now, solver.seg_a, solver.seg_b, a, b, g, scale, 1.0, disp, weight, near, low] + extra)
+        return disp.numpy(), weight.numpy(), near.numpy(), float(low.numpy()[0])
+
+    full = run(_push, [g, 0, 0.0])
+    within = run(_push_within, [then, r, moved])
+    assert full[1].sum() > 0                                  # some pairs push
+    np.testing.assert_array_equal(within[0], full[0])
+    np.testing.assert_array_equal(within[1], full[1])
+    assert within[3] == full[3] < scale
+    # a point's closest pair limits its step only under step / share: the same there
+    limits = full[2] < step / share
+    assert limits.any()
+    np.testing.assert_array_equal(within[2][limits], full[2][limits])
+    assert np.all(within[2][~limits] >= step / share)

@@ -205,3 +205,29 @@ def test_fold_distances_are_the_chords_of_the_tightest_bend():
     assert np.all(np.diff(goal[order]) >= -1e-12)
     assert np.allclose(goal[along >= 0.8 * 4.8], 2.4) and np.allclose(goal[np.isclose(along, 3.5)], 2 * rho, atol=0.03)
     assert np.all(goal <= along + 1e-9)      # a straight yarn keeps every fold
+
+
+def test_the_projection_searching_only_moved_yarns_lists_what_searching_all_would(monkeypatch):
+    import knitfab.yarn.simulate as sim
+
+    curves, closed = linked_rings()
+    t = np.linspace(0, 20, 41)
+    # two held yarns closer than the contact distance (a pair the projection cannot part: it must stay
+    # listed while other yarns move), and a free one near them that is clear
+    straight = [np.c_[t, np.full_like(t, y), np.zeros_like(t)] for y in (10.0, 11.0, 12.4)]
+    curves, closed = curves + straight, closed + [False] * 3
+    fixed = np.zeros(sum(len(c) for c in curves), bool)
+    fixed[96:96 + 82] = True
+    runs = []
+    for moved_only in (True, False):
+        monkeypatch.setattr(sim, "PROJECTION_SEARCH_MOVED", moved_only)
+        out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=0), fixed=fixed)
+        runs.append((out, stats))
+    (out, stats), (out_all, stats_all) = runs
+    assert stats["projection_searches"] >= 1 and stats["projection_searched_share"] < 1.0
+    assert stats_all["projection_searched_share"] == 1.0
+    for a, b in zip(out, out_all):
+        np.testing.assert_array_equal(a, b)
+    for key in ("projection_steps", "projection_stopped", "searches", "closest_after", "closest_after_dynamics"):
+        assert stats[key] == stats_all[key], key
+    assert stats["projection_stopped"] == "no progress in 50 steps"      # the held pair stays listed
