@@ -77,18 +77,12 @@ def _bend(X: wp.array(dtype=wp.vec3), prev: wp.array(dtype=wp.int32), next: wp.a
     wp.atomic_add(energy, 0, 0.5 * c * wp.dot(u, u))
 
 
-@wp.kernel
-def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
-             pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), goal: wp.array(dtype=float),
-             ref: float, k: float, near_reach: float, F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float),
-             energy: wp.array(dtype=float), near: wp.array(dtype=float), closest: wp.array(dtype=float)):
-    """Contact forces of the listed pairs closer than their contact distance ``goal``; ``near`` (per
-    point) gets the distances under ``near_reach`` (only those can limit a step), ``closest`` the
-    smallest distance under the goal as a share of it, times ``ref``."""
-    m = wp.tid()
-    D = goal[m]
-    i = pair_i[m]
-    j = pair_j[m]
+@wp.func
+def contact_pair(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+                 i: int, j: int, D: float, ref: float, k: float, near_reach: float, F: wp.array(dtype=wp.vec3),
+                 H: wp.array(dtype=float), energy: wp.array(dtype=float), near: wp.array(dtype=float),
+                 closest: wp.array(dtype=float)):
+    """One pair's share of :func:`_contact`."""
     a0 = seg_a[i]
     a1 = seg_b[i]
     b0 = seg_a[j]
@@ -100,37 +94,66 @@ def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b:
     # the midpoints' distance less the half lengths is at most the segments' distance
     reach = wp.max(D, near_reach)
     apart = wp.length(0.5 * (p0 + p1) - 0.5 * (q0 + q1)) - 0.5 * wp.length(p1 - p0) - 0.5 * wp.length(q1 - q0)
-    if apart >= reach:
+    if apart < reach:
+        st = segment_closest(p0, p1, q0, q1)
+        s = st[0]
+        t = st[1]
+        delta = (p0 + s * (p1 - p0)) - (q0 + t * (q1 - q0))
+        r = wp.length(delta)
+        if r < near_reach:
+            wp.atomic_min(near, a0, r)
+            wp.atomic_min(near, a1, r)
+            wp.atomic_min(near, b0, r)
+            wp.atomic_min(near, b1, r)
+        if r < D:
+            wp.atomic_min(closest, 0, r * ref / D)
+            n = pair_normal(delta, r, D, p1 - p0, q1 - q0)
+            q = wp.max(r / D, 1.0e-3)
+            q2 = q * q
+            # E = k (1/q^2 - 2 + q^2): -dE/dr and d2E/dr2
+            push = k * (2.0 / (q2 * q) - 2.0 * q) / D
+            stiff = k * (6.0 / (q2 * q2) + 2.0) / (D * D)
+            g = push * n
+            wp.atomic_add(F, a0, (1.0 - s) * g)
+            wp.atomic_add(F, a1, s * g)
+            wp.atomic_add(F, b0, -(1.0 - t) * g)
+            wp.atomic_add(F, b1, -t * g)
+            wp.atomic_add(H, a0, (1.0 - s) * stiff)
+            wp.atomic_add(H, a1, s * stiff)
+            wp.atomic_add(H, b0, (1.0 - t) * stiff)
+            wp.atomic_add(H, b1, t * stiff)
+            wp.atomic_add(energy, 0, k * (1.0 / q2 - 2.0 + q2))
+
+
+@wp.kernel
+def _contact(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+             pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32), goal: wp.array(dtype=float),
+             ref: float, k: float, near_reach: float, F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float),
+             energy: wp.array(dtype=float), near: wp.array(dtype=float), closest: wp.array(dtype=float)):
+    """Contact forces of the listed pairs closer than their contact distance ``goal``; ``near`` (per
+    point) gets the distances under ``near_reach`` (only those can limit a step), ``closest`` the
+    smallest distance under the goal as a share of it, times ``ref``."""
+    m = wp.tid()
+    contact_pair(X, seg_a, seg_b, pair_i[m], pair_j[m], goal[m], ref, k, near_reach, F, H, energy, near, closest)
+
+
+@wp.kernel
+def _contact_within(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32), seg_b: wp.array(dtype=wp.int32),
+                    pair_i: wp.array(dtype=wp.int32), pair_j: wp.array(dtype=wp.int32),
+                    goal: wp.array(dtype=float), ref: float, k: float, near_reach: float,
+                    F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float), energy: wp.array(dtype=float),
+                    near: wp.array(dtype=float), closest: wp.array(dtype=float), then: wp.array(dtype=float),
+                    reach: wp.array(dtype=float), moved: wp.array(dtype=float)):
+    """:func:`_contact` over the pairs that may now be closer than their ``reach`` (their goal or
+    ``near_reach``, whichever is farther): a pair ``then`` apart when the segments last stood where
+    ``moved`` (per segment) is measured from is now at least ``then`` less both segments' moves apart,
+    and a pair as far as its reach adds nothing."""
+    m = wp.tid()
+    i = pair_i[m]
+    j = pair_j[m]
+    if then[m] - moved[i] - moved[j] >= reach[m]:
         return
-    st = segment_closest(p0, p1, q0, q1)
-    s = st[0]
-    t = st[1]
-    delta = (p0 + s * (p1 - p0)) - (q0 + t * (q1 - q0))
-    r = wp.length(delta)
-    if r < near_reach:
-        wp.atomic_min(near, a0, r)
-        wp.atomic_min(near, a1, r)
-        wp.atomic_min(near, b0, r)
-        wp.atomic_min(near, b1, r)
-    if r >= D:
-        return
-    wp.atomic_min(closest, 0, r * ref / D)
-    n = pair_normal(delta, r, D, p1 - p0, q1 - q0)
-    q = wp.max(r / D, 1.0e-3)
-    q2 = q * q
-    # E = k (1/q^2 - 2 + q^2): -dE/dr and d2E/dr2
-    push = k * (2.0 / (q2 * q) - 2.0 * q) / D
-    stiff = k * (6.0 / (q2 * q2) + 2.0) / (D * D)
-    g = push * n
-    wp.atomic_add(F, a0, (1.0 - s) * g)
-    wp.atomic_add(F, a1, s * g)
-    wp.atomic_add(F, b0, -(1.0 - t) * g)
-    wp.atomic_add(F, b1, -t * g)
-    wp.atomic_add(H, a0, (1.0 - s) * stiff)
-    wp.atomic_add(H, a1, s * stiff)
-    wp.atomic_add(H, b0, (1.0 - t) * stiff)
-    wp.atomic_add(H, b1, t * stiff)
-    wp.atomic_add(energy, 0, k * (1.0 / q2 - 2.0 + q2))
+    contact_pair(X, seg_a, seg_b, i, j, goal[m], ref, k, near_reach, F, H, energy, near, closest)
 
 
 @wp.kernel

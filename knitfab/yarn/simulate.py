@@ -10,7 +10,10 @@ points, with warp kernels (CPU by default):
   fraction of a diameter of the Catmull-Rom curves through it, at
   half-diameter spacing) at a contact distance 5% over ``D``;
 - pairs come from a hash-grid search within that plus a skin (a Verlet
-  list), searched again once some point may have moved half the skin;
+  list), searched again once some point may have moved half the skin; an
+  iteration measures only the listed pairs that may have come within their
+  contact distance (or the distance that limits a step) since the search:
+  each pair's distance then, less how far its two segments have moved;
 - every iteration is a Jacobi-preconditioned gradient step with momentum
   (heavy ball), each point's step limited to ``max_step`` and to a share of
   the distance of the closest pair it belongs to, so that no two polygons
@@ -26,11 +29,10 @@ points, with warp kernels (CPU by default):
 - a final projection pushes the pairs of the curves themselves (two
   samples per control interval, as :func:`knitfab.yarn.check.min_separation`
   measures them) still closer than ``D`` apart, under the same kind of step
-  limit. Its steps measure only the listed pairs that may have come within
-  their reach since they were listed (each pair's distance then, less how
-  far its two segments have moved since), and its searches again only the
-  yarns with a point that moved: the pairs between two still yarns are as
-  they were listed.
+  limit. Its steps too measure only the listed pairs that may have come
+  within their reach, and its searches after the first search again only
+  the yarns with a point that moved: the pairs between two still yarns are
+  as they were listed.
 
 Positions keep their order: point i of a curve is the same material point
 before and after (the BCC files of the stage rely on it).
@@ -289,26 +291,37 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             out.append(float(dist.numpy()[0]))
         return out[0], out[1]
 
-    def bounds(pairs, scale: float, step: float, share: float) -> tuple[dict, float]:
-        """For :func:`measure` ``within``: each pair's distance on the samples now, and the reach within
-        which it counts in a projection step to ``scale`` times its distance with steps of at most
-        ``step`` and ``share`` times the closest pair: that target, or the distance at which
-        ``share`` of it is ``step``, whichever is farther (and a rounding margin). And the closest
-        pair or fold now, as a share of its own distance times D."""
-        Xs = samples.samples(X)
+    def bounds_on(Xs, sa, sb, pairs, reach_of) -> tuple[dict, float]:
+        """For ``within`` in :func:`measure` and the dynamics: each pair's distance on the points ``Xs``
+        (segments ``sa``, ``sb``) now, and its reach, ``reach_of(goal)`` and a rounding margin: a pair
+        counts in a step only while it may be within that. And the closest pair or fold now, as a share
+        of its own distance times D."""
         then, reach = [], []
         nearest = big
         for a, b, goal in pairs:
             r = wp.empty(len(a), dtype=float, device=dev)
             if len(a):
                 closest.fill_(big)
-                wp.launch(_pair_distances, dim=len(a), device=dev,
-                          inputs=[Xs, samples.seg_a, samples.seg_b, a, b, goal, D, r, closest])
+                wp.launch(_pair_distances, dim=len(a), device=dev, inputs=[Xs, sa, sb, a, b, goal, D, r, closest])
                 nearest = min(nearest, float(closest.numpy()[0]))
             then.append(r)
-            reach.append(arr((np.maximum(scale * goal.numpy(), step / share) + 1e-3 * D).astype(np.float32), float))
+            reach.append(arr((reach_of(goal.numpy()) + 1e-3 * D).astype(np.float32), float))
         return {"at": wp.clone(Xs), "then": then, "reach": reach,
-                "moved": wp.zeros(len(S.seg_a), dtype=float, device=dev)}, nearest
+                "moved": wp.zeros(len(sa), dtype=float, device=dev)}, nearest
+
+    def bounds(pairs, scale: float, step: float, share: float) -> tuple[dict, float]:
+        """:func:`bounds_on` the curve samples for a projection step to ``scale`` times each pair's
+        distance with steps of at most ``step`` and ``share`` times the closest pair: the reach is that
+        target, or the distance at which ``share`` of it is ``step``, whichever is farther."""
+        return bounds_on(samples.samples(X), samples.seg_a, samples.seg_b, pairs,
+                         lambda goal: np.maximum(scale * goal, step / share))
+
+    def search_dynamics():
+        """:func:`search` and its bounds on the control polygon: a pair counts in an iteration only
+        while it may be within its contact distance or ``near_reach``, whichever is farther (beyond
+        both, :func:`knitfab.kernels.yarn._contact` adds nothing)."""
+        found = search()
+        return found, bounds_on(X, seg_a, seg_b, found, lambda goal: np.maximum(goal, near_reach))[0]
 
     first, first_fold = measure(search_samples())
     searches = 1
@@ -350,7 +363,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     calm = 0
     step_max = force_max = 0.0
     closest_ever = big
-    pairs = search()
+    pairs, since_listed = search_dynamics()
     searches += 1
     for it in range(o.yarn_iterations):
         if o.time_budget > 0 and time.perf_counter() - t0 > o.time_budget:
@@ -358,7 +371,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             break
         if it and it % guard_every == 0 and not checked():
             last_revert[0] = len(energies)
-            pairs = search()
+            pairs, since_listed = search_dynamics()
             wp.copy(X_build, X)
             searches += 1
             calm = 0
@@ -374,10 +387,14 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         wp.launch(K._stretch, dim=len(P.seg_a), device=dev, inputs=[X, seg_a, seg_b, rest_w, k_s, F, H, energy])
         wp.launch(K._bend, dim=n, device=dev, inputs=[X, prev_w, next_w, bend_ww, F, H, energy])
         # contacts (closest: their distance), then folds (closest_f: as a share of theirs, times Dd)
-        for (a, b, goal), dist in zip(pairs, (closest, closest_f)):
+        # (only the pairs that may have come within their reach since they were listed)
+        wp.launch(_segments_moved, dim=len(P.seg_a), device=dev, inputs=[X, since_listed["at"], seg_a, seg_b,
+                                                                     since_listed["moved"]])
+        for g, ((a, b, goal), dist) in enumerate(zip(pairs, (closest, closest_f))):
             if len(a):
-                wp.launch(K._contact, dim=len(a), device=dev,
-                          inputs=[X, seg_a, seg_b, a, b, goal, Dd, k_c, near_reach, F, H, energy, near, dist])
+                wp.launch(K._contact_within, dim=len(a), device=dev,
+                          inputs=[X, seg_a, seg_b, a, b, goal, Dd, k_c, near_reach, F, H, energy, near, dist,
+                                  since_listed["then"][g], since_listed["reach"][g], since_listed["moved"]])
         wp.launch(K._anchor, dim=n, device=dev, inputs=[X, X_start, o.anchor_radius * D, k_a, F, H, energy])
         wp.launch(K._step, dim=n, device=dev,
                   inputs=[X, V, F, H, near, free, c["rate"], c["momentum"], max_step, c["polygon_share"],
@@ -418,7 +435,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         # a pair outside the list was farther than Dd + skin at the search; it stays beyond Dd while
         # no point has moved skin / 2
         if max_moved(X, X_build, dev) > 0.5 * skin - max_step:
-            pairs = search()
+            pairs, since_listed = search_dynamics()
             wp.copy(X_build, X)
             searches += 1
     if stopped == "time budget" and best_X is not None:

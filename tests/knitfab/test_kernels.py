@@ -187,9 +187,12 @@ def test_crossings_keep_their_side_unless_a_yarn_passes_through():
     assert rolled["rolled"] >= 1 and rolled["changed"] == 0
 
 
-def test_push_within_measures_every_pair_that_may_have_come_within_its_reach():
+def _moved_random_walks(goal_of, reach_of):
+    """Random walks, their close pairs with goals, each pair's distance and reach, then the walks moved
+    (one a lot, one a little, one not at all) and how far each segment moved: for the kernels that skip
+    the pairs surely as far as their reach."""
     from knitfab.kernels import warp
-    from knitfab.kernels.contact import ContactSolver, Segments, _pair_distances, _push, _push_within, _segments_moved
+    from knitfab.kernels.contact import ContactSolver, Segments, _pair_distances, _segments_moved
 
     wp = warp()
     rng = np.random.default_rng(7)
@@ -198,19 +201,17 @@ def test_push_within_measures_every_pair_that_may_have_come_within_its_reach():
     solver = ContactSolver(S)
     pi, pj, _ = solver.close_pairs(X0, 1.6, 1.0)
     m = len(pi)
-    goal = np.where(np.arange(m) % 3 == 0, 0.6, 1.0).astype(np.float32)     # some pairs with their own goal
-    scale, step, share = 1.003, 0.02, 0.24
-    reach = (np.maximum(scale * goal, step / share) + 1e-3).astype(np.float32)
+    goal = goal_of(m).astype(np.float32)
+    reach = (reach_of(goal) + 1e-3).astype(np.float32)
 
     def w(a, dtype):
         return wp.array(a, dtype=dtype, device="cpu")
 
-    a, b, g, r = w(pi, wp.int32), w(pj, wp.int32), w(goal, float), w(reach, float)
     then = wp.empty(m, dtype=float, device="cpu")
-    closest = wp.full(1, 1e30, dtype=float, device="cpu")
     X_then = w(X0.astype(np.float32), wp.vec3)
-    wp.launch(_pair_distances, dim=m, device="cpu", inputs=[X_then, solver.seg_a, solver.seg_b, a, b, g, 1.0, then, closest])
-    # one yarn moved a lot, one a little, one not at all
+    wp.launch(_pair_distances, dim=m, device="cpu",
+              inputs=[X_then, solver.seg_a, solver.seg_b, w(pi, wp.int32), w(pj, wp.int32), w(goal, float), 1.0, then,
+                      wp.full(1, 1e30, dtype=float, device="cpu")])
     X1 = X0.copy()
     k = len(curves[0])
     X1[:k] += rng.normal(scale=0.15, size=(k, 3))
@@ -222,17 +223,31 @@ def test_push_within_measures_every_pair_that_may_have_come_within_its_reach():
     skipped = then.numpy() - moved.numpy()[pi] - moved.numpy()[pj] >= reach
     assert 0.2 * m < skipped.sum() < 0.9 * m            # both kinds are there
     assert np.all(d_now[skipped] >= reach[skipped] - 1e-5)    # a skipped pair is as far as its reach
+    arrays = dict(X=X_now, seg_a=solver.seg_a, seg_b=solver.seg_b, a=w(pi, wp.int32), b=w(pj, wp.int32),
+                  goal=w(goal, float), then=then, reach=w(reach, float), moved=moved)
+    return wp, len(X1), m, arrays
+
+
+def _goals(m):
+    return np.where(np.arange(m) % 3 == 0, 0.6, 1.0)     # some pairs with their own goal
+
+
+def test_push_within_measures_every_pair_that_may_have_come_within_its_reach():
+    from knitfab.kernels.contact import _push, _push_within
+
+    scale, step, share = 1.003, 0.02, 0.24
+    wp, n, m, A = _moved_random_walks(_goals, lambda goal: np.maximum(scale * goal, step / share))
 
     def run(kernel, extra):
-        n = len(X1)
         disp, weight = wp.zeros(n, dtype=wp.vec3, device="cpu"), wp.zeros(n, dtype=float, device="cpu")
         near, low = wp.full(n, 1e30, dtype=float, device="cpu"), wp.full(1, 1e30, dtype=float, device="cpu")
         wp.launch(kernel, dim=m, device="cpu",
-                  inputs=[X_now, solver.seg_a, solver.seg_b, a, b, g, scale, 1.0, disp, weight, near, low] + extra)
+                  inputs=[A["X"], A["seg_a"], A["seg_b"], A["a"], A["b"], A["goal"], scale, 1.0, disp, weight, near,
+                          low] + extra)
         return disp.numpy(), weight.numpy(), near.numpy(), float(low.numpy()[0])
 
-    full = run(_push, [g, 0, 0.0])
-    within = run(_push_within, [then, r, moved])
+    full = run(_push, [A["goal"], 0, 0.0])
+    within = run(_push_within, [A["then"], A["reach"], A["moved"]])
     assert full[1].sum() > 0                                  # some pairs push
     np.testing.assert_array_equal(within[0], full[0])
     np.testing.assert_array_equal(within[1], full[1])
@@ -242,3 +257,25 @@ def test_push_within_measures_every_pair_that_may_have_come_within_its_reach():
     assert limits.any()
     np.testing.assert_array_equal(within[2][limits], full[2][limits])
     assert np.all(within[2][~limits] >= step / share)
+
+
+def test_contact_within_adds_what_contact_adds():
+    from knitfab.kernels.yarn import _contact, _contact_within
+
+    near_reach = 0.3
+    wp, n, m, A = _moved_random_walks(lambda m: 1.05 * _goals(m), lambda goal: np.maximum(goal, near_reach))
+
+    def run(kernel, extra):
+        F, H = wp.zeros(n, dtype=wp.vec3, device="cpu"), wp.zeros(n, dtype=float, device="cpu")
+        energy = wp.zeros(1, dtype=float, device="cpu")
+        near, low = wp.full(n, 1e30, dtype=float, device="cpu"), wp.full(1, 1e30, dtype=float, device="cpu")
+        wp.launch(kernel, dim=m, device="cpu",
+                  inputs=[A["X"], A["seg_a"], A["seg_b"], A["a"], A["b"], A["goal"], 1.0, 0.5, near_reach, F, H, energy,
+                          near, low] + extra)
+        return F.numpy(), H.numpy(), float(energy.numpy()[0]), near.numpy(), float(low.numpy()[0])
+
+    full = run(_contact, [])
+    within = run(_contact_within, [A["then"], A["reach"], A["moved"]])
+    assert full[2] > 0 and (full[3] < near_reach).any()      # some pairs push, some limit a step
+    for got, want in zip(within, full):
+        np.testing.assert_array_equal(got, want)
