@@ -55,6 +55,13 @@ def segment_closest(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3) -> wp.ve
 
 
 @wp.func
+def segment_distance(p0: wp.vec3, p1: wp.vec3, q0: wp.vec3, q1: wp.vec3) -> float:
+    """The distance between the segments p0-p1 and q0-q1."""
+    st = segment_closest(p0, p1, q0, q1)
+    return wp.length((p0 + st[0] * (p1 - p0)) - (q0 + st[1] * (q1 - q0)))
+
+
+@wp.func
 def pair_normal(delta: wp.vec3, r: float, scale: float, d1: wp.vec3, d2: wp.vec3) -> wp.vec3:
     """Unit direction from the second segment's closest point to the first's (``delta``, of length
     ``r``); for segments touching (under 1e-9 ``scale``), across both (directions d1, d2)."""
@@ -130,8 +137,7 @@ def _find_pairs(grid: wp.uint64, mid: wp.array(dtype=wp.vec3), X: wp.array(dtype
             fold = inner_along(seg_s[i], wp.length(p1 - p0), seg_s[j], wp.length(q1 - q0), loop_length[ci])
             if fold <= fold_from:
                 continue
-        st = segment_closest(p0, p1, q0, q1)
-        dist = wp.length((p0 + st[0] * (p1 - p0)) - (q0 + st[1] * (q1 - q0)))
+        dist = segment_distance(p0, p1, q0, q1)
         if dist < radius:
             slot = wp.atomic_add(count, 0, 1)
             if slot < capacity:
@@ -230,15 +236,7 @@ def _pair_distances(X: wp.array(dtype=wp.vec3), seg_a: wp.array(dtype=wp.int32),
     m = wp.tid()
     i = pair_i[m]
     j = pair_j[m]
-    p0 = X[seg_a[i]]
-    p1 = X[seg_b[i]]
-    q0 = X[seg_a[j]]
-    q1 = X[seg_b[j]]
-    st = segment_closest(p0, p1, q0, q1)
-    s = st[0]
-    t = st[1]
-    delta = (p0 + s * (p1 - p0)) - (q0 + t * (q1 - q0))
-    r = wp.length(delta)
+    r = segment_distance(X[seg_a[i]], X[seg_b[i]], X[seg_a[j]], X[seg_b[j]])
     out[m] = r
     wp.atomic_min(closest, 0, r * ref / goal[m])
 
