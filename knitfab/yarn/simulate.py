@@ -95,6 +95,10 @@ class RelaxYarnOptions:
 #: times the projection halves its step where a step brought a pair closer, with no step taken at
 #: the halved size in between, before it stops
 PROJECTION_HALVINGS = 6
+#: guard checks that may fail in a row before the state goes back to the last one that passed (a
+#: loop that the pushes carry out of its stitch's bottom edge region for a while and back, as on
+#: joint and block, is not lost; holding it there at once left the jam it was in)
+GUARD_GRACE = 2
 #: steps taken at a halved size before the projection doubles it again (up to the dynamics' step)
 PROJECTION_REGROW = 10
 #: the projection's searches after its first search again only the yarns with a point that moved
@@ -139,8 +143,9 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         ``guard(points) -> mask or None``: given the flat (p, 3) points, the
         points whose part of the knit broke (the stage passes the knit
         topology check: the yarn of a stitch that lost its loop). Asked every
-        ``guard_every`` steps and at the end; when it names points, the
-        whole state goes back to the last one it passed, and those points
+        ``guard_every`` steps and at the end; when it names points at
+        more than ``GUARD_GRACE`` checks in a row (or at the end), the whole
+        state goes back to the last one it passed, and the points it named
         stay there from then on.
 
     Returns
@@ -326,14 +331,16 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     first, first_fold = measure(search_samples())
     searches = 1
     # the guard: every guard_every steps the state is checked; when it names points (a stitch that
-    # lost its loop), the whole state goes back to the last state that passed, where those points
-    # then stay (a state reached by conservative steps: going back to it cannot pass one yarn
-    # through another, as moving only some points back could)
+    # lost its loop) GUARD_GRACE + 1 checks in a row, or at the end, the whole state goes back to the
+    # last state that passed, where those points then stay (a state reached by conservative steps:
+    # going back to it cannot pass one yarn through another, as moving only some points back could).
+    # A loop caught again within the grace was only carried out of the region the check looks at
     good = wp.clone(X)
     held = 0
     reverts = 0
+    failing = [0, None]   # checks failed in a row since the last that passed, and the points they named
 
-    def checked() -> bool:
+    def checked(final: bool = False) -> bool:
         """Ask the guard about the state now; False when it went back (the pairs are then stale)."""
         nonlocal held, reverts, free
         if guard is None:
@@ -341,7 +348,14 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         bad = guard(X.numpy().astype(np.float64))
         if bad is None or not np.any(bad & ~pinned):
             wp.copy(good, X)
+            failing[:] = [0, None]
             return True
+        failing[0] += 1
+        failing[1] = bad if failing[1] is None else failing[1] | bad
+        if not final and failing[0] <= GUARD_GRACE:
+            return True
+        bad = failing[1]
+        failing[:] = [0, None]
         wp.copy(X, good)
         V.zero_()
         held += int(np.sum(bad & ~pinned))
@@ -353,7 +367,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     last_revert = [-1]
 
     def calm_guard() -> bool:
-        return last_revert[0] < len(energies) - c["settle_window"]
+        return last_revert[0] < len(energies) - c["settle_window"] and failing[0] == 0
 
     energies = []
     best_energy, best_X = np.inf, None   # the lowest-energy state seen (for the time budget)
@@ -441,7 +455,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     if stopped == "time budget" and best_X is not None:
         wp.copy(X, best_X)
         V.zero_()
-    checked()
+    checked(final=True)
 
     # the projection: every pair closer than D apart, with the same step limit (on the curve samples).
     # Held stitches may move again: the projection's small moves may part their close pairs without
@@ -553,7 +567,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         if max_moved(X, X_build, dev) > 0.5 * skin - 1.25 * max_step:
             pairs, worst = relist()
             last_gain = step
-    checked()
+    checked(final=True)
     last, last_fold = measure(search_samples())
     Xn = X.numpy().astype(np.float64)
     still = ~np.any(Xn != X0.astype(np.float32), axis=1)

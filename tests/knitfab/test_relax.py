@@ -90,6 +90,71 @@ def test_a_guard_sends_the_state_back_and_holds_what_it_names():
     assert np.allclose(out[0][0], curves[0][0], atol=1e-5)
 
 
+def _guard_failing_at(failing_calls, calls):
+    """A guard that names the first ring's first three points at the calls (counted from 1) in
+    ``failing_calls`` (a container, or a callable of the call number), and passes the others."""
+    def guard(points):
+        calls.append(points.copy())
+        k = len(calls)
+        if not (failing_calls(k) if callable(failing_calls) else k in failing_calls):
+            return None
+        mask = np.zeros(len(points), dtype=bool)
+        mask[:3] = True
+        return mask
+    return guard
+
+
+def test_a_guard_that_fails_for_less_than_its_grace_sends_nothing_back():
+    from knitfab.yarn.simulate import GUARD_GRACE
+
+    curves, closed = linked_rings()
+    calls = []
+    # the 2nd check fails (and the ones after it, up to the grace), then they pass again
+    guard = _guard_failing_at(set(range(2, 2 + GUARD_GRACE)), calls)
+    out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=300), guard=guard,
+                             guard_every=25)
+    assert len(calls) > 2 + GUARD_GRACE
+    assert stats["reverts"] == 0 and stats["held_points"] == 0
+    assert not np.allclose(out[0][0], calls[0][0], atol=1e-5)      # the named points went on moving
+
+
+def test_a_guard_that_fails_past_its_grace_sends_the_state_back_to_where_it_last_passed():
+    from knitfab.yarn.simulate import GUARD_GRACE
+
+    curves, closed = linked_rings()
+    calls = []
+    # the 1st check passes, every later one names the three points (until they are held)
+    guard = _guard_failing_at(lambda k: k >= 2, calls)
+    out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=300), guard=guard,
+                             guard_every=5)
+    assert stats["iterations"] > 5 * (3 + GUARD_GRACE)     # the dynamics went on after going back
+    # once in the dynamics, and again at the end, after the projection let the held points move
+    assert stats["reverts"] == 2 and stats["held_points"] == 6
+    # back to the state of the 1st check, the named points held there; the others moved on from it
+    assert np.allclose(out[0][:3], calls[0][:3], atol=1e-5)
+    assert not np.allclose(out[0][3:], calls[0][3:len(curves[0])], atol=1e-5)
+    assert len(calls) > 2 + GUARD_GRACE
+
+
+def test_a_guard_that_fails_at_the_end_sends_the_state_back_though_within_its_grace():
+    curves, closed = linked_rings()
+    calls = []
+    counted = []
+
+    def last_only(k):
+        counted.append(k)
+        return False
+
+    # first a run to count the checks, then the same run failing at the last one only
+    relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=300),
+                guard=_guard_failing_at(last_only, []), guard_every=25)
+    last = max(counted)
+    out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=300),
+                             guard=_guard_failing_at({last}, calls), guard_every=25)
+    assert len(calls) == last and stats["reverts"] == 1 and stats["held_points"] == 3
+    assert np.allclose(out[0][:3], calls[-2][:3], atol=1e-5)
+
+
 def test_time_budget_stops_with_a_state_that_keeps_its_point_counts():
     curves, closed = linked_rings()
     out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=100000, time_budget=1e-3))
