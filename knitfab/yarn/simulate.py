@@ -96,9 +96,11 @@ class RelaxYarnOptions:
 #: the halved size in between, before it stops
 PROJECTION_HALVINGS = 6
 #: guard checks that may fail in a row before the state goes back to the last one that passed (a
-#: loop that the pushes carry out of its stitch's bottom edge region for a while and back, as on
-#: joint and block, is not lost; holding it there at once left the jam it was in)
-GUARD_GRACE = 2
+#: loop that the pushes carry out of its stitch's bottom edge region for a while and back is not
+#: lost; holding it there at once left the jam it was in). Measured runs of failing checks: 1 on
+#: block and joint, 5 on the 16K bunny (its first five checks), then a loop out for good on block
+#: (45 checks, to the end), which the grace must not carry far from the last state that passed
+GUARD_GRACE = 6
 #: steps taken at a halved size before the projection doubles it again (up to the dynamics' step)
 PROJECTION_REGROW = 10
 #: the projection's searches after its first search again only the yarns with a point that moved

@@ -112,7 +112,7 @@ def test_a_guard_that_fails_for_less_than_its_grace_sends_nothing_back():
     # the 2nd check fails (and the ones after it, up to the grace), then they pass again
     guard = _guard_failing_at(set(range(2, 2 + GUARD_GRACE)), calls)
     out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=300), guard=guard,
-                             guard_every=25)
+                             guard_every=5)
     assert len(calls) > 2 + GUARD_GRACE
     assert stats["reverts"] == 0 and stats["held_points"] == 0
     assert not np.allclose(out[0][0], calls[0][0], atol=1e-5)      # the named points went on moving
