@@ -340,24 +340,27 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     good = wp.clone(X)
     held = 0
     reverts = 0
-    failing = [0, None]   # checks failed in a row since the last that passed, and the points they named
+    failed = 0                        # checks failed in a row since the last that passed
+    named = np.zeros(n, dtype=bool)   # the points they named
 
     def checked(final: bool = False) -> bool:
         """Ask the guard about the state now; False when it went back (the pairs are then stale)."""
-        nonlocal held, reverts, free
+        nonlocal held, reverts, free, failed
         if guard is None:
             return True
         bad = guard(X.numpy().astype(np.float64))
         if bad is None or not np.any(bad & ~pinned):
             wp.copy(good, X)
-            failing[:] = [0, None]
+            failed = 0
+            named[:] = False
             return True
-        failing[0] += 1
-        failing[1] = bad if failing[1] is None else failing[1] | bad
-        if not final and failing[0] <= GUARD_GRACE:
+        failed += 1
+        named[:] |= bad
+        if not final and failed <= GUARD_GRACE:
             return True
-        bad = failing[1]
-        failing[:] = [0, None]
+        bad = named.copy()
+        failed = 0
+        named[:] = False
         wp.copy(X, good)
         V.zero_()
         held += int(np.sum(bad & ~pinned))
@@ -369,7 +372,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     last_revert = [-1]
 
     def calm_guard() -> bool:
-        return last_revert[0] < len(energies) - c["settle_window"] and failing[0] == 0
+        return last_revert[0] < len(energies) - c["settle_window"] and failed == 0
 
     energies = []
     best_energy, best_X = np.inf, None   # the lowest-energy state seen (for the time budget)

@@ -90,13 +90,12 @@ def test_a_guard_sends_the_state_back_and_holds_what_it_names():
     assert np.allclose(out[0][0], curves[0][0], atol=1e-5)
 
 
-def _guard_failing_at(failing_calls, calls):
-    """A guard that names the first ring's first three points at the calls (counted from 1) in
-    ``failing_calls`` (a container, or a callable of the call number), and passes the others."""
+def _guard_failing_at(fails, calls):
+    """A guard that records the points of each call in ``calls`` and names the first ring's first
+    three points at the calls (counted from 1) for which ``fails(k)`` holds, passing the others."""
     def guard(points):
         calls.append(points.copy())
-        k = len(calls)
-        if not (failing_calls(k) if callable(failing_calls) else k in failing_calls):
+        if not fails(len(calls)):
             return None
         mask = np.zeros(len(points), dtype=bool)
         mask[:3] = True
@@ -110,7 +109,7 @@ def test_a_guard_that_fails_for_less_than_its_grace_sends_nothing_back():
     curves, closed = linked_rings()
     calls = []
     # the 2nd check fails (and the ones after it, up to the grace), then they pass again
-    guard = _guard_failing_at(set(range(2, 2 + GUARD_GRACE)), calls)
+    guard = _guard_failing_at(lambda k: 2 <= k < 2 + GUARD_GRACE, calls)
     out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=300), guard=guard,
                              guard_every=5)
     assert len(calls) > 2 + GUARD_GRACE
@@ -140,17 +139,12 @@ def test_a_guard_that_fails_at_the_end_sends_the_state_back_though_within_its_gr
     curves, closed = linked_rings()
     calls = []
     counted = []
-
-    def last_only(k):
-        counted.append(k)
-        return False
-
     # first a run to count the checks, then the same run failing at the last one only
     relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=300),
-                guard=_guard_failing_at(last_only, []), guard_every=25)
-    last = max(counted)
+                guard=_guard_failing_at(lambda k: False, counted), guard_every=25)
+    last = len(counted)
     out, stats = relax_yarns(curves, closed, 1.0, 0.2, RelaxYarnOptions(yarn_iterations=300),
-                             guard=_guard_failing_at({last}, calls), guard_every=25)
+                             guard=_guard_failing_at(lambda k: k == last, calls), guard_every=25)
     assert len(calls) == last and stats["reverts"] == 1 and stats["held_points"] == 3
     assert np.allclose(out[0][:3], calls[-2][:3], atol=1e-5)
 
