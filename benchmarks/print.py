@@ -70,7 +70,8 @@ def relaxed_yarns(model: dict, printer: str, target_faces: int, work: Path, cach
     surface = load_mesh(model["path"]).mesh
     surface = TriMesh(surface.vertices * scale, surface.faces)
     d, gap = profile.yarn_diameter, profile.gap
-    yarn = yarn_curves(sm, surface, YarnOptions(diameter=d), strict=False)
+    yarn = yarn_curves(sm, surface, YarnOptions(diameter=d, gap=gap, stitch_size=profile.default_stitch_size),
+                       strict=False)
     relaxed, _ = relax_model(yarn.model, RelaxYarnOptions(diameter=d, gap=gap))
     kept.parent.mkdir(parents=True, exist_ok=True)
     kept.write_bytes(write_bcc(relaxed.curves, relaxed.closed))

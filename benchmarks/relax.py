@@ -84,7 +84,7 @@ def run_one(model: dict, target_faces: int, work: Path) -> dict:
         surface = load_mesh(model["path"]).mesh
         stitch = edge_length_stats(sm)["mean"]
         d, gap = DIAMETER_PER_STITCH * stitch, GAP_PER_STITCH * stitch
-        yarn = yarn_curves(sm, surface, YarnOptions(diameter=d), strict=False)
+        yarn = yarn_curves(sm, surface, YarnOptions(diameter=d, gap=gap), strict=False)
         t0 = time.perf_counter()
         relaxed, st = relax_model(yarn.model, RelaxYarnOptions(diameter=d, gap=gap))
         t_stage = time.perf_counter() - t0

@@ -243,7 +243,8 @@ def _run_stitchmesh(context: StageContext) -> StageOutput:
 
 
 def _yarn_diameter(options: YarnOptions, plan: StitchPlan) -> YarnOptions:
-    return replace(options, diameter=plan.yarn_diameter, stitch_size=plan.stitch_size, stitches=plan.stitches)
+    return replace(options, diameter=plan.yarn_diameter, stitch_size=plan.stitch_size, stitches=plan.stitches,
+                   gap=plan.gap)
 
 
 def _run_yarn(context: StageContext) -> StageOutput:
@@ -263,7 +264,7 @@ def _run_yarn(context: StageContext) -> StageOutput:
     sep = st["separation"]
     counts = {"stitches": sm.n_faces, "curves": model.n_curves, "closed": int(model.closed.sum()),
               "open": int((~model.closed).sum()), "control_points": model.n_points,
-              "diameter_mm": context.options.diameter,
+              "diameter_mm": context.options.diameter, "layout_diameter_mm": round(st["layout_diameter_mm"], 4),
               "cv_before": round(st["relaxation"]["before"]["cv"], 4),
               "cv_after": round(st["relaxation"]["after"]["cv"], 4),
               "folded_faces_before": st["relaxation"]["folded"]["before"],
@@ -343,7 +344,7 @@ def _run_print(context: StageContext) -> StageOutput:
     stats = {"seconds": r["seconds"], "sweep": r["sweep"], "failures": r["failures"], "fusion": r["fusion"]}
     if not r["pass"] and context.results.get("yarn") is not None:
         # from a model: is it thinner than the knit where the yarns come too close?
-        from knitfab.yarn.stage import narrow_places, stitch_length, thin_places
+        from knitfab.yarn.stage import layout_diameter, narrow_places, stitch_length, thin_places
 
         # the places the check names: on both measures, and where yarns touch themselves
         places = [v["position_mm"] for measure in ("centreline", "mesh") for v in r["violations"][measure]["listed"]]
@@ -352,15 +353,17 @@ def _run_print(context: StageContext) -> StageOutput:
         if closest.get("position_mm") is not None:
             places.append(closest["position_mm"])
         places = list({tuple(p): p for p in places}.values())
-        thin = thin_places(context.loaded.mesh, places, context.options.diameter) if places else None
+        remeshed = context.stats.get("remesh") or [{}]
+        stitch = 0.5 * remeshed[0].get("target_edge", 0.0)   # the remesh's faces are 2 x 2 stitches
+        if not stitch > 0:
+            stitch = stitch_length(context.results.get("stitchmesh") or context.loaded.stitch_mesh)
+        o = context.options
+        thin = thin_places(context.loaded.mesh, places, o.diameter,
+                           laid=layout_diameter(o.diameter, o.gap, stitch)) if places else None
         if thin is not None and 2 * thin["thin_places"] >= thin["places"]:
             stats["thin"] = thin
         elif places:
             # or too narrow round for the stitch, where the stitch mesh folds
-            remeshed = context.stats.get("remesh") or [{}]
-            stitch = 0.5 * remeshed[0].get("target_edge", 0.0)   # the remesh's faces are 2 x 2 stitches
-            if not stitch > 0:
-                stitch = stitch_length(context.results.get("stitchmesh") or context.loaded.stitch_mesh)
             narrow = narrow_places(context.loaded.mesh, places, stitch)
             if narrow is not None and 2 * narrow["narrow_places"] >= narrow["places"]:
                 stats["narrow"] = narrow
@@ -378,7 +381,8 @@ STAGES: tuple[Stage, ...] = (
           derive=_keep, run=_run_stitchmesh),
     Stage(name="yarn",
           summary="mesh-based relaxation and yarn curves of every stitch (yarn_initial.bcc)",
-          options_type=YarnOptions, derived=("diameter", "stitch_size", "stitches"), outputs=("yarn_initial.bcc",),
+          options_type=YarnOptions, derived=("diameter", "stitch_size", "stitches", "gap"),
+          outputs=("yarn_initial.bcc",),
           derive=_yarn_diameter, run=_run_yarn, shared=("device",)),
     Stage(name="relax",
           summary="yarn-level relaxation to the printer's clearance, keeping the knit (yarn.bcc, yarn.obj)",

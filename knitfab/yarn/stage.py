@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 import numpy as np
@@ -69,6 +69,10 @@ class YarnOptions:
         The stitch count the run's stitch size came from (``--stitches``; set
         by the run), so that the advice for a part too narrow round asks for
         more stitches rather than a larger model; 0: the stitch size was given.
+    gap : float
+        The printer's gap, mm, that the relaxation will hold the yarns to (set
+        by the run; 0: none given). A gap wider than LAYOUT_GAP_SHARE
+        diameters is laid out for (:func:`layout_diameter`).
     """
 
     relax_iterations: int = 30
@@ -79,6 +83,7 @@ class YarnOptions:
     layout_surface: LayoutSurface = LayoutSurface.AUTO
     stitch_size: float = 0.0
     stitches: int = 0
+    gap: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -140,6 +145,11 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
 
     if not options.diameter > 0:
         raise StageError("yarn", f"the yarn diameter must be positive, got {options.diameter}")
+    if not options.gap >= 0:
+        raise StageError("yarn", f"the gap must not be negative, got {options.gap}")
+    # the layout, the separation pass and the resampling work at the diameter laid out for; the
+    # clearance is reported against the yarn's own
+    d = layout_diameter(options.diameter, options.gap, options.stitch_size or stitch_length(sm))
     if options.separate:
         from knitfab.kernels import device
 
@@ -186,7 +196,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     def attempt(mesh, normals, name, best):
         """Lay the yarn out on ``mesh`` with the normals ``normals(mesh)``; the better of that and
         ``best``, as (mesh, model, topology, name, normals)."""
-        model = generate_yarns(mesh, options.diameter, normals=normals(mesh))
+        model = replace(generate_yarns(mesh, d, normals=normals(mesh)), diameter=options.diameter)
         top = check_topology(model)
         tried.append({"layout": name, "loops": top.loops, "caught": top.caught})
         if best is None or top.caught - top.loops > best[2].caught - best[2].loops:
@@ -216,7 +226,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
 
     (mesh, model, top, used, normals), smoothings = layout(relaxed, 0, True)
     t2 = time.perf_counter()
-    failure = None if top.ok else _failure(top, mesh, sm, surface, options)
+    failure = None if top.ok else _failure(top, mesh, sm, surface, options, d)
     if failure is not None and strict:
         message, another_seed, _ = failure
         raise StageError("yarn", message, another_seed=another_seed)
@@ -228,13 +238,13 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         rounds = []
         best = None
         for round_ in range(1 + options.untangle_rounds // 2):
-            moved, stats, held = _separate(model, options, check_topology)
+            moved, stats, held = _separate(model, d, options.device, check_topology)
             if crossings:
                 from knitfab.yarn.check import crossing_changes, crossings as find_crossings
 
-                before = find_crossings(model.curves, model.closed, options.diameter, device=options.device)
+                before = find_crossings(model.curves, model.closed, d, device=options.device)
                 stats["crossings"] = crossing_changes(moved.curves, moved.closed, before,
-                                                      touching=0.1 * options.diameter)
+                                                      touching=0.1 * d)
             rounds.append({"layout": used, **stats})
             score = (stats["used"], stats.get("closest_after") or 0.0)
             if best is None or score > best[0]:
@@ -260,7 +270,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     # a yarn the separation pass stretched is sampled again at half a diameter (kept only while
     # every loop stays caught)
     resampled = []
-    again, curves_done = respaced(model, 0.5 * options.diameter)
+    again, curves_done = respaced(model, 0.5 * d)
     if curves_done:
         top_again = check_topology(again)
         if top_again.ok or not top.ok:
@@ -273,6 +283,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     stats = {
         "relaxation": relax_stats,
         "generation": model.stats,
+        "layout_diameter_mm": d,
         "separation": {"min_mm": None if sep.where is None else sep.distance,
                        "min_over_diameter": None if sep.where is None else sep.ratio,
                        "at_least_over_diameter": 1.0 if sep.where is None else None,
@@ -289,15 +300,17 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     return YarnResult(model, relaxed, stats)
 
 
-def _failure(top, mesh: StitchMesh, sm: StitchMesh, surface, options: YarnOptions) -> tuple[str, bool, dict]:
-    """Why a layout does not knit, as (the stage's error message, whether another seed may help,
-    {"cause": "thin" | "narrow" | "distorted", "thin": ..., "narrow": ...})."""
+def _failure(top, mesh: StitchMesh, sm: StitchMesh, surface, options: YarnOptions,
+             laid: float | None = None) -> tuple[str, bool, dict]:
+    """Why a layout does not knit (laid out for a yarn of ``laid`` mm; default the yarn's diameter),
+    as (the stage's error message, whether another seed may help, {"cause": "thin" | "narrow" |
+    "distorted", "thin": ..., "narrow": ...})."""
     off = mesh.face_offsets
     centres = np.array([mesh.vertices[mesh.face_vertices[off[f]:off[f + 1]]].mean(axis=0)
                         for f in top.not_caught]).reshape(-1, 3)
     where = " at ({:.4g}, {:.4g}, {:.4g})".format(*centres[0]) if len(centres) else ""
     # the stitches lie (most of them) on a part thinner than the knit: no other stitch mesh helps
-    thin = thin_places(surface, centres, options.diameter)
+    thin = thin_places(surface, centres, options.diameter, laid=laid)
     if thin is not None and 2 * thin["thin_places"] >= thin["places"]:
         return f"{top.summary()}{where}: {thin_advice(thin)}", False, {"cause": "thin", "thin": thin}
     # or on a part too narrow round for the stitch, where the stitch mesh folds
@@ -311,10 +324,11 @@ def _failure(top, mesh: StitchMesh, sm: StitchMesh, surface, options: YarnOption
             f"gives another stitch mesh", True, {"cause": "distorted", "thin": thin, "narrow": narrow})
 
 
-def thin_places(surface, points, diameter: float) -> dict | None:
+def thin_places(surface, points, diameter: float, *, laid: float | None = None) -> dict | None:
     """Where the model is thinner than a knit of ``diameter`` yarn needs, among the surface points
     closest to ``points``. The yarn of a stitch lies up to (layout depth + a radius) to either side
-    of the surface, so the knits of the two sides of a thinner part pass through each other.
+    of the surface, so the knits of the two sides of a thinner part pass through each other. ``laid``:
+    the diameter the yarn is laid out for (:func:`layout_diameter`; default ``diameter``).
 
     Returns
     -------
@@ -330,7 +344,7 @@ def thin_places(surface, points, diameter: float) -> dict | None:
     if surface is None or not len(points):
         return None
     thickness = _Closest(surface).thickness(points)
-    side = (StitchLayout().depth + 0.5) * diameter
+    side = (StitchLayout().depth + 0.5) * (laid or diameter)
     need = 2.0 * side
     thin = np.isfinite(thickness) & (thickness < need)
     if not thin.any():
@@ -360,6 +374,25 @@ PARTED_NORMALS_DEG = 80.0
 MIN_STITCHES_AROUND = 8
 #: the yarn layout holds a yarn of up to this fraction of the stitch size (the default is 1 / 4.8)
 MAX_DIAMETER_PER_STITCH = 0.25
+#: the layout spaces its yarns for a contact distance of up to (1 + this) diameters: fdm-pla's 2.0 mm
+#: yarn and 0.4 mm gap, at which the relaxation holds the contact distance on every model that knits
+LAYOUT_GAP_SHARE = 0.2
+
+
+def layout_diameter(diameter: float, gap: float, stitch: float) -> float:
+    """The yarn diameter, mm, that the layout and the separation pass space the yarns for.
+
+    Up to a gap of LAYOUT_GAP_SHARE diameters, the yarn's own. A wider gap (sls-pa12's 0.6 mm for a
+    1.5 mm yarn, 0.4 diameters) is laid out as a thicker yarn that the gap is that share of,
+    (diameter + gap) / (1 + LAYOUT_GAP_SHARE), but at most MAX_DIAMETER_PER_STITCH of the ``stitch``:
+    the relaxation, which pushes every pair to the contact distance, then starts from a layout as
+    close to it as at fdm-pla's proportions. Laid out for the yarn itself, sls-pa12's joint and block
+    relaxed to 0.933 and 0.990 contact distances, with loops slipping on the way (2026-12-25).
+    """
+    if not gap > LAYOUT_GAP_SHARE * diameter * (1.0 + 1e-9):
+        return diameter
+    widened = (diameter + gap) / (1.0 + LAYOUT_GAP_SHARE)
+    return max(diameter, min(widened, MAX_DIAMETER_PER_STITCH * stitch if stitch > 0 else widened))
 
 
 def stitch_length(sm: StitchMesh) -> float:
@@ -435,13 +468,11 @@ def narrow_advice(narrow: dict, where: str = " there", *, stitches: int = 0, dia
             f"ones: --stitches {more} or more{scale} (or a thinner --yarn-diameter)")
 
 
-def _separate(model, options: YarnOptions, check_topology):
+def _separate(model, diameter: float, device: str, check_topology):
     """The separation pass on a layout that knits. Every 5 steps the topology is checked: the yarn
     of a stitch whose loop slipped (its own yarn and the loops it receives) goes back to where it
     was at the last check and stays there. Should a loop still not be caught at the end, the layout
     is kept as it was. Returns (model, stats, the stitches held back)."""
-    from dataclasses import replace
-
     from knitfab.yarn.separate import separate_yarns
 
     held = set()
@@ -453,8 +484,7 @@ def _separate(model, options: YarnOptions, check_topology):
         held.update(top.not_caught)
         return stitch_points(model, top.not_caught)
 
-    curves, stats = separate_yarns(model.curves, model.closed, options.diameter, device=options.device,
-                                   guard=guard)
+    curves, stats = separate_yarns(model.curves, model.closed, diameter, device=device, guard=guard)
     moved = replace(model, curves=curves)
     top = check_topology(moved)
     stats = {**stats, "held_stitches": sorted(held)[:50]}

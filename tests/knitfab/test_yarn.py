@@ -679,3 +679,28 @@ def test_thin_places_are_where_the_model_is_thinner_than_the_knit():
     assert thin_places(_box(40, 40, 5.0), places, 2.0) is None
     assert thin_places(_box(40, 40, 4.0), places, 2.0)["thickness_mm"] == pytest.approx(4.0, abs=1e-4)
     assert thin_places(_box(40, 40, 4.0), places, 1.5) is None
+    # laid out for a thicker yarn (a wide gap), the knit reaches further: 1.5 mm yarn laid out as 1.75 mm
+    laid = thin_places(_box(40, 40, 4.0), places, 1.5, laid=1.75)
+    assert laid["needed_mm"] == pytest.approx(2 * 1.197 * 1.75, abs=1e-3) and laid["diameter_mm"] == 1.5
+
+
+def test_a_gap_wider_than_a_fifth_of_the_yarn_is_laid_out_as_a_thicker_yarn():
+    from knitfab.yarn.stage import YarnOptions, layout_diameter, yarn_curves
+
+    # fdm-pla's proportions (and anything narrower) lay the yarn itself out; sls-pa12's as 2.1 / 1.2 mm
+    assert layout_diameter(2.0, 0.4, 9.6) == 2.0 and layout_diameter(2.0, 0.0, 9.6) == 2.0
+    assert layout_diameter(2.0 / 9.6, 0.4 / 9.6, 1.0) == 2.0 / 9.6
+    assert layout_diameter(1.5, 0.6, 8.4) == pytest.approx(1.75)
+    assert layout_diameter(2.4, 0.6, 12.0) == pytest.approx(2.5)
+    # never more than the stitch holds, never less than the yarn
+    assert layout_diameter(1.5, 0.6, 6.4) == pytest.approx(1.6) and layout_diameter(1.5, 0.6, 5.0) == 1.5
+    # on a closed knit, the yarn laid out for a 0.2 mm gap keeps its parts nearly 0.25 mm apart (what a
+    # stitch of 1 holds); laid out for the yarn alone, they are left closer than 0.9 of that
+    sm = knit_grid(8, 6, closed_rows=True)
+    wide = yarn_curves(sm, None, YarnOptions(diameter=0.2, gap=0.2), strict=False)
+    plain = yarn_curves(sm, None, YarnOptions(diameter=0.2), strict=False)
+    d = wide.stats["layout_diameter_mm"]
+    assert 0.24 < d <= 0.25 and plain.stats["layout_diameter_mm"] == 0.2
+    assert wide.stats["topology"]["ok"] and wide.model.diameter == 0.2
+    assert min_separation(wide.model.curves, wide.model.closed, d, reach=2 * d).ratio > 0.97
+    assert min_separation(plain.model.curves, plain.model.closed, d, reach=2 * d).ratio < 0.9

@@ -696,6 +696,15 @@ def test_knit_until_yarn_then_the_yarn_stage_alone(capsys, tmp_path, shapes, obj
     again = json.loads((alone / "run.json").read_text())
     assert again["parameters"]["stages"] == ["yarn"] and again["parameters"]["yarn"]["diameter"] == 1.8
     assert again["counts"]["yarn"]["curves"] == counts["curves"]
+    # a gap wider than a fifth of the yarn (fdm-pla's 0.4 mm for a 1.8 mm yarn, sls-pa12's 0.6 mm for its
+    # 1.5 mm) is laid out as a thicker yarn, (diameter + gap) / 1.2
+    assert counts["layout_diameter_mm"] == 2.0
+    assert again["counts"]["yarn"]["layout_diameter_mm"] == pytest.approx(2.2 / 1.2, abs=1e-4)
+    sls = tmp_path / "sls"
+    assert cli(capsys, "yarn", out / "stitchmesh.json", "-o", sls, "--printer", "sls-pa12", "-q").code == 0
+    wide = json.loads((sls / "run.json").read_text())
+    assert wide["parameters"]["yarn"]["diameter"] == 1.5 and wide["parameters"]["yarn"]["gap"] == 0.6
+    assert wide["counts"]["yarn"]["layout_diameter_mm"] == pytest.approx(1.75)
 
 
 def test_knit_runs_the_whole_chain_then_relax_and_print_alone_then_check(capsys, tmp_path, shapes, obj_file):
