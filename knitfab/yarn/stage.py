@@ -220,6 +220,19 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
             top, best = attempt(start, blended_normals, "relaxed" + normals_names[blended_normals], best)
         if fallbacks and not top.ok and surface is not None:
             top, best = attempt(start, stitch_mesh_normals, "relaxed" + normals_names[stitch_mesh_normals], best)
+        if fallbacks and not best[2].ok and best[4] is not normals:
+            # other normals catch more loops: smooth locally around the stitches they still miss, with
+            # those normals (plane_holes: one loop missed with the stitch mesh's own, none after one round)
+            other, smoothed, top = best[4], best[0], best[2]
+            for k in range(1, options.untangle_rounds + 1):
+                smoothed = untangle(smoothed, surface, top.not_caught)
+                before = best
+                top, best = attempt(smoothed, other, f"relaxed, smoothed locally {k} times{normals_names[other]}",
+                                    best)
+                if best is not before:
+                    smoothings = k
+                if top.ok:
+                    break
         if fallbacks and not top.ok:
             top, best = attempt(sm, normals_of, "unrelaxed", best)
         return best, smoothings

@@ -39,3 +39,14 @@ def test_the_elephant_knits_once_the_relaxation_may_unfold_its_folded_faces(mode
     folded = result.stats["relaxation"]["folded"]
     assert folded["after"] < folded["before"]
     assert result.stats["topology"]["ok"], result.stats["topology"]["attempts"]
+
+
+@pytest.mark.models
+def test_plane_holes_knits_once_the_stitches_the_other_normals_miss_are_smoothed_with_those_normals(
+        models_dir, tmp_path):
+    # at 4,000 stitches the model's normals leave 3 to 6 loops missed in every round of local smoothing;
+    # the stitch mesh's own normals miss one (a knit of edges 0.94 to 1.58 of the mean), and one round of
+    # smoothing around it, with those normals, catches it
+    topology = _laid_out(models_dir / "plane_holes.obj", tmp_path).stats["topology"]
+    assert topology["ok"], topology["attempts"]
+    assert topology["layout"].endswith("stitch-mesh normals") and "smoothed locally" in topology["layout"]
