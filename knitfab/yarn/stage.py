@@ -149,7 +149,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         raise StageError("yarn", f"the gap must not be negative, got {options.gap}")
     # the layout, the separation pass and the resampling work at the diameter laid out for; the
     # clearance is reported against the yarn's own
-    d = layout_diameter(options.diameter, options.gap, options.stitch_size or stitch_length(sm))
+    laid = layout_diameter(options.diameter, options.gap, options.stitch_size or stitch_length(sm))
     if options.separate:
         from knitfab.kernels import device
 
@@ -196,7 +196,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     def attempt(mesh, normals, name, best):
         """Lay the yarn out on ``mesh`` with the normals ``normals(mesh)``; the better of that and
         ``best``, as (mesh, model, topology, name, normals)."""
-        model = replace(generate_yarns(mesh, d, normals=normals(mesh)), diameter=options.diameter)
+        model = replace(generate_yarns(mesh, laid, normals=normals(mesh)), diameter=options.diameter)
         top = check_topology(model)
         tried.append({"layout": name, "loops": top.loops, "caught": top.caught})
         if best is None or top.caught - top.loops > best[2].caught - best[2].loops:
@@ -239,7 +239,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
 
     (mesh, model, top, used, normals), smoothings = layout(relaxed, 0, True)
     t2 = time.perf_counter()
-    failure = None if top.ok else _failure(top, mesh, sm, surface, options, d)
+    failure = None if top.ok else _failure(top, mesh, sm, surface, options, laid)
     if failure is not None and strict:
         message, another_seed, _ = failure
         raise StageError("yarn", message, another_seed=another_seed)
@@ -251,13 +251,13 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         rounds = []
         best = None
         for round_ in range(1 + options.untangle_rounds // 2):
-            moved, stats, held = _separate(model, d, options.device, check_topology)
+            moved, stats, held = _separate(model, laid, options.device, check_topology)
             if crossings:
                 from knitfab.yarn.check import crossing_changes, crossings as find_crossings
 
-                before = find_crossings(model.curves, model.closed, d, device=options.device)
+                before = find_crossings(model.curves, model.closed, laid, device=options.device)
                 stats["crossings"] = crossing_changes(moved.curves, moved.closed, before,
-                                                      touching=0.1 * d)
+                                                      touching=0.1 * laid)
             rounds.append({"layout": used, **stats})
             score = (stats["used"], stats.get("closest_after") or 0.0)
             if best is None or score > best[0]:
@@ -283,7 +283,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     # a yarn the separation pass stretched is sampled again at half a diameter (kept only while
     # every loop stays caught)
     resampled = []
-    again, curves_done = respaced(model, 0.5 * d)
+    again, curves_done = respaced(model, 0.5 * laid)
     if curves_done:
         top_again = check_topology(again)
         if top_again.ok or not top.ok:
@@ -296,7 +296,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     stats = {
         "relaxation": relax_stats,
         "generation": model.stats,
-        "layout_diameter_mm": d,
+        "layout_diameter_mm": laid,
         "separation": {"min_mm": None if sep.where is None else sep.distance,
                        "min_over_diameter": None if sep.where is None else sep.ratio,
                        "at_least_over_diameter": 1.0 if sep.where is None else None,
