@@ -344,7 +344,7 @@ def _run_print(context: StageContext) -> StageOutput:
     stats = {"seconds": r["seconds"], "sweep": r["sweep"], "failures": r["failures"], "fusion": r["fusion"]}
     if not r["pass"] and context.results.get("yarn") is not None:
         # from a model: is it thinner than the knit where the yarns come too close?
-        from knitfab.yarn.stage import layout_diameter, narrow_places, stitch_length, thin_places
+        from knitfab.yarn.stage import narrow_places, stitch_length, thin_places
 
         # the places the check names: on both measures, and where yarns touch themselves
         places = [v["position_mm"] for measure in ("centreline", "mesh") for v in r["violations"][measure]["listed"]]
@@ -353,17 +353,17 @@ def _run_print(context: StageContext) -> StageOutput:
         if closest.get("position_mm") is not None:
             places.append(closest["position_mm"])
         places = list({tuple(p): p for p in places}.values())
-        remeshed = context.stats.get("remesh") or [{}]
-        stitch = 0.5 * remeshed[0].get("target_edge", 0.0)   # the remesh's faces are 2 x 2 stitches
-        if not stitch > 0:
-            stitch = stitch_length(context.results.get("stitchmesh") or context.loaded.stitch_mesh)
-        o = context.options
-        thin = thin_places(context.loaded.mesh, places, o.diameter,
-                           laid=layout_diameter(o.diameter, o.gap, stitch)) if places else None
+        # the yarn reaches as far to either side as the diameter the yarn stage laid it out for
+        laid = (context.stats.get("yarn") or {}).get("layout_diameter_mm")
+        thin = thin_places(context.loaded.mesh, places, context.options.diameter, laid=laid) if places else None
         if thin is not None and 2 * thin["thin_places"] >= thin["places"]:
             stats["thin"] = thin
         elif places:
             # or too narrow round for the stitch, where the stitch mesh folds
+            remeshed = context.stats.get("remesh") or [{}]
+            stitch = 0.5 * remeshed[0].get("target_edge", 0.0)   # the remesh's faces are 2 x 2 stitches
+            if not stitch > 0:
+                stitch = stitch_length(context.results.get("stitchmesh") or context.loaded.stitch_mesh)
             narrow = narrow_places(context.loaded.mesh, places, stitch)
             if narrow is not None and 2 * narrow["narrow_places"] >= narrow["places"]:
                 stats["narrow"] = narrow

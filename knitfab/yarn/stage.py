@@ -405,7 +405,8 @@ def layout_diameter(diameter: float, gap: float, stitch: float) -> float:
     if not gap > LAYOUT_GAP_SHARE * diameter * (1.0 + 1e-9):
         return diameter
     widened = (diameter + gap) / (1.0 + LAYOUT_GAP_SHARE)
-    return max(diameter, min(widened, MAX_DIAMETER_PER_STITCH * stitch if stitch > 0 else widened))
+    held = MAX_DIAMETER_PER_STITCH * stitch if stitch > 0 else math.inf
+    return max(diameter, min(widened, held))
 
 
 def stitch_length(sm: StitchMesh) -> float:
