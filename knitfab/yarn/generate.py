@@ -282,7 +282,8 @@ def _bilinear_rows(squares: np.ndarray, x: np.ndarray) -> np.ndarray:
 class _Mesh:
     """Faces in canonical order, reference polygons, edge crossings."""
 
-    def __init__(self, sm: StitchMesh, diameter: float, layout: StitchLayout, normals: np.ndarray | None = None):
+    def __init__(self, sm: StitchMesh, diameter: float, layout: StitchLayout, normals: np.ndarray | None = None,
+                 lift: SurfaceLift | None = None):
         self.sm = sm
         self.layout = layout
         self.depth = layout.depth * diameter
@@ -310,6 +311,7 @@ class _Mesh:
         pentagons = np.flatnonzero(sizes == 5)
         self.ref_array[pentagons] = _flattened(self.V[self.canon[pentagons]])
         self.ref = [self.ref_array[f, :n] for f, n in enumerate(sizes.tolist())]
+        self._lift(lift)
         self._wale_bottom = self._wale_bottom_ends()
         self._cache: dict = {}
         self._templates = None
@@ -463,8 +465,82 @@ class _Mesh:
         p = np.einsum("kn,knj->kj", lam, self.V[safe])
         nrm = np.einsum("kn,knj->kj", lam, self.normals[safe])
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+        if self.edge_height is not None:
+            w = w + self._patch_height(f, lam)
         out[idx] = p + w[:, None] * nrm
         return out
+
+    def _lift(self, lift: SurfaceLift | None) -> None:
+        """The surface's heights over the faces (:class:`SurfaceLift`): ``edge_height`` per undirected
+        edge at its middle, ``face_height`` per face, what the face's centre adds to its edges'
+        patches; None without a lift."""
+        self.edge_height = self.face_height = None
+        if lift is None:
+            return
+        n_e = int(self.edge_of.max()) + 1 if len(self.edge_of) else 0
+        c = np.arange(len(self.fv))
+        nxt = self.off[self.corner_face] + (c - self.off[self.corner_face] + 1) % np.diff(self.off)[self.corner_face]
+        first = np.full(n_e, -1)
+        first[self.edge_of[::-1]] = c[::-1]
+        a, b = self.fv[first], self.fv[nxt[first]]
+        n = self.normals[a] + self.normals[b]
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        self.face_height = np.zeros(self.sm.n_faces)      # the edges' patches alone, for the centres
+        self.edge_height = lift.heights(0.5 * (self.V[a] + self.V[b]), n,
+                                        0.5 * np.linalg.norm(self.V[b] - self.V[a], axis=1))
+        f = np.arange(self.sm.n_faces)
+        sizes = np.diff(self.off)
+        lam = np.zeros((len(f), 5))
+        quad = sizes == 4
+        lam[quad, :4] = 0.25
+        if (~quad).any():
+            centre = self.ref_array[~quad].sum(axis=1) / sizes[~quad, None]
+            lam[~quad] = _mean_value_weights(self.ref_array[~quad], centre)
+        safe = np.maximum(self.canon, 0)
+        p = np.einsum("kn,knj->kj", lam, self.V[safe])
+        nrm = np.einsum("kn,knj->kj", lam, self.normals[safe])
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+        corners = self.V[safe]
+        live = self.canon >= 0
+        span = np.linalg.norm(corners[:, :, None] - corners[:, None, :], axis=3)
+        span = np.where(live[:, :, None] & live[:, None, :], span, 0.0).max(axis=(1, 2))
+        wanted = lift.heights(p, nrm, 0.5 * span)
+        self.face_height = wanted - self._patch_height(f, lam)
+
+    def _patch_height(self, f: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """Height of the surface's patch over faces f at the points of weights lam (k, 5): each edge's
+        height times 4 lam_i lam_i+1, plus the face's times a bubble that is 1 at its centre and 0 on
+        its edges."""
+        sizes = np.diff(self.off)[f]
+        n = sizes[:, None]
+        col = np.arange(5)[None, :]
+        # a point the layout places outside the face (a loop head reaching into the face above) takes
+        # the height of the nearest place inside: the weights clipped, which bounds the patch
+        lam = np.clip(lam, 0.0, None)
+        lam = lam / np.maximum(lam.sum(axis=1, keepdims=True), 1e-300)
+        corner = self.off[f][:, None] + (self.rot[f][:, None] + col) % n
+        edge = self.edge_of[np.minimum(corner, len(self.edge_of) - 1)]
+        following = np.take_along_axis(lam, (col + 1) % n, axis=1)
+        live = col < n
+        h = np.sum(np.where(live, 4.0 * lam * following * self.edge_height[edge], 0.0), axis=1)
+        # the face's bubble: products of the weights of corners that are not neighbours, 1 at the centre
+        bubble = lam[:, 0] * lam[:, 2] + lam[:, 1] * lam[:, 3] + lam[:, 2] * lam[:, 4] + \
+            lam[:, 3] * lam[:, 0] * (sizes == 5) + lam[:, 4] * lam[:, 1]
+        return h + self.face_height[f] * bubble / np.where(sizes == 4, 0.125, self._pentagon_bubble(f))
+
+    def _pentagon_bubble(self, f: np.ndarray) -> np.ndarray:
+        """The bubble's value at the centre of each face of f that is a pentagon (1 elsewhere)."""
+        if not hasattr(self, "_bubble_at_centre"):
+            sizes = np.diff(self.off)
+            out = np.ones(self.sm.n_faces)
+            five = np.flatnonzero(sizes == 5)
+            if len(five):
+                centre = self.ref_array[five].mean(axis=1)
+                lam = _mean_value_weights(self.ref_array[five], centre)
+                out[five] = lam[:, 0] * lam[:, 2] + lam[:, 1] * lam[:, 3] + lam[:, 2] * lam[:, 4] + \
+                    lam[:, 3] * lam[:, 0] + lam[:, 4] * lam[:, 1]
+            self._bubble_at_centre = out
+        return self._bubble_at_centre[f]
 
     def _wale_bottom_ends(self) -> np.ndarray:
         """(e,) per undirected edge, the bottom vertex of a wale edge (shared with a bottom edge of a
@@ -513,10 +589,13 @@ class _Mesh:
         self.course_right = np.where(is_bottom, near_b, near_a)
 
     def _edge_points(self, a, b, t, w) -> np.ndarray:
+        if self.edge_height is not None:
+            # a, b are the ends of every half-edge's edge, in the order of the half-edges
+            w = w + 4.0 * t * (1.0 - t) * self.edge_height[self.edge_of]
         t = t[:, None]
         p = (1 - t) * self.V[a] + t * self.V[b]
         n = (1 - t) * self.normals[a] + t * self.normals[b]
-        return p + w * n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        return p + np.reshape(w, (-1, 1)) * n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
     def wale_crossing(self, c: int) -> np.ndarray:
         """The 3D point where the yarn crosses the wale edge of half-edge c (same from both sides)."""
@@ -906,8 +985,50 @@ def _yarn_rows(m: _Mesh, faces: np.ndarray, entries: np.ndarray, reverse: np.nda
     return rows, marks, np.stack([at, at + size - 1], axis=1)
 
 
+class SurfaceLift:
+    """Heights of the model's surface over the stitch mesh's flat faces, along the layout's normals.
+
+    A face of the stitch mesh is flat between corners that lie on the
+    surface, so across a part that curves strongly within a stitch (a
+    finger, a tip, the rim of an ear) its middle lies inside the surface, by
+    up to half an edge at a tip, and a layout over the flat faces puts the
+    yarn that much deeper than its depth: on a glove, into the hand. The
+    layout lifts each point it places on a face by the surface's height
+    there before its depth: a quadratic patch over the face, from the height
+    at each edge's middle and at the face's centre (one ray each way along
+    the normal there, the nearest hit on a sheet that faces along it, at
+    most half the edge, or half the face's longest diagonal, away: no
+    farther than a chord that long can sag from a surface). Each edge's
+    height is shared by its two faces, so they still meet at the same
+    crossings, and the lift varies smoothly over a face even where the
+    model has detail finer than a stitch.
+    """
+
+    def __init__(self, surface):
+        from knitfab.yarn.relax import _Closest
+
+        self._closest = _Closest(surface)
+
+    def heights(self, points: np.ndarray, normals: np.ndarray, reach: np.ndarray) -> np.ndarray:
+        """Signed distance along each (unit) normal from the point to the nearest sheet facing along
+        it, within ``reach`` (per point); 0 where there is none."""
+        o3d = self._closest._o3d
+        best = np.full(len(points), np.inf)
+        out = np.zeros(len(points))
+        for sign in (1.0, -1.0):
+            rays = np.hstack([points, sign * normals]).astype(np.float32)
+            hit = self._closest.scene.cast_rays(o3d.core.Tensor(rays))
+            t = hit["t_hit"].numpy().astype(np.float64)
+            facing = np.einsum("ij,ij->i", hit["primitive_normals"].numpy().astype(np.float64), normals) > 0
+            ok = np.isfinite(t) & (t <= reach) & facing & (t < best)
+            best[ok] = t[ok]
+            out[ok] = sign * t[ok]
+        return out
+
+
 def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None = None, *,
-                   spacing: float | None = None, normals: np.ndarray | None = None) -> YarnModel:
+                   spacing: float | None = None, normals: np.ndarray | None = None,
+                   surface=None) -> YarnModel:
     """Yarn centrelines for every yarn of a stitch mesh.
 
     Parameters
@@ -923,6 +1044,11 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
         Unit normals at the stitch-mesh vertices for the depth offsets, e.g.
         the model surface's (:func:`knitfab.yarn.relax.surface_normals`);
         default the stitch mesh's own (sums of its faces' area vectors).
+    surface : TriMesh, optional
+        The model's surface: the points the layout places on the flat faces
+        are carried onto it before their depth (:class:`SurfaceLift`), so
+        the yarn keeps its depth about the surface rather than about the
+        faces' chords.
 
     Returns
     -------
@@ -934,7 +1060,7 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     t0 = time.perf_counter()
     layout = layout or StitchLayout()
     spacing = 0.5 * diameter if spacing is None else spacing
-    m = _Mesh(sm, diameter, layout, normals)
+    m = _Mesh(sm, diameter, layout, normals, None if surface is None else SurfaceLift(surface))
     curves, closed = [], []
     visited: set = set()
     loops: list = []

@@ -73,6 +73,10 @@ class YarnOptions:
         The printer's gap, mm, that the relaxation will hold the yarns to (set
         by the run; 0: none given). A gap wider than LAYOUT_GAP_SHARE
         diameters is laid out for (:func:`layout_diameter`).
+    follow_surface : bool
+        Lay the yarn out about the model's surface rather than the stitch
+        mesh's flat faces, where there is a model (docs/yarn.md, "Over the
+        surface").
     """
 
     relax_iterations: int = 30
@@ -84,6 +88,7 @@ class YarnOptions:
     stitch_size: float = 0.0
     stitches: int = 0
     gap: float = 0.0
+    follow_surface: bool = True
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,7 +201,9 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     def attempt(mesh, normals, name, best):
         """Lay the yarn out on ``mesh`` with the normals ``normals(mesh)``; the better of that and
         ``best``, as (mesh, model, topology, name, normals)."""
-        model = replace(generate_yarns(mesh, laid, normals=normals(mesh)), diameter=options.diameter)
+        model = replace(generate_yarns(mesh, laid, normals=normals(mesh),
+                                       surface=surface if options.follow_surface else None),
+                        diameter=options.diameter)
         top = check_topology(model)
         tried.append({"layout": name, "loops": top.loops, "caught": top.caught})
         if best is None or top.caught - top.loops > best[2].caught - best[2].loops:

@@ -704,3 +704,53 @@ def test_a_gap_wider_than_a_fifth_of_the_yarn_is_laid_out_as_a_thicker_yarn():
     assert wide.stats["topology"]["ok"] and wide.model.diameter == 0.2
     assert min_separation(wide.model.curves, wide.model.closed, d, reach=2 * d).ratio > 0.97
     assert min_separation(plain.model.curves, plain.model.closed, d, reach=2 * d).ratio < 0.9
+
+
+def _cylinder_surface(radius: float, height: float, sections: int = 96, inward: bool = False):
+    """A fine open cylinder about z from 0 to ``height`` (normals outward, or ``inward``), as a TriMesh."""
+    from knitfab.mesh import TriMesh
+
+    a = 2 * np.pi * np.arange(sections) / sections
+    ring = np.stack([radius * np.cos(a), radius * np.sin(a)], axis=1)
+    V = np.concatenate([np.c_[ring, np.full(sections, z)] for z in (-0.5, height + 0.5)])
+    i = np.arange(sections)
+    j = (i + 1) % sections
+    F = np.concatenate([np.stack([i, j, j + sections], axis=1), np.stack([i, j + sections, i + sections], axis=1)])
+    return TriMesh(V, F[:, ::-1] if inward else F)
+
+
+def test_yarn_laid_over_the_surface_keeps_its_depth_where_faces_cut_across_a_curved_part():
+    # six stitches round: each flat face's middle lies 0.13 stitches inside the cylinder through its
+    # corners, more than the yarn's depth; laid over the surface, the yarn keeps its depth from it
+    sm = knit_grid(6, 4, closed_rows=True, size=1.0)
+    r = 6 / (2 * np.pi)
+    # the surface faces the way the stitch mesh does, as the model a stitch mesh comes from does
+    inward = float(np.sum(sm.mesh().vertex_normals()[:, :2] * sm.vertices[:, :2])) < 0
+    surface = _cylinder_surface(r, 4.0, inward=inward)
+    depth = 0.697 * D
+
+    def farthest(y):
+        points = np.concatenate(y.curves[1:3])           # rows away from the open ends
+        return float(np.abs(np.hypot(points[:, 0], points[:, 1]) - r).max())
+
+    flat = generate_yarns(sm, D)
+    lifted = generate_yarns(sm, D, surface=surface)
+    assert farthest(flat) > depth + 0.1
+    assert farthest(lifted) < 1.25 * depth
+    from knitfab.yarn.check import check_topology
+
+    assert check_topology(lifted).ok
+    # the two faces of an edge still meet at the same crossing: the curves stay closed and smooth
+    gaps = np.concatenate([np.linalg.norm(np.diff(np.r_[c, c[:1]], axis=0), axis=1) for c in lifted.curves])
+    assert gaps.max() < 1.5 * 0.5 * D * 1.25
+
+
+def test_lifted_layout_is_unchanged_on_a_flat_knit_over_its_own_plane():
+    from knitfab.mesh import TriMesh
+
+    sm = knit_grid(6, 4)
+    plane = TriMesh(np.array([[-1.0, -1.0, 0.0], [8.0, -1.0, 0.0], [8.0, 6.0, 0.0], [-1.0, 6.0, 0.0]]),
+                    np.array([[0, 1, 2], [0, 2, 3]]))
+    flat, lifted = generate_yarns(sm, D), generate_yarns(sm, D, surface=plane)
+    for a, b in zip(flat.curves, lifted.curves):
+        assert np.allclose(a, b, atol=1e-5)
