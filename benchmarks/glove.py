@@ -39,6 +39,7 @@ COLUMNS = [  # header, width, key, format
     ("cut at", 6, "cut_position", ".3f"), ("wrist", 5, "wrist_mm", ".0f"), ("area", 7, "area_mm2", ".0f"),
     ("genus", 5, "genus", "d"), ("stitch", 6, "stitches", "d"), ("yarns", 5, "yarns", "d"),
     ("clr min", 7, "clearance_min", ".2f"), ("clr med", 7, "clearance_median", ".2f"),
+    ("ease ok", 7, "ease_ok", "b"),
     ("cuff", 5, "cuff_mm", ".0f"), ("widest", 6, "widest_mm", ".0f"), ("gap ok", 6, "gap_ok", "b"),
     ("t surf", 6, "t_surface", ".1f"), ("t mesh", 6, "t_mesh", ".1f"), ("t yarn", 6, "t_yarn", ".1f"),
     ("t relax", 7, "t_relax", ".1f"), ("t print", 7, "t_print", ".1f"), ("t fit", 5, "t_fit", ".1f"),
@@ -99,6 +100,7 @@ def run_one(hand: dict, printer: str, work: Path) -> dict:
             "area_mm2": g["surface"]["area_mm2"], "genus": g["surface"]["genus"],
             "stitches": info["counts"]["stitchmesh"]["faces"], "yarns": info["counts"]["yarn"]["curves"],
             "clearance_min": fit.get("clearance_min_mm"), "clearance_median": fit.get("clearance_median_mm"),
+            "ease_ok": fit.get("clearance_at_least_ease"), "ease_tolerance": fit.get("ease_tolerance_mm"),
             "cuff_mm": fit.get("cuff_circumference_mm"), "widest_mm": fit.get("hand_widest_section_mm"),
             "gap_ok": info["counts"]["print"]["pass"], "exit_code": proc.returncode,
             "t_surface": s["glove"]["scan"] + s["glove"]["surface"], "t_mesh": s["remesh"] + s["stitchmesh"],
@@ -129,10 +131,11 @@ def main(argv=None) -> int:
     print(_format_table(rows, COLUMNS))
     ok = [r for r in rows if "error" not in r]
     summary = {"hands": len(rows), "ran": len(ok), "gap_ok": sum(1 for r in ok if r["gap_ok"]),
-               "clearance_at_least_ease": sum(1 for r in ok if (r["clearance_min"] or -1) >= 2.0),
+               "clearance_at_least_ease": sum(1 for r in ok if r.get("ease_ok")),
                "under_10_minutes": sum(1 for r in ok if r["t_total"] <= 600)}
     print(f"\n{summary['hands']} hands, {summary['ran']} knitted; print passes its gap check on {summary['gap_ok']}, "
-          f"clearance to the hand at least the ease (2 mm) on {summary['clearance_at_least_ease']}, under 10 "
+          f"clearance to the hand at least the ease (2 mm, less the print's mesh tolerance) on "
+          f"{summary['clearance_at_least_ease']}, under 10 "
           f"minutes on {summary['under_10_minutes']}")
     save_results("glove", rows, summary)
     return 0

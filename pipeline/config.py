@@ -211,7 +211,8 @@ def add_option_flags(parser, options_type, *, dest_prefix: str, exclude=(), shar
         Prefix of the argparse destinations (``"remesh_"``), so that stages
         can share field names.
     exclude : iterable of str
-        Fields the run sets itself.
+        Fields the run sets itself. Fields with ``metadata={"flag": False}``
+        (set by a workflow, such as the glove's obstacle) get no flag either.
     shared : iterable of str
         Fields that are one flag for all stages (destination ``shared_<name>``).
     added : set, optional
@@ -220,8 +221,8 @@ def add_option_flags(parser, options_type, *, dest_prefix: str, exclude=(), shar
     docs = _field_docs(options_type)
     hints = typing.get_type_hints(options_type)
     for f in dataclasses.fields(options_type):
-        if f.name in exclude:
-            continue
+        if f.name in exclude or not f.metadata.get("flag", True):
+            continue        # the run sets it, or a workflow (``field(metadata={"flag": False})``)
         kind = hints[f.name]
         flag = "--" + f.name.replace("_", "-")
         dest = dest_prefix + f.name

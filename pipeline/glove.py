@@ -383,15 +383,19 @@ def find_wrist(mesh) -> dict:
             "position": float(rel[k]), "finger_loops": int(counts.max(initial=0))}
 
 
-def yarn_reach(diameter: float) -> float:
-    """How far the knit reaches inwards from the surface it is laid on, mm: the layout's depth plus the
+def yarn_reach(diameter: float, gap: float = 0.0, stitch: float = math.inf) -> float:
+    """How far the knit reaches inwards from the surface it is laid on, mm: the layout's depth (for the
+    diameter the yarn stage lays it out for, :func:`knitfab.yarn.stage.layout_diameter`) plus the
     yarn's radius."""
     from knitfab.yarn.generate import StitchLayout
+    from knitfab.yarn.stage import layout_diameter
 
-    return (StitchLayout().depth + 0.5) * diameter
+    laid = layout_diameter(diameter, gap, stitch) if gap > 0 else diameter
+    return StitchLayout().depth * laid + 0.5 * diameter
 
 
-def glove_surface(scan: Scan, options: GloveOptions, *, stitch_size: float, diameter: float) -> GloveSurface:
+def glove_surface(scan: Scan, options: GloveOptions, *, stitch_size: float, diameter: float,
+                  gap: float = 0.0) -> GloveSurface:
     """The enlarged hand, cut at the wrist: the surface the glove is knitted on.
 
     Raises
@@ -413,7 +417,7 @@ def glove_surface(scan: Scan, options: GloveOptions, *, stitch_size: float, diam
         cut = {"origin": wrist["origin"], "normal": wrist["normal"], "automatic": True,
                "circumference_mm": wrist["circumference_mm"], "position_along_hand": wrist["position"]}
         axis = wrist["axis"]
-    offset = options.ease + yarn_reach(diameter)
+    offset = options.ease + yarn_reach(diameter, gap, stitch_size)
     spacing = options.grid or float(np.clip(GRID_PER_STITCH * stitch_size, *GRID_MM))
     enlarged = offset_surface(hand, offset, spacing)
     # where the level set opened handles the hand does not have (windows in the web between fingers),
@@ -614,9 +618,12 @@ def _finger_chains(sections: list, ts: np.ndarray) -> list:
     return [[x[:3] for x in c] for c in chains if len(c) >= 2 and tip(c)]
 
 
-def fit_report(hand, solid_vertices: np.ndarray, surface: GloveSurface, ease: float) -> dict:
+def fit_report(hand, solid_vertices: np.ndarray, surface: GloveSurface, ease: float,
+               tolerance: float = 0.0) -> dict:
     """How the printed glove fits the hand: clearance of the yarn surface to the hand (signed: negative
-    inside it) and the cuff against the hand's widest section."""
+    inside it) and the cuff against the hand's widest section. The clearance is measured on the
+    print's mesh, which lies within ``tolerance`` mm of the tubes it stands for (the print report's
+    mesh tolerance), so it keeps the ease where it is at least the ease less that."""
     d = _signed_distance(hand, np.asarray(solid_vertices, dtype=np.float32)).astype(np.float64)
     axis = np.asarray(surface.axis)
     origin = np.asarray(surface.cut["origin"])
@@ -629,7 +636,8 @@ def fit_report(hand, solid_vertices: np.ndarray, surface: GloveSurface, ease: fl
     return {"ease_mm": ease, "clearance_min_mm": float(d.min()), "clearance_median_mm": float(np.median(d)),
             "closest_at_mm": None if at is None else at.tolist(),
             "share_under_ease": float(np.mean(d < ease)), "share_inside_hand": float(np.mean(d < 0)),
-            "clearance_at_least_ease": bool(d.min() >= ease * 0.999), "cuts_into_hand": bool(d.min() < 0),
+            "clearance_at_least_ease": bool(d.min() >= ease - tolerance - 1e-9 * max(ease, 1.0)),
+            "ease_tolerance_mm": tolerance, "cuts_into_hand": bool(d.min() < 0),
             "cuff_circumference_mm": cuff, "hand_widest_section_mm": widest,
             "cuff_over_widest": None if not widest else cuff / widest,
             "points_measured": int(len(d))}
@@ -686,7 +694,7 @@ def run_glove(config, options: GloveOptions, *, progress=None, command: list | N
     stitch = config.stitch_size or printer.default_stitch_size
     t = time.perf_counter()
     say(0.3, "enlarging the hand and cutting it at the wrist")
-    surface = glove_surface(scan, options, stitch_size=stitch, diameter=printer.yarn_diameter)
+    surface = glove_surface(scan, options, stitch_size=stitch, diameter=printer.yarn_diameter, gap=printer.gap)
     if config.stitch_size is None and config.stitches is not None:
         stitch = math.sqrt(surface.stats["area_mm2"] / config.stitches)
     seconds["surface"] = time.perf_counter() - t
@@ -707,8 +715,14 @@ def run_glove(config, options: GloveOptions, *, progress=None, command: list | N
     buffer = io.BytesIO()
     surface.mesh.export(buffer, file_type="ply")
     glove_path = atomic_write(out / GLOVE_FILE, buffer.getvalue())
+    # the knit relaxes onto the hand, as a worn glove does: its yarn keeps the ease from it
+    from knitfab.yarn.simulate import Obstacle, RelaxYarnOptions
+
+    relax = config.stage_options.get("relax") or RelaxYarnOptions()
+    hand = Obstacle(scan.mesh.vertices, scan.mesh.faces, options.ease + 0.5 * printer.yarn_diameter, name="hand")
     knit = dataclasses.replace(config, input_path=glove_path, units="mm", scale_to=None, stitch_size=stitch,
-                               stitches=None)
+                               stitches=None,
+                               stage_options={**config.stage_options, "relax": dataclasses.replace(relax, obstacle=hand)})
     summary = run(knit, progress=progress, command=command)
     info = summary.info
     glove = {"scan": {"path": str(Path(config.input_path).resolve()), "kind": scan.kind, **scan.input_size,
@@ -723,11 +737,12 @@ def run_glove(config, options: GloveOptions, *, progress=None, command: list | N
         t = time.perf_counter()
         say(0.95, "measuring the fit to the hand")
         printed = trimesh.load(solid, process=False)
-        glove["fit"] = fit_report(scan.mesh, np.asarray(printed.vertices), surface, options.ease)
-        seconds["fit"] = time.perf_counter() - t
         report_path = out / "report.json"
-        if report_path.exists():
-            report = json.loads(report_path.read_text())
+        report = json.loads(report_path.read_text()) if report_path.exists() else None
+        tolerance = float(((report or {}).get("tolerance_mm") or {}).get("mesh") or 0.0)
+        glove["fit"] = fit_report(scan.mesh, np.asarray(printed.vertices), surface, options.ease, tolerance)
+        seconds["fit"] = time.perf_counter() - t
+        if report is not None:
             report["glove"] = glove
             atomic_write(report_path, format_json(report))
             page = out / "report.html"
@@ -749,7 +764,8 @@ def _with_fit(page: str, glove: dict) -> str:
     rows = [("Ease asked", f"{glove['ease_mm']:g} mm"),
             ("Clearance, yarn surface to hand", f"smallest {fit['clearance_min_mm']:.2f} mm, median "
                                                 f"{fit['clearance_median_mm']:.2f} mm"
-                                                + ("" if fit["clearance_at_least_ease"] else " (UNDER THE EASE)")),
+                                                + (f" (the ease kept, within the print mesh's {fit['ease_tolerance_mm']:g} mm)"
+                                                   if fit["clearance_at_least_ease"] else " (UNDER THE EASE)")),
             ("Cut", f"at ({', '.join(f'{v:.1f}' for v in cut['origin'])}) mm"
                     + (f", the wrist ({cut['circumference_mm']:.0f} mm round)" if cut["automatic"] else ", as given")),
             ("Cuff", f"{fit['cuff_circumference_mm']:.0f} mm round; the hand's widest section "

@@ -544,5 +544,6 @@ def _versions() -> dict[str, str]:
 
 
 def _plain(options) -> dict:
-    """A dataclass as a JSON-ready dict (Enums by value)."""
-    return {k: (v.value if isinstance(v, Enum) else v) for k, v in dataclasses.asdict(options).items()}
+    """A dataclass as a JSON-ready dict (Enums by value, an obstacle by what it is)."""
+    return {k: (v.value if isinstance(v, Enum) else v.describe() if hasattr(v, "describe") else v)
+            for k, v in dataclasses.asdict(options).items()}

@@ -14,7 +14,10 @@ the control points ``X`` of every yarn, flattened into one array:
   slope at ``D`` and grows without bound as the centrelines meet (Kaldor et
   al.'s contact energy);
 - anchoring, per point: ``E = k_a / 2 (|x - x0| - rho)^2`` beyond ``rho``
-  of its starting point ``x0``.
+  of its starting point ``x0``;
+- an obstacle (a closed surface the yarn lies on, such as the hand a glove
+  is knitted for), per point at signed distance ``s`` from it under the
+  clearance ``c``: ``E = k_o / 2 (c - s)^2``.
 
 Each kernel adds its forces to ``F``, an estimate of the diagonal of the
 energy's Hessian to ``H`` (a Jacobi preconditioner) and its energy to
@@ -168,6 +171,78 @@ def _anchor(X: wp.array(dtype=wp.vec3), X0: wp.array(dtype=wp.vec3), rho: float,
     over = length - rho
     wp.atomic_add(F, i, (-k * over / length) * u)
     wp.atomic_add(energy, 0, 0.5 * k * over * over)
+
+
+@wp.func
+def _obstacle_out(mesh: wp.uint64, x: wp.vec3, clearance: float, reach: float):
+    """(how far under the clearance, outward direction) of x against the obstacle; 0 where it is not."""
+    q = wp.mesh_query_point_sign_normal(mesh, x, reach)
+    out = wp.vec3(0.0, 0.0, 0.0)
+    if not q.result:
+        return 0.0, out
+    u = x - wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+    length = wp.length(u)
+    sign = 1.0
+    if q.sign < 0.0:
+        sign = -1.0
+    if sign * length >= clearance:
+        return 0.0, out
+    if length > 1.0e-9:
+        out = u * (sign / length)
+    else:
+        out = wp.mesh_eval_face_normal(mesh, q.face)
+    return clearance - sign * length, out
+
+
+@wp.kernel
+def _obstacle(X: wp.array(dtype=wp.vec3), mesh: wp.uint64, clearance: float, reach: float, k: float,
+              F: wp.array(dtype=wp.vec3), H: wp.array(dtype=float), energy: wp.array(dtype=float)):
+    i = wp.tid()
+    over, out = _obstacle_out(mesh, X[i], clearance, reach)
+    if over <= 0.0:
+        return
+    wp.atomic_add(F, i, (k * over) * out)
+    wp.atomic_add(H, i, k)
+    wp.atomic_add(energy, 0, 0.5 * k * over * over)
+
+
+@wp.kernel
+def _obstacle_under(X: wp.array(dtype=wp.vec3), mesh: wp.uint64, clearance: float, reach: float,
+                    under: wp.array(dtype=float)):
+    """``under[0]``: the most a point is under the obstacle's clearance."""
+    i = wp.tid()
+    over, out = _obstacle_out(mesh, X[i], clearance, reach)
+    if over > 0.0:
+        wp.atomic_max(under, 0, over)
+
+
+@wp.kernel
+def _apply_limited_obstacle(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3),
+                            weight: wp.array(dtype=float), near: wp.array(dtype=float),
+                            free: wp.array(dtype=wp.int32), max_step: float, share: float,
+                            mesh: wp.uint64, clearance: float, reach: float, moved: wp.array(dtype=float)):
+    """:func:`_apply_limited` with an obstacle: where the averaged push would take a point under the
+    obstacle's clearance (or it is under already), the push goes on out to it, so a yarn part pressed
+    against the obstacle slides along it and its pairs part by the moves of their other side; the
+    whole move is limited as in :func:`_apply_limited` (no pass-through)."""
+    p = wp.tid()
+    if free[p] == 0:
+        return
+    wgt = weight[p]
+    m = wp.vec3(0.0, 0.0, 0.0)
+    if wgt > 0.0:
+        m = disp[p] / wgt
+    over, out = _obstacle_out(mesh, X[p] + m, clearance, reach)
+    if over > 0.0:
+        m = m + over * out
+    limit = wp.min(max_step, share * near[p])
+    length = wp.length(m)
+    if length <= 0.0:
+        return
+    if length > limit:
+        m = m * (limit / length)
+    X[p] = X[p] + m
+    wp.atomic_max(moved, 0, wp.length(m))
 
 
 @wp.kernel

@@ -41,7 +41,7 @@ before and after (the BCC files of the stage rely on it).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -77,6 +77,9 @@ class RelaxYarnOptions:
         the contact distance is diameter + gap.
     device : str
         warp device of the yarn kernels.
+    obstacle : Obstacle, optional
+        A closed surface the yarn must keep its clearance from (the glove's
+        hand); set by a workflow, not on the command line.
     """
 
     yarn_iterations: int = 2000
@@ -89,6 +92,37 @@ class RelaxYarnOptions:
     diameter: float = 0.0
     gap: float = 0.0
     device: str = "cpu"
+    obstacle: "Obstacle | None" = field(default=None, metadata={"flag": False})
+
+
+class Obstacle:
+    """A closed triangle surface the relaxed yarn's centrelines keep ``clearance`` mm outside of.
+
+    The glove workflow passes the hand, with the ease plus the yarn's radius:
+    the knit then relaxes onto the hand as a worn glove does, instead of
+    pulling inwards through it. A penalty ``k_o / 2 (clearance - s)^2`` on
+    each point at signed distance ``s`` (warp's closest point with its sign
+    by the angle-weighted normal) in the dynamics, to the clearance plus the
+    contact margin; in the final projection a point that a step would take
+    under the clearance goes on out to it, within the same step limit as
+    every move (so nothing passes through), and slides along the obstacle
+    while its pairs part by the moves of their other side. The stats give
+    how far under the clearance the most deeply pressed point is after the
+    dynamics and at the end.
+    """
+
+    def __init__(self, vertices, triangles, clearance: float, name: str = "obstacle"):
+        self.vertices = np.ascontiguousarray(vertices, dtype=np.float32).reshape(-1, 3)
+        self.triangles = np.ascontiguousarray(triangles, dtype=np.int32).reshape(-1, 3)
+        self.clearance = float(clearance)
+        self.name = name
+
+    def describe(self) -> dict:
+        """What run.json records of it."""
+        return {"name": self.name, "clearance_mm": self.clearance, "triangles": int(len(self.triangles))}
+
+    def __deepcopy__(self, memo):
+        return self     # immutable in use: dataclasses.asdict copies the options
 
 
 #: fixed parameters of the solver (see relax_yarns)
@@ -116,6 +150,7 @@ _SOLVER = dict(
     rate=0.5,           # step = rate x preconditioned force (+ momentum)
     momentum=0.9,
     anchor=0.2,         # anchoring stiffness / (stretching stiffness / diameter)
+    obstacle=5.0,       # obstacle stiffness / (stretching stiffness / diameter)
     final_target=1.003,  # the projection's target, contact distances
     final_steps=1000,
     final_reach=0.5,    # the projection moves no point farther than this, contact distances
@@ -196,6 +231,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     k_b = o.bending * k_s * diameter**2
     k_c = o.contact * k_s * diameter
     k_a = c["anchor"] * k_s / diameter
+    ob = o.obstacle
+    k_o = c["obstacle"] * k_s / diameter
     # per point: bending weight k_b / L^3 with L the mean rest length of its two segments
     seg_len = np.zeros(n)
     np.add.at(seg_len, P.seg_a, 0.5 * rest)
@@ -228,6 +265,19 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     bend_ww = arr(bend_w.astype(np.float32), float)
     pinned = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool).copy()
     user_fixed = pinned.copy()
+    ob_mesh = None
+    ob_under = wp.zeros(1, dtype=float, device=dev)
+    if ob is not None and len(ob.triangles):
+        ob_mesh = wp.Mesh(points=arr(ob.vertices, wp.vec3), indices=arr(ob.triangles.ravel(), wp.int32))
+    ob_reach = 1.0e6
+
+    def obstacle_under() -> float:
+        """The most a point is under the obstacle's clearance now, mm (0 without one)."""
+        if ob_mesh is None:
+            return 0.0
+        ob_under.zero_()
+        wp.launch(K._obstacle_under, dim=n, device=dev, inputs=[X, ob_mesh.id, ob.clearance, ob_reach, ob_under])
+        return float(ob_under.numpy()[0])
     free = arr((~pinned).astype(np.int32), wp.int32)
     big = 1.0e30
 
@@ -415,6 +465,9 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
                           inputs=[X, seg_a, seg_b, a, b, goal, Dd, k_c, near_reach, F, H, energy, near, dist,
                                   since_listed["then"][g], since_listed["reach"][g], since_listed["moved"]])
         wp.launch(K._anchor, dim=n, device=dev, inputs=[X, X_start, o.anchor_radius * D, k_a, F, H, energy])
+        if ob_mesh is not None:
+            wp.launch(K._obstacle, dim=n, device=dev,
+                      inputs=[X, ob_mesh.id, ob.clearance + c["margin"] * D, ob_reach, k_o, F, H, energy])
         wp.launch(K._step, dim=n, device=dev,
                   inputs=[X, V, F, H, near, free, c["rate"], c["momentum"], max_step, c["polygon_share"],
                           o.tolerance * diameter, moved, residual, moving])
@@ -474,6 +527,7 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     target = c["final_target"] * D
     disp = wp.zeros(n, dtype=wp.vec3, device=dev)
     weight = wp.zeros(n, dtype=float, device=dev)
+    under_after_dynamics = obstacle_under()
     if progress is not None:
         progress(0.9, "projecting every pair to the contact distance")
     pairs = search_samples()
@@ -556,8 +610,13 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         moved.zero_()
         wp.launch(_gather, dim=n_r, device=dev,
                   inputs=[F_r, H_r, near_r, samples.ref_owner, samples.ref_idx, samples.ref_w, disp, weight, near])
-        wp.launch(K._apply_limited, dim=n, device=dev,
-                  inputs=[X, disp, weight, near, free, step_limit, c["share"], moved])
+        if ob_mesh is None:
+            wp.launch(K._apply_limited, dim=n, device=dev,
+                      inputs=[X, disp, weight, near, free, step_limit, c["share"], moved])
+        else:
+            wp.launch(K._apply_limited_obstacle, dim=n, device=dev,
+                      inputs=[X, disp, weight, near, free, step_limit, c["share"], ob_mesh.id, ob.clearance,
+                              ob_reach, moved])
         projection_steps += 1
         if max_moved(X, X_projected_from, dev) > c["final_reach"] * D:
             # the projection is to finish what the forces did, not to carry yarn away from its shape:
@@ -602,6 +661,9 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         "moved_max": round(float(np.linalg.norm(Xn - X0, axis=1).max()) / D, 4),
         "length_change_percent": round(100.0 * (length1 - length0) / max(length0, 1e-300), 3),
         "contact_distance_mm": D,
+        "obstacle": None if ob_mesh is None else {
+            **ob.describe(), "under_after_dynamics_mm": round(under_after_dynamics, 6),
+            "under_after_mm": round(obstacle_under(), 6)},
         "seconds": round(time.perf_counter() - t0, 3),
     }
     return P.split(Xn), stats

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -290,3 +292,47 @@ def test_the_projection_searching_only_moved_yarns_lists_what_searching_all_woul
     for key in ("projection_steps", "projection_stopped", "searches", "closest_after", "closest_after_dynamics"):
         assert stats[key] == stats_all[key], key
     assert stats["projection_stopped"] == "no progress in 50 steps"      # the held pair stays listed
+
+
+def test_an_obstacle_holds_a_tightening_ring_at_its_clearance():
+    """A ring of yarn round a rod, laid out longer than it wants to be (shrink): it pulls in onto the
+    rod, and with the rod as an obstacle it stops at the clearance instead of passing into it."""
+    import trimesh
+
+    from knitfab.yarn.simulate import Obstacle
+
+    d, rod, start = 0.1, 1.0, 1.25
+    a = np.linspace(0, 2 * np.pi, 160, endpoint=False)
+    ring = [np.stack([start * np.cos(a), start * np.sin(a), np.zeros_like(a)], axis=1)]
+    cylinder = trimesh.creation.cylinder(radius=rod, height=2.0, sections=256)
+    clearance = 0.1 + 0.5 * d
+    hand = Obstacle(cylinder.vertices, cylinder.faces, clearance, name="rod")
+    base = RelaxYarnOptions(shrink=0.2, anchor_radius=3.0, yarn_iterations=600, diameter=d)
+
+    def radius(curves):
+        return np.hypot(curves[0][:, 0], curves[0][:, 1])
+
+    free, _ = relax_yarns(ring, [True], d, 0.0, base)
+    held, stats = relax_yarns(ring, [True], d, 0.0, replace(base, obstacle=hand))
+    inscribed = rod * np.cos(np.pi / 256)
+    assert radius(free).min() < inscribed + clearance - 0.02       # without it the ring goes deeper
+    assert radius(held).min() > rod + clearance - 0.005
+    assert radius(held).max() < start                              # and it did pull in
+    assert stats["obstacle"]["name"] == "rod" and stats["obstacle"]["under_after_mm"] < 0.005
+
+
+def test_an_obstacle_is_recorded_by_what_it_is_and_has_no_flag():
+    import argparse
+    import json
+
+    from knitfab.yarn.simulate import Obstacle
+    from pipeline.config import add_option_flags
+    from pipeline.runner import _plain
+
+    hand = Obstacle(np.eye(3), [[0, 1, 2]], 2.5, name="hand")
+    plain = _plain(RelaxYarnOptions(obstacle=hand))
+    assert plain["obstacle"] == {"name": "hand", "clearance_mm": 2.5, "triangles": 1}
+    json.dumps(plain)
+    parser = argparse.ArgumentParser()
+    add_option_flags(parser, RelaxYarnOptions, dest_prefix="relax_")
+    assert "--obstacle" not in parser.format_help()

@@ -233,6 +233,10 @@ def test_the_glove_workflow_runs_end_to_end_on_the_open_hand(capsys, tmp_path):
     if fit["cuts_into_hand"]:
         assert "the glove cuts into the hand" in err
     assert fit["clearance_median_mm"] > 2.0 and fit["cuff_circumference_mm"] > 0
+    # the knit relaxed onto the hand as an obstacle: it keeps the ease (within the print mesh's tolerance)
+    assert info["parameters"]["relax"]["obstacle"] == {"name": "hand", "clearance_mm": 2.5, "triangles":
+                                                       info["parameters"]["relax"]["obstacle"]["triangles"]}
+    assert fit["clearance_at_least_ease"] and not fit["cuts_into_hand"]
     assert info["glove"]["surface"]["boundary_loops"] == 1 and info["glove"]["cut"]["automatic"]
     for name in ("glove_surface.ply", "remesh.obj", "stitchmesh.json", "yarn.bcc", "print.3mf", "print.stl"):
         assert (out / name).stat().st_size > 0
