@@ -3,9 +3,10 @@
 import pytest
 
 
-def _laid_out(path, out):
+def _laid_out(path, out, **options):
     """The yarn stage's layout (no separation pass) of the model at ``path`` at 4,000 stitches, with the
-    yarn benchmark's diameter (the default profile's ratio to the stitch size)."""
+    yarn benchmark's diameter (the default profile's ratio to the stitch size); ``options`` for
+    YarnOptions. The stitch mesh is made once per ``out``."""
     from knitfab.stitchmesh import stitchmesh_from_json
     from knitfab.yarn.relax import edge_length_stats
     from knitfab.yarn.stage import YarnOptions, yarn_curves
@@ -13,10 +14,12 @@ def _laid_out(path, out):
     from pipeline.loading import load_mesh
     from pipeline.runner import run
 
-    run(RunConfig(input_path=path, output_dir=out, until="stitchmesh", stitches=4000))
+    if not (out / "stitchmesh.json").exists():
+        run(RunConfig(input_path=path, output_dir=out, until="stitchmesh", stitches=4000))
     sm = stitchmesh_from_json(out / "stitchmesh.json")
     diameter = 2.0 / 9.6 * edge_length_stats(sm)["mean"]
-    return yarn_curves(sm, load_mesh(path).mesh, YarnOptions(diameter=diameter, separate=False), strict=False)
+    return yarn_curves(sm, load_mesh(path).mesh, YarnOptions(diameter=diameter, separate=False, **options),
+                       strict=False)
 
 
 @pytest.mark.models
@@ -44,9 +47,12 @@ def test_the_elephant_knits_once_the_relaxation_may_unfold_its_folded_faces(mode
 @pytest.mark.models
 def test_plane_holes_knits_once_the_stitches_the_other_normals_miss_are_smoothed_with_those_normals(
         models_dir, tmp_path):
-    # at 4,000 stitches the model's normals leave 3 to 6 loops missed in every round of local smoothing;
-    # the stitch mesh's own normals miss one (a knit of edges 0.94 to 1.58 of the mean), and one round of
-    # smoothing around it, with those normals, catches it
-    topology = _laid_out(models_dir / "plane_holes.obj", tmp_path).stats["topology"]
+    # laid over the flat faces, at 4,000 stitches the model's normals leave 3 to 6 loops missed in every
+    # round of local smoothing; the stitch mesh's own normals miss one (a knit of edges 0.94 to 1.58 of
+    # the mean), and one round of smoothing around it, with those normals, catches it
+    topology = _laid_out(models_dir / "plane_holes.obj", tmp_path, follow_surface=False).stats["topology"]
     assert topology["ok"], topology["attempts"]
     assert topology["layout"].endswith("stitch-mesh normals") and "smoothed locally" in topology["layout"]
+    # laid over the model's surface (the default), the stitch mesh's own normals catch every loop at once
+    topology = _laid_out(models_dir / "plane_holes.obj", tmp_path).stats["topology"]
+    assert topology["ok"], topology["attempts"]
