@@ -279,6 +279,13 @@ def _bilinear_rows(squares: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------- the mesh, prepared
 
+def _bubble(lam: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """A face's bubble at the points of weights lam (k, 5) of faces of ``sizes`` corners: the products of
+    the weights of corners that are not neighbours, 0 on every edge (quads: 0.125 at the centre)."""
+    return lam[:, 0] * lam[:, 2] + lam[:, 1] * lam[:, 3] + lam[:, 2] * lam[:, 4] + \
+        lam[:, 3] * lam[:, 0] * (sizes == 5) + lam[:, 4] * lam[:, 1]
+
+
 class _Mesh:
     """Faces in canonical order, reference polygons, edge crossings."""
 
@@ -523,10 +530,7 @@ class _Mesh:
         following = np.take_along_axis(lam, (col + 1) % n, axis=1)
         live = col < n
         h = np.sum(np.where(live, 4.0 * lam * following * self.edge_height[edge], 0.0), axis=1)
-        # the face's bubble: products of the weights of corners that are not neighbours, 1 at the centre
-        bubble = lam[:, 0] * lam[:, 2] + lam[:, 1] * lam[:, 3] + lam[:, 2] * lam[:, 4] + \
-            lam[:, 3] * lam[:, 0] * (sizes == 5) + lam[:, 4] * lam[:, 1]
-        return h + self.face_height[f] * bubble / np.where(sizes == 4, 0.125, self._pentagon_bubble(f))
+        return h + self.face_height[f] * _bubble(lam, sizes) / np.where(sizes == 4, 0.125, self._pentagon_bubble(f))
 
     def _pentagon_bubble(self, f: np.ndarray) -> np.ndarray:
         """The bubble's value at the centre of each face of f that is a pentagon (1 elsewhere)."""
@@ -536,9 +540,7 @@ class _Mesh:
             five = np.flatnonzero(sizes == 5)
             if len(five):
                 centre = self.ref_array[five].mean(axis=1)
-                lam = _mean_value_weights(self.ref_array[five], centre)
-                out[five] = lam[:, 0] * lam[:, 2] + lam[:, 1] * lam[:, 3] + lam[:, 2] * lam[:, 4] + \
-                    lam[:, 3] * lam[:, 0] + lam[:, 4] * lam[:, 1]
+                out[five] = _bubble(_mean_value_weights(self.ref_array[five], centre), sizes[five])
             self._bubble_at_centre = out
         return self._bubble_at_centre[f]
 
