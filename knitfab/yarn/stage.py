@@ -77,6 +77,9 @@ class YarnOptions:
         Lay the yarn out about the model's surface rather than the stitch
         mesh's flat faces, where there is a model (docs/yarn.md, "Over the
         surface").
+    regional_rounds : int
+        Rounds of the choice per region (:func:`choose_per_region`) when no
+        layout of the whole mesh catches every loop (0: none).
     """
 
     relax_iterations: int = 30
@@ -89,6 +92,7 @@ class YarnOptions:
     stitches: int = 0
     gap: float = 0.0
     follow_surface: bool = True
+    regional_rounds: int = 3
 
 
 @dataclass(frozen=True, eq=False)
@@ -245,6 +249,35 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         return best, smoothings
 
     (mesh, model, top, used, normals), smoothings = layout(relaxed, 0, True)
+    def per_region(mesh, normals, model, top, used):
+        """The layout with the normals and local smoothing chosen per region round the stitches that miss
+        their loop (:func:`choose_per_region`), where that catches more of them; as (mesh, normals,
+        model, top, used)."""
+        if top.ok or options.regional_rounds <= 0:
+            return mesh, normals, model, top, used
+        say(0.5, "choosing the layout per region round the stitches that miss their loop")
+
+        def evaluate(vertices, share):
+            again = replace(mesh, vertices=vertices)
+            mixed = MixedNormals(share, normals_of)
+            found = replace(generate_yarns(again, laid, normals=mixed(again),
+                                           surface=surface if options.follow_surface else None),
+                            diameter=options.diameter)
+            return again, mixed, found, check_topology(found)
+
+        regional = choose_per_region(mesh, model_share(normals, mesh, normals_of), (model, top), surface,
+                                     evaluate, rounds=options.regional_rounds, model_normals=surface is not None)
+        tried.append({"layout": f"{used}; per region", "loops": regional["top"].loops,
+                      "caught": regional["top"].caught, "rounds": regional["rounds"],
+                      "layouts_tried": regional["evaluations"], "regions_changed": regional["regions_changed"]})
+        if regional["top"].caught <= top.caught:
+            return mesh, normals, model, top, used
+        normals_names[regional["normals"]] = f"{normals_names[normals]}, chosen per region in " \
+                                             f"{regional['regions_changed']} places"
+        return (regional["mesh"], regional["normals"], regional["model"], regional["top"],
+                f"{used}; chosen per region in {regional['regions_changed']} places")
+
+    mesh, normals, model, top, used = per_region(mesh, normals, model, top, used)
     t2 = time.perf_counter()
     failure = None if top.ok else _failure(top, mesh, sm, surface, options, laid)
     if failure is not None and strict:
@@ -272,11 +305,13 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
             if not held or round_ == options.untangle_rounds // 2:
                 break
             # the stitch mesh smoothed around the stitches held back, laid out with the normals that worked
-            (again, model_again, top_again, used_again, _), smoothings = layout(
+            (again, model_again, top_again, used_again, normals_again), smoothings = layout(
                 untangle(mesh, surface, held), smoothings + 1, False, normals)
+            again, normals_again, model_again, top_again, used_again = per_region(
+                again, normals_again, model_again, top_again, used_again)
             if not top_again.ok:
                 break
-            mesh, model, top, used = again, model_again, top_again, used_again
+            mesh, model, top, used, normals = again, model_again, top_again, used_again, normals_again
         _, mesh, model, top, used, chosen = best
         separation_pass = dict(rounds[chosen], rounds=rounds, chosen_round=chosen)
     if mesh is sm:
@@ -318,6 +353,162 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
                     "separation_pass": round(t3 - t2, 3), "clearance": round(t4 - t3, 3)},
     }
     return YarnResult(model, relaxed, stats)
+
+
+#: the model's normals' share in the normals each region may take (the rest: the stitch mesh's own),
+#: on the mesh as it is and on the mesh smoothed round the stitches that miss their loop
+REGION_SHARES = (1.0, 0.0, 0.5, 0.75, 0.25)
+REGION_SHARES_SMOOTHED = (1.0, 0.0, 0.5)
+
+
+@dataclass(frozen=True, eq=False)
+class MixedNormals:
+    """Normals that take, at each stitch-mesh vertex, ``share`` of the model's normals and the rest of
+    the stitch mesh's own: ``unit(share * model + (1 - share) * own)``.
+
+    ``model_normals(mesh)`` gives the model's (None without a model: then
+    the stitch mesh's own everywhere). Called with a stitch mesh, like the
+    stage's other normals.
+    """
+
+    share: np.ndarray
+    model_normals: object
+
+    def __call__(self, mesh: StitchMesh) -> np.ndarray:
+        own = mesh.mesh().vertex_normals()
+        model = self.model_normals(mesh)
+        if model is None:
+            return own
+        w = self.share[:, None]
+        n = w * model + (1.0 - w) * own
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        return np.where(norm > 1e-12, n / np.maximum(norm, 1e-300), model)
+
+
+def model_share(normals, mesh: StitchMesh, model_normals) -> np.ndarray:
+    """The model's share (:class:`MixedNormals`) at each vertex of ``mesh`` in the normals ``normals(mesh)``
+    (1 where they are the model's, 0 where the stitch mesh's own, or in between)."""
+    if isinstance(normals, MixedNormals):
+        return normals.share.copy()
+    n, model = normals(mesh), model_normals(mesh)
+    if model is None:
+        return np.zeros(len(mesh.vertices))
+    if n is None:
+        return np.zeros(len(mesh.vertices))
+    return (np.sum(n * model, axis=1) > 1.0 - 1e-9).astype(np.float64)
+
+
+def _regions(mesh: StitchMesh, failing) -> list[tuple[np.ndarray, set]]:
+    """The places round the stitches ``failing``: each stitch with the stitches that share a vertex with
+    it, overlapping ones joined; as (its vertices, the stitches within two more rings, where what it
+    changes is counted)."""
+    off, fv = mesh.face_offsets, mesh.face_vertices
+    corners = [fv[off[f]:off[f + 1]].tolist() for f in range(mesh.n_faces)]
+    around: list = [[] for _ in range(len(mesh.vertices))]
+    for f, vs in enumerate(corners):
+        for v in vs:
+            around[v].append(f)
+
+    def ring(faces):
+        return {g for f in faces for v in corners[f] for g in around[v]}
+
+    places: list = []
+    for f in sorted(failing):
+        faces = ring([f])
+        for p in [p for p in places if p & faces]:
+            faces |= p
+            places.remove(p)
+        places.append(faces)
+    out = []
+    for faces in places:
+        verts = np.unique(np.concatenate([fv[off[f]:off[f + 1]] for f in faces]))
+        out.append((verts, ring(ring(faces))))
+    return out
+
+
+def choose_per_region(mesh: StitchMesh, share: np.ndarray, start, surface, evaluate, *, rounds: int,
+                      model_normals: bool = True) -> dict:
+    """Choose, round each place where stitches miss their loop, the normals and the local smoothing
+    that catch them there, keeping the layout elsewhere.
+
+    No one layout of the whole mesh need catch every loop: on dragon at
+    about 4,000 stitches the best left 5 loops, and the 19 that the model's
+    normals missed were caught, each place by one of the others (the stitch
+    mesh's own normals, a mix of the two, the mesh smoothed round them), with
+    no stitch missed by all. Each round tries every candidate
+    (``REGION_SHARES`` on the mesh as it is, ``REGION_SHARES_SMOOTHED`` on the
+    mesh smoothed round the stitches that miss their loop) in every place at
+    once, gives each place the candidate that leaves fewest stitches there
+    missing their loop (if fewer than now), and lays out with all those
+    choices; the round is kept only if fewer loops are missed in all.
+
+    Parameters
+    ----------
+    mesh : StitchMesh
+        The layout's mesh.
+    share : (n,) float
+        The model's share of its normals (:class:`MixedNormals`).
+    start : (model, topology)
+        Its yarn and topology check.
+    surface : TriMesh or None
+        What local smoothing projects onto (None: the stitch mesh).
+    evaluate : callable
+        ``evaluate(vertices, share)`` -> (mesh, normals, model, topology) laid out.
+    rounds : int
+    model_normals : bool
+        Whether there are model normals to mix (else only the smoothing is chosen).
+
+    Returns
+    -------
+    dict
+        ``mesh``, ``normals`` (a :class:`MixedNormals`), ``model``, ``top`` of
+        the best layout; ``rounds`` run, ``evaluations`` (layouts tried),
+        ``regions_changed`` (places given another candidate).
+    """
+    from knitfab.yarn.relax import untangle
+
+    shares = REGION_SHARES if model_normals else (0.0,)
+    smoothed_shares = REGION_SHARES_SMOOTHED if model_normals else (0.0,)
+    positions, share = mesh.vertices.copy(), np.asarray(share, dtype=np.float64).copy()
+    model, top = start
+    best = {"mesh": mesh, "normals": None, "model": model, "top": top}
+    failing = set(top.not_caught)
+    evaluations, changed, done = 0, 0, 0
+    for _ in range(rounds):
+        if not failing:
+            break
+        done += 1
+        places = _regions(mesh, failing)
+        touched = np.unique(np.concatenate([verts for verts, _ in places]))
+        smoothed = untangle(replace(mesh, vertices=positions), surface, sorted(failing)).vertices
+        chosen: dict = {}       # place -> (stitches missing there, positions, share)
+        for where, candidates in ((positions, shares), (smoothed, smoothed_shares)):
+            for w in candidates:
+                if where is positions and np.all(share[touched] == w):
+                    continue       # what the places have now
+                trial_positions, trial_share = positions.copy(), share.copy()
+                trial_positions[touched], trial_share[touched] = where[touched], w
+                _, _, _, trial = evaluate(trial_positions, trial_share)
+                evaluations += 1
+                missed = set(trial.not_caught)
+                for i, (_, zone) in enumerate(places):
+                    left = len(missed & zone)
+                    if left < len(failing & zone) and (i not in chosen or left < chosen[i][0]):
+                        chosen[i] = (left, where, w)
+        if not chosen:
+            break
+        trial_positions, trial_share = positions.copy(), share.copy()
+        for i, (_, where, w) in chosen.items():
+            verts = places[i][0]
+            trial_positions[verts], trial_share[verts] = where[verts], w
+        new_mesh, normals, model, top = evaluate(trial_positions, trial_share)
+        evaluations += 1
+        if len(top.not_caught) >= len(failing):
+            break
+        positions, share, failing = trial_positions, trial_share, set(top.not_caught)
+        changed += len(chosen)
+        best = {"mesh": new_mesh, "normals": normals, "model": model, "top": top}
+    return dict(best, rounds=done, evaluations=evaluations, regions_changed=changed)
 
 
 def _failure(top, mesh: StitchMesh, sm: StitchMesh, surface, options: YarnOptions,

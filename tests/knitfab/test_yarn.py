@@ -469,6 +469,42 @@ def test_projection_stays_on_the_sheet_that_faces_the_points_side():
     np.testing.assert_allclose(closest.project_on_side(outside, up[:1], fallback=outside + 1), outside + 1)
 
 
+def test_choose_per_region_combines_what_no_one_layout_does():
+    # two places that miss their loop, one caught only by the stitch mesh's own normals (share 0), the
+    # other only by an even mix (share 0.5): no one share for the whole mesh catches both, the choice
+    # per place catches both and leaves the rest of the mesh as it was
+    from knitfab.yarn.check import Topology
+    from knitfab.yarn.stage import choose_per_region
+
+    sm = knit_grid(12, 8)
+    off, fv = sm.face_offsets, sm.face_vertices
+    wants = {14: 0.0, 69: 0.5}          # stitch -> the share at its corners that catches its loop
+    calls = []
+
+    def topology(share):
+        missed = [f for f, w in wants.items() if not np.allclose(share[fv[off[f]:off[f + 1]]], w)]
+        return Topology(not missed, sm.n_faces, sm.n_faces - len(missed), missed, 0, 0)
+
+    def evaluate(vertices, share):
+        calls.append(share.copy())
+        return sm, None, None, topology(share)
+
+    for uniform in (0.0, 0.5, 1.0):
+        assert not topology(np.full(len(sm.vertices), uniform)).ok
+    start = np.ones(len(sm.vertices))
+    out = choose_per_region(sm, start, (None, topology(start)), None, evaluate, rounds=3)
+    assert out["top"].ok and out["regions_changed"] == 2
+    share = calls[-1]
+    for f, w in wants.items():
+        assert np.allclose(share[fv[off[f]:off[f + 1]]], w)
+    far = fv[off[5]:off[6]]                     # a stitch away from both places keeps its share
+    assert np.allclose(share[far], 1.0)
+    # a place that no candidate helps: the search stops and says nothing changed
+    wants[14] = 0.3
+    out = choose_per_region(sm, start, (None, topology(start)), None, evaluate, rounds=3)
+    assert not out["top"].ok and out["top"].not_caught == [14]
+
+
 def test_untangle_unfolds_a_folded_stitch_and_keeps_the_rim():
     from dataclasses import replace
 

@@ -56,3 +56,15 @@ def test_plane_holes_knits_once_the_stitches_the_other_normals_miss_are_smoothed
     # laid over the model's surface (the default), the stitch mesh's own normals catch every loop at once
     topology = _laid_out(models_dir / "plane_holes.obj", tmp_path).stats["topology"]
     assert topology["ok"], topology["attempts"]
+
+
+@pytest.mark.models
+def test_the_dragon_knits_once_each_place_takes_the_layout_that_catches_its_loops(models_dir, tmp_path):
+    # at 4,000 stitches no one layout of the whole dragon catches every loop (the best leaves 5 missed,
+    # the model's normals 19), but no stitch is missed by all of them: each place round the stitches that
+    # miss takes the normals or local smoothing that catches them there (docs/yarn.md, "The stage")
+    topology = _laid_out(models_dir / "dragon.obj", tmp_path).stats["topology"]
+    assert topology["ok"], topology["attempts"]
+    assert "chosen per region" in topology["layout"]
+    per_region = [a for a in topology["attempts"] if "per region" in a["layout"]]
+    assert per_region and per_region[0]["regions_changed"] > 0
