@@ -34,7 +34,7 @@ import numpy as np
 from knitfab.errors import InvalidInputError
 from knitfab.geometry import loop_length
 from knitfab.mesh import TriMesh
-from knitfab.yarn.stage import MIN_STITCHES_AROUND
+from knitfab.yarn.stage import MIN_STITCHES_AROUND, LayoutSurface, YarnOptions
 
 log = logging.getLogger(__name__)
 
@@ -720,9 +720,14 @@ def run_glove(config, options: GloveOptions, *, progress=None, command: list | N
 
     relax = config.stage_options.get("relax") or RelaxYarnOptions()
     hand = Obstacle(scan.mesh.vertices, scan.mesh.faces, options.ease + 0.5 * printer.yarn_diameter, name="hand")
+    stage_options = {**config.stage_options, "relax": dataclasses.replace(relax, obstacle=hand)}
+    yarn = config.stage_options.get("yarn") or YarnOptions()
+    if yarn.layout_surface is LayoutSurface.AUTO:
+        # the yarn is laid out over the glove surface only: over the stitch mesh's flat faces (the other
+        # layout surface) every glove tried failed its check, 0.7-3.5 minutes a try (docs/glove.md)
+        stage_options["yarn"] = dataclasses.replace(yarn, layout_surface=LayoutSurface.MODEL)
     knit = dataclasses.replace(config, input_path=glove_path, units="mm", scale_to=None, stitch_size=stitch,
-                               stitches=None,
-                               stage_options={**config.stage_options, "relax": dataclasses.replace(relax, obstacle=hand)})
+                               stitches=None, stage_options=stage_options)
     summary = run(knit, progress=progress, command=command)
     info = summary.info
     glove = {"scan": {"path": str(Path(config.input_path).resolve()), "kind": scan.kind, **scan.input_size,
