@@ -249,6 +249,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         return best, smoothings
 
     (mesh, model, top, used, normals), smoothings = layout(relaxed, 0, True)
+
     def per_region(mesh, normals, model, top, used):
         """The layout with the normals and local smoothing chosen per region round the stitches that miss
         their loop (:func:`choose_per_region`), where that catches more of them; as (mesh, normals,
@@ -391,9 +392,7 @@ def model_share(normals, mesh: StitchMesh, model_normals) -> np.ndarray:
     if isinstance(normals, MixedNormals):
         return normals.share.copy()
     n, model = normals(mesh), model_normals(mesh)
-    if model is None:
-        return np.zeros(len(mesh.vertices))
-    if n is None:
+    if model is None or n is None:          # no model, or the stitch mesh's own normals everywhere
         return np.zeros(len(mesh.vertices))
     return (np.sum(n * model, axis=1) > 1.0 - 1e-9).astype(np.float64)
 
