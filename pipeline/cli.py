@@ -539,6 +539,14 @@ def _common_options() -> argparse.ArgumentParser:
         add_option_flags(group, stage.options_type, dest_prefix=f"{stage.name}_", exclude=stage.derived,
                          shared=stage.shared, added=added)
 
+    rest = common.add_argument_group("obstacle (relax stage)")
+    rest.add_argument("--obstacle", metavar="FILE", type=lambda text: Path(text).expanduser().resolve(),
+                      help="a closed mesh the relaxed yarn rests on and keeps out of (a body the knit is worn "
+                           "on), in the input's units and frame: it is scaled as the input is")
+    rest.add_argument("--obstacle-clearance", metavar="MM", type=_positive(float),
+                      help="distance from the obstacle to the yarn's centrelines (default: half the yarn "
+                           "diameter, the yarn's surface touching it)")
+
     run = common.add_argument_group("run")
     run.add_argument("--seed", metavar="N", type=_non_negative_int, default=None,
                      help="seed of every random choice; the same seed gives the same output on an idle machine "
@@ -569,7 +577,8 @@ def config_from_args(args: argparse.Namespace) -> RunConfig:
                      stitch_size=args.stitch_size, stitches=args.stitches,
                      seed=0 if args.seed is None else args.seed, seed_tries=SEED_TRIES if args.seed is None else 1,
                      stage_options=stage_options, start=getattr(args, "start", None),
-                     fill_holes=getattr(args, "fill_holes", False))
+                     fill_holes=getattr(args, "fill_holes", False), obstacle=getattr(args, "obstacle", None),
+                     obstacle_clearance=getattr(args, "obstacle_clearance", None))
 
 
 def _demo_model() -> Path:

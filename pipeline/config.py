@@ -69,6 +69,12 @@ class RunConfig:
         previous stage's file); None: the first stage.
     fill_holes : bool
         Close the holes (boundary loops) of the input before remeshing.
+    obstacle : Path or None
+        A mesh file (in the input's units and frame: it is scaled as the input is) that the relax
+        stage's yarn keeps ``obstacle_clearance`` from, such as the body a garment rests on.
+    obstacle_clearance : float or None
+        Millimetres from the obstacle to the yarn's centrelines; None: half the yarn diameter (the
+        yarn's surface touches it).
     """
 
     input_path: Path
@@ -84,6 +90,8 @@ class RunConfig:
     stage_options: dict = field(default_factory=dict)
     start: str | None = None
     fill_holes: bool = False
+    obstacle: Path | None = None
+    obstacle_clearance: float | None = None
 
 
 #: seeds the command line tries (``RunConfig.seed_tries``) when no --seed is given

@@ -671,6 +671,10 @@ def run_glove(config, options: GloveOptions, *, progress=None, command: list | N
     from pipeline.artifacts import atomic_write, format_json
     from pipeline.runner import RunSummary, run
 
+    if config.obstacle is not None:
+        raise InvalidInputError(f"--obstacle: the glove relaxes onto the scanned hand ({config.input_path}); "
+                                f"give no other obstacle")
+
     if not options.ease >= 0:
         raise InvalidInputError(f"--ease must be 0 or more mm, got {options.ease:g}")
     if options.cut_plane is not None:

@@ -114,6 +114,8 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
         _check_yarn_fits(plan, source, config, float(np.max(hi - lo)))
     for stage in stages:
         _check_device(stage.name, config.stage_options.get(stage.name))
+    if config.obstacle is not None:
+        config = _with_obstacle(config, stages, loaded.scale, source)
     if any(s.name == "relax" for s in stages) and config.stage_options.get("relax") is not None:
         from knitfab.yarn.simulate import option_problem
 
@@ -541,6 +543,32 @@ def _versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             versions[package] = None
     return versions
+
+
+def _with_obstacle(config: RunConfig, stages, scale: float, source: str) -> RunConfig:
+    """``config`` with its obstacle file loaded into the relax stage's options (scaled by ``scale``, the
+    input's factor, so the two stay registered); refuses an obstacle without a relax stage to use it,
+    or one that does not load."""
+    from knitfab.yarn.simulate import Obstacle, RelaxYarnOptions
+
+    path = Path(config.obstacle)
+    if not any(s.name == "relax" for s in stages):
+        raise InvalidInputError(f"{source}: --obstacle is for the relax stage, which this run does not reach "
+                                f"(--until {config.until})")
+    try:
+        body = load_mesh(path, units="mm").mesh
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"--obstacle: {exc}") from None
+    relax = config.stage_options.get("relax") or RelaxYarnOptions()
+    if relax.obstacle is not None:
+        raise InvalidInputError(f"{source}: --obstacle: this workflow sets its own obstacle ({relax.obstacle.name})")
+    clearance = config.obstacle_clearance if config.obstacle_clearance is not None \
+        else 0.5 * config.printer.yarn_diameter
+    obstacle = Obstacle(body.vertices * scale, body.faces, clearance, name=path.name)
+    log.info("%s: the yarn relaxes outside %s (%d triangles), %.3g mm from it", source, path.name,
+             len(body.faces), clearance)
+    return dataclasses.replace(config, stage_options={**config.stage_options,
+                                                      "relax": dataclasses.replace(relax, obstacle=obstacle)})
 
 
 def _plain(options) -> dict:

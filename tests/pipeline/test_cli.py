@@ -1159,3 +1159,48 @@ def test_a_yarn_stage_stopped_by_a_crushed_stitch_remeshes_with_other_seeds(caps
         result = cli(capsys, *knit, "-o", tmp_path / f"once{another_seed}", *seed)
         one_error_line(result, r"knitfab: error: .*yarn: made to stop \(call 1\)$")
         assert len(calls) == 2   # the two layouts of one seed
+
+
+def test_relax_rests_the_yarn_on_an_obstacle_file(capsys, tmp_path):
+    # a ring of yarn round a rod, laid out 20% longer than it wants to be: it pulls in onto the rod, and
+    # with the rod as --obstacle it stops at the clearance instead of going into it
+    import trimesh
+
+    from knitfab.yarn import read_bcc, write_bcc
+
+    a = np.linspace(0, 2 * np.pi, 160, endpoint=False)
+    ring = tmp_path / "ring.bcc"
+    ring.write_bytes(write_bcc([np.stack([25 * np.cos(a), 25 * np.sin(a), np.zeros_like(a)], axis=1)], [True]))
+    rod = tmp_path / "rod.stl"
+    trimesh.creation.cylinder(radius=20.0, height=40.0, sections=256).export(rod)
+    flags = ["--shrink", "0.2", "--anchor-radius", "3", "--yarn-iterations", "600", "-q"]
+
+    def radius(out):
+        curves, _, _ = read_bcc((out / "yarn.bcc").read_bytes())
+        return np.hypot(curves[0][:, 0], curves[0][:, 1])
+
+    free = cli(capsys, "relax", ring, "-o", tmp_path / "free", *flags)
+    held = cli(capsys, "relax", ring, "-o", tmp_path / "held", "--obstacle", rod, "--obstacle-clearance", "3", *flags)
+    assert free.code == 0 and held.code == 0, (free.err, held.err)
+    assert radius(tmp_path / "free").min() < 22.5                  # without it the ring goes deeper
+    assert radius(tmp_path / "held").min() > 23.0 - 0.01
+    assert radius(tmp_path / "held").max() < 25.0                  # and it did pull in
+    info = json.loads((tmp_path / "held" / "run.json").read_text())
+    assert info["parameters"]["relax"]["obstacle"] == {"name": "rod.stl", "clearance_mm": 3.0, "triangles": 1024}
+    assert info["stats"]["relax"]["solver"]["obstacle"]["under_after_mm"] < 0.01
+    # by default the yarn's surface touches it: half the yarn diameter
+    cli(capsys, "relax", ring, "-o", tmp_path / "touch", "--obstacle", rod, *flags)
+    touch = json.loads((tmp_path / "touch" / "run.json").read_text())
+    assert touch["parameters"]["relax"]["obstacle"]["clearance_mm"] == 1.0
+
+
+def test_an_obstacle_that_cannot_be_used_is_one_clear_error(capsys, tmp_path, shapes, obj_file):
+    model = obj_file(shapes.sphere())
+    missing = cli(capsys, "knit", model, "-o", tmp_path / "a", "--scale-to", "250", "--obstacle", tmp_path / "none.stl")
+    assert missing.code == 1 and "--obstacle" in missing.err and "none.stl" in missing.err
+    assert missing.err.count("\n") == 1 and not (tmp_path / "a").exists()
+    early = cli(capsys, "knit", model, "-o", tmp_path / "b", "--scale-to", "250", "--obstacle", model, "--until",
+                "yarn")
+    assert early.code == 1 and "relax stage" in early.err and not (tmp_path / "b").exists()
+    glove = cli(capsys, "glove", model, "-o", tmp_path / "c", "--scale-to", "180", "--obstacle", model)
+    assert glove.code == 1 and "scanned hand" in glove.err
