@@ -256,6 +256,15 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         model, top, used)."""
         if top.ok or options.regional_rounds <= 0:
             return mesh, normals, model, top, used
+        if _mostly(thin_places(surface, stitch_centres(mesh, top.not_caught), options.diameter, laid=laid),
+                   "thin_places"):
+            # the knits of the part's two sides pass through each other whatever the layout: a layout that
+            # caught those loops would only move the failure to the print, slower and less plainly said
+            # (plane_holes at --scale-to 150, 2.6 mm thick, went from this stage's "scale up about 2 times"
+            # in 5 s to a failed print check in 135 s)
+            tried.append({"layout": f"{used}; per region", "skipped": "the stitches lie on a part thinner than "
+                                                                     "the knit"})
+            return mesh, normals, model, top, used
         say(0.5, "choosing the layout per region round the stitches that miss their loop")
 
         def evaluate(vertices, share):
@@ -510,23 +519,33 @@ def choose_per_region(mesh: StitchMesh, share: np.ndarray, start, surface, evalu
     return dict(best, rounds=done, evaluations=evaluations, regions_changed=changed)
 
 
+def stitch_centres(mesh: StitchMesh, faces) -> np.ndarray:
+    """(k, 3): the centres (corner means) of the stitches ``faces``."""
+    off = mesh.face_offsets
+    return np.array([mesh.vertices[mesh.face_vertices[off[f]:off[f + 1]]].mean(axis=0)
+                     for f in faces]).reshape(-1, 3)
+
+
+def _mostly(finding: dict | None, key: str) -> bool:
+    """Whether a :func:`thin_places` or :func:`narrow_places` finding holds at half the places or more."""
+    return finding is not None and 2 * finding[key] >= finding["places"]
+
+
 def _failure(top, mesh: StitchMesh, sm: StitchMesh, surface, options: YarnOptions,
              laid: float | None = None) -> tuple[str, bool, dict]:
     """Why a layout does not knit (laid out for a yarn of ``laid`` mm; default the yarn's diameter),
     as (the stage's error message, whether another seed may help, {"cause": "thin" | "narrow" |
     "distorted", "thin": ..., "narrow": ...})."""
-    off = mesh.face_offsets
-    centres = np.array([mesh.vertices[mesh.face_vertices[off[f]:off[f + 1]]].mean(axis=0)
-                        for f in top.not_caught]).reshape(-1, 3)
+    centres = stitch_centres(mesh, top.not_caught)
     where = " at ({:.4g}, {:.4g}, {:.4g})".format(*centres[0]) if len(centres) else ""
     # the stitches lie (most of them) on a part thinner than the knit: no other stitch mesh helps
     thin = thin_places(surface, centres, options.diameter, laid=laid)
-    if thin is not None and 2 * thin["thin_places"] >= thin["places"]:
+    if _mostly(thin, "thin_places"):
         return f"{top.summary()}{where}: {thin_advice(thin)}", False, {"cause": "thin", "thin": thin}
     # or on a part too narrow round for the stitch, where the stitch mesh folds
     narrow = narrow_places(surface, centres, options.stitch_size or stitch_length(sm))
     # (another stitch mesh may fold less there, or not crush that stitch)
-    if narrow is not None and 2 * narrow["narrow_places"] >= narrow["places"]:
+    if _mostly(narrow, "narrow_places"):
         advice = narrow_advice(narrow, stitches=options.stitches, diameter=options.diameter)
         return f"{top.summary()}{where}: {advice}", True, {"cause": "narrow", "narrow": narrow}
     return (f"{top.summary()}{where}: the stitch mesh is too distorted there for the yarn (a crushed or "

@@ -68,3 +68,13 @@ def test_the_dragon_knits_once_each_place_takes_the_layout_that_catches_its_loop
     assert "chosen per region" in topology["layout"]
     per_region = [a for a in topology["attempts"] if "per region" in a["layout"]]
     assert per_region and per_region[0]["regions_changed"] > 0
+
+
+@pytest.mark.models
+def test_the_sword_stops_on_its_thin_blade_without_a_choice_per_region(models_dir, tmp_path):
+    # the blade is thinner than the knit: its two sides' yarn passes through each other whatever the
+    # layout, so the stage says so at once instead of choosing layouts per place
+    topology = _laid_out(models_dir / "sword.obj", tmp_path).stats["topology"]
+    assert not topology["ok"] and topology["failure"]["cause"] == "thin"
+    assert [a.get("skipped") for a in topology["attempts"] if "per region" in a["layout"]] == [
+        "the stitches lie on a part thinner than the knit"]
