@@ -548,7 +548,7 @@ def _versions() -> dict[str, str]:
 def _with_obstacle(config: RunConfig, stages, scale: float, source: str) -> RunConfig:
     """``config`` with its obstacle file loaded into the relax stage's options (scaled by ``scale``, the
     input's factor, so the two stay registered); refuses an obstacle without a relax stage to use it,
-    or one that does not load."""
+    or one that does not load. (The glove, which sets its own, refuses ``--obstacle`` before this.)"""
     from knitfab.yarn.simulate import Obstacle, RelaxYarnOptions
 
     path = Path(config.obstacle)
@@ -560,8 +560,6 @@ def _with_obstacle(config: RunConfig, stages, scale: float, source: str) -> RunC
     except InvalidInputError as exc:
         raise InvalidInputError(f"--obstacle: {exc}") from None
     relax = config.stage_options.get("relax") or RelaxYarnOptions()
-    if relax.obstacle is not None:
-        raise InvalidInputError(f"{source}: --obstacle: this workflow sets its own obstacle ({relax.obstacle.name})")
     clearance = config.obstacle_clearance if config.obstacle_clearance is not None \
         else 0.5 * config.printer.yarn_diameter
     obstacle = Obstacle(body.vertices * scale, body.faces, clearance, name=path.name)

@@ -216,6 +216,18 @@ def _obstacle_under(X: wp.array(dtype=wp.vec3), mesh: wp.uint64, clearance: floa
         wp.atomic_max(under, 0, over)
 
 
+@wp.func
+def _move_within(X: wp.array(dtype=wp.vec3), moved: wp.array(dtype=float), p: int, m: wp.vec3, limit: float):
+    """Move point p by m, shortened to ``limit`` where longer; ``moved[0]``: the longest move."""
+    length = wp.length(m)
+    if length <= 0.0:
+        return
+    if length > limit:
+        m = m * (limit / length)
+    X[p] = X[p] + m
+    wp.atomic_max(moved, 0, wp.length(m))
+
+
 @wp.kernel
 def _apply_limited_obstacle(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3),
                             weight: wp.array(dtype=float), near: wp.array(dtype=float),
@@ -235,14 +247,7 @@ def _apply_limited_obstacle(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.
     over, out = _obstacle_out(mesh, X[p] + m, clearance, reach)
     if over > 0.0:
         m = m + over * out
-    limit = wp.min(max_step, share * near[p])
-    length = wp.length(m)
-    if length <= 0.0:
-        return
-    if length > limit:
-        m = m * (limit / length)
-    X[p] = X[p] + m
-    wp.atomic_max(moved, 0, wp.length(m))
+    _move_within(X, moved, p, m, wp.min(max_step, share * near[p]))
 
 
 @wp.kernel
@@ -282,13 +287,7 @@ def _apply_limited(X: wp.array(dtype=wp.vec3), disp: wp.array(dtype=wp.vec3), we
     wgt = weight[p]
     if wgt <= 0.0 or free[p] == 0:
         return
-    m = disp[p] / wgt
-    limit = wp.min(max_step, share * near[p])
-    length = wp.length(m)
-    if length > limit:
-        m = m * (limit / length)
-    X[p] = X[p] + m
-    wp.atomic_max(moved, 0, wp.length(m))
+    _move_within(X, moved, p, disp[p] / wgt, wp.min(max_step, share * near[p]))
 
 
 @wp.kernel

@@ -1006,22 +1006,19 @@ class SurfaceLift:
     model has detail finer than a stitch.
     """
 
-    def __init__(self, surface):
+    def __init__(self, surface, closest=None):
         from knitfab.yarn.relax import _Closest
 
-        self._closest = _Closest(surface)
+        self._closest = closest or _Closest(surface)
 
     def heights(self, points: np.ndarray, normals: np.ndarray, reach: np.ndarray) -> np.ndarray:
         """Signed distance along each (unit) normal from the point to the nearest sheet facing along
         it, within ``reach`` (per point); 0 where there is none."""
-        o3d = self._closest._o3d
         best = np.full(len(points), np.inf)
         out = np.zeros(len(points))
         for sign in (1.0, -1.0):
-            rays = np.hstack([points, sign * normals]).astype(np.float32)
-            hit = self._closest.scene.cast_rays(o3d.core.Tensor(rays))
-            t = hit["t_hit"].numpy().astype(np.float64)
-            facing = np.einsum("ij,ij->i", hit["primitive_normals"].numpy().astype(np.float64), normals) > 0
+            t, hit_normals = self._closest.cast_rays(points, sign * normals)
+            facing = np.einsum("ij,ij->i", hit_normals, normals) > 0
             ok = np.isfinite(t) & (t <= reach) & facing & (t < best)
             best[ok] = t[ok]
             out[ok] = sign * t[ok]
@@ -1046,11 +1043,12 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
         Unit normals at the stitch-mesh vertices for the depth offsets, e.g.
         the model surface's (:func:`knitfab.yarn.relax.surface_normals`);
         default the stitch mesh's own (sums of its faces' area vectors).
-    surface : TriMesh, optional
+    surface : TriMesh or SurfaceLift, optional
         The model's surface: the points the layout places on the flat faces
         are carried onto it before their depth (:class:`SurfaceLift`), so
         the yarn keeps its depth about the surface rather than about the
-        faces' chords.
+        faces' chords. A ``SurfaceLift`` is reused as it is (its ray scene
+        is built once for many layouts).
 
     Returns
     -------
@@ -1062,7 +1060,8 @@ def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None 
     t0 = time.perf_counter()
     layout = layout or StitchLayout()
     spacing = 0.5 * diameter if spacing is None else spacing
-    m = _Mesh(sm, diameter, layout, normals, None if surface is None else SurfaceLift(surface))
+    lift = surface if surface is None or isinstance(surface, SurfaceLift) else SurfaceLift(surface)
+    m = _Mesh(sm, diameter, layout, normals, lift)
     curves, closed = [], []
     visited: set = set()
     loops: list = []

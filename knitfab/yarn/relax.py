@@ -125,16 +125,14 @@ def _fit(points: np.ndarray, target: np.ndarray, normal: np.ndarray) -> np.ndarr
     return centre + ru[:, :, None] * u[:, None, :] + rv[:, :, None] * v[:, None, :]
 
 
-def surface_normals(points: np.ndarray, surface: TriMesh) -> np.ndarray:
+def surface_normals(points: np.ndarray, surface: TriMesh, *, closest: "_Closest | None" = None) -> np.ndarray:
     """Unit normals of ``surface`` at the points closest to ``points``: its vertex normals, interpolated
-    over the closest triangle (smooth across edges)."""
-    from knitfab.geometry import vertex_normals_and_areas
-
-    closest = _Closest(surface)
+    over the closest triangle (smooth across edges). ``closest``: a ``_Closest`` of ``surface`` to reuse."""
+    closest = closest or _Closest(surface)
     hit = closest.query(points)
     tri = surface.faces[hit["primitive_ids"].numpy().astype(np.int64)]
     uv = hit["primitive_uvs"].numpy().astype(np.float64)
-    vn, _ = vertex_normals_and_areas(surface)
+    vn = closest.vertex_normals()
     n = (1 - uv[:, :1] - uv[:, 1:]) * vn[tri[:, 0]] + uv[:, :1] * vn[tri[:, 1]] + uv[:, 1:] * vn[tri[:, 2]]
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
@@ -146,6 +144,8 @@ class _Closest:
         import open3d as o3d
 
         self._o3d = o3d
+        self.surface = surface
+        self._vertex_normals = None
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(surface.vertices, dtype=np.float32)),
                                  o3d.core.Tensor(np.ascontiguousarray(surface.faces, dtype=np.uint32)))
@@ -153,6 +153,20 @@ class _Closest:
     def query(self, points: np.ndarray) -> dict:
         q = self._o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32))
         return self.scene.compute_closest_points(q)
+
+    def cast_rays(self, origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(distance to the first hit, inf where none; the hit triangle's normal) of each ray."""
+        rays = np.hstack([origins, directions]).astype(np.float32)
+        hit = self.scene.cast_rays(self._o3d.core.Tensor(rays))
+        return hit["t_hit"].numpy().astype(np.float64), hit["primitive_normals"].numpy().astype(np.float64)
+
+    def vertex_normals(self) -> np.ndarray:
+        """The surface's vertex normals (:func:`knitfab.geometry.vertex_normals_and_areas`), computed once."""
+        if self._vertex_normals is None:
+            from knitfab.geometry import vertex_normals_and_areas
+
+            self._vertex_normals = vertex_normals_and_areas(self.surface)[0]
+        return self._vertex_normals
 
     def project(self, points: np.ndarray) -> np.ndarray:
         return self.query(points)["points"].numpy().astype(np.float64)
@@ -168,9 +182,7 @@ class _Closest:
         hit = self.query(points)
         q = hit["points"].numpy().astype(np.float64)
         n = hit["primitive_normals"].numpy().astype(np.float64)
-        start = q - _nudge(q) * n
-        cast = self.scene.cast_rays(self._o3d.core.Tensor(np.hstack([start, -n]).astype(np.float32)))
-        return cast["t_hit"].numpy().astype(np.float64)
+        return self.cast_rays(q - _nudge(q) * n, -n)[0]
 
     def project_on_side(self, points: np.ndarray, sides: np.ndarray, fallback: np.ndarray,
                         reach: float = np.inf, crossings: int = 3) -> np.ndarray:
@@ -193,10 +205,8 @@ class _Closest:
             going = np.arange(len(wrong))
             for _ in range(crossings):
                 origin = p[going] + sign * travelled[going, None] * side[going]
-                rays = np.hstack([origin, sign * side[going]]).astype(np.float32)
-                cast = self.scene.cast_rays(self._o3d.core.Tensor(rays))
-                t = travelled[going] + cast["t_hit"].numpy().astype(np.float64)
-                n = cast["primitive_normals"].numpy().astype(np.float64)
+                t_hit, n = self.cast_rays(origin, sign * side[going])
+                t = travelled[going] + t_hit
                 ahead = np.isfinite(t) & (t < np.minimum(best[going], reach))
                 ok = ahead & (np.einsum("ij,ij->i", n, side[going]) > 0)
                 best[going[ok]] = t[ok]

@@ -79,7 +79,8 @@ class RelaxYarnOptions:
         warp device of the yarn kernels.
     obstacle : Obstacle, optional
         A closed surface the yarn must keep its clearance from (the glove's
-        hand); set by a workflow, not on the command line.
+        hand, or the mesh of ``--obstacle``, which the run loads); no flag
+        of its own.
     """
 
     yarn_iterations: int = 2000

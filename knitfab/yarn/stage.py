@@ -148,8 +148,8 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         inside the surface (the message names the first stitch).
     """
     from knitfab.yarn.check import check_topology, min_separation
-    from knitfab.yarn.generate import generate_yarns, respaced
-    from knitfab.yarn.relax import (RelaxOptions, edge_length_stats, folded_faces, relax_stitch_mesh,
+    from knitfab.yarn.generate import SurfaceLift, generate_yarns, respaced
+    from knitfab.yarn.relax import (RelaxOptions, _Closest, edge_length_stats, folded_faces, relax_stitch_mesh,
                                     surface_normals, untangle)
 
     if not options.diameter > 0:
@@ -181,8 +181,12 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
     # stitch mesh is smoothed locally around the stitches that fail (a few rounds), then the model's
     # normals with the stitch mesh's where the two part, then the stitch mesh's own normals, then the
     # unrelaxed mesh, are tried; without success, the layout that catches the most loops is kept
+    # one ray scene of the model for every layout, normal and local smoothing below
+    closest = None if surface is None else _Closest(surface)
+    lift = SurfaceLift(surface, closest) if surface is not None and options.follow_surface else None
+
     def normals_of(mesh):
-        return None if surface is None else surface_normals(mesh.vertices, surface)
+        return None if surface is None else surface_normals(mesh.vertices, surface, closest=closest)
 
     def blended_normals(mesh):
         """The model's normals, but the stitch mesh's own at the vertices where the model's turn more
@@ -202,13 +206,15 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
                      stitch_mesh_normals: ", stitch-mesh normals"}
     tried = []
 
+    def lay_out(mesh, normals):
+        """The yarn laid out on ``mesh`` with the normals ``normals(mesh)``, and its topology check."""
+        model = replace(generate_yarns(mesh, laid, normals=normals(mesh), surface=lift), diameter=options.diameter)
+        return model, check_topology(model)
+
     def attempt(mesh, normals, name, best):
         """Lay the yarn out on ``mesh`` with the normals ``normals(mesh)``; the better of that and
         ``best``, as (mesh, model, topology, name, normals)."""
-        model = replace(generate_yarns(mesh, laid, normals=normals(mesh),
-                                       surface=surface if options.follow_surface else None),
-                        diameter=options.diameter)
-        top = check_topology(model)
+        model, top = lay_out(mesh, normals)
         tried.append({"layout": name, "loops": top.loops, "caught": top.caught})
         if best is None or top.caught - top.loops > best[2].caught - best[2].loops:
             best = (mesh, model, top, name, normals)
@@ -224,7 +230,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         for round_ in range(options.untangle_rounds):
             if top.ok:
                 break
-            smoothed = untangle(smoothed, surface, top.not_caught)
+            smoothed = untangle(smoothed, surface, top.not_caught, closest=closest)
             smoothings += 1
             top, best = attempt(smoothed, normals, name(smoothings), best)
         if fallbacks and not top.ok and surface is not None:
@@ -236,7 +242,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
             # those normals (plane_holes: one loop missed with the stitch mesh's own, none after one round)
             other, smoothed, top = best[4], best[0], best[2]
             for k in range(1, options.untangle_rounds + 1):
-                smoothed = untangle(smoothed, surface, top.not_caught)
+                smoothed = untangle(smoothed, surface, top.not_caught, closest=closest)
                 before = best
                 top, best = attempt(smoothed, other, f"relaxed, smoothed locally {k} times{normals_names[other]}",
                                     best)
@@ -268,15 +274,12 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
         say(0.5, "choosing the layout per region round the stitches that miss their loop")
 
         def evaluate(vertices, share):
-            again = replace(mesh, vertices=vertices)
-            mixed = MixedNormals(share, normals_of)
-            found = replace(generate_yarns(again, laid, normals=mixed(again),
-                                           surface=surface if options.follow_surface else None),
-                            diameter=options.diameter)
-            return again, mixed, found, check_topology(found)
+            again, mixed = replace(mesh, vertices=vertices), MixedNormals(share, normals_of)
+            return (again, mixed, *lay_out(again, mixed))
 
         regional = choose_per_region(mesh, model_share(normals, mesh, normals_of), (model, top), surface,
-                                     evaluate, rounds=options.regional_rounds, model_normals=surface is not None)
+                                     evaluate, rounds=options.regional_rounds, model_normals=surface is not None,
+                                     closest=closest)
         tried.append({"layout": f"{used}; per region", "loops": regional["top"].loops,
                       "caught": regional["top"].caught, "rounds": regional["rounds"],
                       "layouts_tried": regional["evaluations"], "regions_changed": regional["regions_changed"]})
@@ -316,7 +319,7 @@ def yarn_curves(sm: StitchMesh, surface: TriMesh | None, options: YarnOptions, *
                 break
             # the stitch mesh smoothed around the stitches held back, laid out with the normals that worked
             (again, model_again, top_again, used_again, normals_again), smoothings = layout(
-                untangle(mesh, surface, held), smoothings + 1, False, normals)
+                untangle(mesh, surface, held, closest=closest), smoothings + 1, False, normals)
             again, normals_again, model_again, top_again, used_again = per_region(
                 again, normals_again, model_again, top_again, used_again)
             if not top_again.ok:
@@ -435,7 +438,7 @@ def _regions(mesh: StitchMesh, failing) -> list[tuple[np.ndarray, set]]:
 
 
 def choose_per_region(mesh: StitchMesh, share: np.ndarray, start, surface, evaluate, *, rounds: int,
-                      model_normals: bool = True) -> dict:
+                      model_normals: bool = True, closest=None) -> dict:
     """Choose, round each place where stitches miss their loop, the normals and the local smoothing
     that catch them there, keeping the layout elsewhere.
 
@@ -465,6 +468,8 @@ def choose_per_region(mesh: StitchMesh, share: np.ndarray, start, surface, evalu
     rounds : int
     model_normals : bool
         Whether there are model normals to mix (else only the smoothing is chosen).
+    closest : optional
+        A ``_Closest`` of ``surface`` for the smoothing to reuse.
 
     Returns
     -------
@@ -488,7 +493,7 @@ def choose_per_region(mesh: StitchMesh, share: np.ndarray, start, surface, evalu
         done += 1
         places = _regions(mesh, failing)
         touched = np.unique(np.concatenate([verts for verts, _ in places]))
-        smoothed = untangle(replace(mesh, vertices=positions), surface, sorted(failing)).vertices
+        smoothed = untangle(replace(mesh, vertices=positions), surface, sorted(failing), closest=closest).vertices
         chosen: dict = {}       # place -> (stitches missing there, positions, share)
         for where, candidates in ((positions, shares), (smoothed, smoothed_shares)):
             for w in candidates:
