@@ -3,7 +3,9 @@
 For each model of the relax benchmark (about 1,000 remesh faces, 4,000 stitches) and each printer
 (``sls-pa12``, ``fdm-pla``): the stitch mesh (kept in ``--work``), scaled so that a stitch is the
 printer's default stitch size in mm, the yarn and relax stages at the printer's yarn diameter and gap
-(the relaxed yarns kept in ``--work`` too), then the print stage
+(the relaxed yarns kept in ``--work`` too; as a run does, when the relaxation falls short of the contact
+distance with the yarn laid out over the model's surface, it is laid out again on the stitch mesh's flat
+faces along the model's normals and the closer of the two kept), then the print stage
 (``printprep.stage.print_yarns``). Prints per model and printer: yarns, triangles, STL and 3MF sizes,
 whether every yarn is watertight, whether the union of all yarns has one body per yarn, the smallest
 gap measured on the centrelines, on the mesh triangles and with manifold3d between yarns, the
@@ -70,9 +72,16 @@ def relaxed_yarns(model: dict, printer: str, target_faces: int, work: Path, cach
     surface = load_mesh(model["path"]).mesh
     surface = TriMesh(surface.vertices * scale, surface.faces)
     d, gap = profile.yarn_diameter, profile.gap
-    yarn = yarn_curves(sm, surface, YarnOptions(diameter=d, gap=gap, stitch_size=profile.default_stitch_size),
-                       strict=False)
-    relaxed, _ = relax_model(yarn.model, RelaxYarnOptions(diameter=d, gap=gap))
+    options = YarnOptions(diameter=d, gap=gap, stitch_size=profile.default_stitch_size)
+    relaxed, st = relax_model(yarn_curves(sm, surface, options, strict=False).model,
+                              RelaxYarnOptions(diameter=d, gap=gap))
+    if not st["separation"]["ok"]:
+        # as a run does (pipeline.runner._attempts): laid out again on the stitch mesh's flat faces along
+        # the model's normals, keeping the relaxation that comes closer to the contact distance
+        flat = yarn_curves(sm, surface, dataclasses.replace(options, follow_surface=False), strict=False)
+        again, st2 = relax_model(flat.model, RelaxYarnOptions(diameter=d, gap=gap))
+        if (st2["separation"]["min_over_contact"] or 9.999) > (st["separation"]["min_over_contact"] or 9.999):
+            relaxed = again
     kept.parent.mkdir(parents=True, exist_ok=True)
     kept.write_bytes(write_bcc(relaxed.curves, relaxed.closed))
     return relaxed.curves, relaxed.closed, sm.n_faces

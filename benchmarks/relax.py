@@ -7,7 +7,8 @@ stage's (``knitfab.yarn.simulate.relax_model``: the relaxation with the topology
 projection and the checks). Prints per model: control points, iterations and why the relaxation stopped,
 the final projection's steps, seconds, the closest non-neighbouring pair / contact distance before and
 after, the segment pairs closer than 99% of it after, points held by the guard, the largest distance of
-the relaxed yarn to the stitch mesh it was laid on (in stitches), the yarn length change (%), whether
+the relaxed yarn to the stitch mesh it was laid on and to the model's surface (in stitches: the yarn is
+laid out over the model's surface, so the second is the shape the relaxation keeps), the yarn length change (%), whether
 the topology check still passes, tight crossings checked, turned over (one part now on the other side)
 and rolled (turned through parallel, each part on its side: no yarn moved through another), and the
 closest the control polygons ever came (contact distances) against how far the curves stray from them:
@@ -44,6 +45,7 @@ COLUMNS = [  # header, width, key, format
     ("t rlx", 6, "t_relax", ".1f"),
     ("t all", 6, "t_stage", ".1f"), ("min<", 6, "min_before", ".3f"), ("min>", 6, "min_after", ".3f"),
     ("viol", 5, "violating_pairs", "d"), ("held", 5, "held_points", "d"), ("surf<", 6, "surface_stitches_before", ".3f"), ("surf>", 6, "surface_stitches", ".3f"),
+    ("model>", 6, "model_stitches", ".3f"),
     ("len%", 6, "length_change_percent", ".2f"), ("topo", 5, "topology_ok", "b"), ("x tight", 7, "crossings", "d"),
     ("x flip", 6, "crossings_changed", "d"), ("x roll", 6, "crossings_rolled", "d"), ("poly>", 6, "closest_polygon_ever", ".3f"),
     ("off", 6, "curve_off_polygon", ".3f"),
@@ -95,6 +97,9 @@ def run_one(model: dict, target_faces: int, work: Path) -> dict:
     mesh = yarn.relaxed.mesh().triangulate()
     far = surface_distances(np.concatenate(relaxed.curves), mesh.vertices, mesh.faces, reach=5 * stitch)
     far0 = surface_distances(np.concatenate(yarn.model.curves), mesh.vertices, mesh.faces, reach=5 * stitch)
+    # the yarn is laid out over the model's surface (its layout lifts it off the stitch mesh's flat faces
+    # onto the surface), so its distance to the model is the shape kept; to the stitch mesh, for comparison
+    off_model = surface_distances(np.concatenate(relaxed.curves), surface.vertices, surface.faces, reach=5 * stitch)
     row.update({
         "stitches": sm.n_faces, "control_points": relaxed.n_points, "diameter": d, "gap": gap,
         "yarn_topology_ok": yarn.stats["topology"]["ok"],
@@ -105,6 +110,7 @@ def run_one(model: dict, target_faces: int, work: Path) -> dict:
         else sep["min_over_contact"], "violating_pairs": sep["violating_pairs"],
         "clearance_ok": sep["ok"], "held_points": solver["held_points"],
         "surface_stitches": float(far.max()) / stitch, "surface_stitches_before": float(far0.max()) / stitch,
+        "model_stitches": float(off_model.max()) / stitch,
         "length_change_percent": solver["length_change_percent"],
         "topology_ok": st["topology"]["ok"], "crossings": cross["crossings"],
         "crossings_changed": cross["changed"], "crossings_rolled": cross["rolled"], "crossings_parted": cross["parted"],
@@ -152,13 +158,15 @@ def main(argv=None) -> int:
         "no_crossing_flips": sum(1 for r in ok if r["crossings_changed"] == 0),
         "no_pass_through": sum(1 for r in ok if no_pass_through(r)),
         "within_half_stitch": sum(1 for r in ok if r["surface_stitches"] <= 0.5),
+        "within_half_stitch_of_model": sum(1 for r in ok if r["model_stitches"] <= 0.5),
         "under_2_minutes": sum(1 for r in ok if r["t_stage"] <= 120),
         "seconds_max": max((r["t_stage"] for r in ok), default=None),
     }
     print(f"\n{summary['runs']} models, {summary['failed']} failed; clearance (>= 99% of the contact distance) on "
           f"{summary['clearance_ok']}, topology on {summary['topology_ok']} (on {summary['topology_ok_before']} "
           f"before), no crossing turned over on {summary['no_crossing_flips']}, no pass-through possible on "
-          f"{summary['no_pass_through']}, within half a stitch of the stitch mesh on {summary['within_half_stitch']}, "
+          f"{summary['no_pass_through']}, within half a stitch of the model's surface on "
+          f"{summary['within_half_stitch_of_model']} (of the stitch mesh on {summary['within_half_stitch']}), "
           f"relax stage under 2 minutes on {summary['under_2_minutes']}"
           + (f" (longest {summary['seconds_max']:.0f} s)" if summary["seconds_max"] is not None else ""))
     save_results("relax", rows, summary)

@@ -228,15 +228,25 @@ def _attempts_note(info: dict) -> str:
     attempts = [a for a in attempts if a.get("seed") == kept.get("seed")]   # the kept stitch mesh's
     if len(attempts) < 2:
         return ""
-    from pipeline.runner import SURFACE_WORDS
+    from pipeline.runner import layout_words
 
-    words = {k: f"the {v}" for k, v in SURFACE_WORDS.items()}
+    def words(a: dict) -> str:
+        return f"the {layout_words(a['layout_surface'], a.get('follow_surface', True))}"
+
+    def why(a: dict, plural: bool = False) -> str:
+        return "stopped" if a["outcome"] == "stopped" else f"failed {'their' if plural else 'its'} check"
+
     first = attempts[0]
-    why = "stopped" if first["outcome"] == "stopped" else "failed its check"
     if kept is first:
-        return (f"; laid out over {words[first['layout_surface']]} (over {words[attempts[1]['layout_surface']]}, "
-                f"tried when the first {why}, it came out worse)")
-    return f"; laid out over {words[kept['layout_surface']]} (over {words[first['layout_surface']]}, it {why})"
+        others = attempts[1:]
+        return (f"; laid out over {words(first)} (over {_listed(words(a) for a in others)}, "
+                f"tried when the first {why(first)}, {'they' if len(others) > 1 else 'it'} came out worse)")
+    before = [a for a in attempts if a is not kept][:attempts.index(kept)]
+    if len(before) == 1:
+        return f"; laid out over {words(kept)} (over {words(first)}, it {why(first)})"
+    if len({a["outcome"] for a in before}) == 1:
+        return f"; laid out over {words(kept)} (over {_listed(words(a) for a in before)}, they {why(first, True)})"
+    return f"; laid out over {words(kept)} ({'; '.join(f'over {words(a)}, it {why(a)}' for a in before)})"
 
 
 def _listed(items) -> str:

@@ -254,45 +254,55 @@ def run(config: RunConfig, *, progress=None, command: list[str] | None = None) -
 
 def _attempts(stages, derived, run_stage, record: list, source: str, *, model: bool = True, seed: int = 0,
               base: dict | None = None) -> dict:
-    """Run ``stages`` (the yarn stage and those after it) once per layout surface the yarn options
-    allow: with ``auto``, over the model's surface and, should that fail (the yarn stage stops, or
-    the last stage's check fails), once more over the stitch mesh itself (not when there is no
-    ``model``: a stitch mesh given on its own is all there is of the surface). Returns the chosen
-    attempt (stage name -> (options, output, seconds)): the first that passes, else the one that
-    came closest (the larger smallest gap); ``record`` gets one entry per attempt. Re-raises the
-    first attempt's error when every attempt stopped with one. Every stage runs with ``seed``;
-    ``base``: the stages before the yarn stage, when not those the run kept (another seed's); the
-    chosen attempt includes them."""
+    """Run ``stages`` (the yarn stage and those after it) once per layout the yarn options allow: with
+    ``auto``, over the model's surface and, should that fail (the yarn stage stops, or the last stage's
+    check fails), once more over the stitch mesh itself (not when there is no ``model``: a stitch mesh
+    given on its own is all there is of the surface). A layout over the model that follows its surface
+    (``follow_surface``) and fails its check is first tried again on the stitch mesh's flat faces along
+    the model's normals: lifting the yarn onto the surface can bring yarns together that the relaxation
+    does not part (wingnut for sls-pa12). Returns the chosen attempt (stage name -> (options, output,
+    seconds)): the first that passes, else the one that came closest (the larger smallest gap);
+    ``record`` gets one entry per attempt. Re-raises the first attempt's error when every attempt
+    stopped with one. Every stage runs with ``seed``; ``base``: the stages before the yarn stage, when
+    not those the run kept (another seed's); the chosen attempt includes them."""
     from knitfab.yarn.stage import LayoutSurface
 
     yarn_options = derived(stages[0])
     wanted = yarn_options.layout_surface
+    follow = yarn_options.follow_surface
     if wanted is LayoutSurface.AUTO:
-        surfaces = [LayoutSurface.MODEL, LayoutSurface.STITCHMESH] if model else [LayoutSurface.STITCHMESH]
+        layouts = [(LayoutSurface.MODEL, follow), (LayoutSurface.STITCHMESH, follow)] if model else \
+            [(LayoutSurface.STITCHMESH, follow)]
     else:
-        surfaces = [wanted]
+        layouts = [(wanted, follow)]
     base = base or {}
     best, best_score, first_error = None, None, None
-    for k, surface in enumerate(surfaces):
-        notes = ([f"seed {seed}"] if base else []) + ([f"again, over the {SURFACE_WORDS[surface.value]}"] if k else [])
+    k = 0
+    while k < len(layouts):
+        surface, lifted = layouts[k]
+        words = layout_words(surface.value, lifted)
+        notes = ([f"seed {seed}"] if base else []) + ([f"again, over the {words}"] if k else [])
         label = f" ({', '.join(notes)})" if notes else ""
         done: dict = dict(base)
         t = time.perf_counter()
+        entry = {"seed": seed, "layout_surface": surface.value, "follow_surface": lifted}
         try:
             for stage in stages:
                 options = derived(stage)
                 if stage.name == "yarn":
-                    options = dataclasses.replace(options, layout_surface=surface)
+                    options = dataclasses.replace(options, layout_surface=surface, follow_surface=lifted)
                 done[stage.name] = run_stage(stage, options, done, label, seed=seed)
         except StageError as exc:
-            record.append({"seed": seed, "layout_surface": surface.value, "outcome": "stopped", "error": str(exc),
+            record.append({**entry, "outcome": "stopped", "error": str(exc),
                            "seconds": round(time.perf_counter() - t, 3), "kept": False})
             first_error = first_error or exc
-            if k + 1 < len(surfaces):
-                log.info("%s; laying the yarn out again over the %s", exc, SURFACE_WORDS[surfaces[k + 1].value])
+            if k + 1 < len(layouts):
+                log.info("%s; laying the yarn out again over the %s", exc, layout_words(layouts[k + 1][0].value,
+                                                                                      layouts[k + 1][1]))
+            k += 1
             continue
         passed, measure, gap = _outcome(done)
-        record.append({"seed": seed, "layout_surface": surface.value, "outcome": "passed" if passed else "check failed",
+        record.append({**entry, "outcome": "passed" if passed else "check failed",
                        **({} if measure is None else {measure: gap}), "seconds": round(time.perf_counter() - t, 3),
                        "kept": False})
         score = _score(done)
@@ -300,17 +310,22 @@ def _attempts(stages, derived, run_stage, record: list, source: str, *, model: b
             best, best_score = done, score
         if passed:
             break
-        if k + 1 < len(surfaces):
+        if surface is LayoutSurface.MODEL and lifted and wanted is LayoutSurface.AUTO and measure is not None:
+            layouts.insert(k + 1, (LayoutSurface.MODEL, False))
+        if k + 1 < len(layouts):
             log.info("%s: with the yarn laid out over the %s, the check fails; laying it out again over the %s",
-                     source, SURFACE_WORDS[surface.value], SURFACE_WORDS[surfaces[k + 1].value])
+                     source, words, layout_words(layouts[k + 1][0].value, layouts[k + 1][1]))
+        k += 1
     if best is None:
         raise first_error
-    chosen = best["yarn"][0].layout_surface
+    chosen = best["yarn"][0]
     for entry in record:
         if entry["seed"] == seed:
-            entry["kept"] = entry["layout_surface"] == chosen.value and entry["outcome"] != "stopped"
+            entry["kept"] = (entry["layout_surface"] == chosen.layout_surface.value
+                             and entry["follow_surface"] == chosen.follow_surface and entry["outcome"] != "stopped")
     if len(record) > 1:
-        log.info("%s: kept the yarn laid out over the %s", source, SURFACE_WORDS[chosen.value])
+        log.info("%s: kept the yarn laid out over the %s", source,
+                 layout_words(chosen.layout_surface.value, chosen.follow_surface))
     return best
 
 
@@ -367,6 +382,14 @@ def _seed_attempt(stages, first: int, derived, run_stage, record: list, source: 
 
 #: what each layout surface is called in messages ("laid out over the ...")
 SURFACE_WORDS = {"model": "model's surface", "stitchmesh": "stitch mesh itself"}
+
+
+def layout_words(surface: str, follow_surface: bool = True) -> str:
+    """What a layout is called in messages ("laid out over the ..."): its surface's words, or, over the
+    model without following its surface, the stitch mesh's flat faces along the model's normals."""
+    if surface == "model" and not follow_surface:
+        return "stitch mesh's flat faces along the model's normals"
+    return SURFACE_WORDS[surface]
 
 
 def _outcome(done: dict) -> tuple[bool, str | None, float | None]:

@@ -1006,6 +1006,10 @@ class SurfaceLift:
     model has detail finer than a stitch.
     """
 
+    #: tilts (degrees) between the sheet a ray hits and the ray: the height counts in full up to the
+    #: first, not at all from the second, linearly between
+    TILT = (20.0, 40.0)
+
     def __init__(self, surface, closest=None):
         from knitfab.yarn.relax import _Closest
 
@@ -1013,16 +1017,23 @@ class SurfaceLift:
 
     def heights(self, points: np.ndarray, normals: np.ndarray, reach: np.ndarray) -> np.ndarray:
         """Signed distance along each (unit) normal from the point to the nearest sheet facing along
-        it, within ``reach`` (per point); 0 where there is none."""
+        it, within ``reach`` (per point); 0 where there is none. Where that sheet is tilted to the
+        normal (a chord across a sharp edge of the model, whose ray meets one of the edge's two faces
+        obliquely), the height fades out over :attr:`TILT`: lifting a chord onto an edge folds the
+        layout round it, and the yarns the fold brings together do not relax apart (block, wingnut)."""
         best = np.full(len(points), np.inf)
         out = np.zeros(len(points))
+        cos = np.zeros(len(points))
         for sign in (1.0, -1.0):
             t, hit_normals = self._closest.cast_rays(points, sign * normals)
-            facing = np.einsum("ij,ij->i", hit_normals, normals) > 0
-            ok = np.isfinite(t) & (t <= reach) & facing & (t < best)
+            dots = np.einsum("ij,ij->i", hit_normals, normals)
+            ok = np.isfinite(t) & (t <= reach) & (dots > 0) & (t < best)
             best[ok] = t[ok]
             out[ok] = sign * t[ok]
-        return out
+            cos[ok] = dots[ok]
+        tilt = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        full, none = self.TILT
+        return out * np.clip((none - tilt) / (none - full), 0.0, 1.0)
 
 
 def generate_yarns(sm: StitchMesh, diameter: float, layout: StitchLayout | None = None, *,

@@ -790,3 +790,25 @@ def test_lifted_layout_is_unchanged_on_a_flat_knit_over_its_own_plane():
     flat, lifted = generate_yarns(sm, D), generate_yarns(sm, D, surface=plane)
     for a, b in zip(flat.curves, lifted.curves):
         assert np.allclose(a, b, atol=1e-5)
+
+
+def test_surface_lift_fades_out_where_the_ray_meets_the_surface_obliquely():
+    # a chord across a sharp edge of the model meets one of the edge's faces at a slant: the layout is not
+    # lifted onto it in full (SurfaceLift.TILT)
+    from knitfab.mesh import TriMesh
+    from knitfab.yarn.generate import SurfaceLift
+
+    full, none = SurfaceLift.TILT
+    for tilt, share in ((0.0, 1.0), (full - 5, 1.0), (0.5 * (full + none), 0.5), (none + 5, 0.0)):
+        t = np.radians(tilt)
+        n = np.array([np.sin(t), 0.0, np.cos(t)])   # the plane's normal, tilted from the ray (+z)
+        u = np.cross(n, [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        centre = np.array([0.0, 0.0, 0.3])
+        corners = centre + 10 * np.array([-u - v, u - v, u + v, -u + v])
+        plane = TriMesh(corners, np.array([[0, 1, 2], [0, 2, 3]]))
+        if np.dot(plane.face_normals()[0], n) < 0:
+            plane = TriMesh(corners, np.array([[0, 2, 1], [0, 3, 2]]))
+        h = SurfaceLift(plane).heights(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]), np.array([1.0]))
+        assert h[0] == pytest.approx(0.3 * share, abs=1e-6), tilt

@@ -970,17 +970,17 @@ def test_a_print_that_fails_on_a_part_too_narrow_round_says_so_in_run_json():
     assert narrow["narrow_places"] == narrow["places"] >= 1 and narrow["scale_to_mm"] == 250
 
 
-def _watch_layouts(monkeypatch, fail_with_model=None):
+def _watch_layouts(monkeypatch, fail_with_model=None, follow=False):
     """Record, per yarn-stage call, whether the yarn was laid out over the model (True) or over the stitch
-    mesh itself (False); ``fail_with_model="yarn"`` makes the yarn stage stop over the model, "both" over
-    either."""
+    mesh itself (False), with ``follow`` as a pair with its ``follow_surface`` option;
+    ``fail_with_model="yarn"`` makes the yarn stage stop over the model, "both" over either."""
     import knitfab.yarn.stage as yarn_stage
 
     real = yarn_stage.yarn_curves
     calls = []
 
     def yarn_curves(sm, surface, options, **kwargs):
-        calls.append(surface is not None)
+        calls.append((surface is not None, options.follow_surface) if follow else surface is not None)
         if fail_with_model == "both" or (fail_with_model == "yarn" and surface is not None):
             raise StageError("yarn", f"made to stop (call {len(calls)})")
         return real(sm, surface, options, **kwargs)
@@ -989,18 +989,18 @@ def _watch_layouts(monkeypatch, fail_with_model=None):
     return calls
 
 
-def test_a_failed_print_check_lays_the_yarn_out_again_over_the_stitch_mesh(capsys, tmp_path, shapes, obj_file,
-                                                                           monkeypatch):
+def test_a_failed_print_check_lays_the_yarn_out_again_on_the_flat_faces_then_over_the_stitch_mesh(
+        capsys, tmp_path, shapes, obj_file, monkeypatch):
     import printprep.stage
 
-    calls = _watch_layouts(monkeypatch)
+    calls = _watch_layouts(monkeypatch, follow=True)
     real_print = printprep.stage.print_yarns
-    printed = []
+    printed, fails = [], {"first": 2}
 
-    def print_yarns(*args, **kwargs):   # the first print fails its check, whatever it measured
+    def print_yarns(*args, **kwargs):   # the first prints fail their check, whatever they measured
         result = real_print(*args, **kwargs)
         printed.append(result.report["pass"])
-        if len(printed) == 1:
+        if len(printed) <= fails["first"]:
             report = {**result.report, "pass": False, "failures": ["made to fail"]}
             result = dataclasses.replace(result, report=report)
         return result
@@ -1010,23 +1010,39 @@ def test_a_failed_print_check_lays_the_yarn_out_again_over_the_stitch_mesh(capsy
     out = tmp_path / "out"
     result = cli(capsys, "knit", model, "-o", out, "--stitches", "400", "--scale-to", "250")
     assert result.code == 0, result.err
-    assert calls == [True, False] and printed == [True, True]
+    # over the model following its surface, over the model on the flat faces, over the stitch mesh
+    assert calls == [(True, True), (True, False), (False, True)] and printed == [True, True, True]
     info = json.loads((out / "run.json").read_text())
-    first, second = info["attempts"]
-    assert (first["layout_surface"], first["outcome"], first["kept"]) == ("model", "check failed", False)
-    assert (second["layout_surface"], second["outcome"], second["kept"]) == ("stitchmesh", "passed", True)
+    assert [(a["layout_surface"], a["follow_surface"], a["outcome"], a["kept"]) for a in info["attempts"]] == [
+        ("model", True, "check failed", False), ("model", False, "check failed", False),
+        ("stitchmesh", True, "passed", True)]
+    second = info["attempts"][-1]
     assert second["min_gap_centreline_mm"] == info["counts"]["print"]["min_gap_centreline_mm"] > 0.376
     assert info["parameters"]["yarn"]["layout_surface"] == "stitchmesh" and info["status"] == "ok"
     assert json.loads((out / "report.json").read_text())["pass"]
-    assert re.search(r"^yarn: .*; laid out over the stitch mesh itself \(over the model's surface, it failed its "
-                     r"check\)$", result.out, re.M), result.out
+    assert re.search(r"^yarn: .*; laid out over the stitch mesh itself \(over the model's surface and the stitch "
+                     r"mesh's flat faces along the model's normals, they failed their check\)$", result.out, re.M), \
+        result.out
     assert info["outputs"].count("yarn.bcc") == 1
+
+    # the first fails only: the flat faces along the model's normals are kept
+    calls.clear(), printed.clear()
+    fails["first"] = 1
+    flat = tmp_path / "flat"
+    result = cli(capsys, "knit", model, "-o", flat, "--stitches", "400", "--scale-to", "250")
+    assert result.code == 0, result.err
+    assert calls == [(True, True), (True, False)]
+    info = json.loads((flat / "run.json").read_text())
+    assert info["parameters"]["yarn"]["layout_surface"] == "model"
+    assert info["parameters"]["yarn"]["follow_surface"] is False
+    assert re.search(r"^yarn: .*; laid out over the stitch mesh's flat faces along the model's normals \(over the "
+                     r"model's surface, it failed its check\)$", result.out, re.M), result.out
 
     # asked for one surface (and one seed), the run lays the yarn out once and says the check fails
     calls.clear(), printed.clear()
     result = cli(capsys, "knit", model, "-o", tmp_path / "model", "--stitches", "400", "--scale-to", "250",
                  "--layout-surface", "model", "--seed", "0")
-    assert result.code == 3 and calls == [True] and len(printed) == 1
+    assert result.code == 3 and calls == [(True, True)] and len(printed) == 1
     assert "made to fail" in result.err and "over the stitch mesh itself" not in result.err
     assert "attempts" not in json.loads((tmp_path / "model" / "run.json").read_text())
 
