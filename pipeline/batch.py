@@ -86,6 +86,10 @@ class ModelTask:
         The most processes the model's run may use (``KNITFAB_PROCESSES``):
         1 where several models run at once, so a run does not take a second
         CPU another model is using; None leaves it to the run.
+    option_files : tuple of (str, bytes)
+        The files the ``arguments`` name (:data:`FILE_OPTIONS`: ``--obstacle``),
+        path as the client sees it and contents, for workers that do not share
+        the client's files (used only where the path is not a file there).
     """
 
     name: str
@@ -95,6 +99,32 @@ class ModelTask:
     input_bytes: bytes | None = None
     output_folder: str | None = None
     processes: int | None = None
+    option_files: tuple[tuple[str, bytes], ...] = ()
+
+
+#: the ``knitfab knit`` options whose value is a file the run reads (sent to workers with the input)
+FILE_OPTIONS = ("--obstacle",)
+
+
+def _named_files(arguments) -> list[str]:
+    """The paths :data:`FILE_OPTIONS` name in ``arguments``."""
+    return [arguments[i + 1] for i, a in enumerate(arguments[:-1]) if a in FILE_OPTIONS]
+
+
+def _local_arguments(arguments, option_files, scratch: Path) -> tuple[list[str], dict[str, str]]:
+    """``arguments`` with each file of ``option_files`` that is not a file here written under ``scratch``
+    (keeping its name) and named there instead; and {path written: the client's path}."""
+    sent = dict(option_files)
+    out = list(arguments)
+    written = {}
+    for i, a in enumerate(out[:-1]):
+        if a in FILE_OPTIONS and not Path(out[i + 1]).is_file() and sent.get(out[i + 1]) is not None:
+            used = scratch / "files" / str(i) / Path(out[i + 1]).name
+            used.parent.mkdir(parents=True)
+            used.write_bytes(sent[out[i + 1]])
+            written[str(used)] = out[i + 1]
+            out[i + 1] = str(used)
+    return out, written
 
 
 @dataclass(frozen=True)
@@ -237,8 +267,8 @@ def run_model(task: ModelTask) -> ModelResult:
             used.parent.mkdir()
             used.write_bytes(task.input_bytes)
         out = Path(scratch) / "out"
-        command = [sys.executable, "-m", "pipeline.cli", "knit", str(used), "-o", str(out), "--debug",
-                   *task.arguments]
+        arguments, sent = _local_arguments(task.arguments, task.option_files, Path(scratch))
+        command = [sys.executable, "-m", "pipeline.cli", "knit", str(used), "-o", str(out), "--debug", *arguments]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         if task.processes is not None:
             env["KNITFAB_PROCESSES"] = str(task.processes)
@@ -246,6 +276,8 @@ def run_model(task: ModelTask) -> ModelResult:
         def unmask(text: str) -> str:
             """What the run printed, naming the client's input and output folder rather than the scratch."""
             text = _unmask(text, used, input_path)
+            for local, theirs in sent.items():
+                text = text.replace(local, theirs)
             return text if task.output_folder is None else text.replace(str(out), task.output_folder)
 
         try:
@@ -268,6 +300,8 @@ def run_model(task: ModelTask) -> ModelResult:
                         text = _unmask(data.decode("utf-8"), used, input_path, json_escaped=True)
                         if task.output_folder is not None:
                             text = text.replace(json.dumps(str(out))[1:-1], json.dumps(task.output_folder)[1:-1])
+                        for local, theirs in sent.items():
+                            text = text.replace(json.dumps(local)[1:-1], json.dumps(theirs)[1:-1])
                         data = text.encode("utf-8")
                     files[path.name] = data
         return ModelResult(task.name, status, done.returncode, error, time.perf_counter() - started, files,
@@ -605,8 +639,10 @@ def _execute_dask(tasks: list[ModelTask], scheduler: str):
     except (OSError, TimeoutError) as exc:
         raise InvalidInputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from None
     with client:
-        # workers may not see the client's files: send each input along (used only where the path is absent)
-        tasks = [dataclasses.replace(t, input_bytes=_read(t.input_path)) for t in tasks]
+        # workers may not see the client's files: send each input along (used only where the path is absent),
+        # and the files the options name
+        files = tuple((path, _read(path)) for path in _named_files(tasks[0].arguments)) if tasks else ()
+        tasks = [dataclasses.replace(t, input_bytes=_read(t.input_path), option_files=files) for t in tasks]
         futures = {client.submit(run_model, task, pure=False, key=f"knitfab-{task.name}-{os.urandom(4).hex()}"):
                    task for task in tasks}
         try:

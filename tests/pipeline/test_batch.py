@@ -1,6 +1,7 @@
 """``knitfab batch``: inputs, one folder per model, resuming, crashes, the summary, and Dask."""
 
 import csv
+import dataclasses
 import json
 import re
 import signal
@@ -271,3 +272,25 @@ def test_a_batch_over_real_models_repairs_refuses_and_summarises(capsys, tmp_pat
     assert any(w.startswith("split 1 non-manifold vertex") for w in run["warnings"])
     again = cli(capsys, "batch", listing, "-o", out, "--scale-to", "150", "--until", "stitchmesh")
     assert again.out.count("(earlier run)") == len(names)
+
+
+def test_a_worker_without_the_obstacle_file_uses_the_bytes_sent_along(tmp_path, models):
+    from pipeline.batch import _local_arguments, _named_files
+
+    theirs = str(tmp_path / "client" / "body.stl")
+    arguments = ("--seed", "1", "--obstacle", theirs)
+    assert _named_files(arguments) == [theirs]
+    local, written = _local_arguments(arguments, ((theirs, b"solid body"),), tmp_path)
+    assert local[:3] == ["--seed", "1", "--obstacle"] and local[3] != theirs
+    assert Path(local[3]).name == "body.stl" and Path(local[3]).read_bytes() == b"solid body"
+    assert written == {local[3]: theirs}
+    here = tmp_path / "here.stl"
+    here.write_bytes(b"x")   # a file the worker has is used as it is
+    assert _local_arguments(("--obstacle", str(here)), ((str(here), b"other"),), tmp_path / "b")[0][1] == str(here)
+    # through a run: the bytes sent (here not a mesh) are what the run reads, named by the client's path
+    task = ModelTask("ball", str(models / "ball.obj"), ("--obstacle", theirs), timeout=600,
+                     option_files=((theirs, b"not a mesh"),))
+    result = run_model(task)
+    assert result.status is Status.ERROR and f"--obstacle: {theirs}: cannot read as STL" in result.error, result.error
+    unsent = run_model(dataclasses.replace(task, option_files=()))
+    assert f"--obstacle: {theirs}: no such file" in unsent.error, unsent.error
