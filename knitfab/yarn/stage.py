@@ -651,7 +651,8 @@ def narrow_places(surface, points, stitch: float) -> dict | None:
         detail far finer than the part, does not set the advice), ``narrowest_mm`` and ``at_mm``
         (the narrowest and its point), ``stitches_around`` (at the median), ``needed_mm``,
         ``stitch_mm``, ``scale_to_mm`` (the longest side of the model's bounding box that would give
-        that girth the stitches it needs), ``extent_mm`` (that side now), ``places`` and
+        that girth the stitches it needs), ``scale_to_narrowest_mm`` (the same for the narrowest:
+        a run at ``scale_to_mm`` may stop again there), ``extent_mm`` (that side now), ``places`` and
         ``narrow_places``; None when none is narrow (or without a surface).
     """
     from knitfab.geometry import SectionGirth
@@ -674,7 +675,12 @@ def narrow_places(surface, points, stitch: float) -> dict | None:
             "at_mm": [round(float(v), 4) for v in on[k]], "stitches_around": round(typical / stitch, 2),
             "needed_mm": round(need, 3), "stitch_mm": round(stitch, 4),
             "scale_to_mm": round_up_to(extent * need / max(typical, 1e-9)),
+            "scale_to_narrowest_mm": round_up_to(extent * need / max(float(girth[k]), 1e-9)),
             "extent_mm": round(extent, 3), "places": len(points), "narrow_places": int(narrow.sum())}
+
+
+#: a narrowest part under this share of the median girth of the narrow places is named on its own in the advice
+NARROWEST_APART = 0.5
 
 
 def narrow_advice(narrow: dict, where: str = " there", *, stitches: int = 0, diameter: float = 0.0) -> str:
@@ -689,11 +695,20 @@ def narrow_advice(narrow: dict, where: str = " there", *, stitches: int = 0, dia
     found = (f"the model is only {narrow['girth_mm']:.3g} mm round{where}{spread}, and a knitted part needs at least "
              f"{MIN_STITCHES_AROUND} stitches round ({narrow['needed_mm']:.3g} mm), or the stitch mesh folds "
              f"around it")
+    # the median sets the advice; where the narrowest part is much narrower still, a run that takes the
+    # advice stops again there (dragon at --scale-to 150: 300 for the median, then its whiskers ask 1200)
+    narrowest_too = narrowest < NARROWEST_APART * narrow["girth_mm"]
     if not stitches:
-        return (f"{found}; scale the model up to --scale-to {narrow['scale_to_mm']} or more, or knit smaller "
+        also = (f" (the narrowest part needs --scale-to {narrow['scale_to_narrowest_mm']}: thicken it, or leave "
+                f"it out of the model)"
+                if narrowest_too and "scale_to_narrowest_mm" in narrow else "")
+        return (f"{found}; scale the model up to --scale-to {narrow['scale_to_mm']} or more{also}, or knit smaller "
                 f"stitches (a smaller --stitch-size, with a thinner --yarn-diameter)")
     # with the count fixed, the stitch grows with the model: how many go round does not change
     more = math.ceil(round_up_2(stitches * (narrow["needed_mm"] / narrow["girth_mm"]) ** 2))
+    if narrowest_too:
+        most = math.ceil(round_up_2(stitches * (narrow["needed_mm"] / max(narrowest, 1e-9)) ** 2))
+        found += f" (the narrowest part needs --stitches {most}: thicken it, or leave it out of the model)"
     smaller = narrow["stitch_mm"] * math.sqrt(stitches / more)
     grow = max(1.0, diameter / MAX_DIAMETER_PER_STITCH / smaller) if diameter > 0 else 1.0
     extent = narrow.get("extent_mm")

@@ -648,6 +648,12 @@ def test_narrow_places_are_parts_too_few_stitches_round():
     assert with_whisker["narrow_places"] == 4 and with_whisker["narrowest_mm"] < 2.0
     assert with_whisker["girth_mm"] == pytest.approx(62.8, abs=0.1) and with_whisker["scale_to_mm"] == 250
     assert "only 62.8 mm round there at the median (6.5 stitches of 9.6 mm; 1.8" in narrow_advice(with_whisker)
+    # ... but is named on its own: a run at --scale-to 250 would stop again at the whisker
+    assert with_whisker["scale_to_narrowest_mm"] > 30 * with_whisker["scale_to_mm"]
+    assert (f"--scale-to 250 or more (the narrowest part needs --scale-to {with_whisker['scale_to_narrowest_mm']}: "
+            f"thicken it, or leave it out of the model)") in narrow_advice(with_whisker)
+    assert "the narrowest part needs --stitches" in narrow_advice(with_whisker, stitches=4000, diameter=2.0)
+    assert "narrowest part" not in narrow_advice(narrow) + narrow_advice(narrow, stitches=4000, diameter=2.0)
     assert narrow_places(model, places, 7.5) is None
     assert narrow_places(_box(200.0, 200.0, 30.0), [[0.0, 0.0, 16.0]], 9.6) is None
     assert narrow_places(None, places, 9.6) is None
