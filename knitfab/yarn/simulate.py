@@ -136,6 +136,10 @@ PROJECTION_HALVINGS = 6
 #: block and joint, 5 on the 16K bunny (its first five checks), then a loop out for good on block
 #: (45 checks, to the end), which the grace must not carry far from the last state that passed
 GUARD_GRACE = 6
+#: while the closest pair gains nothing, the projection goes on for 50 steps at a time as long as the
+#: shortfall summed over every pair under the target falls by at least this share in them (None: it
+#: stops then; the glove of hand_smpl_lowres stopped at 0.986 of the contact distance, and goes on to 1.001)
+PROJECTION_SHORTFALL_GAIN = 0.02
 #: steps taken at a halved size before the projection doubles it again (up to the dynamics' step)
 PROJECTION_REGROW = 10
 #: the projection's searches after its first search again only the yarns with a point that moved
@@ -548,6 +552,8 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
     steady = 0      # steps taken since the step size last changed
     listed_at = 0   # projection steps taken when the pairs were last listed
     frozen = 0      # points the projection stopped at its reach
+    shortfall_then = None   # the summed shortfall when the closest pair last stalled
+    best_now, X_best = -big, wp.clone(X)   # the state whose closest listed pair was the farthest
 
     def relist():
         """The pairs of the samples listed again from here, and the closest of them now."""
@@ -582,6 +588,9 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             steady = 0
             continue
         strikes = 0
+        if now > best_now:
+            best_now = now
+            wp.copy(X_best, X)
         steady += 1
         if step_limit < max_step and steady >= PROJECTION_REGROW:
             # a few steps went well at the halved size: the jam that overshot has eased, and the
@@ -591,8 +600,16 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         if now > worst * 1.0001 or step == 0:
             last_gain = step
         elif step - last_gain > 50:
-            stalled = "no progress in 50 steps"
-            break
+            # the closest pair has not gained in 50 steps: it may be jammed while the other pairs under
+            # the target still part. Go on while the shortfall summed over every pair (the pushes of
+            # this step's measure) falls
+            shortfall = float(np.linalg.norm(F_r.numpy(), axis=1).sum())
+            if PROJECTION_SHORTFALL_GAIN is None or (
+                    shortfall_then is not None and shortfall > (1.0 - PROJECTION_SHORTFALL_GAIN) * shortfall_then):
+                stalled = "no progress in 50 steps"
+                break
+            shortfall_then = shortfall
+            last_gain = step
         worst = now
         if worst >= D:
             if listed_at == projection_steps:
@@ -632,6 +649,10 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
         if max_moved(X, X_build, dev) > 0.5 * skin - 1.25 * max_step:
             pairs, worst = relist()
             last_gain = step
+    if shortfall_then is not None and min(measure(search_samples())) < best_now:
+        # the steps taken past the closest pair's stall (for the others) cost it more than they gained:
+        # back to the state where it was farthest, so going on is never worse for it than stopping
+        wp.copy(X, X_best)
     checked(final=True)
     last, last_fold = measure(search_samples())
     Xn = X.numpy().astype(np.float64)

@@ -336,3 +336,28 @@ def test_an_obstacle_is_recorded_by_what_it_is_and_has_no_flag():
     parser = argparse.ArgumentParser()
     add_option_flags(parser, RelaxYarnOptions, dest_prefix="relax_")
     assert "--obstacle" not in parser.format_help()
+
+
+def test_the_projection_goes_on_while_the_pairs_part_though_the_closest_pair_gains_nothing(monkeypatch):
+    # a knit laid out for a yarn 1.4 times thinner than the one relaxed, projection only: the closest pair
+    # soon stalls in a jam, while the pairs round it still part. Stopping then (the rule before
+    # PROJECTION_SHORTFALL_GAIN) leaves the closest at about 0.71 of the contact distance; going on while
+    # the summed shortfall falls, at about 0.82, and never below where stopping would have left it
+    import sys
+    from pathlib import Path
+
+    import knitfab.yarn.simulate as simulate
+    from knitfab.yarn import generate_yarns
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_yarn import knit_grid
+
+    d0 = 0.208
+    y = generate_yarns(knit_grid(10, 8, size=1.0), d0)
+    options = RelaxYarnOptions(yarn_iterations=0)
+    gone_on = relax_yarns(y.curves, y.closed, 1.4 * d0, 0.2 * d0, options)[1]
+    monkeypatch.setattr(simulate, "PROJECTION_SHORTFALL_GAIN", None)
+    stopped = relax_yarns(y.curves, y.closed, 1.4 * d0, 0.2 * d0, options)[1]
+    assert stopped["projection_steps"] < 100 and stopped["projection_stopped"] == "no progress in 50 steps"
+    assert gone_on["projection_steps"] > 2 * stopped["projection_steps"]
+    assert gone_on["closest_after"] > stopped["closest_after"] + 0.05, (gone_on, stopped)
