@@ -45,7 +45,7 @@ COLUMNS = [  # header, width, key, format
     ("t rlx", 6, "t_relax", ".1f"),
     ("t all", 6, "t_stage", ".1f"), ("min<", 6, "min_before", ".3f"), ("min>", 6, "min_after", ".3f"),
     ("viol", 5, "violating_pairs", "d"), ("held", 5, "held_points", "d"), ("surf<", 6, "surface_stitches_before", ".3f"), ("surf>", 6, "surface_stitches", ".3f"),
-    ("model>", 6, "model_stitches", ".3f"),
+    ("model<", 6, "model_stitches_before", ".3f"), ("model>", 6, "model_stitches", ".3f"),
     ("len%", 6, "length_change_percent", ".2f"), ("topo", 5, "topology_ok", "b"), ("x tight", 7, "crossings", "d"),
     ("x flip", 6, "crossings_changed", "d"), ("x roll", 6, "crossings_rolled", "d"), ("poly>", 6, "closest_polygon_ever", ".3f"),
     ("off", 6, "curve_off_polygon", ".3f"),
@@ -100,6 +100,7 @@ def run_one(model: dict, target_faces: int, work: Path) -> dict:
     # the yarn is laid out over the model's surface (its layout lifts it off the stitch mesh's flat faces
     # onto the surface), so its distance to the model is the shape kept; to the stitch mesh, for comparison
     off_model = surface_distances(np.concatenate(relaxed.curves), surface.vertices, surface.faces, reach=5 * stitch)
+    off_model0 = surface_distances(np.concatenate(yarn.model.curves), surface.vertices, surface.faces, reach=5 * stitch)
     row.update({
         "stitches": sm.n_faces, "control_points": relaxed.n_points, "diameter": d, "gap": gap,
         "yarn_topology_ok": yarn.stats["topology"]["ok"],
@@ -111,6 +112,7 @@ def run_one(model: dict, target_faces: int, work: Path) -> dict:
         "clearance_ok": sep["ok"], "held_points": solver["held_points"],
         "surface_stitches": float(far.max()) / stitch, "surface_stitches_before": float(far0.max()) / stitch,
         "model_stitches": float(off_model.max()) / stitch,
+        "model_stitches_before": float(off_model0.max()) / stitch,
         "length_change_percent": solver["length_change_percent"],
         "topology_ok": st["topology"]["ok"], "crossings": cross["crossings"],
         "crossings_changed": cross["changed"], "crossings_rolled": cross["rolled"], "crossings_parted": cross["parted"],

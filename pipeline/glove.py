@@ -643,6 +643,36 @@ def fit_report(hand, solid_vertices: np.ndarray, surface: GloveSurface, ease: fl
             "points_measured": int(len(d))}
 
 
+class HandFit:
+    """The print stage's check of a glove (``PrintOptions.accept``): its yarn must not cut into the hand.
+
+    Part of each attempt's check, so that a run whose glove cuts into the hand tries its other seeds, as
+    it does for a print whose gaps fail (the glove of hand_smpl_closed at --seed 0 cut 4.3 mm into a
+    finger, at seed 1 it kept 1.98 mm from the hand).
+    """
+
+    def __init__(self, hand):
+        self.hand = hand
+
+    def __call__(self, vertices: np.ndarray) -> str | None:
+        if not len(vertices):
+            return None
+        d = _signed_distance(self.hand, np.asarray(vertices, dtype=np.float32))
+        k = int(np.argmin(d))
+        if d[k] >= 0:
+            return None
+        at = ", ".join(f"{v:.1f}" for v in np.asarray(vertices)[k])
+        return (f"the glove cuts into the hand: its yarn comes {-float(d[k]):.2f} mm inside it at ({at}) mm "
+                f"({100 * float(np.mean(d < 0)):.1f}% of the yarn surface)")
+
+    def describe(self) -> dict:
+        """What run.json records of it."""
+        return {"check": "the yarn does not cut into the hand", "hand_triangles": int(len(self.hand.faces))}
+
+    def __deepcopy__(self, memo):
+        return self     # immutable in use: dataclasses.asdict copies the options
+
+
 GLOVE_FILE = "glove_surface.ply"
 
 
@@ -725,6 +755,12 @@ def run_glove(config, options: GloveOptions, *, progress=None, command: list | N
     relax = config.stage_options.get("relax") or RelaxYarnOptions()
     hand = Obstacle(scan.mesh.vertices, scan.mesh.faces, options.ease + 0.5 * printer.yarn_diameter, name="hand")
     stage_options = {**config.stage_options, "relax": dataclasses.replace(relax, obstacle=hand)}
+    # and its print is checked for cutting into the hand with its gaps: a stitch mesh that does is one
+    # more reason to try the next seed
+    from printprep.stage import PrintOptions
+
+    printing = config.stage_options.get("print") or PrintOptions()
+    stage_options["print"] = dataclasses.replace(printing, accept=HandFit(scan.mesh))
     yarn = config.stage_options.get("yarn") or YarnOptions()
     if yarn.layout_surface is LayoutSurface.AUTO:
         # the yarn is laid out over the glove surface only: over the stitch mesh's flat faces (the other

@@ -40,6 +40,11 @@ class PrintOptions:
         Yarn diameter, mm (set by the run).
     gap : float
         The gap the yarns were relaxed to, mm (set by the run).
+    accept : callable, optional
+        A further check of the print, set by a workflow (no flag): called with
+        the vertices of every yarn solid, (n, 3) float; a line it returns is a
+        failure of the report (the glove's: the yarn must not cut into the
+        hand). run.json records its ``describe()``.
     """
 
     chord_error: float = 0.0
@@ -48,6 +53,7 @@ class PrintOptions:
     printer: str = "fdm-pla"
     diameter: float = 0.0
     gap: float = 0.0
+    accept: object = field(default=None, repr=False, metadata={"flag": False})
 
 
 @dataclass(frozen=True)
@@ -187,6 +193,13 @@ def print_yarns(curves, closed, options: PrintOptions, *, progress=None, version
                           tolerance=limits.required - limits.centreline,
                           seconds=seconds, stage_seconds=stage_seconds, source=source, version=version,
                           stitch_edges=stitch_edges, file_sizes={"print.stl": len(stl), "print.3mf": len(threemf)})
+    if options.accept is not None:
+        say(0.9, 0.0, "the workflow's own check")
+        vertices = np.concatenate([np.asarray(x.vertices) for x in solids]) if solids else np.zeros((0, 3))
+        failure = options.accept(vertices)
+        if failure:
+            report["failures"].append(failure)
+            report["pass"] = False
     say(0.95, 0.0, "report")
     html = report_html(report, sw, solids, centre, mesh)
     return PrintResult(report, stl, threemf, html, solids, bool(report["pass"]))

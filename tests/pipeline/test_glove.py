@@ -184,6 +184,14 @@ def test_the_fit_measures_the_clearance_to_the_hand(scan, surface):
     inside = fit_report(scan.mesh, scan.mesh.vertices * 0.95 + [0, 5, 0], g, 2.0)
     assert inside["cuts_into_hand"] and not inside["clearance_at_least_ease"]
     assert inside["share_inside_hand"] > 0.5 and len(inside["closest_at_mm"]) == 3
+    # the print stage's check of each attempt (PrintOptions.accept) says the same
+    from pipeline.glove import HandFit
+
+    check = HandFit(scan.mesh)
+    assert check(np.asarray(g.mesh.vertices)) is None and check(np.zeros((0, 3))) is None
+    said = check(scan.mesh.vertices * 0.95 + [0, 5, 0])
+    assert said.startswith("the glove cuts into the hand: its yarn comes ") and "mm inside it at (" in said
+    assert check.describe()["hand_triangles"] == len(scan.mesh.faces)
 
 
 def test_glove_command_errors_are_one_line(capsys, hand_file, tmp_path):

@@ -81,3 +81,19 @@ def test_sparse_and_repeated_control_points_print_and_a_lone_point_is_refused():
     assert print_yarns([np.array([[0.0, 0, 0], [0, 0, 0], [10, 0, 0], [10, 5, 0]])], [False], PrintOptions()).ok
     with pytest.raises(InvalidInputError, match=r"^yarn 2 has 1 distinct point: an open yarn needs at least 2$"):
         print_yarns([ring(10.0), np.array([[0.0, 0, 0]])], [True, False], PrintOptions())
+
+
+def test_a_workflow_check_that_names_a_failure_fails_the_report():
+    seen = []
+
+    def accept(vertices):
+        seen.append(vertices.shape)
+        return "made to fail by the workflow" if len(seen) == 1 else None
+
+    options = PrintOptions(printer="fdm-pla", accept=accept)
+    failed = print_yarns(hopf_link(6.0), [True, True], options)
+    assert not failed.ok and not failed.report["pass"]
+    assert failed.report["failures"] == ["made to fail by the workflow"] and "made to fail" in failed.html
+    assert seen[0][1] == 3 and seen[0][0] >= failed.report["triangles"] / 2   # every solid's vertices
+    passed = print_yarns(hopf_link(6.0), [True, True], options)
+    assert passed.ok and passed.report["failures"] == []
