@@ -604,7 +604,9 @@ def relax_yarns(curves, closed, diameter: float, gap: float, options: RelaxYarnO
             # the target still part. Go on while the shortfall summed over every pair (the pushes of
             # this step's measure) falls
             shortfall = float(np.linalg.norm(F_r.numpy(), axis=1).sum())
-            if PROJECTION_SHORTFALL_GAIN is None or (
+            # not while points are held (by the guard, or frozen at the projection's reach): the guard
+            # does not look at them, and the moves round them can slip a held loop (wingnut, stitch 3248)
+            if PROJECTION_SHORTFALL_GAIN is None or np.any(pinned & ~user_fixed) or (
                     shortfall_then is not None and shortfall > (1.0 - PROJECTION_SHORTFALL_GAIN) * shortfall_then):
                 stalled = "no progress in 50 steps"
                 break

@@ -246,7 +246,9 @@ def test_the_glove_workflow_runs_end_to_end_on_the_open_hand(capsys, tmp_path):
                                                        info["parameters"]["relax"]["obstacle"]["triangles"]}
     assert fit["clearance_at_least_ease"] and not fit["cuts_into_hand"]
     # laid out over the glove surface only (the stitch mesh's flat faces failed every glove tried)
-    assert info["attempts"] and {a["layout_surface"] for a in info["attempts"]} == {"model"}
+    # (run.json lists the attempts only when there were several: one that passes at once has none)
+    assert {a["layout_surface"] for a in info.get("attempts", [])} <= {"model"}
+    assert info["parameters"]["yarn"]["layout_surface"] == "model"
     assert info["glove"]["surface"]["boundary_loops"] == 1 and info["glove"]["cut"]["automatic"]
     for name in ("glove_surface.ply", "remesh.obj", "stitchmesh.json", "yarn.bcc", "print.3mf", "print.stl"):
         assert (out / name).stat().st_size > 0
