@@ -241,11 +241,11 @@ def _attempts_note(info: dict) -> str:
         others = attempts[1:]
         return (f"; laid out over {words(first)} (over {_listed(words(a) for a in others)}, "
                 f"tried when the first {why(first)}, {'they' if len(others) > 1 else 'it'} came out worse)")
-    before = [a for a in attempts if a is not kept][:attempts.index(kept)]
-    if len(before) == 1:
-        return f"; laid out over {words(kept)} (over {words(first)}, it {why(first)})"
+    before = attempts[:attempts.index(kept)]
     if len({a["outcome"] for a in before}) == 1:
-        return f"; laid out over {words(kept)} (over {_listed(words(a) for a in before)}, they {why(first, True)})"
+        plural = len(before) > 1
+        return (f"; laid out over {words(kept)} (over {_listed(words(a) for a in before)}, "
+                f"{'they' if plural else 'it'} {why(first, plural)})")
     return f"; laid out over {words(kept)} ({'; '.join(f'over {words(a)}, it {why(a)}' for a in before)})"
 
 
